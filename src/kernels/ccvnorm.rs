@@ -1,0 +1,116 @@
+//! CCVNorm lookup-and-affine (spec §8) fused with the following ReLU and skip add, applied in place to
+//! the output of the conv before it (which already carries the running-statistics normalisation).
+
+use super::{binding_error, slabs, window, window_bytes, KernelKey, Step};
+use crate::error::Result;
+use crate::gpu::{BufRange, Gpu};
+
+/// The CCVNorm variant (the pipeline constant `MODE`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum Mode {
+    Categorical = 0,
+    Hierarchical = 1,
+    Continuous = 2,
+}
+
+/// A layer `[dc][c][h][w]` conditioned by a map of `h x w` cells with `nw` mask words.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CcvShape {
+    pub c: u32,
+    pub dc: u32,
+    pub h: u32,
+    pub w: u32,
+    pub nw: u32,
+}
+
+impl CcvShape {
+    pub fn len(&self) -> u64 {
+        self.dc as u64 * self.c as u64 * self.h as u64 * self.w as u64
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Packs the tables of a layer in the order the kernel reads them (see shaders/ccvnorm.wgsl).
+/// `parts` are the state_dict tensors in kernel order, already flattened:
+/// categorical: weight, bias; hierarchical: catcbn_weight_weight, catcbn_weight_bias, catcbn_bias_weight,
+/// catcbn_bias_bias, catcbn_weight, catcbn_bias, invalid_weight, invalid_bias; continuous:
+/// gamma_conv.weight, gamma_conv.bias, beta_conv.weight, beta_conv.bias.
+pub fn pack_tables(parts: &[&[f32]]) -> Vec<f32> {
+    parts.iter().flat_map(|p| p.iter().copied()).collect()
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    c: u32,
+    dc: u32,
+    h: u32,
+    w: u32,
+    z0: u32,
+    nz: u32,
+    flags: u32,
+    nw: u32,
+    x_off: u32,
+    skip_off: u32,
+    total: u32,
+    _p: u32,
+}
+
+/// Records `x = relu?(x * gamma + beta) (+ skip)` in place.
+#[allow(clippy::too_many_arguments)]
+pub fn record(
+    gpu: &Gpu,
+    label: &str,
+    mode: Mode,
+    s: &CcvShape,
+    cond: &wgpu::Buffer,
+    tables: &wgpu::Buffer,
+    skip: Option<&wgpu::Buffer>,
+    x: &wgpu::Buffer,
+    relu: bool,
+) -> Result<Vec<Step>> {
+    let plane = s.c as u64 * s.h as u64 * s.w as u64;
+    let fits = |z0: u32, nz: u32| window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane) <= gpu.max_binding;
+    let tiles = slabs(s.dc, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, plane)))?;
+    let mut steps = Vec::new();
+    for (t, &(z0, nz)) in tiles.iter().enumerate() {
+        let xw = window(gpu, x.size(), z0 as u64 * plane, (z0 + nz) as u64 * plane);
+        let sk = skip.unwrap_or(tables);
+        let sw = if skip.is_some() {
+            window(gpu, sk.size(), z0 as u64 * plane, (z0 + nz) as u64 * plane)
+        } else {
+            window(gpu, sk.size(), 0, 1)
+        };
+        let total = nz as u64 * plane;
+        let p = Params {
+            c: s.c,
+            dc: s.dc,
+            h: s.h,
+            w: s.w,
+            z0,
+            nz,
+            flags: relu as u32 | (skip.is_some() as u32) << 1,
+            nw: s.nw,
+            x_off: xw.elem_off,
+            skip_off: sw.elem_off,
+            total: total as u32,
+            _p: 0,
+        };
+        steps.push(gpu.step(
+            KernelKey::CcvNorm(mode),
+            &format!("{label}[{t}]"),
+            bytemuck::bytes_of(&p),
+            &[
+                BufRange::whole(cond),
+                BufRange::whole(tables),
+                BufRange { buffer: sk, offset: sw.offset, size: sw.size },
+            ],
+            &[BufRange { buffer: x, offset: xw.offset, size: xw.size }],
+            total,
+        )?);
+    }
+    Ok(steps)
+}

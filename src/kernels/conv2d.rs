@@ -1,0 +1,139 @@
+//! Conv2d (3x3 pad 1 or 5x5 pad 2, stride 1 or 2) with bias, folded batch norm, and fused ReLU /
+//! residual add / ReLU-after-add, over a batch of images (both views at once).
+
+use super::conv3d::ocb_for;
+use super::{pack_weights, pad_bias, KernelKey, Step};
+use crate::error::Result;
+use crate::gpu::{BufRange, Gpu};
+
+/// Input `[n][cin][hin][win]` → output `[n][cout][hout][wout]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dShape {
+    pub n: u32,
+    pub cin: u32,
+    pub cout: u32,
+    pub hin: u32,
+    pub win: u32,
+    pub k: u32,
+    pub stride: u32,
+    pub pad: u32,
+}
+
+impl Conv2dShape {
+    pub fn out_dims(&self) -> (u32, u32) {
+        let f = |n: u32| (n + 2 * self.pad - self.k) / self.stride + 1;
+        (f(self.hin), f(self.win))
+    }
+    pub fn out_len(&self) -> u64 {
+        let (h, w) = self.out_dims();
+        self.n as u64 * self.cout as u64 * h as u64 * w as u64
+    }
+    pub fn macs(&self) -> u64 {
+        self.out_len() * (self.cin * self.k * self.k) as u64
+    }
+}
+
+/// What follows the conv.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Epilogue {
+    pub relu: bool,
+    pub residual: bool,
+    pub relu_after: bool,
+}
+
+pub struct Conv2dWeights {
+    pub weight: wgpu::Buffer,
+    pub bias: wgpu::Buffer,
+    pub ocb: u32,
+}
+
+impl Conv2dWeights {
+    /// `weight` `[cout][cin][k][k]` (batch norm already folded in), `bias` `[cout]`.
+    pub fn upload(gpu: &Gpu, label: &str, s: &Conv2dShape, weight: &[f32], bias: &[f32]) -> Result<Self> {
+        let ocb = ocb_for(s.cout);
+        let w = pack_weights(weight, s.cout as usize, s.cin as usize, (s.k * s.k) as usize, ocb as usize);
+        Ok(Conv2dWeights {
+            weight: gpu.upload(&format!("{label}.weight"), &w)?,
+            bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
+            ocb,
+        })
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    cin: u32,
+    cout: u32,
+    hin: u32,
+    win: u32,
+    hout: u32,
+    wout: u32,
+    k: u32,
+    stride: u32,
+    pad: u32,
+    n: u32,
+    flags: u32,
+    total: u32,
+    cout4: u32,
+    _p: [u32; 3],
+}
+
+/// Records one conv2d. The 2D tensors are small (a few tens of MiB at KITTI size) and are bound whole.
+pub fn record(
+    gpu: &Gpu,
+    label: &str,
+    s: &Conv2dShape,
+    w: &Conv2dWeights,
+    input: &wgpu::Buffer,
+    residual: Option<&wgpu::Buffer>,
+    out: &wgpu::Buffer,
+    ep: Epilogue,
+) -> Result<Step> {
+    assert_eq!(ep.residual, residual.is_some(), "{label}: residual flag");
+    let (hout, wout) = s.out_dims();
+    let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
+    let total = s.n as u64 * (cout4 / (w.ocb / 4)) as u64 * hout as u64 * wout as u64;
+    let p = Params {
+        cin: s.cin,
+        cout: s.cout,
+        hin: s.hin,
+        win: s.win,
+        hout,
+        wout,
+        k: s.k,
+        stride: s.stride,
+        pad: s.pad,
+        n: s.n,
+        flags: ep.relu as u32 | (ep.residual as u32) << 1 | (ep.relu_after as u32) << 2,
+        total: total as u32,
+        cout4,
+        _p: [0; 3],
+    };
+    let in_bytes = (s.n * s.cin * s.hin * s.win) as u64 * 4;
+    let out_bytes = s.out_len() * 4;
+    for (what, b) in [("input", in_bytes), ("output", out_bytes)] {
+        if b > gpu.max_binding {
+            return Err(crate::error::GpuError::TooLarge {
+                what: format!("{label} {what}"),
+                needed_mib: b as f64 / 1048576.0,
+                available_mib: gpu.max_binding as f64 / 1048576.0,
+                detail: "max storage binding".into(),
+            });
+        }
+    }
+    let res = residual.unwrap_or(&w.bias);
+    gpu.step(
+        KernelKey::Conv2d,
+        label,
+        bytemuck::bytes_of(&p),
+        &[
+            BufRange { buffer: input, offset: 0, size: in_bytes },
+            BufRange::whole(&w.weight),
+            BufRange::whole(&w.bias),
+            BufRange { buffer: res, offset: 0, size: if residual.is_some() { out_bytes } else { res.size() } },
+        ],
+        &[BufRange { buffer: out, offset: 0, size: out_bytes }],
+        total,
+    )
+}

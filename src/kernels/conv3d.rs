@@ -1,0 +1,179 @@
+//! Conv3d 3x3x3 (stride 1 or 2, pad 1) with bias and fused ReLU / skip add, optionally gathering its
+//! input from the left/right feature pair as the cost volume of spec §4. Tiled along D so that every
+//! binding stays under the device's storage-binding limit.
+
+use super::{binding_error, pack_weights, pad_bias, slabs, window, window_bytes, KernelKey, Step, OCB};
+use crate::error::Result;
+use crate::gpu::{BufRange, Gpu};
+
+/// Shape of one conv3d. Input `[din][cin][hin][win]`, output `[dout][cout][hout][wout]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv3dShape {
+    pub cin: u32,
+    pub cout: u32,
+    pub din: u32,
+    pub hin: u32,
+    pub win: u32,
+    pub stride: u32,
+    /// `Some(feat)`: the input is the feature pair `[2][feat][hin][win]`, cin = 2*feat, din = disparities.
+    pub cost: Option<u32>,
+}
+
+impl Conv3dShape {
+    /// Output (D, H, W): n for stride 1, ceil(n/2) for stride 2.
+    pub fn out_dims(&self) -> (u32, u32, u32) {
+        let f = |n: u32| (n + 2 - 3) / self.stride + 1;
+        (f(self.din), f(self.hin), f(self.win))
+    }
+    pub fn out_len(&self) -> u64 {
+        let (d, h, w) = self.out_dims();
+        d as u64 * self.cout as u64 * h as u64 * w as u64
+    }
+    pub fn in_len(&self) -> u64 {
+        match self.cost {
+            Some(f) => 2 * f as u64 * self.hin as u64 * self.win as u64,
+            None => self.din as u64 * self.cin as u64 * self.hin as u64 * self.win as u64,
+        }
+    }
+    /// Multiply-accumulates, one per weight tap inside the volume is not subtracted (dense count).
+    pub fn macs(&self) -> u64 {
+        self.out_len() * self.cin as u64 * 27
+    }
+}
+
+/// Packed weights on the device.
+pub struct Conv3dWeights {
+    pub weight: wgpu::Buffer,
+    pub bias: wgpu::Buffer,
+    pub ocb: u32,
+}
+
+/// Output-channel block for a layer width: 4 for tiny layers, else [`OCB`].
+pub fn ocb_for(cout: u32) -> u32 {
+    if cout <= 4 {
+        4
+    } else {
+        OCB
+    }
+}
+
+impl Conv3dWeights {
+    /// `weight` in PyTorch layout `[cout][cin][3][3][3]`, `bias` `[cout]`.
+    pub fn upload(gpu: &Gpu, label: &str, s: &Conv3dShape, weight: &[f32], bias: &[f32]) -> Result<Self> {
+        let ocb = ocb_for(s.cout);
+        let w = pack_weights(weight, s.cout as usize, s.cin as usize, 27, ocb as usize);
+        Ok(Conv3dWeights {
+            weight: gpu.upload(&format!("{label}.weight"), &w)?,
+            bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
+            ocb,
+        })
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    cin: u32,
+    cout: u32,
+    din: u32,
+    hin: u32,
+    win: u32,
+    dout: u32,
+    hout: u32,
+    wout: u32,
+    stride: u32,
+    z0: u32,
+    nz: u32,
+    flags: u32,
+    in_off: u32,
+    out_off: u32,
+    skip_off: u32,
+    feat: u32,
+    total: u32,
+    cout4: u32,
+    _p: [u32; 2],
+}
+
+/// Records the dispatches of one conv3d: `out = relu?(conv(input) + bias) (+ skip)`.
+#[allow(clippy::too_many_arguments)]
+pub fn record(
+    gpu: &Gpu,
+    label: &str,
+    s: &Conv3dShape,
+    w: &Conv3dWeights,
+    input: &wgpu::Buffer,
+    skip: Option<&wgpu::Buffer>,
+    out: &wgpu::Buffer,
+    relu: bool,
+) -> Result<Vec<Step>> {
+    let (dout, hout, wout) = s.out_dims();
+    let out_plane = s.cout as u64 * hout as u64 * wout as u64;
+    let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
+    let in_range = |z0: u32, nz: u32| -> (u64, u64) {
+        if s.cost.is_some() {
+            return (0, s.in_len());
+        }
+        let lo = (z0 as i64 * s.stride as i64 - 1).max(0) as u64;
+        let hi = ((z0 + nz - 1) as u64 * s.stride as u64 + 2).min(s.din as u64);
+        (lo * in_plane, hi * in_plane)
+    };
+    let fits = |z0: u32, nz: u32| {
+        let o = window_bytes(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
+        let (a, b) = in_range(z0, nz);
+        o <= gpu.max_binding && window_bytes(gpu, a, b) <= gpu.max_binding
+    };
+    let tiles = slabs(dout, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 3 * in_plane)))?;
+    let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
+    let key = KernelKey::Conv3d {
+        cost: s.cost.is_some(),
+        ocb: w.ocb,
+    };
+    let mut steps = Vec::new();
+    for (t, &(z0, nz)) in tiles.iter().enumerate() {
+        let ow = window(gpu, out.size(), z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
+        let (a, b) = in_range(z0, nz);
+        let iw = window(gpu, input.size(), a, b);
+        let sk = skip.unwrap_or(&w.bias);
+        let sw = if skip.is_some() {
+            window(gpu, sk.size(), z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane)
+        } else {
+            window(gpu, sk.size(), 0, 1)
+        };
+        let total = (wout * hout * nz) as u64 * (cout4 / (w.ocb / 4)) as u64;
+        let p = Params {
+            cin: s.cin,
+            cout: s.cout,
+            din: s.din,
+            hin: s.hin,
+            win: s.win,
+            dout,
+            hout,
+            wout,
+            stride: s.stride,
+            z0,
+            nz,
+            flags: relu as u32 | (skip.is_some() as u32) << 1,
+            in_off: iw.elem_off,
+            out_off: ow.elem_off,
+            skip_off: sw.elem_off,
+            feat: s.cost.unwrap_or(0),
+            total: total as u32,
+            cout4,
+            _p: [0; 2],
+        };
+        steps.push(gpu.step(
+            key,
+            &format!("{label}[{t}]"),
+            bytemuck::bytes_of(&p),
+            &[
+                BufRange { buffer: input, offset: iw.offset, size: iw.size },
+                BufRange::whole(&w.weight),
+                BufRange::whole(&w.bias),
+                BufRange { buffer: sk, offset: sw.offset, size: sw.size },
+            ],
+            &[BufRange { buffer: out, offset: ow.offset, size: ow.size }],
+            total,
+        )?);
+    }
+    Ok(steps)
+}

@@ -1,0 +1,153 @@
+//! ConvTranspose3d (k 3, stride 2, pad 1, output_padding 1) in gather form, with bias and fused ReLU /
+//! skip add. Tiled along the output D so that every binding fits the storage-binding limit.
+
+use super::conv3d::ocb_for;
+use super::{binding_error, pack_weights, pad_bias, slabs, window, window_bytes, KernelKey, Step};
+use crate::error::Result;
+use crate::gpu::{BufRange, Gpu};
+
+/// Input `[din][cin][hin][win]` → output `[2 din][cout][2 hin][2 win]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Deconv3dShape {
+    pub cin: u32,
+    pub cout: u32,
+    pub din: u32,
+    pub hin: u32,
+    pub win: u32,
+}
+
+impl Deconv3dShape {
+    pub fn out_dims(&self) -> (u32, u32, u32) {
+        (2 * self.din, 2 * self.hin, 2 * self.win)
+    }
+    pub fn out_len(&self) -> u64 {
+        8 * self.din as u64 * self.cout as u64 * self.hin as u64 * self.win as u64
+    }
+    pub fn in_len(&self) -> u64 {
+        self.din as u64 * self.cin as u64 * self.hin as u64 * self.win as u64
+    }
+    /// Multiply-accumulates actually performed (27 taps per input voxel, minus the clipped border).
+    pub fn macs(&self) -> u64 {
+        let taps = |n: u64| 3 * n - 1;
+        taps(self.din as u64) * taps(self.hin as u64) * taps(self.win as u64) * self.cin as u64 * self.cout as u64
+    }
+}
+
+pub use super::conv3d::Conv3dWeights as DeconvWeights;
+
+/// Uploads PyTorch ConvTranspose3d weights `[cin][cout][3][3][3]` and bias `[cout]`.
+pub fn upload(gpu: &Gpu, label: &str, s: &Deconv3dShape, weight: &[f32], bias: &[f32]) -> Result<DeconvWeights> {
+    // transpose to [cout][cin][27] and reuse the conv packing
+    let (ci, co) = (s.cin as usize, s.cout as usize);
+    assert_eq!(weight.len(), ci * co * 27, "{label}: weight size");
+    let mut t = vec![0.0f32; weight.len()];
+    for i in 0..ci {
+        for o in 0..co {
+            for k in 0..27 {
+                t[(o * ci + i) * 27 + k] = weight[(i * co + o) * 27 + k];
+            }
+        }
+    }
+    let ocb = ocb_for(s.cout);
+    let w = pack_weights(&t, co, ci, 27, ocb as usize);
+    Ok(DeconvWeights {
+        weight: gpu.upload(&format!("{label}.weight"), &w)?,
+        bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
+        ocb,
+    })
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    cin: u32,
+    cout: u32,
+    din: u32,
+    hin: u32,
+    win: u32,
+    dout: u32,
+    hout: u32,
+    wout: u32,
+    z0: u32,
+    nz: u32,
+    flags: u32,
+    in_off: u32,
+    out_off: u32,
+    skip_off: u32,
+    total: u32,
+    cout4: u32,
+}
+
+/// Records `out = relu?(deconv(input) + bias) (+ skip)`.
+#[allow(clippy::too_many_arguments)]
+pub fn record(
+    gpu: &Gpu,
+    label: &str,
+    s: &Deconv3dShape,
+    w: &DeconvWeights,
+    input: &wgpu::Buffer,
+    skip: Option<&wgpu::Buffer>,
+    out: &wgpu::Buffer,
+    relu: bool,
+) -> Result<Vec<Step>> {
+    let (dout, hout, wout) = s.out_dims();
+    let out_plane = s.cout as u64 * hout as u64 * wout as u64;
+    let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
+    let in_range = |z0: u32, nz: u32| {
+        let lo = (z0 / 2) as u64;
+        let hi = (((z0 + nz - 1) / 2 + 2) as u64).min(s.din as u64);
+        (lo * in_plane, hi * in_plane)
+    };
+    let fits = |z0: u32, nz: u32| {
+        let (a, b) = in_range(z0, nz);
+        window_bytes(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane) <= gpu.max_binding
+            && window_bytes(gpu, a, b) <= gpu.max_binding
+    };
+    let tiles = slabs(dout, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 2 * in_plane)))?;
+    let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
+    let mut steps = Vec::new();
+    for (t, &(z0, nz)) in tiles.iter().enumerate() {
+        let ow = window(gpu, out.size(), z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
+        let (a, b) = in_range(z0, nz);
+        let iw = window(gpu, input.size(), a, b);
+        let sk = skip.unwrap_or(&w.bias);
+        let sw = if skip.is_some() {
+            window(gpu, sk.size(), z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane)
+        } else {
+            window(gpu, sk.size(), 0, 1)
+        };
+        let total = (wout * hout * nz) as u64 * (cout4 / (w.ocb / 4)) as u64;
+        let p = Params {
+            cin: s.cin,
+            cout: s.cout,
+            din: s.din,
+            hin: s.hin,
+            win: s.win,
+            dout,
+            hout,
+            wout,
+            z0,
+            nz,
+            flags: relu as u32 | (skip.is_some() as u32) << 1,
+            in_off: iw.elem_off,
+            out_off: ow.elem_off,
+            skip_off: sw.elem_off,
+            total: total as u32,
+            cout4,
+        };
+        steps.push(gpu.step(
+            KernelKey::Deconv3d { ocb: w.ocb },
+            &format!("{label}[{t}]"),
+            bytemuck::bytes_of(&p),
+            &[
+                BufRange { buffer: input, offset: iw.offset, size: iw.size },
+                BufRange::whole(&w.weight),
+                BufRange::whole(&w.bias),
+                BufRange { buffer: sk, offset: sw.offset, size: sw.size },
+            ],
+            &[BufRange { buffer: out, offset: ow.offset, size: ow.size }],
+            total,
+        )?);
+    }
+    Ok(steps)
+}

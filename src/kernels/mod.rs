@@ -1,0 +1,423 @@
+//! The WGSL kernel library: one shader file per family (under `shaders/`), one cached pipeline per
+//! (kernel, variant), explicit bind-group layouts, and the dispatch step type the executor records.
+//!
+//! Binding convention for every kernel: `@binding(0)` is the uniform of shapes and offsets, then the
+//! read-only storage buffers, then the read-write ones. Work is spread over a 2D grid of workgroups of
+//! [`WG`] invocations (see `linear_id` in the shaders) to stay under 65,535 workgroups per dimension.
+
+pub mod ccvnorm;
+pub mod conv2d;
+pub mod conv3d;
+pub mod deconv3d;
+pub mod lidar;
+pub mod soft_argmin;
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use crate::error::Result;
+use crate::gpu::{BufRange, Gpu};
+
+/// Invocations per workgroup, for every kernel.
+pub const WG: u32 = 64;
+
+/// WGSL sources, one per kernel family.
+pub mod source {
+    pub const CONV2D: &str = include_str!("../../shaders/conv2d.wgsl");
+    pub const CONV3D: &str = include_str!("../../shaders/conv3d.wgsl");
+    pub const DECONV3D: &str = include_str!("../../shaders/deconv3d.wgsl");
+    pub const LIDAR: &str = include_str!("../../shaders/lidar.wgsl");
+    pub const CCVNORM: &str = include_str!("../../shaders/ccvnorm.wgsl");
+    pub const SOFT_ARGMIN: &str = include_str!("../../shaders/soft_argmin.wgsl");
+    /// Every source with its file name, for validation.
+    pub const ALL: &[(&str, &str)] = &[
+        ("conv2d.wgsl", CONV2D),
+        ("conv3d.wgsl", CONV3D),
+        ("deconv3d.wgsl", DECONV3D),
+        ("lidar.wgsl", LIDAR),
+        ("ccvnorm.wgsl", CCVNORM),
+        ("soft_argmin.wgsl", SOFT_ARGMIN),
+    ];
+}
+
+/// Output channels per invocation of the register-blocked conv kernels (a multiple of 4).
+pub const OCB: u32 = 8;
+
+/// A kernel and variant: the cache key of one pipeline.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum KernelKey {
+    Conv2d,
+    /// `cost`: the input is the pair of feature maps, gathered into the cost volume on the fly.
+    Conv3d { cost: bool, ocb: u32 },
+    Deconv3d { ocb: u32 },
+    LidarCategorical,
+    LidarContinuous,
+    CcvNorm(ccvnorm::Mode),
+    SoftArgmin,
+}
+
+struct KernelDef {
+    source: &'static str,
+    entry: &'static str,
+    read_only: u32,
+    read_write: u32,
+    constants: Vec<(&'static str, f64)>,
+    /// Text substitutions applied to the source (for array sizes that must be compile-time).
+    defines: Vec<(&'static str, String)>,
+}
+
+impl KernelKey {
+    fn def(self) -> KernelDef {
+        let d = |source, entry, read_only, read_write| KernelDef {
+            source,
+            entry,
+            read_only,
+            read_write,
+            constants: vec![],
+            defines: vec![],
+        };
+        match self {
+            KernelKey::Conv2d => {
+                let mut k = d(source::CONV2D, "main", 4, 1);
+                k.defines.push(("OCB4", (OCB / 4).to_string()));
+                k
+            }
+            KernelKey::Conv3d { cost, ocb } => {
+                let mut k = d(source::CONV3D, "main", 4, 1);
+                k.constants.push(("COST", if cost { 1.0 } else { 0.0 }));
+                k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k
+            }
+            KernelKey::Deconv3d { ocb } => {
+                let mut k = d(source::DECONV3D, "main", 4, 1);
+                k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k
+            }
+            KernelKey::LidarCategorical => d(source::LIDAR, "categorical", 1, 1),
+            KernelKey::LidarContinuous => d(source::LIDAR, "continuous", 1, 1),
+            KernelKey::CcvNorm(mode) => {
+                let mut k = d(source::CCVNORM, "main", 3, 1);
+                k.constants.push(("MODE", mode as u32 as f64));
+                k
+            }
+            KernelKey::SoftArgmin => d(source::SOFT_ARGMIN, "main", 1, 2),
+        }
+    }
+}
+
+/// A compiled pipeline with its explicit bind-group layout.
+pub struct Kernel {
+    pub key: KernelKey,
+    pub pipeline: wgpu::ComputePipeline,
+    pub layout: wgpu::BindGroupLayout,
+    read_only: u32,
+    read_write: u32,
+}
+
+/// The per-device pipeline cache.
+#[derive(Default)]
+pub struct KernelCache(Mutex<HashMap<KernelKey, Arc<Kernel>>>);
+
+/// Applies the `{{NAME}}` substitutions of a kernel variant.
+pub fn preprocess(src: &str, defines: &[(&str, String)]) -> String {
+    let mut s = src.to_string();
+    for (k, v) in defines {
+        s = s.replace(&format!("{{{{{k}}}}}"), v);
+    }
+    s
+}
+
+impl Gpu {
+    /// The cached pipeline for `key`, compiling it on first use.
+    pub fn kernel(&self, key: KernelKey) -> Result<Arc<Kernel>> {
+        if let Some(k) = self.kernels.0.lock().unwrap().get(&key) {
+            return Ok(k.clone());
+        }
+        let def = key.def();
+        let label = format!("{key:?}");
+        let k = self.scoped(&format!("compile {label}"), || {
+            let module = self
+                .device
+                .create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(&label),
+                    source: wgpu::ShaderSource::Wgsl(preprocess(def.source, &def.defines).into()),
+                });
+            let mut entries = vec![wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            }];
+            for i in 0..def.read_only + def.read_write {
+                entries.push(wgpu::BindGroupLayoutEntry {
+                    binding: 1 + i,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Storage {
+                            read_only: i < def.read_only,
+                        },
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                });
+            }
+            let layout = self
+                .device
+                .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                    label: Some(&label),
+                    entries: &entries,
+                });
+            let pl = self
+                .device
+                .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some(&label),
+                    bind_group_layouts: &[Some(&layout)],
+                    immediate_size: 0,
+                });
+            let pipeline = self
+                .device
+                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(&label),
+                    layout: Some(&pl),
+                    module: &module,
+                    entry_point: Some(def.entry),
+                    compilation_options: wgpu::PipelineCompilationOptions {
+                        constants: &def.constants,
+                        zero_initialize_workgroup_memory: false,
+                    },
+                    cache: None,
+                });
+            Arc::new(Kernel {
+                key,
+                pipeline,
+                layout,
+                read_only: def.read_only,
+                read_write: def.read_write,
+            })
+        })?;
+        self.kernels.0.lock().unwrap().insert(key, k.clone());
+        Ok(k)
+    }
+
+    /// Records one dispatch: uniform `params`, its buffers, and `invocations` spread over the grid.
+    pub fn step(
+        &self,
+        key: KernelKey,
+        label: &str,
+        params: &[u8],
+        read_only: &[BufRange],
+        read_write: &[BufRange],
+        invocations: u64,
+    ) -> Result<Step> {
+        let k = self.kernel(key)?;
+        assert_eq!(read_only.len() as u32, k.read_only, "{label}: read-only buffer count");
+        assert_eq!(read_write.len() as u32, k.read_write, "{label}: read-write buffer count");
+        let groups = invocations.div_ceil(WG as u64).max(1);
+        let gx = groups.min(self.limits.max_compute_workgroups_per_dimension as u64);
+        let gy = groups.div_ceil(gx);
+        assert!(
+            gy <= self.limits.max_compute_workgroups_per_dimension as u64,
+            "{label}: {invocations} invocations exceed the 2D grid"
+        );
+        self.scoped(&format!("bind {label}"), || {
+            let mut p = params.to_vec();
+            p.resize(params.len().div_ceil(16).max(1) * 16, 0);
+            let uniform = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: p.len() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: true,
+            });
+            uniform
+                .slice(..)
+                .get_mapped_range_mut()
+                .expect("fresh mapped buffer")
+                .copy_from_slice(&p);
+            uniform.unmap();
+            let mut entries = vec![wgpu::BindGroupEntry {
+                binding: 0,
+                resource: uniform.as_entire_binding(),
+            }];
+            for (i, r) in read_only.iter().chain(read_write).enumerate() {
+                entries.push(wgpu::BindGroupEntry {
+                    binding: 1 + i as u32,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: r.buffer,
+                        offset: r.offset,
+                        size: std::num::NonZeroU64::new(r.size),
+                    }),
+                });
+            }
+            let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(label),
+                layout: &k.layout,
+                entries: &entries,
+            });
+            Step {
+                label: label.to_string(),
+                kernel: k.clone(),
+                bind,
+                groups: [gx as u32, gy as u32],
+                _uniform: uniform,
+            }
+        })
+    }
+
+    /// Encodes steps into one compute pass and submits them as one command buffer.
+    pub fn run(&self, steps: &[Step]) -> Result<wgpu::SubmissionIndex> {
+        self.scoped("submit", || {
+            let mut enc = self
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("ccvnorm frame"),
+                });
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("ccvnorm"),
+                    timestamp_writes: None,
+                });
+                for s in steps {
+                    s.encode(&mut pass);
+                }
+            }
+            self.queue.submit([enc.finish()])
+        })
+    }
+}
+
+/// One recorded dispatch.
+pub struct Step {
+    pub label: String,
+    pub kernel: Arc<Kernel>,
+    pub bind: wgpu::BindGroup,
+    pub groups: [u32; 2],
+    _uniform: wgpu::Buffer,
+}
+
+impl Step {
+    pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
+        pass.set_pipeline(&self.kernel.pipeline);
+        pass.set_bind_group(0, &self.bind, &[]);
+        pass.dispatch_workgroups(self.groups[0], self.groups[1], 1);
+    }
+}
+
+/// A bound sub-range of a tensor: the binding starts at element `elem_off` of the tensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Window {
+    /// Byte offset of the binding (aligned).
+    pub offset: u64,
+    /// Byte size of the binding.
+    pub size: u64,
+    /// Element index (f32 units) of the tensor at the start of the binding.
+    pub elem_off: u32,
+}
+
+/// The aligned window of a buffer that covers elements `[lo, hi)` (4-byte elements).
+pub fn window(gpu: &Gpu, buf_bytes: u64, lo: u64, hi: u64) -> Window {
+    let align = gpu.limits.min_storage_buffer_offset_alignment as u64;
+    let start = (lo * 4) / align * align;
+    let end = (hi * 4).max(start + 4).min(buf_bytes.max(start + 4));
+    Window {
+        offset: start,
+        size: (end - start).div_ceil(4) * 4,
+        elem_off: (start / 4) as u32,
+    }
+}
+
+/// Repacks conv weights `[Cout][Cin][taps]` into `[Cin][taps][Cout padded to ocb]` for vec4 loads.
+pub fn pack_weights(w: &[f32], cout: usize, cin: usize, taps: usize, ocb: usize) -> Vec<f32> {
+    assert_eq!(w.len(), cout * cin * taps, "weight size");
+    let cp = cout.div_ceil(ocb) * ocb;
+    let mut out = vec![0.0f32; cin * taps * cp];
+    for o in 0..cout {
+        for i in 0..cin {
+            for t in 0..taps {
+                out[(i * taps + t) * cp + o] = w[(o * cin + i) * taps + t];
+            }
+        }
+    }
+    out
+}
+
+/// Pads a bias vector to a multiple of `ocb` entries.
+pub fn pad_bias(b: &[f32], ocb: usize) -> Vec<f32> {
+    let mut v = b.to_vec();
+    v.resize(b.len().div_ceil(ocb) * ocb, 0.0);
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every shader parses and validates with naga (with each variant's substitutions).
+    #[test]
+    fn shaders_validate() {
+        use wgpu::naga;
+        for (name, src) in source::ALL {
+            for ocb4 in ["1", "2"] {
+                let s = preprocess(src, &[("OCB4", ocb4.to_string())]);
+                let module = naga::front::wgsl::parse_str(&s)
+                    .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(&s)));
+                naga::valid::Validator::new(
+                    naga::valid::ValidationFlags::all(),
+                    naga::valid::Capabilities::empty(),
+                )
+                .validate(&module)
+                .unwrap_or_else(|e| panic!("{name}: {e:?}"));
+            }
+        }
+    }
+
+    #[test]
+    fn pack_weights_layout() {
+        // cout 3, cin 2, taps 2 -> padded to 4 outputs
+        let w: Vec<f32> = (0..12).map(|x| x as f32).collect();
+        let p = pack_weights(&w, 3, 2, 2, 4);
+        assert_eq!(p.len(), 2 * 2 * 4);
+        // w[o=1][i=0][t=1] = 1*4 + 0*2 + 1 = 5 -> p[(0*2+1)*4 + 1]
+        assert_eq!(p[5], 5.0);
+        assert_eq!(p[3], 0.0);
+    }
+}
+
+/// Splits `n` output slices into equal slabs (the last may be shorter) so that `fits(z0, nz)` holds
+/// for every slab; `None` if even single slices do not fit.
+pub fn slabs(n: u32, fits: impl Fn(u32, u32) -> bool) -> Option<Vec<(u32, u32)>> {
+    for parts in 1..=n.max(1) {
+        let nz = n.div_ceil(parts);
+        let v: Vec<(u32, u32)> = (0..n)
+            .step_by(nz as usize)
+            .map(|z0| (z0, nz.min(n - z0)))
+            .collect();
+        if v.iter().all(|&(z0, k)| fits(z0, k)) {
+            return Some(v);
+        }
+        if nz == 1 {
+            break;
+        }
+    }
+    None
+}
+
+/// The error for an op whose single slice does not fit one binding.
+pub(crate) fn binding_error(gpu: &Gpu, label: &str, need: u64) -> crate::error::GpuError {
+    crate::error::GpuError::TooLarge {
+        what: format!("{label}: one slice"),
+        needed_mib: need as f64 / 1048576.0,
+        available_mib: gpu.max_binding as f64 / 1048576.0,
+        detail: "max storage binding".into(),
+    }
+}
+
+/// Bytes of a window, including the slack of aligning its start down.
+pub(crate) fn window_bytes(gpu: &Gpu, lo: u64, hi: u64) -> u64 {
+    let align = gpu.limits.min_storage_buffer_offset_alignment as u64;
+    (hi - lo) * 4 + align
+}

@@ -1,0 +1,11 @@
+//! ccvnorm: the CCVNorm LiDAR + stereo network (Wang et al., IROS 2019) as a wgpu compute-shader engine.
+//!
+//! Layers: [`gpu`] (device, buffers, errors), [`kernels`] (WGSL kernel library), [`reference`] (plain CPU
+//! references of every kernel), [`io`] (file formats, LiDAR projection), [`metrics`].
+
+pub mod error;
+pub mod gpu;
+pub mod io;
+pub mod kernels;
+pub mod metrics;
+pub mod reference;
