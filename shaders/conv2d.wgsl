@@ -25,20 +25,19 @@ struct Params {
 // [N][Cout][Hout][Wout] f32
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
 
+// Grid: x = chunks of 64 output positions, y = output-channel block, z = image (weights uniform over
+// a workgroup).
 @compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-        @builtin(local_invocation_index) lid: u32) {
-    let gid = (wid.y * nwg.x + wid.x) * 64u + lid;
-    if (gid >= p.total) { return; }
-    let x = gid % p.wout;
-    var r = gid / p.wout;
-    let y = r % p.hout;
-    r = r / p.hout;
-    let ob = r % (p.cout4 / OCB4);
-    let b = r / (p.cout4 / OCB4);
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let pos = wid.x * 64u + lid;
+    if (pos >= p.hout * p.wout) { return; }
+    let x = pos % p.wout;
+    let y = pos / p.wout;
+    let ob = wid.y;
+    let b = wid.z;
 
-    var acc: array<vec4<f32>, OCB4>;
-    for (var j = 0u; j < OCB4; j++) { acc[j] = vec4<f32>(0.0); }
+    //@unroll {{OCB4}}
+    var acc$ = vec4<f32>(0.0);
     let kk = p.k * p.k;
     for (var ci = 0u; ci < p.cin; ci++) {
         let ibase = (b * p.cin + ci) * p.hin;
@@ -50,16 +49,20 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
                 var v = 0.0;
                 if (xi >= 0 && u32(xi) < p.win) { v = inp[(ibase + u32(yi)) * p.win + u32(xi)]; }
                 let wb = (ci * kk + kh * p.k + kw) * p.cout4 + ob * OCB4;
-                for (var j = 0u; j < OCB4; j++) { acc[j] += wt[wb + j] * v; }
+                //@unroll {{OCB4}}
+                    acc$ += wt[wb + $u] * v;
             }
         }
     }
     let plane = p.hout * p.wout;
+    var accs: array<vec4<f32>, OCB4>;
+    //@unroll {{OCB4}}
+    accs[$] = acc$;
     for (var j = 0u; j < OCB4; j++) {
         for (var e = 0u; e < 4u; e++) {
             let o = (ob * OCB4 + j) * 4u + e;
             if (o >= p.cout) { break; }
-            var v = acc[j][e] + bias[o];
+            var v = accs[j][e] + bias[o];
             if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
             let idx = (b * p.cout + o) * plane + y * p.wout + x;
             if ((p.flags & 2u) != 0u) { v += res[idx]; }

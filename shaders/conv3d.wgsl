@@ -1,6 +1,8 @@
 // Conv3d, kernel 3x3x3, stride 1 or 2, zero padding 1, gather form (spec §5.3), with bias and a fused
 // epilogue (ReLU, then skip add). Register-blocked: each invocation computes 4*OCB4 output channels
-// at one voxel. With COST = 1 the input is the feature pair and the cost volume of spec §4 is gathered
+// at one voxel. Grid: x = chunks of 64 positions of the (y, x) plane, y = output slice in the dispatch,
+// z = output-channel block, so every weight address is uniform over the workgroup (a broadcast load,
+// not a gather, on SIMD CPUs such as lavapipe). With COST = 1 the input is the feature pair and the cost volume of spec §4 is gathered
 // on the fly, so the 64-channel volume is never stored.
 //
 // Tensors are D-major: [D][C][H][W] f32. A dispatch covers output slices z0 .. z0+nz; every binding may
@@ -42,19 +44,16 @@ fn load(ci: u32, zi: i32, yi: i32, xi: i32) -> f32 {
 }
 
 @compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-        @builtin(local_invocation_index) lid: u32) {
-    let gid = (wid.y * nwg.x + wid.x) * 64u + lid;
-    if (gid >= p.total) { return; }
-    let x = gid % p.wout;
-    var r = gid / p.wout;
-    let y = r % p.hout;
-    r = r / p.hout;
-    let z = p.z0 + r % p.nz;
-    let ob = r / p.nz;
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let pos = wid.x * 64u + lid;
+    if (pos >= p.hout * p.wout) { return; }
+    let x = pos % p.wout;
+    let y = pos / p.wout;
+    let z = p.z0 + wid.y;
+    let ob = wid.z;
 
-    var acc: array<vec4<f32>, OCB4>;
-    for (var j = 0u; j < OCB4; j++) { acc[j] = vec4<f32>(0.0); }
+    //@unroll {{OCB4}}
+    var acc$ = vec4<f32>(0.0);
     let s = i32(p.stride);
     for (var ci = 0u; ci < p.cin; ci++) {
         for (var kd = 0; kd < 3; kd++) {
@@ -67,18 +66,22 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
                 for (var kw = 0; kw < 3; kw++) {
                     let v = load(ci, zi, yi, i32(x) * s + kw - 1);
                     let wb = (tap + u32(kw)) * p.cout4 + ob * OCB4;
-                    for (var j = 0u; j < OCB4; j++) { acc[j] += wt[wb + j] * v; }
+                    //@unroll {{OCB4}}
+                    acc$ += wt[wb + $u] * v;
                 }
             }
         }
     }
     let plane = p.hout * p.wout;
     let obase = (z * p.cout) * plane + y * p.wout + x;
+    var accs: array<vec4<f32>, OCB4>;
+    //@unroll {{OCB4}}
+    accs[$] = acc$;
     for (var j = 0u; j < OCB4; j++) {
         for (var e = 0u; e < 4u; e++) {
             let o = (ob * OCB4 + j) * 4u + e;
             if (o >= p.cout) { break; }
-            var v = acc[j][e] + bias[o];
+            var v = accs[j][e] + bias[o];
             if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
             let idx = obase + o * plane;
             if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }

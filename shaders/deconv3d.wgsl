@@ -38,23 +38,22 @@ fn tap(o: u32, a: u32, n: u32) -> vec2<u32> {
     return vec2<u32>(n, 0u);
 }
 
+// Grid: x = chunks of 64 positions of the output plane, y = output slice, z = output-channel block
+// (weights uniform over a workgroup).
 @compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-        @builtin(local_invocation_index) lid: u32) {
-    let gid = (wid.y * nwg.x + wid.x) * 64u + lid;
-    if (gid >= p.total) { return; }
-    let xl = gid % p.wout;
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let pos = wid.x * 64u + lid;
+    if (pos >= p.hout * p.wout) { return; }
+    let xl = pos % p.wout;
     let half = (p.wout + 1u) / 2u;
     var x = 2u * xl;
     if (xl >= half) { x = 2u * (xl - half) + 1u; }
-    var r = gid / p.wout;
-    let y = r % p.hout;
-    r = r / p.hout;
-    let z = p.z0 + r % p.nz;
-    let ob = r / p.nz;
+    let y = pos / p.wout;
+    let z = p.z0 + wid.y;
+    let ob = wid.z;
 
-    var acc: array<vec4<f32>, OCB4>;
-    for (var j = 0u; j < OCB4; j++) { acc[j] = vec4<f32>(0.0); }
+    //@unroll {{OCB4}}
+    var acc$ = vec4<f32>(0.0);
     for (var az = 0u; az < 2u; az++) {
         let tz = tap(z, az, p.din);
         if (tz.x >= p.din) { continue; }
@@ -70,18 +69,22 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
                 for (var ci = 0u; ci < p.cin; ci++) {
                     let v = inp[ibase + ci * istep];
                     let wb = (ci * 27u + k) * p.cout4 + ob * OCB4;
-                    for (var j = 0u; j < OCB4; j++) { acc[j] += wt[wb + j] * v; }
+                    //@unroll {{OCB4}}
+                    acc$ += wt[wb + $u] * v;
                 }
             }
         }
     }
     let plane = p.hout * p.wout;
     let obase = (z * p.cout) * plane + y * p.wout + x;
+    var accs: array<vec4<f32>, OCB4>;
+    //@unroll {{OCB4}}
+    accs[$] = acc$;
     for (var j = 0u; j < OCB4; j++) {
         for (var e = 0u; e < 4u; e++) {
             let o = (ob * OCB4 + j) * 4u + e;
             if (o >= p.cout) { break; }
-            var v = acc[j][e] + bias[o];
+            var v = accs[j][e] + bias[o];
             if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
             let idx = obase + o * plane;
             if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }

@@ -22,7 +22,11 @@ pub enum GpuError {
     #[error("GPU readback of {context} failed: {message}")]
     Readback { context: String, message: String },
     #[error("tensor {name} needs {needed} bytes in one buffer, more than the adapter's max_buffer_size of {limit} bytes")]
-    BufferTooLarge { name: String, needed: u64, limit: u64 },
+    BufferTooLarge {
+        name: String,
+        needed: u64,
+        limit: u64,
+    },
     #[error("{what} does not fit the device: needs {needed_mib:.1} MiB, {available_mib:.1} MiB available ({detail})")]
     TooLarge {
         what: String,

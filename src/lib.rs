@@ -8,4 +8,6 @@ pub mod gpu;
 pub mod io;
 pub mod kernels;
 pub mod metrics;
+pub mod model;
 pub mod reference;
+pub mod tensorfile;

@@ -1,1 +1,171 @@
-fn main() {}
+//! The `ccvnorm` command line.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use ccvnorm::gpu::{list_adapters, DeviceChoice, Gpu, GpuOptions};
+use ccvnorm::model::{Engine, Frame};
+use ccvnorm::tensorfile;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "ccvnorm",
+    version,
+    about = "LiDAR + stereo depth with CCVNorm on any GPU wgpu supports, or on lavapipe"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Option<Cmd>,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// List the adapters wgpu sees, with their limits and features.
+    Devices,
+    /// Run the model on raw tensors: IN holds left_rgb, right_rgb [1,3,H,W] in [0,1] and left_sd,
+    /// right_sd [1,1,H,W] (disparity px, 0 = invalid); OUT receives disparity [1,1,H,W].
+    RunTensors {
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long)]
+        inputs: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        dev: DeviceArgs,
+        /// Also write every intermediate tensor (NCDHW) to this safetensors file.
+        #[arg(long)]
+        dump: Option<PathBuf>,
+    },
+}
+
+#[derive(clap::Args, Clone)]
+struct DeviceArgs {
+    /// auto (a GPU if present, else lavapipe), gpu, or cpu. Default: $CCVNORM_DEVICE or auto.
+    #[arg(long)]
+    device: Option<String>,
+}
+
+impl DeviceArgs {
+    fn open(&self) -> Result<std::sync::Arc<Gpu>> {
+        let choice = match &self.device {
+            Some(d) => d.parse::<DeviceChoice>()?,
+            None => DeviceChoice::from_env()?,
+        };
+        let gpu = Gpu::new(&GpuOptions {
+            choice,
+            max_binding_override: None,
+        })?;
+        eprintln!("device: {}", gpu.describe());
+        Ok(gpu)
+    }
+}
+
+fn devices() -> Result<()> {
+    let adapters = list_adapters();
+    if adapters.is_empty() {
+        bail!("no adapters found (for lavapipe: install mesa-vulkan-drivers and set VK_DRIVER_FILES=/usr/share/vulkan/icd.d/lvp_icd.json)");
+    }
+    for a in adapters {
+        let i = a.get_info();
+        let l = a.limits();
+        println!(
+            "{} ({:?}, {:?}) driver: {} {}",
+            i.name, i.device_type, i.backend, i.driver, i.driver_info
+        );
+        println!("  max_buffer_size {} B, max_storage_buffer_binding_size {} B, storage buffers per stage {}",
+            l.max_buffer_size, l.max_storage_buffer_binding_size, l.max_storage_buffers_per_shader_stage);
+        println!("  workgroup: size x {} invocations {} storage {} B, groups per dim {}, min storage offset align {}",
+            l.max_compute_workgroup_size_x, l.max_compute_invocations_per_workgroup, l.max_compute_workgroup_storage_size,
+            l.max_compute_workgroups_per_dimension, l.min_storage_buffer_offset_alignment);
+        println!("  features: {:?}", a.features());
+    }
+    Ok(())
+}
+
+fn run_tensors(
+    weights: &PathBuf,
+    inputs: &PathBuf,
+    out: &PathBuf,
+    dev: &DeviceArgs,
+    dump: Option<&PathBuf>,
+) -> Result<()> {
+    for o in [Some(out), dump].into_iter().flatten() {
+        if o == weights || o == inputs {
+            bail!("{}: refusing to write an output over an input", o.display());
+        }
+    }
+    let src = tensorfile::open(inputs)?;
+    let l = tensorfile::read_f32(&src, "left_rgb", &[Some(1), Some(3), None, None])?;
+    let (h, w) = (l.shape[2], l.shape[3]);
+    let r = tensorfile::read_f32(&src, "right_rgb", &[Some(1), Some(3), Some(h), Some(w)])?;
+    let gpu = dev.open()?;
+    let t0 = Instant::now();
+    let mut engine = Engine::from_file(gpu, weights)?;
+    eprintln!("model: {:?} loaded in {:.2?}", engine.spec, t0.elapsed());
+    let (ls, rs) = if engine.spec.variant.uses_lidar() {
+        (
+            Some(tensorfile::read_f32(
+                &src,
+                "left_sd",
+                &[Some(1), Some(1), Some(h), Some(w)],
+            )?),
+            Some(tensorfile::read_f32(
+                &src,
+                "right_sd",
+                &[Some(1), Some(1), Some(h), Some(w)],
+            )?),
+        )
+    } else {
+        (None, None)
+    };
+    let frame = Frame {
+        width: w as u32,
+        height: h as u32,
+        left_rgb: &l.data,
+        right_rgb: &r.data,
+        left_sd: ls.as_ref().map(|t| t.data.as_slice()),
+        right_sd: rs.as_ref().map(|t| t.data.as_slice()),
+    };
+    let t1 = Instant::now();
+    let disp = if let Some(dp) = dump {
+        let (disp, dumps) = engine.debug_run(&frame)?;
+        let ts: Vec<(String, Vec<usize>, &[f32])> = dumps
+            .iter()
+            .map(|d| (d.name.clone(), d.shape.clone(), d.data.as_slice()))
+            .collect();
+        tensorfile::write_f32(dp, &ts)?;
+        disp
+    } else {
+        engine.infer(&frame)?
+    };
+    eprintln!(
+        "frame {w}x{h}: {:.2?} (first frame, includes pipeline compilation)",
+        t1.elapsed()
+    );
+    tensorfile::write_f32(out, &[("disparity".into(), vec![1, 1, h, w], &disp)])
+        .with_context(|| format!("writing {}", out.display()))?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let res = match &cli.cmd {
+        Some(Cmd::Devices) => devices(),
+        Some(Cmd::RunTensors {
+            weights,
+            inputs,
+            out,
+            dev,
+            dump,
+        }) => run_tensors(weights, inputs, out, dev, dump.as_ref()),
+        None => devices(),
+    };
+    if let Err(e) = res {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

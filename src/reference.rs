@@ -6,8 +6,17 @@
 /// Conv2d, PyTorch cross-correlation with zero padding. `w` is `[cout][cin][k][k]`.
 #[allow(clippy::too_many_arguments)]
 pub fn conv2d(
-    x: &[f32], n: usize, cin: usize, h: usize, w: usize,
-    wt: &[f32], b: &[f32], cout: usize, k: usize, stride: usize, pad: usize,
+    x: &[f32],
+    n: usize,
+    cin: usize,
+    h: usize,
+    w: usize,
+    wt: &[f32],
+    b: &[f32],
+    cout: usize,
+    k: usize,
+    stride: usize,
+    pad: usize,
 ) -> (Vec<f32>, usize, usize) {
     let ho = (h + 2 * pad - k) / stride + 1;
     let wo = (w + 2 * pad - k) / stride + 1;
@@ -26,7 +35,8 @@ pub fn conv2d(
                                     continue;
                                 }
                                 acc += wt[((o * cin + i) * k + kh) * k + kw] as f64
-                                    * x[((bi * cin + i) * h + yi as usize) * w + xi as usize] as f64;
+                                    * x[((bi * cin + i) * h + yi as usize) * w + xi as usize]
+                                        as f64;
                             }
                         }
                     }
@@ -41,8 +51,15 @@ pub fn conv2d(
 /// Conv3d 3x3x3 pad 1 on a D-major tensor. `w` is `[cout][cin][3][3][3]`. Returns (out, d, h, w).
 #[allow(clippy::too_many_arguments)]
 pub fn conv3d(
-    x: &[f32], cin: usize, d: usize, h: usize, w: usize,
-    wt: &[f32], b: &[f32], cout: usize, stride: usize,
+    x: &[f32],
+    cin: usize,
+    d: usize,
+    h: usize,
+    w: usize,
+    wt: &[f32],
+    b: &[f32],
+    cout: usize,
+    stride: usize,
 ) -> (Vec<f32>, usize, usize, usize) {
     let f = |n: usize| (n - 1) / stride + 1;
     let (dz, hy, wx) = (f(d), f(h), f(w));
@@ -68,8 +85,10 @@ pub fn conv3d(
                                     if xi < 0 || xi >= w as isize {
                                         continue;
                                     }
-                                    let v = x[((zi as usize * cin + i) * h + yi as usize) * w + xi as usize];
-                                    acc += wt[(o * cin + i) * 27 + kd * 9 + kh * 3 + kw] as f64 * v as f64;
+                                    let v = x[((zi as usize * cin + i) * h + yi as usize) * w
+                                        + xi as usize];
+                                    acc += wt[(o * cin + i) * 27 + kd * 9 + kh * 3 + kw] as f64
+                                        * v as f64;
                                 }
                             }
                         }
@@ -85,7 +104,14 @@ pub fn conv3d(
 /// ConvTranspose3d k3 s2 p1 output_padding 1, in scatter form. `w` is `[cin][cout][3][3][3]`.
 #[allow(clippy::too_many_arguments)]
 pub fn deconv3d(
-    x: &[f32], cin: usize, d: usize, h: usize, w: usize, wt: &[f32], b: &[f32], cout: usize,
+    x: &[f32],
+    cin: usize,
+    d: usize,
+    h: usize,
+    w: usize,
+    wt: &[f32],
+    b: &[f32],
+    cout: usize,
 ) -> Vec<f32> {
     let (dz, hy, wx) = (2 * d, 2 * h, 2 * w);
     let mut acc = vec![0f64; dz * cout * hy * wx];
@@ -119,7 +145,8 @@ pub fn deconv3d(
                                     continue;
                                 }
                                 for o in 0..cout {
-                                    acc[((z as usize * cout + o) * hy + y as usize) * wx + xx as usize] +=
+                                    acc[((z as usize * cout + o) * hy + y as usize) * wx
+                                        + xx as usize] +=
                                         wt[(i * cout + o) * 27 + kd * 9 + kh * 3 + kw] as f64 * v;
                                 }
                             }
@@ -141,7 +168,8 @@ pub fn cost_volume(feat: &[f32], f: usize, d: usize, h: usize, w: usize) -> Vec<
                 for x in 0..w {
                     v[((di * 2 * f + c) * h + y) * w + x] = feat[(c * h + y) * w + x];
                     if x >= di {
-                        v[((di * 2 * f + f + c) * h + y) * w + x] = feat[((f + c) * h + y) * w + x - di];
+                        v[((di * 2 * f + f + c) * h + y) * w + x] =
+                            feat[((f + c) * h + y) * w + x - di];
                     }
                 }
             }
@@ -160,7 +188,13 @@ pub struct Cell {
 /// The authors' route, literally: a full-resolution one-hot volume over `nlevel` bins (−1 everywhere
 /// for invalid pixels), max-pooled 2x2x2 (bins pooled with space) `levels` times. Returns the map
 /// after the last pooling: cells in row-major order.
-pub fn lidar_categorical(sd: &[f32], h: usize, w: usize, nlevel: usize, levels: u32) -> (Vec<Cell>, usize, usize) {
+pub fn lidar_categorical(
+    sd: &[f32],
+    h: usize,
+    w: usize,
+    nlevel: usize,
+    levels: u32,
+) -> (Vec<Cell>, usize, usize) {
     let (mut hh, mut ww, mut nb) = (h, w, nlevel);
     let mut vol = vec![0f32; nb * h * w];
     for y in 0..h {
@@ -232,11 +266,22 @@ pub enum CcvTables<'a> {
     Categorical { weight: &'a [f32], bias: &'a [f32] },
     /// each [c][dc]
     Hierarchical {
-        phi_g: &'a [f32], psi_g: &'a [f32], phi_h: &'a [f32], psi_h: &'a [f32],
-        gtab: &'a [f32], htab: &'a [f32], inv_w: &'a [f32], inv_b: &'a [f32],
+        phi_g: &'a [f32],
+        psi_g: &'a [f32],
+        phi_h: &'a [f32],
+        psi_h: &'a [f32],
+        gtab: &'a [f32],
+        htab: &'a [f32],
+        inv_w: &'a [f32],
+        inv_b: &'a [f32],
     },
     /// each [c*dc]
-    Continuous { gw: &'a [f32], gb: &'a [f32], bw: &'a [f32], bb: &'a [f32] },
+    Continuous {
+        gw: &'a [f32],
+        gb: &'a [f32],
+        bw: &'a [f32],
+        bb: &'a [f32],
+    },
 }
 
 /// The condition of one layer: categorical cells or continuous pooled values, `h*w` cells.
@@ -247,7 +292,17 @@ pub enum Condition<'a> {
 
 /// relu?(x * gamma + beta) (+ skip) on `[dc][c][h][w]`, gamma/beta per spec §8.
 #[allow(clippy::too_many_arguments)]
-pub fn ccvnorm(x: &[f32], c: usize, dc: usize, h: usize, w: usize, t: &CcvTables, cond: &Condition, skip: Option<&[f32]>, relu: bool) -> Vec<f32> {
+pub fn ccvnorm(
+    x: &[f32],
+    c: usize,
+    dc: usize,
+    h: usize,
+    w: usize,
+    t: &CcvTables,
+    cond: &Condition,
+    skip: Option<&[f32]>,
+    relu: bool,
+) -> Vec<f32> {
     let mut out = vec![0f32; x.len()];
     for d in 0..dc {
         for ch in 0..c {
@@ -270,7 +325,19 @@ pub fn ccvnorm(x: &[f32], c: usize, dc: usize, h: usize, w: usize, t: &CcvTables
                             s
                         }
                     }
-                    (CcvTables::Hierarchical { phi_g, psi_g, phi_h, psi_h, gtab, htab, inv_w, inv_b }, Condition::Categorical(cells)) => {
+                    (
+                        CcvTables::Hierarchical {
+                            phi_g,
+                            psi_g,
+                            phi_h,
+                            psi_h,
+                            gtab,
+                            htab,
+                            inv_w,
+                            inv_b,
+                        },
+                        Condition::Categorical(cells),
+                    ) => {
                         let cl = &cells[cell];
                         if cl.invalid {
                             (inv_w[cd] as f64, inv_b[cd] as f64)
@@ -282,12 +349,18 @@ pub fn ccvnorm(x: &[f32], c: usize, dc: usize, h: usize, w: usize, t: &CcvTables
                                     hh += htab[ch * dc + k] as f64;
                                 }
                             }
-                            (phi_g[cd] as f64 * gg + psi_g[cd] as f64, phi_h[cd] as f64 * hh + psi_h[cd] as f64)
+                            (
+                                phi_g[cd] as f64 * gg + psi_g[cd] as f64,
+                                phi_h[cd] as f64 * hh + psi_h[cd] as f64,
+                            )
                         }
                     }
                     (CcvTables::Continuous { gw, gb, bw, bb }, Condition::Continuous(pv)) => {
                         let pd = pv[cell] as f64;
-                        (gw[cd] as f64 * pd + gb[cd] as f64, bw[cd] as f64 * pd + bb[cd] as f64)
+                        (
+                            gw[cd] as f64 * pd + gb[cd] as f64,
+                            bw[cd] as f64 * pd + bb[cd] as f64,
+                        )
                     }
                     _ => panic!("table and condition kinds differ"),
                 };

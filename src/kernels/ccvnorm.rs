@@ -73,8 +73,11 @@ pub fn record(
     relu: bool,
 ) -> Result<Vec<Step>> {
     let plane = s.c as u64 * s.h as u64 * s.w as u64;
-    let fits = |z0: u32, nz: u32| window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane) <= gpu.max_binding;
-    let tiles = slabs(s.dc, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, plane)))?;
+    let fits = |z0: u32, nz: u32| {
+        window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane) <= gpu.max_binding
+    };
+    let tiles =
+        slabs(s.dc, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, plane)))?;
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let xw = window(gpu, x.size(), z0 as u64 * plane, (z0 + nz) as u64 * plane);
@@ -106,9 +109,17 @@ pub fn record(
             &[
                 BufRange::whole(cond),
                 BufRange::whole(tables),
-                BufRange { buffer: sk, offset: sw.offset, size: sw.size },
+                BufRange {
+                    buffer: sk,
+                    offset: sw.offset,
+                    size: sw.size,
+                },
             ],
-            &[BufRange { buffer: x, offset: xw.offset, size: xw.size }],
+            &[BufRange {
+                buffer: x,
+                offset: xw.offset,
+                size: xw.size,
+            }],
             total,
         )?);
     }

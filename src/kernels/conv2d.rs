@@ -49,9 +49,21 @@ pub struct Conv2dWeights {
 
 impl Conv2dWeights {
     /// `weight` `[cout][cin][k][k]` (batch norm already folded in), `bias` `[cout]`.
-    pub fn upload(gpu: &Gpu, label: &str, s: &Conv2dShape, weight: &[f32], bias: &[f32]) -> Result<Self> {
+    pub fn upload(
+        gpu: &Gpu,
+        label: &str,
+        s: &Conv2dShape,
+        weight: &[f32],
+        bias: &[f32],
+    ) -> Result<Self> {
         let ocb = ocb_for(s.cout);
-        let w = pack_weights(weight, s.cout as usize, s.cin as usize, (s.k * s.k) as usize, ocb as usize);
+        let w = pack_weights(
+            weight,
+            s.cout as usize,
+            s.cin as usize,
+            (s.k * s.k) as usize,
+            ocb as usize,
+        );
         Ok(Conv2dWeights {
             weight: gpu.upload(&format!("{label}.weight"), &w)?,
             bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
@@ -123,17 +135,33 @@ pub fn record(
         }
     }
     let res = residual.unwrap_or(&w.bias);
-    gpu.step(
+    gpu.step_grid(
         KernelKey::Conv2d,
         label,
         bytemuck::bytes_of(&p),
         &[
-            BufRange { buffer: input, offset: 0, size: in_bytes },
+            BufRange {
+                buffer: input,
+                offset: 0,
+                size: in_bytes,
+            },
             BufRange::whole(&w.weight),
             BufRange::whole(&w.bias),
-            BufRange { buffer: res, offset: 0, size: if residual.is_some() { out_bytes } else { res.size() } },
+            BufRange {
+                buffer: res,
+                offset: 0,
+                size: if residual.is_some() {
+                    out_bytes
+                } else {
+                    res.size()
+                },
+            },
         ],
-        &[BufRange { buffer: out, offset: 0, size: out_bytes }],
-        total,
+        &[BufRange {
+            buffer: out,
+            offset: 0,
+            size: out_bytes,
+        }],
+        [(hout * wout).div_ceil(super::WG), cout4 / (w.ocb / 4), s.n],
     )
 }

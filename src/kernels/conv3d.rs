@@ -2,7 +2,9 @@
 //! input from the left/right feature pair as the cost volume of spec §4. Tiled along D so that every
 //! binding stays under the device's storage-binding limit.
 
-use super::{binding_error, pack_weights, pad_bias, slabs, window, window_bytes, KernelKey, Step, OCB};
+use super::{
+    binding_error, pack_weights, pad_bias, slabs, window, window_bytes, KernelKey, Step, OCB,
+};
 use crate::error::Result;
 use crate::gpu::{BufRange, Gpu};
 
@@ -59,7 +61,13 @@ pub fn ocb_for(cout: u32) -> u32 {
 
 impl Conv3dWeights {
     /// `weight` in PyTorch layout `[cout][cin][3][3][3]`, `bias` `[cout]`.
-    pub fn upload(gpu: &Gpu, label: &str, s: &Conv3dShape, weight: &[f32], bias: &[f32]) -> Result<Self> {
+    pub fn upload(
+        gpu: &Gpu,
+        label: &str,
+        s: &Conv3dShape,
+        weight: &[f32],
+        bias: &[f32],
+    ) -> Result<Self> {
         let ocb = ocb_for(s.cout);
         let w = pack_weights(weight, s.cout as usize, s.cin as usize, 27, ocb as usize);
         Ok(Conv3dWeights {
@@ -122,7 +130,8 @@ pub fn record(
         let (a, b) = in_range(z0, nz);
         o <= gpu.max_binding && window_bytes(gpu, a, b) <= gpu.max_binding
     };
-    let tiles = slabs(dout, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 3 * in_plane)))?;
+    let tiles = slabs(dout, fits)
+        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 3 * in_plane)))?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     let key = KernelKey::Conv3d {
         cost: s.cost.is_some(),
@@ -130,12 +139,22 @@ pub fn record(
     };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
-        let ow = window(gpu, out.size(), z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
+        let ow = window(
+            gpu,
+            out.size(),
+            z0 as u64 * out_plane,
+            (z0 + nz) as u64 * out_plane,
+        );
         let (a, b) = in_range(z0, nz);
         let iw = window(gpu, input.size(), a, b);
         let sk = skip.unwrap_or(&w.bias);
         let sw = if skip.is_some() {
-            window(gpu, sk.size(), z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane)
+            window(
+                gpu,
+                sk.size(),
+                z0 as u64 * out_plane,
+                (z0 + nz) as u64 * out_plane,
+            )
         } else {
             window(gpu, sk.size(), 0, 1)
         };
@@ -161,18 +180,30 @@ pub fn record(
             cout4,
             _p: [0; 2],
         };
-        steps.push(gpu.step(
+        steps.push(gpu.step_grid(
             key,
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[
-                BufRange { buffer: input, offset: iw.offset, size: iw.size },
+                BufRange {
+                    buffer: input,
+                    offset: iw.offset,
+                    size: iw.size,
+                },
                 BufRange::whole(&w.weight),
                 BufRange::whole(&w.bias),
-                BufRange { buffer: sk, offset: sw.offset, size: sw.size },
+                BufRange {
+                    buffer: sk,
+                    offset: sw.offset,
+                    size: sw.size,
+                },
             ],
-            &[BufRange { buffer: out, offset: ow.offset, size: ow.size }],
-            total,
+            &[BufRange {
+                buffer: out,
+                offset: ow.offset,
+                size: ow.size,
+            }],
+            [(hout * wout).div_ceil(super::WG), nz, cout4 / (w.ocb / 4)],
         )?);
     }
     Ok(steps)

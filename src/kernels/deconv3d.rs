@@ -29,14 +29,24 @@ impl Deconv3dShape {
     /// Multiply-accumulates actually performed (27 taps per input voxel, minus the clipped border).
     pub fn macs(&self) -> u64 {
         let taps = |n: u64| 3 * n - 1;
-        taps(self.din as u64) * taps(self.hin as u64) * taps(self.win as u64) * self.cin as u64 * self.cout as u64
+        taps(self.din as u64)
+            * taps(self.hin as u64)
+            * taps(self.win as u64)
+            * self.cin as u64
+            * self.cout as u64
     }
 }
 
 pub use super::conv3d::Conv3dWeights as DeconvWeights;
 
 /// Uploads PyTorch ConvTranspose3d weights `[cin][cout][3][3][3]` and bias `[cout]`.
-pub fn upload(gpu: &Gpu, label: &str, s: &Deconv3dShape, weight: &[f32], bias: &[f32]) -> Result<DeconvWeights> {
+pub fn upload(
+    gpu: &Gpu,
+    label: &str,
+    s: &Deconv3dShape,
+    weight: &[f32],
+    bias: &[f32],
+) -> Result<DeconvWeights> {
     // transpose to [cout][cin][27] and reuse the conv packing
     let (ci, co) = (s.cin as usize, s.cout as usize);
     assert_eq!(weight.len(), ci * co * 27, "{label}: weight size");
@@ -103,16 +113,27 @@ pub fn record(
         window_bytes(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane) <= gpu.max_binding
             && window_bytes(gpu, a, b) <= gpu.max_binding
     };
-    let tiles = slabs(dout, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 2 * in_plane)))?;
+    let tiles = slabs(dout, fits)
+        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 2 * in_plane)))?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
-        let ow = window(gpu, out.size(), z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
+        let ow = window(
+            gpu,
+            out.size(),
+            z0 as u64 * out_plane,
+            (z0 + nz) as u64 * out_plane,
+        );
         let (a, b) = in_range(z0, nz);
         let iw = window(gpu, input.size(), a, b);
         let sk = skip.unwrap_or(&w.bias);
         let sw = if skip.is_some() {
-            window(gpu, sk.size(), z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane)
+            window(
+                gpu,
+                sk.size(),
+                z0 as u64 * out_plane,
+                (z0 + nz) as u64 * out_plane,
+            )
         } else {
             window(gpu, sk.size(), 0, 1)
         };
@@ -135,18 +156,30 @@ pub fn record(
             total: total as u32,
             cout4,
         };
-        steps.push(gpu.step(
+        steps.push(gpu.step_grid(
             KernelKey::Deconv3d { ocb: w.ocb },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[
-                BufRange { buffer: input, offset: iw.offset, size: iw.size },
+                BufRange {
+                    buffer: input,
+                    offset: iw.offset,
+                    size: iw.size,
+                },
                 BufRange::whole(&w.weight),
                 BufRange::whole(&w.bias),
-                BufRange { buffer: sk, offset: sw.offset, size: sw.size },
+                BufRange {
+                    buffer: sk,
+                    offset: sw.offset,
+                    size: sw.size,
+                },
             ],
-            &[BufRange { buffer: out, offset: ow.offset, size: ow.size }],
-            total,
+            &[BufRange {
+                buffer: out,
+                offset: ow.offset,
+                size: ow.size,
+            }],
+            [(hout * wout).div_ceil(super::WG), nz, cout4 / (w.ocb / 4)],
         )?);
     }
     Ok(steps)

@@ -54,9 +54,20 @@ struct Params {
 
 /// Records the map of one level. `sd` is `[h][w]` f32; `cond` receives the categorical words
 /// (`categorical_words()`) or, for `continuous`, one f32 per cell.
-pub fn record(gpu: &Gpu, label: &str, s: &LevelShape, continuous: bool, sd: &wgpu::Buffer, cond: &wgpu::Buffer) -> Result<Step> {
+pub fn record(
+    gpu: &Gpu,
+    label: &str,
+    s: &LevelShape,
+    continuous: bool,
+    sd: &wgpu::Buffer,
+    cond: &wgpu::Buffer,
+) -> Result<Step> {
     let (hc, wc) = s.cells();
-    assert!(s.nw() <= MAX_WORDS, "{label}: {} bins exceed the mask", s.dc());
+    assert!(
+        s.nw() <= MAX_WORDS,
+        "{label}: {} bins exceed the mask",
+        s.dc()
+    );
     let p = Params {
         h: s.h,
         w: s.w,
@@ -69,12 +80,20 @@ pub fn record(gpu: &Gpu, label: &str, s: &LevelShape, continuous: bool, sd: &wgp
         total: hc * wc,
         _p: [0; 3],
     };
-    let key = if continuous { KernelKey::LidarContinuous } else { KernelKey::LidarCategorical };
+    let key = if continuous {
+        KernelKey::LidarContinuous
+    } else {
+        KernelKey::LidarCategorical
+    };
     gpu.step(
         key,
         label,
         bytemuck::bytes_of(&p),
-        &[BufRange { buffer: sd, offset: 0, size: s.h as u64 * s.w as u64 * 4 }],
+        &[BufRange {
+            buffer: sd,
+            offset: 0,
+            size: s.h as u64 * s.w as u64 * 4,
+        }],
         &[BufRange::whole(cond)],
         (hc * wc) as u64,
     )

@@ -41,15 +41,20 @@ pub mod source {
 }
 
 /// Output channels per invocation of the register-blocked conv kernels (a multiple of 4).
-pub const OCB: u32 = 8;
+pub const OCB: u32 = 16;
 
 /// A kernel and variant: the cache key of one pipeline.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum KernelKey {
     Conv2d,
     /// `cost`: the input is the pair of feature maps, gathered into the cost volume on the fly.
-    Conv3d { cost: bool, ocb: u32 },
-    Deconv3d { ocb: u32 },
+    Conv3d {
+        cost: bool,
+        ocb: u32,
+    },
+    Deconv3d {
+        ocb: u32,
+    },
     LidarCategorical,
     LidarContinuous,
     CcvNorm(ccvnorm::Mode),
@@ -118,13 +123,40 @@ pub struct Kernel {
 #[derive(Default)]
 pub struct KernelCache(Mutex<HashMap<KernelKey, Arc<Kernel>>>);
 
-/// Applies the `{{NAME}}` substitutions of a kernel variant.
+/// Applies the `{{NAME}}` substitutions of a kernel variant, then expands `//@unroll N` lines: the
+/// line after one is repeated N times with `$` replaced by 0..N (register blocking without arrays,
+/// which some compilers, llvmpipe's among them, keep in memory).
 pub fn preprocess(src: &str, defines: &[(&str, String)]) -> String {
     let mut s = src.to_string();
     for (k, v) in defines {
         s = s.replace(&format!("{{{{{k}}}}}"), v);
     }
-    s
+    let mut out = String::with_capacity(s.len() * 2);
+    let mut repeat: Option<usize> = None;
+    for line in s.lines() {
+        if let Some(n) = line.trim().strip_prefix("//@unroll ") {
+            repeat = Some(
+                n.trim()
+                    .trim_end_matches('u')
+                    .parse()
+                    .expect("//@unroll count"),
+            );
+            continue;
+        }
+        match repeat.take() {
+            Some(n) => {
+                for j in 0..n {
+                    out.push_str(&line.replace('$', &j.to_string()));
+                    out.push('\n');
+                }
+            }
+            None => {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+    }
+    out
 }
 
 impl Gpu {
@@ -214,15 +246,44 @@ impl Gpu {
         read_write: &[BufRange],
         invocations: u64,
     ) -> Result<Step> {
-        let k = self.kernel(key)?;
-        assert_eq!(read_only.len() as u32, k.read_only, "{label}: read-only buffer count");
-        assert_eq!(read_write.len() as u32, k.read_write, "{label}: read-write buffer count");
         let groups = invocations.div_ceil(WG as u64).max(1);
         let gx = groups.min(self.limits.max_compute_workgroups_per_dimension as u64);
         let gy = groups.div_ceil(gx);
+        self.step_grid(
+            key,
+            label,
+            params,
+            read_only,
+            read_write,
+            [gx as u32, gy as u32, 1],
+        )
+    }
+
+    /// Records one dispatch over an explicit grid of workgroups.
+    pub fn step_grid(
+        &self,
+        key: KernelKey,
+        label: &str,
+        params: &[u8],
+        read_only: &[BufRange],
+        read_write: &[BufRange],
+        groups: [u32; 3],
+    ) -> Result<Step> {
+        let k = self.kernel(key)?;
+        assert_eq!(
+            read_only.len() as u32,
+            k.read_only,
+            "{label}: read-only buffer count"
+        );
+        assert_eq!(
+            read_write.len() as u32,
+            k.read_write,
+            "{label}: read-write buffer count"
+        );
+        let max = self.limits.max_compute_workgroups_per_dimension;
         assert!(
-            gy <= self.limits.max_compute_workgroups_per_dimension as u64,
-            "{label}: {invocations} invocations exceed the 2D grid"
+            groups.iter().all(|&g| g <= max),
+            "{label}: grid {groups:?} exceeds {max} per dimension"
         );
         self.scoped(&format!("bind {label}"), || {
             let mut p = params.to_vec();
@@ -262,7 +323,7 @@ impl Gpu {
                 label: label.to_string(),
                 kernel: k.clone(),
                 bind,
-                groups: [gx as u32, gy as u32],
+                groups,
                 _uniform: uniform,
             }
         })
@@ -295,7 +356,7 @@ pub struct Step {
     pub label: String,
     pub kernel: Arc<Kernel>,
     pub bind: wgpu::BindGroup,
-    pub groups: [u32; 2],
+    pub groups: [u32; 3],
     _uniform: wgpu::Buffer,
 }
 
@@ -303,7 +364,7 @@ impl Step {
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
         pass.set_pipeline(&self.kernel.pipeline);
         pass.set_bind_group(0, &self.bind, &[]);
-        pass.dispatch_workgroups(self.groups[0], self.groups[1], 1);
+        pass.dispatch_workgroups(self.groups[0], self.groups[1], self.groups[2]);
     }
 }
 
@@ -361,7 +422,7 @@ mod tests {
     fn shaders_validate() {
         use wgpu::naga;
         for (name, src) in source::ALL {
-            for ocb4 in ["1", "2"] {
+            for ocb4 in ["1", "2", "4"] {
                 let s = preprocess(src, &[("OCB4", ocb4.to_string())]);
                 let module = naga::front::wgsl::parse_str(&s)
                     .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(&s)));

@@ -37,14 +37,29 @@ pub fn state_bytes(s: &SoftArgminShape) -> u64 {
 }
 
 /// Records the reduction. `state` holds [`state_bytes`]; `out` receives `ho * wo` f32.
-pub fn record(gpu: &Gpu, label: &str, s: &SoftArgminShape, cost: &wgpu::Buffer, state: &wgpu::Buffer, out: &wgpu::Buffer) -> Result<Vec<Step>> {
+pub fn record(
+    gpu: &Gpu,
+    label: &str,
+    s: &SoftArgminShape,
+    cost: &wgpu::Buffer,
+    state: &wgpu::Buffer,
+    out: &wgpu::Buffer,
+) -> Result<Vec<Step>> {
     let plane = s.h as u64 * s.w as u64;
-    let fits = |z0: u32, nz: u32| window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane) <= gpu.max_binding;
-    let tiles = slabs(s.d, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, plane)))?;
+    let fits = |z0: u32, nz: u32| {
+        window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane) <= gpu.max_binding
+    };
+    let tiles =
+        slabs(s.d, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, plane)))?;
     let n = tiles.len();
     let mut steps = Vec::new();
     for (t, &(d0, nd)) in tiles.iter().enumerate() {
-        let cw = window(gpu, cost.size(), d0 as u64 * plane, (d0 + nd) as u64 * plane);
+        let cw = window(
+            gpu,
+            cost.size(),
+            d0 as u64 * plane,
+            (d0 + nd) as u64 * plane,
+        );
         let p = Params {
             h: s.h,
             w: s.w,
@@ -62,8 +77,19 @@ pub fn record(gpu: &Gpu, label: &str, s: &SoftArgminShape, cost: &wgpu::Buffer, 
             KernelKey::SoftArgmin,
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
-            &[BufRange { buffer: cost, offset: cw.offset, size: cw.size }],
-            &[BufRange::whole(state), BufRange { buffer: out, offset: 0, size: s.ho as u64 * s.wo as u64 * 4 }],
+            &[BufRange {
+                buffer: cost,
+                offset: cw.offset,
+                size: cw.size,
+            }],
+            &[
+                BufRange::whole(state),
+                BufRange {
+                    buffer: out,
+                    offset: 0,
+                    size: s.ho as u64 * s.wo as u64 * 4,
+                },
+            ],
             plane,
         )?);
     }

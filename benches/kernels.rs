@@ -1,0 +1,335 @@
+//! Per-kernel timing at the model's layer sizes: time, GFLOP/s, GB/s (wall clock around one submission,
+//! median of repeats; the first run compiles the pipeline and is not counted).
+//!
+//! cargo bench --bench kernels [-- H W]   (default 64x128 layer sizes: the input size of one frame)
+
+use std::time::Instant;
+
+use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
+use ccvnorm::kernels::{ccvnorm as ccv, conv2d, conv3d, deconv3d, lidar, soft_argmin, Step};
+
+fn median_ms(g: &Gpu, steps: &[Step], reps: usize) -> f64 {
+    g.run(steps).unwrap();
+    g.wait().unwrap();
+    let mut t: Vec<f64> = (0..reps)
+        .map(|_| {
+            let s = Instant::now();
+            g.run(steps).unwrap();
+            g.wait().unwrap();
+            s.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    t[t.len() / 2]
+}
+
+fn row(name: &str, ms: f64, flops: f64, bytes: f64) {
+    println!(
+        "{name:34} {ms:10.2} ms {:9.2} GFLOP/s {:8.2} GB/s",
+        flops / ms / 1e6,
+        bytes / ms / 1e6
+    );
+}
+
+fn main() {
+    let args: Vec<u32> = std::env::args()
+        .skip(1)
+        .filter_map(|a| a.parse().ok())
+        .collect();
+    let (h, w) = (
+        args.first().copied().unwrap_or(64),
+        args.get(1).copied().unwrap_or(128),
+    );
+    let g = Gpu::new(&GpuOptions {
+        choice: DeviceChoice::from_env().unwrap(),
+        max_binding_override: None,
+    })
+    .unwrap();
+    println!("device: {}\nlayer sizes of a {h}x{w} frame", g.describe());
+    let buf = |n: u64| {
+        let b = g.storage("b", n * 4).unwrap();
+        g.fill_f32(&b, 0.01).unwrap();
+        b
+    };
+    let reps = 5;
+    // 2D: conv1 (5x5 s2) and a residual-block conv at half resolution, both views
+    let s = conv2d::Conv2dShape {
+        n: 2,
+        cin: 4,
+        cout: 32,
+        hin: h,
+        win: w,
+        k: 5,
+        stride: 2,
+        pad: 2,
+    };
+    let wts =
+        conv2d::Conv2dWeights::upload(&g, "w", &s, &vec![0.01; 32 * 4 * 25], &[0.0; 32]).unwrap();
+    let (i, o) = (buf((2 * 4 * h * w) as u64), buf(s.out_len()));
+    let st = conv2d::record(
+        &g,
+        "conv1",
+        &s,
+        &wts,
+        &i,
+        None,
+        &o,
+        conv2d::Epilogue {
+            relu: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    row(
+        "conv2d 5x5 s2 4->32 (conv1)",
+        median_ms(&g, &[st], reps),
+        2.0 * s.macs() as f64,
+        4.0 * (2 * 4 * h * w) as f64 + 4.0 * s.out_len() as f64,
+    );
+    let s = conv2d::Conv2dShape {
+        n: 2,
+        cin: 32,
+        cout: 32,
+        hin: h / 2,
+        win: w / 2,
+        k: 3,
+        stride: 1,
+        pad: 1,
+    };
+    let wts =
+        conv2d::Conv2dWeights::upload(&g, "w", &s, &vec![0.01; 32 * 32 * 9], &[0.0; 32]).unwrap();
+    let (i, o) = (buf(s.out_len()), buf(s.out_len()));
+    let st = conv2d::record(
+        &g,
+        "res",
+        &s,
+        &wts,
+        &i,
+        Some(&i),
+        &o,
+        conv2d::Epilogue {
+            relu: false,
+            residual: true,
+            relu_after: true,
+        },
+    )
+    .unwrap();
+    row(
+        "conv2d 3x3 32->32 +res (block)",
+        median_ms(&g, &[st], reps),
+        2.0 * s.macs() as f64,
+        12.0 * s.out_len() as f64,
+    );
+    // 3D
+    let feat = buf((2 * 32 * (h / 2) * (w / 2)) as u64);
+    let cases = [
+        (
+            "l19 conv3d cost-gather 64->32",
+            conv3d::Conv3dShape {
+                cin: 64,
+                cout: 32,
+                din: 96,
+                hin: h / 2,
+                win: w / 2,
+                stride: 1,
+                cost: Some(32),
+            },
+        ),
+        (
+            "l20 conv3d 32->32",
+            conv3d::Conv3dShape {
+                cin: 32,
+                cout: 32,
+                din: 96,
+                hin: h / 2,
+                win: w / 2,
+                stride: 1,
+                cost: None,
+            },
+        ),
+        (
+            "l21 conv3d s2 cost-gather 64->64",
+            conv3d::Conv3dShape {
+                cin: 64,
+                cout: 64,
+                din: 96,
+                hin: h / 2,
+                win: w / 2,
+                stride: 2,
+                cost: Some(32),
+            },
+        ),
+        (
+            "l22 conv3d 64->64",
+            conv3d::Conv3dShape {
+                cin: 64,
+                cout: 64,
+                din: 48,
+                hin: h / 4,
+                win: w / 4,
+                stride: 1,
+                cost: None,
+            },
+        ),
+        (
+            "l24 conv3d s2 64->64",
+            conv3d::Conv3dShape {
+                cin: 64,
+                cout: 64,
+                din: 48,
+                hin: h / 4,
+                win: w / 4,
+                stride: 2,
+                cost: None,
+            },
+        ),
+        (
+            "l31 conv3d 128->128",
+            conv3d::Conv3dShape {
+                cin: 128,
+                cout: 128,
+                din: 6,
+                hin: h / 32,
+                win: w / 32,
+                stride: 1,
+                cost: None,
+            },
+        ),
+    ];
+    for (name, s) in cases {
+        let wts = conv3d::Conv3dWeights::upload(
+            &g,
+            "w",
+            &s,
+            &vec![0.001; (s.cout * s.cin * 27) as usize],
+            &vec![0.0; s.cout as usize],
+        )
+        .unwrap();
+        let i = if s.cost.is_some() {
+            feat.clone()
+        } else {
+            buf(s.in_len())
+        };
+        let o = buf(s.out_len());
+        let st = conv3d::record(&g, name, &s, &wts, &i, None, &o, true).unwrap();
+        row(
+            name,
+            median_ms(&g, &st, reps),
+            2.0 * s.macs() as f64,
+            4.0 * (s.in_len() + s.out_len()) as f64,
+        );
+    }
+    let dcases = [
+        (
+            "l35 deconv3d 64->64",
+            deconv3d::Deconv3dShape {
+                cin: 64,
+                cout: 64,
+                din: 24,
+                hin: h / 8,
+                win: w / 8,
+            },
+        ),
+        (
+            "l36 deconv3d 64->32",
+            deconv3d::Deconv3dShape {
+                cin: 64,
+                cout: 32,
+                din: 48,
+                hin: h / 4,
+                win: w / 4,
+            },
+        ),
+        (
+            "l37 deconv3d 32->1",
+            deconv3d::Deconv3dShape {
+                cin: 32,
+                cout: 1,
+                din: 96,
+                hin: h / 2,
+                win: w / 2,
+            },
+        ),
+    ];
+    for (name, s) in dcases {
+        let wts = deconv3d::upload(
+            &g,
+            "w",
+            &s,
+            &vec![0.001; (s.cout * s.cin * 27) as usize],
+            &vec![0.0; s.cout as usize],
+        )
+        .unwrap();
+        let (i, o) = (buf(s.in_len()), buf(s.out_len()));
+        let st = deconv3d::record(&g, name, &s, &wts, &i, None, &o, true).unwrap();
+        row(
+            name,
+            median_ms(&g, &st, reps),
+            2.0 * s.macs() as f64,
+            4.0 * (s.in_len() + s.out_len()) as f64,
+        );
+    }
+    // LiDAR maps, CCVNorm (l21 size), soft-argmin
+    let sd = buf((h * w) as u64);
+    let ls = lidar::LevelShape {
+        h,
+        w,
+        f: 4,
+        nlevel: 192,
+    };
+    let cond = buf(ls.categorical_words());
+    let st = lidar::record(&g, "M4", &ls, false, &sd, &cond).unwrap();
+    row(
+        "lidar map M4 (categorical)",
+        median_ms(&g, &[st], reps),
+        0.0,
+        4.0 * (h * w) as f64,
+    );
+    let cs = ccv::CcvShape {
+        c: 64,
+        dc: 48,
+        h: h / 4,
+        w: w / 4,
+        nw: ls.nw(),
+    };
+    for (mode, n) in [
+        (ccv::Mode::Hierarchical, 8 * 64 * 48),
+        (ccv::Mode::Categorical, 2 * 64 * 48 * 49),
+        (ccv::Mode::Continuous, 4 * 64 * 48),
+    ] {
+        let tb = buf(n);
+        let x = buf(cs.len());
+        let sk = buf(cs.len());
+        let cb = if mode == ccv::Mode::Continuous {
+            buf(((h / 4) * (w / 4)) as u64)
+        } else {
+            cond.clone()
+        };
+        let st = ccv::record(&g, "ccv", mode, &cs, &cb, &tb, Some(&sk), &x, true).unwrap();
+        row(
+            &format!("ccvnorm {mode:?} l21 (+relu+skip)"),
+            median_ms(&g, &st, reps),
+            0.0,
+            12.0 * cs.len() as f64,
+        );
+    }
+    let ss = soft_argmin::SoftArgminShape {
+        d: 192,
+        h,
+        w,
+        ho: h,
+        wo: w,
+    };
+    let (c, stt, o) = (
+        buf(192 * (h * w) as u64),
+        buf(3 * (h * w) as u64),
+        buf((h * w) as u64),
+    );
+    let st = soft_argmin::record(&g, "sa", &ss, &c, &stt, &o).unwrap();
+    row(
+        "soft-argmin 192 levels",
+        median_ms(&g, &st, reps),
+        0.0,
+        4.0 * 192.0 * (h * w) as f64,
+    );
+}

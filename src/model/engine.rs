@@ -1,0 +1,437 @@
+//! The per-frame API for a perception stack: load the weights once, then one call per frame. Frames of
+//! one size reuse the plan, the pipelines and the buffers; `submit` returns at once so the caller can
+//! prepare (and upload) the next frame while the device works on this one.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use super::fold::HostModel;
+use super::graph::{Graph, Layout};
+use super::plan::{DeviceWeights, Plan};
+use super::weights::{self, ModelSpec, SafetensorsFile, StateDict, WeightSource};
+use crate::error::{GpuError, ModelError};
+use crate::gpu::Gpu;
+use crate::kernels::{conv2d, conv3d, deconv3d};
+
+/// One stereo frame: planar RGB in [0, 1] (`[3][h][w]`), and sparse disparity maps in pixels
+/// (`[h][w]`, 0 = invalid) for the LiDAR variants.
+pub struct Frame<'a> {
+    pub width: u32,
+    pub height: u32,
+    pub left_rgb: &'a [f32],
+    pub right_rgb: &'a [f32],
+    pub left_sd: Option<&'a [f32]>,
+    pub right_sd: Option<&'a [f32]>,
+}
+
+/// A submitted frame; pass it to [`Engine::collect`].
+#[must_use]
+pub struct Ticket {
+    key: (u32, u32),
+    slot: usize,
+}
+
+/// An intermediate tensor from a debug run, in PyTorch NCDHW order.
+pub struct Dump {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+struct Slot {
+    staging: wgpu::Buffer,
+    busy: bool,
+}
+
+struct Prepared {
+    plan: Plan,
+    slots: Vec<Slot>,
+}
+
+/// The smallest input side the network accepts.
+pub const MIN_SIDE: u32 = 32;
+
+/// A loaded model on a device.
+pub struct Engine {
+    gpu: Arc<Gpu>,
+    pub spec: ModelSpec,
+    weights: DeviceWeights,
+    plans: HashMap<(u32, u32), Prepared>,
+}
+
+impl Engine {
+    /// Loads, validates and uploads a safetensors file of the authors' state_dict names.
+    pub fn from_file(gpu: Arc<Gpu>, path: &Path) -> Result<Engine, ModelError> {
+        let src = SafetensorsFile::open(path)?;
+        Self::from_source(gpu, &src)
+    }
+
+    pub fn from_source(gpu: Arc<Gpu>, src: &dyn WeightSource) -> Result<Engine, ModelError> {
+        let sd = weights::load(src, 192)?;
+        Ok(Self::new(gpu, &sd)?)
+    }
+
+    pub fn new(gpu: Arc<Gpu>, sd: &StateDict) -> Result<Engine, GpuError> {
+        let host = HostModel::from_state_dict(sd);
+        let spec = host.spec;
+        let f = spec.f as u32;
+        let mut c2d = Vec::new();
+        let s1 = conv2d::Conv2dShape {
+            n: 2,
+            cin: spec.cin as u32,
+            cout: f,
+            hin: 1,
+            win: 1,
+            k: 5,
+            stride: 2,
+            pad: 2,
+        };
+        c2d.push(conv2d::Conv2dWeights::upload(
+            &gpu,
+            "conv1",
+            &s1,
+            &host.conv1.weight,
+            &host.conv1.bias,
+        )?);
+        let s3 = conv2d::Conv2dShape {
+            cin: f,
+            k: 3,
+            stride: 1,
+            pad: 1,
+            ..s1
+        };
+        for (i, (a, b)) in host.blocks.iter().enumerate() {
+            c2d.push(conv2d::Conv2dWeights::upload(
+                &gpu,
+                &format!("block{i}.conv1"),
+                &s3,
+                &a.weight,
+                &a.bias,
+            )?);
+            c2d.push(conv2d::Conv2dWeights::upload(
+                &gpu,
+                &format!("block{i}.conv2"),
+                &s3,
+                &b.weight,
+                &b.bias,
+            )?);
+        }
+        c2d.push(conv2d::Conv2dWeights::upload(
+            &gpu,
+            "conv2",
+            &s3,
+            &host.conv2.weight,
+            &host.conv2.bias,
+        )?);
+        let mut c3d = Vec::new();
+        for l in 19..=37u32 {
+            let (ci, co) = spec.io(l);
+            let fw = &host.l3d[(l - 19) as usize];
+            let label = format!("l{l}");
+            if ModelSpec::is_deconv(l) {
+                let s = deconv3d::Deconv3dShape {
+                    cin: ci as u32,
+                    cout: co as u32,
+                    din: 1,
+                    hin: 1,
+                    win: 1,
+                };
+                c3d.push(deconv3d::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?);
+            } else {
+                let s = conv3d::Conv3dShape {
+                    cin: ci as u32,
+                    cout: co as u32,
+                    din: 1,
+                    hin: 1,
+                    win: 1,
+                    stride: 1,
+                    cost: None,
+                };
+                c3d.push(conv3d::Conv3dWeights::upload(
+                    &gpu, &label, &s, &fw.weight, &fw.bias,
+                )?);
+            }
+        }
+        let tables = host
+            .ccv
+            .iter()
+            .map(|(l, t)| Ok((*l, gpu.upload(&format!("l{l}.tables"), t)?)))
+            .collect::<Result<Vec<_>, GpuError>>()?;
+        Ok(Engine {
+            gpu,
+            spec,
+            weights: DeviceWeights {
+                conv2d: c2d,
+                conv3d: c3d,
+                tables,
+            },
+            plans: HashMap::new(),
+        })
+    }
+
+    pub fn gpu(&self) -> &Arc<Gpu> {
+        &self.gpu
+    }
+
+    /// Bytes the plan for an `h x w` frame allocates (without allocating anything).
+    pub fn planned_peak_bytes(spec: &ModelSpec, h: u32, w: u32) -> u64 {
+        super::plan::MemoryPlan::new(&Graph::build(spec, h, w), true).peak_bytes()
+    }
+
+    /// Multiply-accumulates of one `h x w` frame.
+    pub fn macs(spec: &ModelSpec, h: u32, w: u32) -> u64 {
+        Graph::build(spec, h, w).macs()
+    }
+
+    fn check_frame(&self, f: &Frame) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::Input(m));
+        if f.width < MIN_SIDE || f.height < MIN_SIDE {
+            return bad(format!(
+                "frame is {}x{}; the network needs at least {MIN_SIDE}x{MIN_SIDE}",
+                f.width, f.height
+            ));
+        }
+        let n = f.width as usize * f.height as usize;
+        for (name, v) in [("left_rgb", f.left_rgb), ("right_rgb", f.right_rgb)] {
+            if v.len() != 3 * n {
+                return bad(format!(
+                    "{name} holds {} values, expected 3x{}x{}",
+                    v.len(),
+                    f.height,
+                    f.width
+                ));
+            }
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return bad(format!("{name} has a non-finite value at index {i}"));
+            }
+        }
+        if self.spec.variant.uses_lidar() {
+            for (name, v) in [("left_sd", f.left_sd), ("right_sd", f.right_sd)] {
+                let Some(v) = v else {
+                    return bad(format!(
+                        "the {} model needs {name}",
+                        self.spec.variant.name()
+                    ));
+                };
+                if v.len() != n {
+                    return bad(format!(
+                        "{name} holds {} values, expected {}x{}",
+                        v.len(),
+                        f.height,
+                        f.width
+                    ));
+                }
+                if let Some(i) = v.iter().position(|x| !x.is_finite() || *x < 0.0) {
+                    return bad(format!(
+                        "{name} has an invalid disparity {} at pixel {i} (must be finite and >= 0)",
+                        v[i]
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn prepare(&mut self, h: u32, w: u32, reuse: bool) -> Result<&mut Prepared, GpuError> {
+        let key = (h, w);
+        if !reuse {
+            self.plans.remove(&key);
+        }
+        if !self.plans.contains_key(&key) {
+            let graph = Graph::build(&self.spec, h, w);
+            let plan = Plan::new(&self.gpu, graph, &self.weights, reuse)?;
+            let slots = (0..2)
+                .map(|i| {
+                    let staging = self.gpu.scoped("staging", || {
+                        self.gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                            label: Some(&format!("disparity staging {i}")),
+                            size: (h as u64 * w as u64 * 4).div_ceil(16) * 16,
+                            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                            mapped_at_creation: false,
+                        })
+                    })?;
+                    Ok(Slot {
+                        staging,
+                        busy: false,
+                    })
+                })
+                .collect::<Result<Vec<_>, GpuError>>()?;
+            self.plans.insert(key, Prepared { plan, slots });
+        }
+        Ok(self.plans.get_mut(&key).unwrap())
+    }
+
+    /// Pads and uploads a frame: RGB replicated at the bottom/right edges, LiDAR padded with 0 (invalid).
+    fn upload(&self, p: &Plan, f: &Frame) -> Result<(), GpuError> {
+        let g = &p.graph;
+        let (hp, wp, h, w) = (
+            g.hp as usize,
+            g.wp as usize,
+            f.height as usize,
+            f.width as usize,
+        );
+        let cin = self.spec.cin;
+        let mut img = vec![0f32; 2 * cin * hp * wp];
+        for (v, (rgb, sd)) in [(f.left_rgb, f.left_sd), (f.right_rgb, f.right_sd)]
+            .into_iter()
+            .enumerate()
+        {
+            for c in 0..cin {
+                let plane = &mut img[(v * cin + c) * hp * wp..][..hp * wp];
+                for y in 0..hp {
+                    for x in 0..wp {
+                        plane[y * wp + x] = if c < 3 {
+                            rgb[(c * h + y.min(h - 1)) * w + x.min(w - 1)]
+                        } else if y < h && x < w {
+                            sd.map_or(0.0, |s| s[y * w + x])
+                        } else {
+                            0.0
+                        };
+                    }
+                }
+            }
+        }
+        self.gpu
+            .write(p.buffer(g.img), 0, bytemuck::cast_slice(&img))?;
+        if self.spec.variant.uses_lidar() {
+            let sd = &img[3 * hp * wp..4 * hp * wp];
+            self.gpu
+                .write(p.buffer(g.sd), 0, bytemuck::cast_slice(sd))?;
+        }
+        Ok(())
+    }
+
+    /// Uploads a frame and submits all its work in one submission; returns at once.
+    pub fn submit(&mut self, f: &Frame) -> Result<Ticket, ModelError> {
+        self.check_frame(f)?;
+        let key = (f.height, f.width);
+        self.prepare(f.height, f.width, true)?;
+        let prep = &self.plans[&key];
+        let slot = prep.slots.iter().position(|s| !s.busy).ok_or_else(|| {
+            ModelError::Input(
+                "two frames of this size are already in flight: collect one first".into(),
+            )
+        })?;
+        self.upload(&prep.plan, f)?;
+        let gpu = &self.gpu;
+        let out = prep.plan.buffer(prep.plan.graph.disparity);
+        let bytes = f.height as u64 * f.width as u64 * 4;
+        gpu.scoped("frame", || {
+            let mut enc = gpu
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("frame"),
+                });
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("ccvnorm"),
+                    timestamp_writes: None,
+                });
+                for s in &prep.plan.steps {
+                    s.encode(&mut pass);
+                }
+            }
+            enc.copy_buffer_to_buffer(out, 0, &prep.slots[slot].staging, 0, bytes.div_ceil(4) * 4);
+            gpu.queue.submit([enc.finish()]);
+        })?;
+        self.plans.get_mut(&key).unwrap().slots[slot].busy = true;
+        Ok(Ticket { key, slot })
+    }
+
+    /// Waits for a submitted frame and returns its disparity (`[h][w]`, pixels).
+    pub fn collect(&mut self, t: Ticket) -> Result<Vec<f32>, ModelError> {
+        let prep = self.plans.get_mut(&t.key).expect("ticket of a known plan");
+        let n = t.key.0 as usize * t.key.1 as usize;
+        let slot = &mut prep.slots[t.slot];
+        slot.busy = false;
+        let bytes = self.gpu.map_read(&slot.staging, n * 4)?;
+        Ok(bytemuck::pod_collect_to_vec(&bytes))
+    }
+
+    /// Runs one frame to completion.
+    pub fn infer(&mut self, f: &Frame) -> Result<Vec<f32>, ModelError> {
+        let t = self.submit(f)?;
+        self.collect(t)
+    }
+
+    /// Runs a frame op by op, waiting after each, and returns (op label, seconds, multiply-accumulates,
+    /// bytes of the op's output). Wall-clock timing: for per-kernel benches and profiles.
+    pub fn profile(&mut self, f: &Frame) -> Result<Vec<(String, f64, u64, u64)>, ModelError> {
+        let _ = self.infer(f)?; // compiles every pipeline and plans the size
+        let prep = &self.plans[&(f.height, f.width)];
+        let p = &prep.plan;
+        self.upload(p, f)?;
+        self.gpu.wait()?;
+        let mut out = Vec::new();
+        for (op, r) in p.graph.ops.iter().zip(&p.op_steps) {
+            let t = std::time::Instant::now();
+            self.gpu.run(&p.steps[r.clone()])?;
+            self.gpu.wait()?;
+            let label = p.steps[r.start]
+                .label
+                .split('[')
+                .next()
+                .unwrap_or("")
+                .to_string();
+            let bytes = op.writes().iter().map(|&t| p.graph.tensors[t].bytes).sum();
+            out.push((label, t.elapsed().as_secs_f64(), op.macs(), bytes));
+        }
+        Ok(out)
+    }
+
+    /// Runs a frame with a plan that keeps every tensor, and returns the disparity and every
+    /// intermediate in PyTorch's NCDHW order (feature maps split into `feat_left` and `feat_right`).
+    pub fn debug_run(&mut self, f: &Frame) -> Result<(Vec<f32>, Vec<Dump>), ModelError> {
+        self.check_frame(f)?;
+        let disp = {
+            self.prepare(f.height, f.width, false)?;
+            self.infer(f)?
+        };
+        let prep = &self.plans[&(f.height, f.width)];
+        let p = &prep.plan;
+        let mut dumps = Vec::new();
+        for (t, info) in p.graph.tensors.iter().enumerate() {
+            let data = self
+                .gpu
+                .read_f32(p.buffer(t), 0, (info.bytes / 4) as usize)?;
+            match info.layout {
+                Layout::Nchw { n, c, h, w } => {
+                    if info.name == "feat" {
+                        for (v, side) in ["feat_left", "feat_right"].iter().enumerate() {
+                            dumps.push(Dump {
+                                name: side.to_string(),
+                                shape: vec![1, c, h, w],
+                                data: data[v * c * h * w..(v + 1) * c * h * w].to_vec(),
+                            });
+                        }
+                    } else {
+                        dumps.push(Dump {
+                            name: info.name.clone(),
+                            shape: vec![n, c, h, w],
+                            data,
+                        });
+                    }
+                }
+                Layout::Dchw { d, c, h, w } => {
+                    let mut o = vec![0f32; data.len()];
+                    for z in 0..d {
+                        for ch in 0..c {
+                            let src = &data[(z * c + ch) * h * w..][..h * w];
+                            o[(ch * d + z) * h * w..][..h * w].copy_from_slice(src);
+                        }
+                    }
+                    dumps.push(Dump {
+                        name: info.name.clone(),
+                        shape: vec![1, c, d, h, w],
+                        data: o,
+                    });
+                }
+                Layout::Raw => {}
+            }
+        }
+        // the next normal frame gets a reusing plan again
+        self.plans.remove(&(f.height, f.width));
+        Ok((disp, dumps))
+    }
+}

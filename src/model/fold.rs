@@ -1,0 +1,201 @@
+//! Host-side preparation of a validated state_dict: batch norm folded into the conv weights and biases
+//! (eps 1e-5), the running-statistics part of CCVNorm folded into the conv before it (eps 2e-5), and the
+//! CCVNorm tables packed in kernel order.
+
+use super::weights::{ModelSpec, StateDict, Variant, CCV_LAYERS};
+use crate::kernels::ccvnorm::Mode;
+
+/// A conv's weights (PyTorch layout) and bias after folding.
+#[derive(Clone, Debug)]
+pub struct Folded {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+/// Everything the device model needs, on the host.
+pub struct HostModel {
+    pub spec: ModelSpec,
+    pub conv1: Folded,
+    /// (conv1 + bn1, conv2 + bn2) of each residual block.
+    pub blocks: Vec<(Folded, Folded)>,
+    pub conv2: Folded,
+    /// Layers 19..=37, index l - 19.
+    pub l3d: Vec<Folded>,
+    /// Packed CCVNorm tables of the conditional layers, by layer number.
+    pub ccv: Vec<(u32, Vec<f32>)>,
+}
+
+pub const BN_EPS: f64 = 1e-5;
+pub const CCV_EPS: f64 = 2e-5;
+
+/// Scales output channel `o` by `s[o]` and maps the bias to `(b - mean) s + beta`.
+/// `out_axis_stride`: elements per output channel block; `deconv`: weights are `[in][out][...]`.
+fn fold(w: &[f32], b: &[f32], scale: &[f64], shift: &[f64], cout: usize, deconv: bool) -> Folded {
+    let per = w.len() / cout;
+    let mut weight = w.to_vec();
+    if deconv {
+        let taps = 27;
+        let cin = w.len() / (cout * taps);
+        for i in 0..cin {
+            for o in 0..cout {
+                for t in 0..taps {
+                    let k = (i * cout + o) * taps + t;
+                    weight[k] = (w[k] as f64 * scale[o]) as f32;
+                }
+            }
+        }
+    } else {
+        for o in 0..cout {
+            for k in o * per..(o + 1) * per {
+                weight[k] = (w[k] as f64 * scale[o]) as f32;
+            }
+        }
+    }
+    let bias = (0..cout)
+        .map(|o| (b[o] as f64 * scale[o] + shift[o]) as f32)
+        .collect();
+    Folded { weight, bias }
+}
+
+fn bn_affine(sd: &StateDict, p: &str, eps: f64, affine: bool) -> (Vec<f64>, Vec<f64>) {
+    let mean = sd.get(&format!("{p}.running_mean"));
+    let var = sd.get(&format!("{p}.running_var"));
+    let n = mean.len();
+    let (gamma, beta): (Vec<f64>, Vec<f64>) = if affine {
+        (
+            sd.get(&format!("{p}.weight"))
+                .iter()
+                .map(|&v| v as f64)
+                .collect(),
+            sd.get(&format!("{p}.bias"))
+                .iter()
+                .map(|&v| v as f64)
+                .collect(),
+        )
+    } else {
+        (vec![1.0; n], vec![0.0; n])
+    };
+    let scale: Vec<f64> = (0..n)
+        .map(|c| gamma[c] / (var[c] as f64 + eps).sqrt())
+        .collect();
+    let shift = (0..n)
+        .map(|c| beta[c] - mean[c] as f64 * scale[c])
+        .collect();
+    (scale, shift)
+}
+
+impl HostModel {
+    pub fn ccv_mode(&self) -> Option<Mode> {
+        match self.spec.variant {
+            Variant::GcNet => None,
+            Variant::CategoricalHier => Some(Mode::Hierarchical),
+            Variant::Categorical => Some(Mode::Categorical),
+            Variant::Continuous => Some(Mode::Continuous),
+        }
+    }
+
+    pub fn from_state_dict(sd: &StateDict) -> HostModel {
+        let spec = sd.spec;
+        let zeros = vec![0f32; spec.c3.max(spec.f).max(spec.c2).max(spec.c1)];
+        let conv2d_bn = |w: &str, b: Option<&str>, bn: &str, cout: usize| {
+            let (s, t) = bn_affine(sd, bn, BN_EPS, true);
+            let bias = b.map(|b| sd.get(b)).unwrap_or(&zeros[..cout]);
+            fold(sd.get(w), bias, &s, &t, cout, false)
+        };
+        let f = spec.f;
+        let conv1 = conv2d_bn(
+            "layer2d.conv1.0.weight",
+            Some("layer2d.conv1.0.bias"),
+            "layer2d.conv1.1",
+            f,
+        );
+        let blocks = (0..8)
+            .map(|i| {
+                let p = format!("layer2d.block1.{i}");
+                (
+                    conv2d_bn(&format!("{p}.conv1.weight"), None, &format!("{p}.bn1"), f),
+                    conv2d_bn(&format!("{p}.conv2.weight"), None, &format!("{p}.bn2"), f),
+                )
+            })
+            .collect();
+        let conv2 = Folded {
+            weight: sd.get("layer2d.conv2.weight").to_vec(),
+            bias: sd.get("layer2d.conv2.bias").to_vec(),
+        };
+        let mut l3d = Vec::new();
+        let mut ccv = Vec::new();
+        for l in 19..=37u32 {
+            let (_, co) = spec.io(l);
+            let deconv = ModelSpec::is_deconv(l);
+            let p = format!("layer3d.l{l}");
+            if l == 37 {
+                l3d.push(Folded {
+                    weight: sd.get("layer3d.l37.weight").to_vec(),
+                    bias: sd.get("layer3d.l37.bias").to_vec(),
+                });
+                continue;
+            }
+            let level = CCV_LAYERS.iter().find(|(n, _)| *n == l).map(|&(_, lv)| lv);
+            match level {
+                Some(level) if spec.variant != Variant::GcNet => {
+                    let b = format!("{p}.bn_layer");
+                    let (s, t) = bn_affine(sd, &b, CCV_EPS, false);
+                    l3d.push(fold(
+                        sd.get(&format!("{p}.conv3d.weight")),
+                        sd.get(&format!("{p}.conv3d.bias")),
+                        &s,
+                        &t,
+                        co,
+                        deconv,
+                    ));
+                    let _ = level;
+                    let names: &[&str] = match spec.variant {
+                        Variant::CategoricalHier => &[
+                            "catcbn_weight_weight",
+                            "catcbn_weight_bias",
+                            "catcbn_bias_weight",
+                            "catcbn_bias_bias",
+                            "catcbn_weight",
+                            "catcbn_bias",
+                            "invalid_weight",
+                            "invalid_bias",
+                        ],
+                        Variant::Categorical => &["weight", "bias"],
+                        // weight and bias are dead in the authors' code (spec §8.4)
+                        Variant::Continuous => &[
+                            "gamma_conv.weight",
+                            "gamma_conv.bias",
+                            "beta_conv.weight",
+                            "beta_conv.bias",
+                        ],
+                        Variant::GcNet => unreachable!(),
+                    };
+                    let packed = names
+                        .iter()
+                        .flat_map(|n| sd.get(&format!("{b}.{n}")).iter().copied())
+                        .collect();
+                    ccv.push((l, packed));
+                }
+                _ => {
+                    let (s, t) = bn_affine(sd, &format!("{p}.1"), BN_EPS, true);
+                    l3d.push(fold(
+                        sd.get(&format!("{p}.0.weight")),
+                        sd.get(&format!("{p}.0.bias")),
+                        &s,
+                        &t,
+                        co,
+                        deconv,
+                    ));
+                }
+            }
+        }
+        HostModel {
+            spec,
+            conv1,
+            blocks,
+            conv2,
+            l3d,
+            ccv,
+        }
+    }
+}

@@ -1,0 +1,11 @@
+//! The CCVNorm model: weights (names, shapes, variants), host-side folding, the op graph, the memory
+//! plan and recorded frame, and the per-frame engine.
+
+pub mod engine;
+pub mod fold;
+pub mod graph;
+pub mod plan;
+pub mod weights;
+
+pub use engine::{Dump, Engine, Frame, Ticket};
+pub use weights::{ModelSpec, Variant};

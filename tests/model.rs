@@ -1,0 +1,298 @@
+//! The whole model against fixtures from the PyTorch reference (tools/make_fixtures.py): the disparity
+//! and sampled intermediates of every layer, for every variant, at 64x128 and at a size that is not a
+//! multiple of 32. Also: plan reuse and tiling leave the numbers unchanged, and bad weights are refused.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use ccvnorm::error::ModelError;
+use ccvnorm::model::weights::{self, MemorySource, SafetensorsFile, WeightSource};
+use ccvnorm::model::{Engine, Frame, Variant};
+use ccvnorm::tensorfile::read_f32;
+use common::*;
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
+}
+
+struct Inputs {
+    h: usize,
+    w: usize,
+    l: Vec<f32>,
+    r: Vec<f32>,
+    ls: Vec<f32>,
+    rs: Vec<f32>,
+}
+
+fn inputs(path: &Path) -> Inputs {
+    let src = SafetensorsFile::open(path).unwrap();
+    let l = read_f32(&src, "left_rgb", &[Some(1), Some(3), None, None]).unwrap();
+    let (h, w) = (l.shape[2], l.shape[3]);
+    let g = |n: &str, c: usize| {
+        read_f32(&src, n, &[Some(1), Some(c), Some(h), Some(w)])
+            .unwrap()
+            .data
+    };
+    Inputs {
+        h,
+        w,
+        r: g("right_rgb", 3),
+        ls: g("left_sd", 1),
+        rs: g("right_sd", 1),
+        l: l.data,
+    }
+}
+
+impl Inputs {
+    fn frame(&self) -> Frame<'_> {
+        Frame {
+            width: self.w as u32,
+            height: self.h as u32,
+            left_rgb: &self.l,
+            right_rgb: &self.r,
+            left_sd: Some(&self.ls),
+            right_sd: Some(&self.rs),
+        }
+    }
+}
+
+fn i64s(src: &SafetensorsFile, name: &str) -> Vec<i64> {
+    let (_, _, b) = src
+        .get(name)
+        .unwrap_or_else(|| panic!("fixture lacks {name}"));
+    bytemuck::pod_collect_to_vec(b)
+}
+
+/// Runs one fixture size; returns (max abs error px, relative L2) of the disparity.
+fn check_case(variant: &str, size: &str, want_variant: Variant) -> (f32, f64) {
+    let dir = fixtures().join(variant);
+    let g = gpu();
+    let mut engine = Engine::from_file(g.clone(), &dir.join("weights.safetensors")).unwrap();
+    assert_eq!(engine.spec.variant, want_variant);
+    let inp = inputs(&dir.join(format!("inputs_{size}.safetensors")));
+    let exp = SafetensorsFile::open(&dir.join(format!("expected_{size}.safetensors"))).unwrap();
+    let want = read_f32(
+        &exp,
+        "disparity",
+        &[Some(1), Some(1), Some(inp.h), Some(inp.w)],
+    )
+    .unwrap()
+    .data;
+    let (disp, dumps) = engine.debug_run(&inp.frame()).unwrap();
+
+    // every captured intermediate first, so a failure points at the first wrong layer
+    let mut names: Vec<String> = exp
+        .names()
+        .into_iter()
+        .filter_map(|n| n.strip_suffix(".shape").map(String::from))
+        .collect();
+    names.sort_by_key(|n| {
+        (
+            n.trim_start_matches(|c: char| !c.is_ascii_digit())
+                .parse::<u32>()
+                .unwrap_or(0),
+            n.clone(),
+        )
+    });
+    assert!(
+        names.len() >= 20,
+        "{variant}/{size}: only {} intermediates in the fixture",
+        names.len()
+    );
+    for name in &names {
+        let shape: Vec<usize> = i64s(&exp, &format!("{name}.shape"))
+            .into_iter()
+            .map(|v| v as usize)
+            .collect();
+        let idx = i64s(&exp, &format!("{name}.idx"));
+        let val = read_f32(&exp, &format!("{name}.val"), &[Some(idx.len())])
+            .unwrap()
+            .data;
+        let d = dumps
+            .iter()
+            .find(|d| &d.name == name)
+            .unwrap_or_else(|| panic!("engine has no intermediate {name}"));
+        assert_eq!(d.shape, shape, "{variant}/{size} {name}: shape");
+        let got: Vec<f32> = idx.iter().map(|&i| d.data[i as usize]).collect();
+        let scale = val.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-3);
+        assert_close(
+            &format!("{variant}/{size} {name}"),
+            &got,
+            &val,
+            2e-5 * scale,
+            1e-4,
+            2e-5,
+        );
+    }
+    let max_abs = disp
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert_close(
+        &format!("{variant}/{size} disparity"),
+        &disp,
+        &want,
+        1e-3,
+        0.0,
+        1e-5,
+    );
+    let num: f64 = disp
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| ((a - b) as f64).powi(2))
+        .sum();
+    let den: f64 = want.iter().map(|b| (*b as f64).powi(2)).sum();
+
+    // the reusing plan gives the same bits as the debug plan, frame after frame
+    let a = engine.infer(&inp.frame()).unwrap();
+    let b = engine.infer(&inp.frame()).unwrap();
+    assert!(
+        a == disp && b == disp,
+        "{variant}/{size}: buffer reuse or repetition changed the output"
+    );
+    let (me, rl2) = (max_abs, (num / den).sqrt());
+    eprintln!("{variant}/{size}: max abs error {me:e} px, relative L2 {rl2:e}");
+    (me, rl2)
+}
+
+#[test]
+fn fixture_categorical_hier_full_width() {
+    check_case("categorical_hier", "64x128", Variant::CategoricalHier);
+    check_case("categorical_hier", "50x90", Variant::CategoricalHier);
+}
+
+#[test]
+fn fixture_categorical() {
+    check_case("categorical", "64x128", Variant::Categorical);
+    check_case("categorical", "50x90", Variant::Categorical);
+}
+
+#[test]
+fn fixture_continuous() {
+    check_case("continuous", "64x128", Variant::Continuous);
+    check_case("continuous", "50x90", Variant::Continuous);
+}
+
+#[test]
+fn fixture_gcnet() {
+    check_case("gcnet", "64x128", Variant::GcNet);
+    check_case("gcnet", "50x90", Variant::GcNet);
+}
+
+#[test]
+fn tiled_model_matches_untiled() {
+    // 256 KiB bindings split every 3D layer of the reduced model into many slabs
+    let dir = fixtures().join("categorical");
+    let inp = inputs(&dir.join("inputs_64x128.safetensors"));
+    let mut a = Engine::from_file(gpu(), &dir.join("weights.safetensors")).unwrap();
+    let mut b =
+        Engine::from_file(gpu_with(Some(256 << 10)), &dir.join("weights.safetensors")).unwrap();
+    let da = a.infer(&inp.frame()).unwrap();
+    let db = b.infer(&inp.frame()).unwrap();
+    assert_close("tiled vs untiled", &db, &da, 1e-5, 1e-6, 1e-7);
+}
+
+/// The fixture's state_dict in memory, to corrupt.
+fn memory_copy(variant: &str) -> MemorySource {
+    let f = SafetensorsFile::open(&fixtures().join(variant).join("weights.safetensors")).unwrap();
+    let mut m = MemorySource::new("mem.safetensors");
+    for n in f.names() {
+        let (d, s, b) = f.get(&n).unwrap();
+        m.tensors.insert(n, (d, s, b.to_vec()));
+    }
+    m
+}
+
+#[test]
+fn weights_detect_variant_and_widths() {
+    for (v, want, f, c2) in [
+        ("categorical_hier", Variant::CategoricalHier, 32, 64),
+        ("categorical", Variant::Categorical, 16, 24),
+        ("continuous", Variant::Continuous, 16, 24),
+        ("gcnet", Variant::GcNet, 16, 24),
+    ] {
+        let sd = weights::load(&memory_copy(v), 192).unwrap();
+        assert_eq!(
+            (sd.spec.variant, sd.spec.f, sd.spec.c2, sd.spec.maxdisp),
+            (want, f, c2, 192),
+            "{v}"
+        );
+        let n = if want == Variant::GcNet { 233 } else { 0 };
+        if n > 0 {
+            assert_eq!(sd.spec.expected().len(), n);
+        }
+    }
+    // the full model's key count is the authors' 275
+    let sd = weights::load(&memory_copy("categorical_hier"), 192).unwrap();
+    assert_eq!(sd.spec.expected().len(), 275);
+}
+
+#[test]
+fn weights_errors_name_the_tensor() {
+    let mut m = memory_copy("categorical");
+    m.tensors.remove("layer3d.l25.1.running_var");
+    match weights::load(&m, 192) {
+        Err(ModelError::Missing { name, .. }) => assert_eq!(name, "layer3d.l25.1.running_var"),
+        other => panic!("missing tensor: {:?}", other.err()),
+    }
+    let mut m = memory_copy("categorical");
+    m.insert_f32("layer3d.l99.weight", &[1], &[0.0]);
+    assert!(
+        matches!(weights::load(&m, 192), Err(ModelError::Unexpected { name, .. }) if name == "layer3d.l99.weight")
+    );
+    let mut m = memory_copy("categorical");
+    m.insert_f32("layer3d.l22.0.bias", &[5], &[0.0; 5]);
+    assert!(
+        matches!(weights::load(&m, 192), Err(ModelError::Shape { name, .. }) if name == "layer3d.l22.0.bias")
+    );
+    let mut m = memory_copy("categorical");
+    let e = m.tensors.get_mut("layer3d.l22.0.bias").unwrap();
+    e.0 = safetensors::Dtype::F16;
+    assert!(
+        matches!(weights::load(&m, 192), Err(ModelError::Dtype { name, .. }) if name == "layer3d.l22.0.bias")
+    );
+    let mut m = memory_copy("categorical");
+    let e = m.tensors.get_mut("layer2d.conv2.bias").unwrap();
+    e.2[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
+    assert!(
+        matches!(weights::load(&m, 192), Err(ModelError::NonFinite { name, .. }) if name == "layer2d.conv2.bias")
+    );
+    let mut m = memory_copy("categorical");
+    m.tensors.retain(|k, _| !k.starts_with("layer3d.l21"));
+    assert!(matches!(
+        weights::load(&m, 192),
+        Err(ModelError::Variant { .. })
+    ));
+}
+
+#[test]
+fn bad_frames_are_refused() {
+    let dir = fixtures().join("categorical");
+    let mut e = Engine::from_file(gpu(), &dir.join("weights.safetensors")).unwrap();
+    let rgb = vec![0.5f32; 3 * 20 * 20];
+    let sd = vec![0f32; 20 * 20];
+    let tiny = Frame {
+        width: 20,
+        height: 20,
+        left_rgb: &rgb,
+        right_rgb: &rgb,
+        left_sd: Some(&sd),
+        right_sd: Some(&sd),
+    };
+    assert!(matches!(e.infer(&tiny), Err(ModelError::Input(m)) if m.contains("at least 32")));
+    let inp = inputs(&dir.join("inputs_64x128.safetensors"));
+    let mut neg = inp.ls.clone();
+    neg[7] = -1.0;
+    let f = Frame {
+        left_sd: Some(&neg),
+        ..inp.frame()
+    };
+    assert!(matches!(e.infer(&f), Err(ModelError::Input(m)) if m.contains("left_sd")));
+    let f = Frame {
+        right_sd: None,
+        ..inp.frame()
+    };
+    assert!(matches!(e.infer(&f), Err(ModelError::Input(m)) if m.contains("right_sd")));
+}
