@@ -183,15 +183,19 @@ fn fixture_gcnet() {
 
 #[test]
 fn tiled_model_matches_untiled() {
-    // 256 KiB bindings split every 3D layer of the reduced model into many slabs
+    // 1 MiB bindings split the large 3D layers of the reduced model into many slabs (the 2D maps,
+    // 256 KiB here, are bound whole)
     let dir = fixtures().join("categorical");
     let inp = inputs(&dir.join("inputs_64x128.safetensors"));
     let mut a = Engine::from_file(gpu(), &dir.join("weights.safetensors")).unwrap();
     let mut b =
-        Engine::from_file(gpu_with(Some(256 << 10)), &dir.join("weights.safetensors")).unwrap();
+        Engine::from_file(gpu_with(Some(1 << 20)), &dir.join("weights.safetensors")).unwrap();
     let da = a.infer(&inp.frame()).unwrap();
     let db = b.infer(&inp.frame()).unwrap();
     assert_close("tiled vs untiled", &db, &da, 1e-5, 1e-6, 1e-7);
+    let (sa, ops) = a.recorded(64, 128).unwrap();
+    let (sb, _) = b.recorded(64, 128).unwrap();
+    assert!(sa == ops && sb > ops + 20, "tiling: {sa} and {sb} steps for {ops} ops");
 }
 
 /// The fixture's state_dict in memory, to corrupt.

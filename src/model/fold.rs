@@ -199,3 +199,45 @@ impl HostModel {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+
+    fn sd_with(p: &str, mean: f32, var: f32, w: f32, b: f32) -> StateDict {
+        let spec = ModelSpec { variant: Variant::CategoricalHier, cin: 4, f: 1, c1: 1, c2: 1, c3: 1, maxdisp: 192 };
+        let mut t = HashMap::new();
+        t.insert(format!("{p}.running_mean"), vec![mean]);
+        t.insert(format!("{p}.running_var"), vec![var]);
+        t.insert(format!("{p}.weight"), vec![w]);
+        t.insert(format!("{p}.bias"), vec![b]);
+        StateDict { spec, tensors: t }
+    }
+
+    /// CCVNorm normalises with eps 2e-5 and no affine; batch norm with eps 1e-5 and its affine.
+    #[test]
+    fn epsilons_and_affine() {
+        let sd = sd_with("x", 0.5, 1e-5, 3.0, 0.25);
+        let (s, t) = bn_affine(&sd, "x", CCV_EPS, false);
+        // var is the f32 nearest 1e-5, so compare relatively
+        let want = 1.0 / (1e-5f32 as f64 + 2e-5).sqrt();
+        assert!((s[0] / want - 1.0).abs() < 1e-12, "{} vs {want}", s[0]);
+        assert!((t[0] + 0.5 * s[0]).abs() < 1e-9);
+        let (s, t) = bn_affine(&sd, "x", BN_EPS, true);
+        let want = 3.0 / (1e-5f32 as f64 + 1e-5).sqrt();
+        assert!((s[0] / want - 1.0).abs() < 1e-12, "{} vs {want}", s[0]);
+        assert!((t[0] - (0.25 - 0.5 * s[0])).abs() < 1e-6);
+    }
+
+    #[test]
+    fn fold_scales_output_channels_in_both_layouts() {
+        // conv [cout=2][cin=1][27]; deconv [cin=1][cout=2][27]
+        let w: Vec<f32> = (0..54).map(|i| i as f32).collect();
+        let f = fold(&w, &[1.0, 2.0], &[2.0, 3.0], &[0.5, -1.0], 2, false);
+        assert_eq!((f.weight[0], f.weight[27]), (0.0, 81.0));
+        assert_eq!(f.bias, vec![2.5, 5.0]);
+        let f = fold(&w, &[1.0, 2.0], &[2.0, 3.0], &[0.5, -1.0], 2, true);
+        assert_eq!((f.weight[1], f.weight[28]), (2.0, 84.0));
+    }
+}

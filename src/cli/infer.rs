@@ -1,0 +1,280 @@
+//! `ccvnorm infer`: one stereo pair (+ LiDAR) through the model, written as disparity, depth, a colour map
+//! and a point cloud.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use ccvnorm::io::{
+    load_calib, project_stereo_disparity, read_velodyne, LidarFormat, OutputGuard,
+    ProjectionOptions,
+};
+use ccvnorm::model::Engine;
+
+use super::common::{
+    check_outputs, conversion, describe_crop, describe_density, describe_range, describe_spec,
+    peek_spec, read_lidar_map, read_pair, resolve_weights, write_outputs, CropArg, DeviceArgs,
+    FocalConvention, LidarFormatArg, StereoInput,
+};
+
+/// Arguments of `ccvnorm infer`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct InferArgs {
+    /// Left (reference) RGB image, PNG or JPEG.
+    #[arg(long)]
+    pub left: PathBuf,
+    /// Right RGB image, same size as the left.
+    #[arg(long)]
+    pub right: PathBuf,
+    /// Sparse LiDAR map of the left view: KITTI 16-bit PNG (value/256; 0 = none) or PFM.
+    #[arg(long, requires = "lidar_right", conflicts_with = "velodyne")]
+    pub lidar_left: Option<PathBuf>,
+    /// Sparse LiDAR map of the right view (in right-image pixels).
+    #[arg(long, requires = "lidar_left", conflicts_with = "velodyne")]
+    pub lidar_right: Option<PathBuf>,
+    /// KITTI Velodyne sweep (.bin), projected into the left view with P2 and the right view with P3.
+    #[arg(long, requires = "calib")]
+    pub velodyne: Option<PathBuf>,
+    /// KITTI calibration: an object-format file (P2, P3, R0_rect, Tr_velo_to_cam), or a raw
+    /// calib_cam_to_cam.txt (with calib_velo_to_cam.txt beside it), or the folder holding that pair.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// What the --lidar-left/--lidar-right maps hold.
+    #[arg(long, value_enum, default_value_t)]
+    pub lidar_format: LidarFormatArg,
+    /// Which focal*baseline converts depth to disparity (and the output back to depth).
+    #[arg(long, value_enum, default_value_t)]
+    pub focal_convention: FocalConvention,
+    /// "full" (default: the whole image; the engine pads to multiples of 32) or WxH: the bottom-left
+    /// W x H window, as the authors crop (e.g. 1216x256).
+    #[arg(long, default_value = "full")]
+    pub crop: CropArg,
+    /// Weights (safetensors). Default: weights/ccvnorm_full.safetensors.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub dev: DeviceArgs,
+    /// Output folder (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Where the LiDAR comes from.
+#[derive(Clone, Debug)]
+pub enum LidarInput {
+    None,
+    Maps {
+        left: PathBuf,
+        right: PathBuf,
+        format: LidarFormat,
+    },
+    Velodyne(PathBuf),
+}
+
+/// A resolved `infer` (also what `demo` runs).
+#[derive(Clone, Debug)]
+pub struct InferJob {
+    pub left: PathBuf,
+    pub right: PathBuf,
+    pub lidar: LidarInput,
+    pub calib: Option<PathBuf>,
+    pub focal: FocalConvention,
+    pub crop: CropArg,
+    pub weights: Option<PathBuf>,
+    pub dev: DeviceArgs,
+    pub out: PathBuf,
+}
+
+impl InferArgs {
+    pub fn job(&self) -> InferJob {
+        let lidar = match (&self.lidar_left, &self.lidar_right, &self.velodyne) {
+            (Some(l), Some(r), _) => LidarInput::Maps {
+                left: l.clone(),
+                right: r.clone(),
+                format: self.lidar_format.into(),
+            },
+            (_, _, Some(v)) => LidarInput::Velodyne(v.clone()),
+            _ => LidarInput::None,
+        };
+        InferJob {
+            left: self.left.clone(),
+            right: self.right.clone(),
+            lidar,
+            calib: self.calib.clone(),
+            focal: self.focal_convention,
+            crop: self.crop,
+            weights: self.weights.clone(),
+            dev: self.dev.clone(),
+            out: self.out.clone(),
+        }
+    }
+}
+
+/// `ccvnorm infer`.
+pub fn run(args: &InferArgs) -> Result<()> {
+    run_job(&args.job())
+}
+
+/// Runs one frame: check everything that can be checked cheaply (weights header, inputs, outputs), then
+/// open the device, load, infer and write.
+pub fn run_job(job: &InferJob) -> Result<()> {
+    let weights = resolve_weights(job.weights.as_deref())?;
+    let spec = peek_spec(&weights)?;
+    println!("model: {} from {}", describe_spec(&spec), weights.display());
+
+    let mut guard = OutputGuard::new([&job.left, &job.right, &weights]);
+    let input = load_input(job, spec.variant.uses_lidar(), &mut guard)?;
+    check_outputs(&job.out, &guard)?;
+
+    let (w, h) = (input.width(), input.height());
+    let (wp, hp) = (w.div_ceil(32) * 32, h.div_ceil(32) * 32);
+    println!(
+        "plan: {w}x{h}{}, {:.1} GMAC, about {:.0} MiB of device memory",
+        if (wp, hp) != (w, h) {
+            format!(" (padded to {wp}x{hp})")
+        } else {
+            String::new()
+        },
+        Engine::macs(&spec, h, w) as f64 / 1e9,
+        Engine::planned_peak_bytes(&spec, h, w) as f64 / (1 << 20) as f64
+    );
+
+    let t0 = Instant::now();
+    let gpu = job.dev.open()?;
+    let mut engine = Engine::from_file(gpu.clone(), &weights)?;
+    let load = t0.elapsed();
+    if gpu.is_cpu() {
+        eprintln!("note: running on a CPU adapter; a frame can take minutes (use --crop to run a smaller window)");
+    }
+    let t1 = Instant::now();
+    let disp = input
+        .run(&mut engine)
+        .with_context(|| format!("running the model on {}", job.left.display()))?;
+    let first = t1.elapsed();
+    println!(
+        "timing: load {:.2?} (device + weights), first frame {:.2?} (includes pipeline compilation)",
+        load, first
+    );
+    println!("disparity: {}", describe_range(&disp, "px"));
+
+    let (written, notes) = write_outputs(&job.out, &input, &disp, &guard)?;
+    for n in notes {
+        eprintln!("note: {n}");
+    }
+    println!("wrote:");
+    for (p, what) in written {
+        println!("  {}  ({what})", p.display());
+    }
+    Ok(())
+}
+
+/// Reads the images, the calibration and the LiDAR of a job, and applies the crop.
+fn load_input(job: &InferJob, uses_lidar: bool, guard: &mut OutputGuard) -> Result<StereoInput> {
+    let (left, right) = read_pair(&job.left, &job.right)?;
+    let (w, h) = (left.width, left.height);
+    let calib = match &job.calib {
+        Some(p) => {
+            guard.protect(p);
+            Some(load_calib(p).context("reading the calibration")?)
+        }
+        None => None,
+    };
+    let conv = conversion(job.focal, calib.as_ref(), w)?;
+    if let Some((_, what)) = &conv {
+        println!("depth<->disparity: {what}");
+    }
+    let conv = conv.map(|c| c.0);
+
+    let (left_sd, right_sd) = if !uses_lidar {
+        match &job.lidar {
+            LidarInput::None => {}
+            LidarInput::Maps { .. } => eprintln!(
+                "note: these are GC-Net weights, which use no LiDAR; ignoring --lidar-left/--lidar-right"
+            ),
+            LidarInput::Velodyne(_) => eprintln!(
+                "note: these are GC-Net weights, which use no LiDAR; ignoring --velodyne (the calibration \
+                 is still used for depth.png and points.ply)"
+            ),
+        }
+        (None, None)
+    } else {
+        match &job.lidar {
+            LidarInput::None => bail!(
+                "this model uses LiDAR: give --lidar-left and --lidar-right (KITTI 16-bit PNG maps), or \
+                 --velodyne with --calib"
+            ),
+            LidarInput::Maps {
+                left: lp,
+                right: rp,
+                format,
+            } => {
+                guard.protect(lp);
+                guard.protect(rp);
+                let l = read_lidar_map(lp, *format, conv.as_ref(), w, h)?;
+                let r = read_lidar_map(rp, *format, conv.as_ref(), w, h)?;
+                println!(
+                    "lidar: {} (left, {}), {} (right, {})",
+                    lp.display(),
+                    describe_density(&l),
+                    rp.display(),
+                    describe_density(&r)
+                );
+                (Some(l), Some(r))
+            }
+            LidarInput::Velodyne(vp) => {
+                guard.protect(vp);
+                let Some(calib) = &calib else {
+                    bail!(
+                        "{}: projecting a Velodyne sweep needs --calib",
+                        vp.display()
+                    );
+                };
+                let conv = conv.expect("a calibration always gives a conversion");
+                let points = read_velodyne(vp)?;
+                let (l, r) = project_stereo_disparity(
+                    &points,
+                    calib,
+                    w,
+                    h,
+                    &ProjectionOptions::default(),
+                    conv,
+                );
+                println!(
+                    "lidar: {} points from {}, projected: left (P2) {}, right (P3) {}",
+                    points.len(),
+                    vp.display(),
+                    describe_density(&l),
+                    describe_density(&r)
+                );
+                (Some(l), Some(r))
+            }
+        }
+    };
+
+    let input = StereoInput {
+        left,
+        right,
+        left_sd,
+        right_sd,
+        calib,
+        conv,
+        gt_disp: None,
+        gt_depth: None,
+        offset: (0, 0),
+        left_path: job.left.clone(),
+    };
+    let rect = job.crop.rect(w, h, &job.left)?;
+    println!("crop: {}", describe_crop(rect.as_ref(), w, h));
+    let input = match rect {
+        Some(r) => input.crop(&r)?,
+        None => input,
+    };
+    if let Some(l) = &input.left_sd {
+        if l.valid_count() == 0 {
+            eprintln!(
+                "note: the left LiDAR map has no valid pixel inside the crop; the model runs on stereo alone"
+            );
+        }
+    }
+    Ok(input)
+}

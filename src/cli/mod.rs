@@ -1,0 +1,14 @@
+//! The subcommands of the `ccvnorm` binary that work on files: `infer`, `eval` and `demo`.
+//!
+//! - [`common`]: device selection, crops, weights lookup, the per-frame input ([`common::StereoInput`]) and
+//!   running it through the engine.
+//! - [`infer`]: one stereo pair (+ LiDAR) → disparity/depth/colour/point-cloud files.
+//! - [`layout`]: the data-set layouts `eval` understands.
+//! - [`eval`]: a whole data set → per-frame and mean metrics, error maps.
+//! - [`demo`]: the shipped KITTI frame with the shipped weights.
+
+pub mod common;
+pub mod demo;
+pub mod eval;
+pub mod infer;
+pub mod layout;
