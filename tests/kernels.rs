@@ -14,18 +14,46 @@ fn check_conv2d(g: &Gpu, seed: u64, s: conv2d::Conv2dShape, ep: conv2d::Epilogue
     let x = randn(&mut rg, (s.n * s.cin * s.hin * s.win) as usize, 1.0);
     let w = randn(&mut rg, (s.cout * s.cin * s.k * s.k) as usize, 0.3);
     let b = randn(&mut rg, s.cout as usize, 0.5);
-    let (mut want, _, _) = r::conv2d(&x, s.n as usize, s.cin as usize, s.hin as usize, s.win as usize, &w, &b, s.cout as usize, s.k as usize, s.stride as usize, s.pad as usize);
+    let (mut want, _, _) = r::conv2d(
+        &x,
+        s.n as usize,
+        s.cin as usize,
+        s.hin as usize,
+        s.win as usize,
+        &w,
+        &b,
+        s.cout as usize,
+        s.k as usize,
+        s.stride as usize,
+        s.pad as usize,
+    );
     let res = randn(&mut rg, want.len(), 1.0);
     for (i, v) in want.iter_mut().enumerate() {
-        if ep.relu { *v = v.max(0.0); }
-        if ep.residual { *v += res[i]; }
-        if ep.relu_after { *v = v.max(0.0); }
+        if ep.relu {
+            *v = v.max(0.0);
+        }
+        if ep.residual {
+            *v += res[i];
+        }
+        if ep.relu_after {
+            *v = v.max(0.0);
+        }
     }
     let xb = g.upload("x", &x).unwrap();
     let rb = g.upload("res", &res).unwrap();
     let ob = poisoned(g, "out", want.len());
     let wts = conv2d::Conv2dWeights::upload(g, "c", &s, &w, &b).unwrap();
-    let step = conv2d::record(g, "conv2d", &s, &wts, &xb, ep.residual.then_some(&rb), &ob, ep).unwrap();
+    let step = conv2d::record(
+        g,
+        "conv2d",
+        &s,
+        &wts,
+        &xb,
+        ep.residual.then_some(&rb),
+        &ob,
+        ep,
+    )
+    .unwrap();
     g.run(&[step]).unwrap();
     let got = g.read_f32(&ob, 0, want.len()).unwrap();
     assert_close("conv2d", &got, &want, 1e-4, 1e-4, 1e-5);
@@ -34,16 +62,60 @@ fn check_conv2d(g: &Gpu, seed: u64, s: conv2d::Conv2dShape, ep: conv2d::Epilogue
 #[test]
 fn conv2d_5x5_stride2_fused_bn_relu() {
     let g = gpu();
-    let s = conv2d::Conv2dShape { n: 2, cin: 4, cout: 13, hin: 19, win: 23, k: 5, stride: 2, pad: 2 };
-    check_conv2d(&g, 1, s, conv2d::Epilogue { relu: true, ..Default::default() });
+    let s = conv2d::Conv2dShape {
+        n: 2,
+        cin: 4,
+        cout: 13,
+        hin: 19,
+        win: 23,
+        k: 5,
+        stride: 2,
+        pad: 2,
+    };
+    check_conv2d(
+        &g,
+        1,
+        s,
+        conv2d::Epilogue {
+            relu: true,
+            ..Default::default()
+        },
+    );
 }
 
 #[test]
 fn conv2d_3x3_residual_block_tail() {
     let g = gpu();
-    let s = conv2d::Conv2dShape { n: 2, cin: 10, cout: 10, hin: 11, win: 29, k: 3, stride: 1, pad: 1 };
-    check_conv2d(&g, 2, s, conv2d::Epilogue { relu: false, residual: true, relu_after: true });
-    let s = conv2d::Conv2dShape { n: 1, cin: 3, cout: 5, hin: 7, win: 9, k: 3, stride: 1, pad: 1 };
+    let s = conv2d::Conv2dShape {
+        n: 2,
+        cin: 10,
+        cout: 10,
+        hin: 11,
+        win: 29,
+        k: 3,
+        stride: 1,
+        pad: 1,
+    };
+    check_conv2d(
+        &g,
+        2,
+        s,
+        conv2d::Epilogue {
+            relu: false,
+            residual: true,
+            relu_after: true,
+        },
+    );
+    let s = conv2d::Conv2dShape {
+        n: 1,
+        cin: 3,
+        cout: 5,
+        hin: 7,
+        win: 9,
+        k: 3,
+        stride: 1,
+        pad: 1,
+    };
     check_conv2d(&g, 3, s, conv2d::Epilogue::default());
 }
 
@@ -53,29 +125,77 @@ fn check_conv3d(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool, with_ski
     let w = randn(&mut rg, (s.cout * s.cin * 27) as usize, 0.2);
     let b = randn(&mut rg, s.cout as usize, 0.5);
     let (vol, din) = match s.cost {
-        Some(f) => (r::cost_volume(&x, f as usize, s.din as usize, s.hin as usize, s.win as usize), s.din),
+        Some(f) => (
+            r::cost_volume(
+                &x,
+                f as usize,
+                s.din as usize,
+                s.hin as usize,
+                s.win as usize,
+            ),
+            s.din,
+        ),
         None => (x.clone(), s.din),
     };
-    let (mut want, _, _, _) = r::conv3d(&vol, s.cin as usize, din as usize, s.hin as usize, s.win as usize, &w, &b, s.cout as usize, s.stride as usize);
+    let (mut want, _, _, _) = r::conv3d(
+        &vol,
+        s.cin as usize,
+        din as usize,
+        s.hin as usize,
+        s.win as usize,
+        &w,
+        &b,
+        s.cout as usize,
+        s.stride as usize,
+    );
     let skip = randn(&mut rg, want.len(), 1.0);
     for (i, v) in want.iter_mut().enumerate() {
-        if relu { *v = v.max(0.0); }
-        if with_skip { *v += skip[i]; }
+        if relu {
+            *v = v.max(0.0);
+        }
+        if with_skip {
+            *v += skip[i];
+        }
     }
     let xb = g.upload("x", &x).unwrap();
     let sb = g.upload("skip", &skip).unwrap();
     let ob = poisoned(g, "out", want.len());
     let wts = conv3d::Conv3dWeights::upload(g, "c", &s, &w, &b).unwrap();
-    let steps = conv3d::record(g, "conv3d", &s, &wts, &xb, with_skip.then_some(&sb), &ob, relu).unwrap();
+    let steps = conv3d::record(
+        g,
+        "conv3d",
+        &s,
+        &wts,
+        &xb,
+        with_skip.then_some(&sb),
+        &ob,
+        relu,
+    )
+    .unwrap();
     g.run(&steps).unwrap();
     let got = g.read_f32(&ob, 0, want.len()).unwrap();
-    assert_close(&format!("conv3d {s:?} ({} slabs)", steps.len()), &got, &want, 1e-4, 1e-4, 1e-5);
+    assert_close(
+        &format!("conv3d {s:?} ({} slabs)", steps.len()),
+        &got,
+        &want,
+        1e-4,
+        1e-4,
+        1e-5,
+    );
 }
 
 #[test]
 fn conv3d_stride1_relu_skip() {
     let g = gpu();
-    let s = conv3d::Conv3dShape { cin: 5, cout: 11, din: 7, hin: 9, win: 13, stride: 1, cost: None };
+    let s = conv3d::Conv3dShape {
+        cin: 5,
+        cout: 11,
+        din: 7,
+        hin: 9,
+        win: 13,
+        stride: 1,
+        cost: None,
+    };
     check_conv3d(&g, 10, s, true, true);
     check_conv3d(&g, 11, conv3d::Conv3dShape { cout: 3, ..s }, false, false);
 }
@@ -83,7 +203,15 @@ fn conv3d_stride1_relu_skip() {
 #[test]
 fn conv3d_stride2_odd_sizes() {
     let g = gpu();
-    let s = conv3d::Conv3dShape { cin: 6, cout: 9, din: 7, hin: 11, win: 15, stride: 2, cost: None };
+    let s = conv3d::Conv3dShape {
+        cin: 6,
+        cout: 9,
+        din: 7,
+        hin: 11,
+        win: 15,
+        stride: 2,
+        cost: None,
+    };
     check_conv3d(&g, 12, s, true, false);
 }
 
@@ -91,19 +219,56 @@ fn conv3d_stride2_odd_sizes() {
 fn conv3d_cost_volume_gather() {
     let g = gpu();
     // D larger than W exercises the x < d border; stride 1 (l19) and stride 2 (l21)
-    let s = conv3d::Conv3dShape { cin: 6, cout: 7, din: 19, hin: 5, win: 13, stride: 1, cost: Some(3) };
+    let s = conv3d::Conv3dShape {
+        cin: 6,
+        cout: 7,
+        din: 19,
+        hin: 5,
+        win: 13,
+        stride: 1,
+        cost: Some(3),
+    };
     check_conv3d(&g, 13, s, true, false);
-    check_conv3d(&g, 14, conv3d::Conv3dShape { stride: 2, cout: 10, ..s }, true, false);
+    check_conv3d(
+        &g,
+        14,
+        conv3d::Conv3dShape {
+            stride: 2,
+            cout: 10,
+            ..s
+        },
+        true,
+        false,
+    );
 }
 
 #[test]
 fn conv3d_tiled_under_small_binding_limit() {
     // 4 KiB bindings force many D slabs with unaligned starts
     let g = gpu_with(Some(4096));
-    let s = conv3d::Conv3dShape { cin: 4, cout: 5, din: 9, hin: 5, win: 7, stride: 1, cost: None };
+    let s = conv3d::Conv3dShape {
+        cin: 4,
+        cout: 5,
+        din: 9,
+        hin: 5,
+        win: 7,
+        stride: 1,
+        cost: None,
+    };
     check_conv3d(&g, 15, s, true, true);
     check_conv3d(&g, 16, conv3d::Conv3dShape { stride: 2, ..s }, true, true);
-    check_conv3d(&g, 17, conv3d::Conv3dShape { cin: 4, din: 9, cost: Some(2), ..s }, true, false);
+    check_conv3d(
+        &g,
+        17,
+        conv3d::Conv3dShape {
+            cin: 4,
+            din: 9,
+            cost: Some(2),
+            ..s
+        },
+        true,
+        false,
+    );
 }
 
 fn check_deconv(g: &Gpu, seed: u64, s: deconv3d::Deconv3dShape, relu: bool, with_skip: bool) {
@@ -111,35 +276,101 @@ fn check_deconv(g: &Gpu, seed: u64, s: deconv3d::Deconv3dShape, relu: bool, with
     let x = randn(&mut rg, s.in_len() as usize, 1.0);
     let w = randn(&mut rg, (s.cout * s.cin * 27) as usize, 0.3);
     let b = randn(&mut rg, s.cout as usize, 0.5);
-    let mut want = r::deconv3d(&x, s.cin as usize, s.din as usize, s.hin as usize, s.win as usize, &w, &b, s.cout as usize);
+    let mut want = r::deconv3d(
+        &x,
+        s.cin as usize,
+        s.din as usize,
+        s.hin as usize,
+        s.win as usize,
+        &w,
+        &b,
+        s.cout as usize,
+    );
     let skip = randn(&mut rg, want.len(), 1.0);
     for (i, v) in want.iter_mut().enumerate() {
-        if relu { *v = v.max(0.0); }
-        if with_skip { *v += skip[i]; }
+        if relu {
+            *v = v.max(0.0);
+        }
+        if with_skip {
+            *v += skip[i];
+        }
     }
     let xb = g.upload("x", &x).unwrap();
     let sb = g.upload("skip", &skip).unwrap();
     let ob = poisoned(g, "out", want.len());
     let wts = deconv3d::upload(g, "d", &s, &w, &b).unwrap();
-    let steps = deconv3d::record(g, "deconv3d", &s, &wts, &xb, with_skip.then_some(&sb), &ob, relu).unwrap();
+    let steps = deconv3d::record(
+        g,
+        "deconv3d",
+        &s,
+        &wts,
+        &xb,
+        with_skip.then_some(&sb),
+        &ob,
+        relu,
+    )
+    .unwrap();
     g.run(&steps).unwrap();
     let got = g.read_f32(&ob, 0, want.len()).unwrap();
-    assert_close(&format!("deconv3d {s:?} ({} slabs)", steps.len()), &got, &want, 1e-4, 1e-4, 1e-5);
+    assert_close(
+        &format!("deconv3d {s:?} ({} slabs)", steps.len()),
+        &got,
+        &want,
+        1e-4,
+        1e-4,
+        1e-5,
+    );
 }
 
 #[test]
 fn deconv3d_gather_matches_scatter() {
     let g = gpu();
-    let s = deconv3d::Deconv3dShape { cin: 6, cout: 5, din: 3, hin: 5, win: 7 };
+    let s = deconv3d::Deconv3dShape {
+        cin: 6,
+        cout: 5,
+        din: 3,
+        hin: 5,
+        win: 7,
+    };
     check_deconv(&g, 20, s, true, true);
-    check_deconv(&g, 21, deconv3d::Deconv3dShape { cout: 1, ..s }, false, false);
-    check_deconv(&g, 22, deconv3d::Deconv3dShape { cin: 9, cout: 12, din: 1, hin: 1, win: 3 }, true, false);
+    check_deconv(
+        &g,
+        21,
+        deconv3d::Deconv3dShape { cout: 1, ..s },
+        false,
+        false,
+    );
+    check_deconv(
+        &g,
+        22,
+        deconv3d::Deconv3dShape {
+            cin: 9,
+            cout: 12,
+            din: 1,
+            hin: 1,
+            win: 3,
+        },
+        true,
+        false,
+    );
 }
 
 #[test]
 fn deconv3d_tiled_under_small_binding_limit() {
     let g = gpu_with(Some(4096));
-    check_deconv(&g, 23, deconv3d::Deconv3dShape { cin: 4, cout: 6, din: 5, hin: 3, win: 5 }, true, true);
+    check_deconv(
+        &g,
+        23,
+        deconv3d::Deconv3dShape {
+            cin: 4,
+            cout: 6,
+            din: 5,
+            hin: 3,
+            win: 5,
+        },
+        true,
+        true,
+    );
 }
 
 /// A sparse disparity map with the spec's edge cases.
@@ -185,9 +416,15 @@ fn lidar_maps_match_cascaded_maxpool() {
     let sd = lidar_map(30, h, w);
     let sdb = g.upload("sd", &sd).unwrap();
     for level in 1..=5u32 {
-        let s = lidar::LevelShape { h: h as u32, w: w as u32, f: 1 << level, nlevel };
+        let s = lidar::LevelShape {
+            h: h as u32,
+            w: w as u32,
+            f: 1 << level,
+            nlevel,
+        };
         let cb = g.storage("cond", s.categorical_words() * 4).unwrap();
-        g.write(&cb, 0, &vec![0xAAu8; (s.categorical_words() * 4) as usize]).unwrap();
+        g.write(&cb, 0, &vec![0xAAu8; (s.categorical_words() * 4) as usize])
+            .unwrap();
         let step = lidar::record(&g, "lidar", &s, false, &sdb, &cb).unwrap();
         g.run(&[step]).unwrap();
         let got = g.read_u32(&cb, 0, s.categorical_words() as usize).unwrap();
@@ -198,7 +435,11 @@ fn lidar_maps_match_cascaded_maxpool() {
         let mut binless = 0;
         for (i, c) in cells.iter().enumerate() {
             let base = i * (1 + nw);
-            assert_eq!(got[base] & 1 == 1, c.invalid, "level {level} cell {i}: invalid flag");
+            assert_eq!(
+                got[base] & 1 == 1,
+                c.invalid,
+                "level {level} cell {i}: invalid flag"
+            );
             if !c.invalid {
                 let n: usize = c.bins.iter().filter(|&&b| b).count();
                 multi += (n > 1) as usize;
@@ -210,14 +451,24 @@ fn lidar_maps_match_cascaded_maxpool() {
             }
         }
         if level == 2 {
-            assert!(multi > 0 && binless > 0, "test map lacks multi-hot ({multi}) or binless ({binless}) cells");
+            assert!(
+                multi > 0 && binless > 0,
+                "test map lacks multi-hot ({multi}) or binless ({binless}) cells"
+            );
         }
         // continuous
         let cc = poisoned(&g, "cont", (hc * wc) as usize);
         let step = lidar::record(&g, "lidar_cont", &s, true, &sdb, &cc).unwrap();
         g.run(&[step]).unwrap();
         let got = g.read_f32(&cc, 0, hc * wc).unwrap();
-        assert_close("continuous pool", &got, &r::lidar_continuous(&sd, h, w, level), 0.0, 0.0, 0.0);
+        assert_close(
+            "continuous pool",
+            &got,
+            &r::lidar_continuous(&sd, h, w, level),
+            0.0,
+            0.0,
+            0.0,
+        );
     }
 }
 
@@ -227,7 +478,12 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
     let sd = lidar_map(seed, hf, wf);
     let f = 1usize << level;
     let (h, w, dc) = (hf / f, wf / f, nlevel / f);
-    let ls = lidar::LevelShape { h: hf as u32, w: wf as u32, f: f as u32, nlevel: nlevel as u32 };
+    let ls = lidar::LevelShape {
+        h: hf as u32,
+        w: wf as u32,
+        f: f as u32,
+        nlevel: nlevel as u32,
+    };
     let sdb = g.upload("sd", &sd).unwrap();
     let continuous = mode == ccv::Mode::Continuous;
     let cond = if continuous {
@@ -241,30 +497,69 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
     let skip = randn(&mut rg, x.len(), 1.0);
     let n = c * dc;
     let tabs: Vec<Vec<f32>> = match mode {
-        ccv::Mode::Categorical => vec![randn(&mut rg, n * (dc + 1), 1.0), randn(&mut rg, n * (dc + 1), 1.0)],
+        ccv::Mode::Categorical => vec![
+            randn(&mut rg, n * (dc + 1), 1.0),
+            randn(&mut rg, n * (dc + 1), 1.0),
+        ],
         ccv::Mode::Hierarchical => (0..8).map(|_| randn(&mut rg, n, 1.0)).collect(),
-        ccv::Mode::Continuous => vec![randn(&mut rg, n, 0.01), randn(&mut rg, n, 1.0), randn(&mut rg, n, 0.01), randn(&mut rg, n, 1.0)],
+        ccv::Mode::Continuous => vec![
+            randn(&mut rg, n, 0.01),
+            randn(&mut rg, n, 1.0),
+            randn(&mut rg, n, 0.01),
+            randn(&mut rg, n, 1.0),
+        ],
     };
     let t = match mode {
-        ccv::Mode::Categorical => r::CcvTables::Categorical { weight: &tabs[0], bias: &tabs[1] },
-        ccv::Mode::Hierarchical => r::CcvTables::Hierarchical {
-            phi_g: &tabs[0], psi_g: &tabs[1], phi_h: &tabs[2], psi_h: &tabs[3],
-            gtab: &tabs[4], htab: &tabs[5], inv_w: &tabs[6], inv_b: &tabs[7],
+        ccv::Mode::Categorical => r::CcvTables::Categorical {
+            weight: &tabs[0],
+            bias: &tabs[1],
         },
-        ccv::Mode::Continuous => r::CcvTables::Continuous { gw: &tabs[0], gb: &tabs[1], bw: &tabs[2], bb: &tabs[3] },
+        ccv::Mode::Hierarchical => r::CcvTables::Hierarchical {
+            phi_g: &tabs[0],
+            psi_g: &tabs[1],
+            phi_h: &tabs[2],
+            psi_h: &tabs[3],
+            gtab: &tabs[4],
+            htab: &tabs[5],
+            inv_w: &tabs[6],
+            inv_b: &tabs[7],
+        },
+        ccv::Mode::Continuous => r::CcvTables::Continuous {
+            gw: &tabs[0],
+            gb: &tabs[1],
+            bw: &tabs[2],
+            bb: &tabs[3],
+        },
     };
-    let condr = if continuous { r::Condition::Continuous(&pooled) } else { r::Condition::Categorical(&cells) };
+    let condr = if continuous {
+        r::Condition::Continuous(&pooled)
+    } else {
+        r::Condition::Categorical(&cells)
+    };
     let want = r::ccvnorm(&x, c, dc, h, w, &t, &condr, Some(&skip), true);
     let parts: Vec<&[f32]> = tabs.iter().map(|v| v.as_slice()).collect();
     let tb = g.upload("tables", &ccv::pack_tables(&parts)).unwrap();
     let xb = g.upload("x", &x).unwrap();
     let sb = g.upload("skip", &skip).unwrap();
     let mut steps = vec![lidar::record(g, "lidar", &ls, continuous, &sdb, &cond).unwrap()];
-    let s = ccv::CcvShape { c: c as u32, dc: dc as u32, h: h as u32, w: w as u32, nw: ls.nw() };
+    let s = ccv::CcvShape {
+        c: c as u32,
+        dc: dc as u32,
+        h: h as u32,
+        w: w as u32,
+        nw: ls.nw(),
+    };
     steps.extend(ccv::record(g, "ccv", mode, &s, &cond, &tb, Some(&sb), &xb, true).unwrap());
     g.run(&steps).unwrap();
     let got = g.read_f32(&xb, 0, x.len()).unwrap();
-    assert_close(&format!("ccvnorm {mode:?} level {level}"), &got, &want, 1e-5, 1e-5, 1e-6);
+    assert_close(
+        &format!("ccvnorm {mode:?} level {level}"),
+        &got,
+        &want,
+        1e-5,
+        1e-5,
+        1e-6,
+    );
 }
 
 #[test]
@@ -295,18 +590,40 @@ fn ccvnorm_tiled_under_small_binding_limit() {
     check_ccv(&g, 46, ccv::Mode::Hierarchical, 5, 2);
 }
 
-fn check_soft_argmin(g: &Gpu, seed: u64, d: usize, h: usize, w: usize, ho: usize, wo: usize, scale: f32) {
+fn check_soft_argmin(
+    g: &Gpu,
+    seed: u64,
+    d: usize,
+    h: usize,
+    w: usize,
+    ho: usize,
+    wo: usize,
+    scale: f32,
+) {
     let mut rg = rng(seed);
     let cost = randn(&mut rg, d * h * w, scale);
     let want = r::soft_argmin(&cost, d, h, w, ho, wo);
-    let s = soft_argmin::SoftArgminShape { d: d as u32, h: h as u32, w: w as u32, ho: ho as u32, wo: wo as u32 };
+    let s = soft_argmin::SoftArgminShape {
+        d: d as u32,
+        h: h as u32,
+        w: w as u32,
+        ho: ho as u32,
+        wo: wo as u32,
+    };
     let cb = g.upload("cost", &cost).unwrap();
     let st = poisoned(g, "state", (soft_argmin::state_bytes(&s) / 4) as usize);
     let ob = poisoned(g, "out", ho * wo);
     let steps = soft_argmin::record(g, "softargmin", &s, &cb, &st, &ob).unwrap();
     g.run(&steps).unwrap();
     let got = g.read_f32(&ob, 0, ho * wo).unwrap();
-    assert_close(&format!("soft-argmin scale {scale} ({} slabs)", steps.len()), &got, &want, 2e-4, 1e-5, 1e-5);
+    assert_close(
+        &format!("soft-argmin scale {scale} ({} slabs)", steps.len()),
+        &got,
+        &want,
+        2e-4,
+        1e-5,
+        1e-5,
+    );
 }
 
 #[test]

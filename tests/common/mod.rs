@@ -14,8 +14,13 @@ pub fn gpu() -> Arc<Gpu> {
 /// A device whose storage bindings are capped at `max_binding` bytes, to force tiling.
 pub fn gpu_with(max_binding: Option<u64>) -> Arc<Gpu> {
     let choice = DeviceChoice::from_env().expect("CCVNORM_DEVICE");
-    Gpu::new(&GpuOptions { choice, max_binding_override: max_binding })
-        .unwrap_or_else(|e| panic!("no GPU adapter for the tests (set VK_DRIVER_FILES for lavapipe): {e}"))
+    Gpu::new(&GpuOptions {
+        choice,
+        max_binding_override: max_binding,
+    })
+    .unwrap_or_else(|e| {
+        panic!("no GPU adapter for the tests (set VK_DRIVER_FILES for lavapipe): {e}")
+    })
 }
 
 pub fn rng(seed: u64) -> rand::rngs::StdRng {
@@ -23,7 +28,9 @@ pub fn rng(seed: u64) -> rand::rngs::StdRng {
 }
 
 pub fn randn(r: &mut impl Rng, n: usize, scale: f32) -> Vec<f32> {
-    (0..n).map(|_| (r.random::<f32>() * 2.0 - 1.0) * scale).collect()
+    (0..n)
+        .map(|_| (r.random::<f32>() * 2.0 - 1.0) * scale)
+        .collect()
 }
 
 /// A buffer of `len` f32 filled with NaN, so unwritten outputs fail the comparison.
@@ -41,11 +48,17 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f32], atol: f32, rtol: f32,
     let mut max_abs = 0f32;
     for (i, (&a, &b)) in got.iter().zip(want).enumerate() {
         let ok = (a - b).abs() <= atol + rtol * b.abs();
-        assert!(ok && a.is_finite(), "{what}: first mismatch at index {i}: got {a}, want {b}");
+        assert!(
+            ok && a.is_finite(),
+            "{what}: first mismatch at index {i}: got {a}, want {b}"
+        );
         num += ((a - b) as f64).powi(2);
         den += (b as f64).powi(2);
         max_abs = max_abs.max((a - b).abs());
     }
     let rel = (num / den.max(1e-30)).sqrt();
-    assert!(rel <= rel_l2, "{what}: relative L2 {rel:e} > {rel_l2:e} (max abs {max_abs:e})");
+    assert!(
+        rel <= rel_l2,
+        "{what}: relative L2 {rel:e} > {rel_l2:e} (max abs {max_abs:e})"
+    );
 }
