@@ -8,7 +8,14 @@ use std::time::Instant;
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
 use ccvnorm::kernels::{ccvnorm as ccv, conv2d, conv3d, deconv3d, lidar, soft_argmin, Step};
 
+fn wanted(name: &str) -> bool {
+    std::env::var("BENCH_FILTER").map_or(true, |f| name.contains(&f))
+}
+
 fn median_ms(g: &Gpu, steps: &[Step], reps: usize) -> f64 {
+    if !wanted(&steps[0].label) {
+        return f64::NAN;
+    }
     g.run(steps).unwrap();
     g.wait().unwrap();
     let mut t: Vec<f64> = (0..reps)
@@ -24,6 +31,9 @@ fn median_ms(g: &Gpu, steps: &[Step], reps: usize) -> f64 {
 }
 
 fn row(name: &str, ms: f64, flops: f64, bytes: f64) {
+    if ms.is_nan() {
+        return;
+    }
     println!(
         "{name:34} {ms:10.2} ms {:9.2} GFLOP/s {:8.2} GB/s",
         flops / ms / 1e6,
@@ -197,6 +207,9 @@ fn main() {
         ),
     ];
     for (name, s) in cases {
+        if !wanted(name) {
+            continue;
+        }
         let wts = conv3d::Conv3dWeights::upload(
             &g,
             "w",
@@ -252,6 +265,9 @@ fn main() {
         ),
     ];
     for (name, s) in dcases {
+        if !wanted(name) {
+            continue;
+        }
         let wts = deconv3d::upload(
             &g,
             "w",

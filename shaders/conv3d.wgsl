@@ -1,9 +1,12 @@
 // Conv3d, kernel 3x3x3, stride 1 or 2, zero padding 1, gather form (spec §5.3), with bias and a fused
 // epilogue (ReLU, then skip add). Register-blocked: each invocation computes 4*OCB4 output channels
-// at one voxel. Grid: x = chunks of 64 positions of the (y, x) plane, y = output slice in the dispatch,
-// z = output-channel block, so every weight address is uniform over the workgroup (a broadcast load,
-// not a gather, on SIMD CPUs such as lavapipe). With COST = 1 the input is the feature pair and the cost volume of spec §4 is gathered
+// at one voxel. With COST = 1 the input is the feature pair and the cost volume of spec §4 is gathered
 // on the fly, so the 64-channel volume is never stored.
+//
+// Grid: x = chunks of 64 positions of the output (y, x) plane, y = output slice of the dispatch,
+// z = output-channel block. Control flow depends only on the workgroup (per-lane conditions are
+// selects on clamped addresses), so weight loads stay uniform: one broadcast load per workgroup
+// instead of a gather on SIMD CPUs such as lavapipe.
 //
 // Tensors are D-major: [D][C][H][W] f32. A dispatch covers output slices z0 .. z0+nz; every binding may
 // be a window of its tensor that starts at element *_off.
@@ -31,59 +34,71 @@ struct Params {
 // [Dout][Cout][Hout][Wout] f32, window from element out_off
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
 
-fn load(ci: u32, zi: i32, yi: i32, xi: i32) -> f32 {
-    if (xi < 0 || u32(xi) >= p.win) { return 0.0; }
-    if (COST == 1u) {
-        // value(c, d, y, x) = fL[c, y, x] for c < feat; fR[c - feat, y, x - d] for x >= d; else 0
-        var xs = xi;
-        if (ci >= p.feat) { xs = xi - zi; }
-        if (xs < 0) { return 0.0; }
-        return inp[(ci * p.hin + u32(yi)) * p.win + u32(xs)];
-    }
-    return inp[((u32(zi) * p.cin + ci) * p.hin + u32(yi)) * p.win + u32(xi) - p.in_off];
-}
-
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let npos = p.hout * p.wout;
     let pos = wid.x * 64u + lid;
-    if (pos >= p.hout * p.wout) { return; }
-    let x = pos % p.wout;
-    let y = pos / p.wout;
+    let live = pos < npos;
+    let q = min(pos, npos - 1u);
+    let x = q % p.wout;
+    let y = q / p.wout;
     let z = p.z0 + wid.y;
     let ob = wid.z;
+    let s = i32(p.stride);
+    let plane = p.hin * p.win;
 
     //@unroll {{OCB4}}
     var acc$ = vec4<f32>(0.0);
-    let s = i32(p.stride);
-    for (var ci = 0u; ci < p.cin; ci++) {
-        for (var kd = 0; kd < 3; kd++) {
-            let zi = i32(z) * s + kd - 1;
-            if (zi < 0 || u32(zi) >= p.din) { continue; }
-            for (var kh = 0; kh < 3; kh++) {
-                let yi = i32(y) * s + kh - 1;
-                if (yi < 0 || u32(yi) >= p.hin) { continue; }
-                let tap = ci * 27u + u32(kd * 9 + kh * 3);
-                for (var kw = 0; kw < 3; kw++) {
-                    let v = load(ci, zi, yi, i32(x) * s + kw - 1);
-                    let wb = (tap + u32(kw)) * p.cout4 + ob * OCB4;
+    for (var kd = 0; kd < 3; kd++) {
+        let zi = i32(z) * s + kd - 1;
+        if (zi < 0 || zi >= i32(p.din)) { continue; } // uniform: z is the workgroup's slice
+        for (var kh = 0; kh < 3; kh++) {
+            let yi = i32(y) * s + kh - 1;
+            let vy = yi >= 0 && yi < i32(p.hin);
+            let yc = u32(clamp(yi, 0, i32(p.hin) - 1));
+            for (var kw = 0; kw < 3; kw++) {
+                let xi = i32(x) * s + kw - 1;
+                var ok = vy && xi >= 0 && xi < i32(p.win);
+                var ibase: u32;
+                var rbase: u32; // COST: the right view's address, shifted by the disparity zi
+                var okr = ok;
+                if (COST == 1u) {
+                    ibase = yc * p.win + u32(clamp(xi, 0, i32(p.win) - 1));
+                    let xs = xi - zi;
+                    okr = ok && xs >= 0;
+                    rbase = p.feat * plane + yc * p.win + u32(clamp(xs, 0, i32(p.win) - 1));
+                } else {
+                    ibase = u32(zi) * p.cin * plane + yc * p.win + u32(clamp(xi, 0, i32(p.win) - 1)) - p.in_off;
+                }
+                let tap = u32(kd * 9 + kh * 3 + kw);
+                var wb = tap * p.cout4 + ob * OCB4;
+                let wstep = 27u * p.cout4;
+                for (var ci = 0u; ci < p.cin; ci++) {
+                    var v: f32;
+                    if (COST == 1u && ci >= p.feat) {
+                        v = select(0.0, inp[rbase + (ci - p.feat) * plane], okr);
+                    } else {
+                        v = select(0.0, inp[ibase + ci * plane], ok);
+                    }
                     //@unroll {{OCB4}}
                     acc$ += wt[wb + $u] * v;
+                    wb += wstep;
                 }
             }
         }
     }
-    let plane = p.hout * p.wout;
-    let obase = (z * p.cout) * plane + y * p.wout + x;
+    if (!live) { return; }
     var accs: array<vec4<f32>, OCB4>;
     //@unroll {{OCB4}}
     accs[$] = acc$;
+    let obase = (z * p.cout) * npos + q;
     for (var j = 0u; j < OCB4; j++) {
         for (var e = 0u; e < 4u; e++) {
             let o = (ob * OCB4 + j) * 4u + e;
             if (o >= p.cout) { break; }
             var v = accs[j][e] + bias[o];
             if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
-            let idx = obase + o * plane;
+            let idx = obase + o * npos;
             if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
             outp[idx - p.out_off] = v;
         }

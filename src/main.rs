@@ -1,27 +1,48 @@
-//! The `ccvnorm` command line.
+//! The `ccvnorm` command line: `infer` (one stereo pair + LiDAR → disparity, depth, colour map, point
+//! cloud), `eval` (a data set → metrics), `demo` (the shipped KITTI frame; also what plain `ccvnorm` runs),
+//! `devices` and `run-tensors`.
+
+mod cli;
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use ccvnorm::gpu::{list_adapters, DeviceChoice, Gpu, GpuOptions};
+use ccvnorm::gpu::list_adapters;
 use ccvnorm::model::{Engine, Frame};
 use ccvnorm::tensorfile;
 use clap::{Parser, Subcommand};
+use cli::common::DeviceArgs;
+use cli::demo::DemoArgs;
+use cli::eval::EvalArgs;
+use cli::infer::InferArgs;
 
 #[derive(Parser)]
 #[command(
     name = "ccvnorm",
     version,
-    about = "LiDAR + stereo depth with CCVNorm on any GPU wgpu supports, or on lavapipe"
+    about = "LiDAR + stereo depth with CCVNorm on any GPU wgpu supports, or on lavapipe",
+    long_about = "LiDAR + stereo depth with CCVNorm (Wang et al., IROS 2019) on any GPU wgpu supports, or on \
+                  lavapipe.\n\nWith no subcommand, runs the demo: the shipped KITTI frame (data/kitti/) with \
+                  weights/ccvnorm_full.safetensors, written to out/demo/ (the demo options below apply).",
+    args_conflicts_with_subcommands = true
 )]
 struct Cli {
     #[command(subcommand)]
     cmd: Option<Cmd>,
+    #[command(flatten)]
+    demo: DemoArgs,
 }
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Run the model on one stereo pair (+ LiDAR maps or a Velodyne sweep) and write disparity.png,
+    /// disparity.pfm, disparity_color.png, depth.png and points.ply into --out.
+    Infer(InferArgs),
+    /// Run the model on every frame of a data set and write metrics.csv, metrics.json and error maps.
+    Eval(EvalArgs),
+    /// Run the shipped KITTI frame (data/kitti/) with the shipped full model into out/demo/.
+    Demo(DemoArgs),
     /// List the adapters wgpu sees, with their limits and features.
     Devices,
     /// Run the model on raw tensors: IN holds left_rgb, right_rgb [1,3,H,W] in [0,1] and left_sd,
@@ -39,28 +60,6 @@ enum Cmd {
         #[arg(long)]
         dump: Option<PathBuf>,
     },
-}
-
-#[derive(clap::Args, Clone)]
-struct DeviceArgs {
-    /// auto (a GPU if present, else lavapipe), gpu, or cpu. Default: $CCVNORM_DEVICE or auto.
-    #[arg(long)]
-    device: Option<String>,
-}
-
-impl DeviceArgs {
-    fn open(&self) -> Result<std::sync::Arc<Gpu>> {
-        let choice = match &self.device {
-            Some(d) => d.parse::<DeviceChoice>()?,
-            None => DeviceChoice::from_env()?,
-        };
-        let gpu = Gpu::new(&GpuOptions {
-            choice,
-            max_binding_override: None,
-        })?;
-        eprintln!("device: {}", gpu.describe());
-        Ok(gpu)
-    }
 }
 
 fn devices() -> Result<()> {
@@ -162,10 +161,30 @@ fn main() {
             dev,
             dump,
         }) => run_tensors(weights, inputs, out, dev, dump.as_ref()),
-        None => devices(),
+        Some(Cmd::Infer(a)) => cli::infer::run(a),
+        Some(Cmd::Eval(a)) => cli::eval::run(a),
+        Some(Cmd::Demo(a)) => cli::demo::run(a),
+        None => cli::demo::run(&cli.demo),
     };
     if let Err(e) = res {
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", report(&e));
         std::process::exit(1);
     }
+}
+
+/// The error and its causes on one line, leaving out a cause whose text its parent already quotes
+/// (several library errors include their source in their own message).
+fn report(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let s = cause.to_string();
+        if out.contains(&s) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&s);
+    }
+    out
 }

@@ -461,6 +461,9 @@ pub fn check_outputs(dir: &Path, guard: &OutputGuard) -> Result<()> {
     Ok(())
 }
 
+/// (path, description) of each file written, and notes about the files skipped.
+pub type Written = (Vec<(PathBuf, String)>, Vec<String>);
+
 /// Encodes every output of a frame in memory, then writes each one atomically (checking the guard again).
 /// Returns (path, what) of each file written and notes about the ones skipped.
 pub fn write_outputs(
@@ -468,7 +471,7 @@ pub fn write_outputs(
     input: &StereoInput,
     disp: &DispMap,
     guard: &OutputGuard,
-) -> Result<(Vec<(PathBuf, String)>, Vec<String>)> {
+) -> Result<Written> {
     let path = |n: &str| dir.join(n);
     let mut files: Vec<(PathBuf, Vec<u8>, String)> = Vec::new();
     let mut notes = Vec::new();
@@ -509,7 +512,8 @@ pub fn write_outputs(
             ));
         }
         None => notes.push(
-            "depth.png skipped: no calibration (give --calib, or --focal-convention authors)".into(),
+            "depth.png skipped: no calibration (give --calib, or --focal-convention authors)"
+                .into(),
         ),
     }
     match input.camera() {

@@ -44,7 +44,9 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             );
         }
     }
-    let crop = args.crop.unwrap_or(CropArg::BottomRows { height: DEMO_ROWS });
+    let crop = args
+        .crop
+        .unwrap_or(CropArg::BottomRows { height: DEMO_ROWS });
     println!(
         "demo: the KITTI frame in {} (stereo pair + Velodyne sweep projected with calib.txt), crop: {crop}",
         dir.display()

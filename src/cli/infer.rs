@@ -1,7 +1,7 @@
 //! `ccvnorm infer`: one stereo pair (+ LiDAR) through the model, written as disparity, depth, a colour map
 //! and a point cloud.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -9,6 +9,7 @@ use ccvnorm::io::{
     load_calib, project_stereo_disparity, read_velodyne, LidarFormat, OutputGuard,
     ProjectionOptions,
 };
+use ccvnorm::model::engine::MIN_SIDE;
 use ccvnorm::model::Engine;
 
 use super::common::{
@@ -122,11 +123,22 @@ pub fn run_job(job: &InferJob) -> Result<()> {
     let spec = peek_spec(&weights)?;
     println!("model: {} from {}", describe_spec(&spec), weights.display());
 
-    let mut guard = OutputGuard::new([&job.left, &job.right, &weights]);
-    let input = load_input(job, spec.variant.uses_lidar(), &mut guard)?;
+    let guard = input_guard(job, &weights);
+    let input = load_input(job, spec.variant.uses_lidar())?;
     check_outputs(&job.out, &guard)?;
 
     let (w, h) = (input.width(), input.height());
+    if w < MIN_SIDE || h < MIN_SIDE {
+        bail!(
+            "{}: the frame is {w}x{h}{}; the network needs at least {MIN_SIDE}x{MIN_SIDE}",
+            job.left.display(),
+            if input.offset != (0, 0) || job.crop != CropArg::Full {
+                " after the crop"
+            } else {
+                ""
+            }
+        );
+    }
     let (wp, hp) = (w.div_ceil(32) * 32, h.div_ceil(32) * 32);
     println!(
         "plan: {w}x{h}{}, {:.1} GMAC, about {:.0} MiB of device memory",
@@ -169,14 +181,11 @@ pub fn run_job(job: &InferJob) -> Result<()> {
 }
 
 /// Reads the images, the calibration and the LiDAR of a job, and applies the crop.
-fn load_input(job: &InferJob, uses_lidar: bool, guard: &mut OutputGuard) -> Result<StereoInput> {
+fn load_input(job: &InferJob, uses_lidar: bool) -> Result<StereoInput> {
     let (left, right) = read_pair(&job.left, &job.right)?;
     let (w, h) = (left.width, left.height);
     let calib = match &job.calib {
-        Some(p) => {
-            guard.protect(p);
-            Some(load_calib(p).context("reading the calibration")?)
-        }
+        Some(p) => Some(load_calib(p).context("reading the calibration")?),
         None => None,
     };
     let conv = conversion(job.focal, calib.as_ref(), w)?;
@@ -208,8 +217,6 @@ fn load_input(job: &InferJob, uses_lidar: bool, guard: &mut OutputGuard) -> Resu
                 right: rp,
                 format,
             } => {
-                guard.protect(lp);
-                guard.protect(rp);
                 let l = read_lidar_map(lp, *format, conv.as_ref(), w, h)?;
                 let r = read_lidar_map(rp, *format, conv.as_ref(), w, h)?;
                 println!(
@@ -222,7 +229,6 @@ fn load_input(job: &InferJob, uses_lidar: bool, guard: &mut OutputGuard) -> Resu
                 (Some(l), Some(r))
             }
             LidarInput::Velodyne(vp) => {
-                guard.protect(vp);
                 let Some(calib) = &calib else {
                     bail!(
                         "{}: projecting a Velodyne sweep needs --calib",
@@ -269,6 +275,13 @@ fn load_input(job: &InferJob, uses_lidar: bool, guard: &mut OutputGuard) -> Resu
         Some(r) => input.crop(&r)?,
         None => input,
     };
+    if let (Some(l), Some(r), Some(_)) = (&input.left_sd, &input.right_sd, rect) {
+        println!(
+            "lidar inside the crop: left {}, right {}",
+            describe_density(l),
+            describe_density(r)
+        );
+    }
     if let Some(l) = &input.left_sd {
         if l.valid_count() == 0 {
             eprintln!(
@@ -277,4 +290,21 @@ fn load_input(job: &InferJob, uses_lidar: bool, guard: &mut OutputGuard) -> Resu
         }
     }
     Ok(input)
+}
+
+/// A guard over every input a job names, also those the model ignores.
+fn input_guard(job: &InferJob, weights: &Path) -> OutputGuard {
+    let mut g = OutputGuard::new([job.left.as_path(), job.right.as_path(), weights]);
+    match &job.lidar {
+        LidarInput::None => {}
+        LidarInput::Maps { left, right, .. } => {
+            g.protect(left);
+            g.protect(right);
+        }
+        LidarInput::Velodyne(v) => g.protect(v),
+    }
+    if let Some(c) = &job.calib {
+        g.protect(c);
+    }
+    g
 }

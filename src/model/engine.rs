@@ -172,7 +172,9 @@ impl Engine {
 
     /// Dispatches recorded for frames of `h x w` (after the first such frame), and the ops they came from.
     pub fn recorded(&self, h: u32, w: u32) -> Option<(usize, usize)> {
-        self.plans.get(&(h, w)).map(|p| (p.plan.steps.len(), p.plan.graph.ops.len()))
+        self.plans
+            .get(&(h, w))
+            .map(|p| (p.plan.steps.len(), p.plan.graph.ops.len()))
     }
 
     pub fn gpu(&self) -> &Arc<Gpu> {

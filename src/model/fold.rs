@@ -206,7 +206,15 @@ mod tests {
     use std::collections::HashMap;
 
     fn sd_with(p: &str, mean: f32, var: f32, w: f32, b: f32) -> StateDict {
-        let spec = ModelSpec { variant: Variant::CategoricalHier, cin: 4, f: 1, c1: 1, c2: 1, c3: 1, maxdisp: 192 };
+        let spec = ModelSpec {
+            variant: Variant::CategoricalHier,
+            cin: 4,
+            f: 1,
+            c1: 1,
+            c2: 1,
+            c3: 1,
+            maxdisp: 192,
+        };
         let mut t = HashMap::new();
         t.insert(format!("{p}.running_mean"), vec![mean]);
         t.insert(format!("{p}.running_var"), vec![var]);

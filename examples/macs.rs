@@ -1,0 +1,25 @@
+//! Prints MACs and planned peak memory of the models at a few sizes.
+use ccvnorm::model::{Engine, ModelSpec, Variant};
+fn main() {
+    for (name, f, c1, c2, c3) in [("full", 32, 32, 64, 128), ("reduced", 16, 16, 24, 32)] {
+        for v in [Variant::CategoricalHier, Variant::GcNet] {
+            let spec = ModelSpec {
+                variant: v,
+                cin: if v == Variant::GcNet { 3 } else { 4 },
+                f,
+                c1,
+                c2,
+                c3,
+                maxdisp: 192,
+            };
+            for (h, w) in [(64, 128), (128, 256), (256, 1216), (352, 1216)] {
+                println!(
+                    "{name:8} {:16} {h:4}x{w:<5} {:8.1} GMAC  peak {:8.1} MiB",
+                    v.name(),
+                    Engine::macs(&spec, h, w) as f64 / 1e9,
+                    Engine::planned_peak_bytes(&spec, h, w) as f64 / 1048576.0
+                );
+            }
+        }
+    }
+}

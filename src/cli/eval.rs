@@ -1,0 +1,405 @@
+//! `ccvnorm eval`: every frame of a data set through the model; per-frame and mean metrics (spec §11.4 and
+//! KITTI D1), error maps, a table.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use ccvnorm::io::{
+    self, is_valid, write_atomic, ColorMap, ColorizeOptions, DispMap, LidarFormat, OutputGuard,
+};
+use ccvnorm::metrics::{evaluate_frame, mean_over_frames, FrameMetrics};
+use ccvnorm::model::Engine;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::common::{
+    describe_crop, describe_spec, peek_spec, resolve_weights, CropArg, DeviceArgs, FocalConvention,
+    LidarFormatArg, StereoInput,
+};
+use super::layout::{discover, load, FrameFiles, Layout, LoadOptions};
+
+/// Arguments of `ccvnorm eval`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct EvalArgs {
+    /// The data-set folder (see --layout).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// How the folder is organised.
+    #[arg(long, value_enum)]
+    pub layout: Layout,
+    /// Weights (safetensors). Default: weights/ccvnorm_full.safetensors.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub dev: DeviceArgs,
+    /// "full" or WxH (bottom-left window). Default: 1216x352 for kitti2015, 1216x256 for
+    /// kitti-depth-completion (the authors' crops), full for middlebury.
+    #[arg(long)]
+    pub crop: Option<CropArg>,
+    /// Output folder: metrics.csv, metrics.json, error_maps/ (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Evaluate only the first N frames (in name order).
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// What the KITTI LiDAR maps hold. Default: depth (velodyne_raw, as KITTI ships it).
+    #[arg(long, value_enum)]
+    pub lidar_format: Option<LidarFormatArg>,
+    /// Depth <-> disparity: calib (f*B of each frame's calibration; the authors' table when a frame has
+    /// none) or authors (0.54*f, spec §9, always).
+    #[arg(long, value_enum, default_value_t)]
+    pub focal_convention: FocalConvention,
+    /// One calibration for every frame, instead of the layout's own calibration files.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// |error| in px shown at the top of the error maps' colour scale.
+    #[arg(long, default_value_t = 5.0)]
+    pub error_max: f32,
+    /// Also write each frame's predicted disparity (KITTI 16-bit PNG) to OUT/disparity/.
+    #[arg(long)]
+    pub save_disparity: bool,
+}
+
+/// A frame that could not be evaluated.
+#[derive(serde::Serialize)]
+struct Failure {
+    frame: String,
+    error: String,
+}
+
+/// `ccvnorm eval`.
+pub fn run(a: &EvalArgs) -> Result<()> {
+    let weights = resolve_weights(a.weights.as_deref())?;
+    let spec = peek_spec(&weights)?;
+    println!("model: {} from {}", describe_spec(&spec), weights.display());
+    let uses_lidar = spec.variant.uses_lidar();
+    let found = discover(a.layout, &a.dataset, a.calib.as_deref(), uses_lidar)?;
+    for n in &found.notes {
+        eprintln!("note: {n}");
+    }
+    let mut frames = found.frames;
+    let total = frames.len();
+    if let Some(n) = a.limit {
+        frames.truncate(n);
+    }
+    if frames.is_empty() {
+        bail!(
+            "{}: no frame to evaluate in the {} layout",
+            a.dataset.display(),
+            a.layout.name()
+        );
+    }
+    println!(
+        "dataset: {} ({}), {} of {total} frames",
+        a.dataset.display(),
+        a.layout.name(),
+        frames.len()
+    );
+    let crop = a.crop.unwrap_or(a.layout.default_crop());
+    let opts = LoadOptions {
+        uses_lidar,
+        lidar_format: a
+            .lidar_format
+            .map(LidarFormat::from)
+            .unwrap_or(LidarFormat::Depth),
+        focal: a.focal_convention,
+    };
+
+    // outputs: never over an input
+    let mut guard = OutputGuard::new([&weights]);
+    if let Some(c) = &a.calib {
+        guard.protect(c);
+    }
+    for f in &frames {
+        for p in f.inputs() {
+            guard.protect(p);
+        }
+    }
+    if a.out.exists() && !a.out.is_dir() {
+        bail!("{}: output folder is an existing file", a.out.display());
+    }
+    let csv_path = a.out.join("metrics.csv");
+    let json_path = a.out.join("metrics.json");
+    let err_dir = a.out.join("error_maps");
+    let disp_dir = a.out.join("disparity");
+    guard.check(&csv_path)?;
+    guard.check(&json_path)?;
+    for f in &frames {
+        guard.check(err_dir.join(file_name(&f.name)))?;
+        if a.save_disparity {
+            guard.check(disp_dir.join(file_name(&f.name)))?;
+        }
+    }
+    std::fs::create_dir_all(&err_dir)
+        .with_context(|| format!("{}: cannot create the output folder", err_dir.display()))?;
+    if a.save_disparity {
+        std::fs::create_dir_all(&disp_dir)
+            .with_context(|| format!("{}: cannot create the output folder", disp_dir.display()))?;
+    }
+
+    let t0 = Instant::now();
+    let gpu = a.dev.open()?;
+    let device = gpu.describe();
+    let mut engine = Engine::from_file(gpu, &weights)?;
+    let load_s = t0.elapsed().as_secs_f64();
+    println!("timing: load {load_s:.2} s (device + weights)");
+
+    let pb = ProgressBar::new(frames.len() as u64);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames, eta {eta} {msg}",
+        )
+        .expect("valid template"),
+    );
+    let mut rows: Vec<FrameMetrics> = Vec::new();
+    let mut seconds: Vec<(String, f64)> = Vec::new();
+    let mut failed: Vec<Failure> = Vec::new();
+    let mut said_conv = false;
+    for f in &frames {
+        pb.set_message(f.name.clone());
+        let t = Instant::now();
+        let res = eval_frame(
+            f,
+            &opts,
+            crop,
+            &mut engine,
+            a,
+            &guard,
+            &err_dir,
+            &disp_dir,
+            &mut said_conv,
+            &pb,
+        );
+        match res {
+            Ok(row) => {
+                seconds.push((f.name.clone(), t.elapsed().as_secs_f64()));
+                rows.push(row);
+            }
+            Err(e) => {
+                let msg = format!("{e:#}");
+                pb.suspend(|| eprintln!("frame {}: FAILED: {msg}", f.name));
+                failed.push(Failure {
+                    frame: f.name.clone(),
+                    error: msg,
+                });
+            }
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+
+    let mean = mean_over_frames(&rows);
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in rows.iter().chain(std::iter::once(&mean)) {
+        w.serialize(r).context("encoding metrics.csv")?;
+    }
+    let csv_bytes = w.into_inner().context("encoding metrics.csv")?;
+    guard.check(&csv_path)?;
+    write_atomic(&csv_path, &csv_bytes)?;
+    let json = serde_json::json!({
+        "dataset": a.dataset.display().to_string(),
+        "layout": a.layout.name(),
+        "weights": weights.display().to_string(),
+        "model": spec.variant.name(),
+        "crop": crop.to_string(),
+        "device": device,
+        "frames": rows,
+        "mean": mean,
+        "failed": failed,
+        "seconds": {
+            "load": load_s,
+            "per_frame": seconds.iter().map(|(n, s)| serde_json::json!({"frame": n, "seconds": s})).collect::<Vec<_>>(),
+        },
+    });
+    let json_bytes = serde_json::to_vec_pretty(&json).context("encoding metrics.json")?;
+    guard.check(&json_path)?;
+    write_atomic(&json_path, &json_bytes)?;
+
+    print_table(&rows, &mean);
+    if let Some(first) = seconds.first() {
+        let rest: Vec<f64> = seconds.iter().skip(1).map(|s| s.1).collect();
+        if rest.is_empty() {
+            println!(
+                "timing: first frame {:.2} s (includes pipeline compilation)",
+                first.1
+            );
+        } else {
+            println!(
+                "timing: first frame {:.2} s (includes pipeline compilation), then {:.2} s per frame",
+                first.1,
+                rest.iter().sum::<f64>() / rest.len() as f64
+            );
+        }
+    }
+    println!("wrote:");
+    println!("  {}", csv_path.display());
+    println!("  {}", json_path.display());
+    println!("  {}/ ({} error maps)", err_dir.display(), rows.len());
+    if a.save_disparity {
+        println!("  {}/ ({} disparity maps)", disp_dir.display(), rows.len());
+    }
+    if !failed.is_empty() {
+        bail!(
+            "{} of {} frames failed: {}",
+            failed.len(),
+            frames.len(),
+            failed
+                .iter()
+                .map(|f| f.frame.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    Ok(())
+}
+
+/// A frame name as a file name in an output folder.
+fn file_name(frame: &str) -> String {
+    format!("{}.png", frame.replace(['/', '\\'], "_"))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn eval_frame(
+    f: &FrameFiles,
+    opts: &LoadOptions,
+    crop: CropArg,
+    engine: &mut Engine,
+    a: &EvalArgs,
+    guard: &OutputGuard,
+    err_dir: &Path,
+    disp_dir: &Path,
+    said_conv: &mut bool,
+    pb: &ProgressBar,
+) -> Result<FrameMetrics> {
+    let (input, conv_what) = load(f, opts)?;
+    let (w, h) = (input.width(), input.height());
+    let rect = crop.rect(w, h, &f.left)?;
+    if !*said_conv {
+        *said_conv = true;
+        pb.suspend(|| {
+            println!("crop: {}", describe_crop(rect.as_ref(), w, h));
+            if let Some(c) = &conv_what {
+                println!("depth<->disparity: {c}");
+            }
+        });
+    }
+    let input: StereoInput = match rect {
+        Some(r) => input.crop(&r)?,
+        None => input,
+    };
+    let pred = input.run(engine)?;
+    // Depth GT (KITTI depth completion): disparity metrics against it converted to disparity too.
+    let conv = input.conv;
+    let gt_disp = match (&input.gt_disp, &input.gt_depth, &conv) {
+        (Some(g), _, _) => Some(g.clone()),
+        (None, Some(d), Some(c)) => Some(c.depth_map_to_disp(d)),
+        _ => None,
+    };
+    let row = evaluate_frame(
+        f.name.clone(),
+        &pred,
+        gt_disp.as_ref(),
+        input.gt_depth.as_ref(),
+        conv.map(|c| c.fb()),
+    )
+    .with_context(|| format!("{}: metrics", f.left.display()))?;
+    if let Some(gt) = &gt_disp {
+        let p = err_dir.join(file_name(&f.name));
+        let bytes = error_map_png(&pred, gt, a.error_max, &p)?;
+        guard.write(&p, &bytes)?;
+    }
+    if a.save_disparity {
+        let p = disp_dir.join(file_name(&f.name));
+        guard.write(&p, &io::encode_kitti_png(&pred, &p)?)?;
+    }
+    Ok(row)
+}
+
+/// |pred − gt| colour-coded over 0..`max` px (turbo, with scale bar); black where the GT is invalid.
+fn error_map_png(pred: &DispMap, gt: &DispMap, max: f32, path: &Path) -> Result<Vec<u8>> {
+    let data = pred
+        .data
+        .iter()
+        .zip(&gt.data)
+        .map(|(&p, &t)| {
+            if is_valid(t) {
+                // a perfect pixel still gets the bottom colour, not the invalid black
+                (p - t).abs().max(f32::MIN_POSITIVE)
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let err = DispMap {
+        width: gt.width,
+        height: gt.height,
+        data,
+    };
+    let opts = ColorizeOptions {
+        colormap: ColorMap::Turbo,
+        range: Some((0.0, max.max(1e-3))),
+        scale_bar: true,
+    };
+    Ok(io::output::encode_disparity_color_png(&err, &opts, path)?)
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map(|x| format!("{:.2}", 100.0 * x)).unwrap_or("-".into())
+}
+
+fn num(v: Option<f64>, prec: usize) -> String {
+    v.map(|x| format!("{x:.prec$}")).unwrap_or("-".into())
+}
+
+fn print_table(rows: &[FrameMetrics], mean: &FrameMetrics) {
+    let depth = rows.iter().any(|r| r.rmse_mm.is_some());
+    let width = rows
+        .iter()
+        .map(|r| r.frame.len())
+        .max()
+        .unwrap_or(5)
+        .max(5)
+        .max(format!("mean ({})", mean.frames).len());
+    let mut head = format!(
+        "{:<width$} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "frame", ">1px %", ">2px %", ">3px %", "D1 %", "RMSE px", "MAE px"
+    );
+    if depth {
+        head += &format!(
+            " {:>9} {:>9} {:>8} {:>8} {:>7}",
+            "RMSE mm", "MAE mm", "iRMSE", "iMAE", "MRE"
+        );
+    }
+    println!("{head}");
+    println!("{}", "-".repeat(head.len()));
+    let line = |r: &FrameMetrics| {
+        let mut s = format!(
+            "{:<width$} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+            r.frame,
+            pct(r.err_1px),
+            pct(r.err_2px),
+            pct(r.err_3px),
+            pct(r.d1),
+            num(r.rmse_px, 3),
+            num(r.mae_px, 3)
+        );
+        if depth {
+            s += &format!(
+                " {:>9} {:>9} {:>8} {:>8} {:>7}",
+                num(r.rmse_mm, 1),
+                num(r.mae_mm, 1),
+                num(r.irmse_1km, 3),
+                num(r.imae_1km, 3),
+                num(r.mre, 4)
+            );
+        }
+        s
+    };
+    for r in rows {
+        println!("{}", line(r));
+    }
+    println!("{}", "-".repeat(head.len()));
+    let mut m = mean.clone();
+    m.frame = format!("mean ({})", mean.frames);
+    println!("{}", line(&m));
+}

@@ -1,0 +1,790 @@
+//! The `ccvnorm` binary end to end: `infer` (Velodyne + calibration, LiDAR maps), `eval` (a tiny Middlebury
+//! folder with a broken frame), `demo`, and the errors for bad inputs. Small crops and the reduced-width
+//! fixture models keep each inference to a few seconds on lavapipe.
+//!
+//! Needs an adapter: on a machine without a GPU set `VK_DRIVER_FILES=/usr/share/vulkan/icd.d/lvp_icd.json`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use ccvnorm::io::{
+    colorized_size, parse_ply_header, project_depth, read_kitti_png, read_object_calib, read_pfm,
+    read_ply, read_rgb, read_velodyne, write_kitti_png, write_pfm, write_rgb_png, Camera,
+    ColorizeOptions, CropRect, DepthToDisparity, PlyFormat, ProjectionOptions,
+};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn data(p: &str) -> PathBuf {
+    root().join("data").join(p)
+}
+
+fn fixture(variant: &str) -> PathBuf {
+    root()
+        .join("tests/fixtures")
+        .join(variant)
+        .join("weights.safetensors")
+}
+
+fn run<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
+    run_in(&root(), args)
+}
+
+fn run_in<S: AsRef<std::ffi::OsStr>>(cwd: &Path, args: &[S]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ccvnorm"))
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .expect("running the ccvnorm binary")
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[track_caller]
+fn assert_ok(o: &Output) -> (String, String) {
+    let (out, err) = text(o);
+    assert!(
+        o.status.success(),
+        "ccvnorm failed ({:?})\nstdout:\n{out}\nstderr:\n{err}",
+        o.status
+    );
+    (out, err)
+}
+
+/// Fails with a non-zero exit, no panic, and every `needles` in stderr.
+#[track_caller]
+fn assert_fails(o: &Output, needles: &[&str]) -> String {
+    let (out, err) = text(o);
+    assert!(
+        !o.status.success(),
+        "ccvnorm succeeded but should have failed\nstdout:\n{out}\nstderr:\n{err}"
+    );
+    assert_ne!(o.status.code(), Some(101), "a panic:\n{err}");
+    assert!(!err.contains("panicked"), "a panic:\n{err}");
+    for n in needles {
+        assert!(err.contains(n), "stderr lacks {n:?}:\n{err}");
+    }
+    err
+}
+
+fn files_in(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// Checks the outputs of `infer` in `dir` for a `w x h` run: every file parses with the library's readers.
+fn check_outputs(dir: &Path, w: u32, h: u32, with_depth: bool, with_ply: bool) {
+    let disp = read_kitti_png(dir.join("disparity.png")).unwrap();
+    assert_eq!((disp.width, disp.height), (w, h));
+    assert!(
+        disp.valid_count() > (w * h / 2) as usize,
+        "a dense prediction"
+    );
+    let pfm = read_pfm(dir.join("disparity.pfm")).unwrap();
+    assert_eq!((pfm.width, pfm.height), (w, h));
+    for (a, b) in pfm.data.iter().zip(&disp.data) {
+        if *b > 0.0 {
+            assert!((a - b).abs() <= 1.0 / 512.0 + 1e-6, "pfm {a} vs png {b}");
+        }
+    }
+    let color = read_rgb(dir.join("disparity_color.png")).unwrap();
+    assert_eq!(
+        (color.width, color.height),
+        colorized_size(w, h, &ColorizeOptions::default())
+    );
+    let depth = dir.join("depth.png");
+    assert_eq!(depth.exists(), with_depth, "depth.png");
+    if with_depth {
+        let d = read_kitti_png(&depth).unwrap();
+        assert_eq!((d.width, d.height), (w, h));
+        assert!(d.valid_count() > 0);
+    }
+    let ply = dir.join("points.ply");
+    assert_eq!(ply.exists(), with_ply, "points.ply");
+    if with_ply {
+        let bytes = std::fs::read(&ply).unwrap();
+        let head = parse_ply_header(&bytes, &ply).unwrap();
+        assert_eq!(head.format, PlyFormat::BinaryLittleEndian);
+        let pts = read_ply(&ply).unwrap();
+        assert_eq!(pts.len(), head.vertex_count);
+        assert!(!pts.is_empty());
+        assert!(pts.iter().all(|p| p.z > 0.0 && p.z <= 100.0));
+    }
+    let leftovers: Vec<_> = files_in(dir)
+        .into_iter()
+        .filter(|n| n.starts_with(".ccvnorm-tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+}
+
+#[test]
+fn infer_velodyne_and_calib_end_to_end() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("new/out"); // created, parents too
+    let o = run(&[
+        "infer".as_ref(),
+        "--left".as_ref(),
+        data("kitti/left.png").as_os_str(),
+        "--right".as_ref(),
+        data("kitti/right.png").as_os_str(),
+        "--velodyne".as_ref(),
+        data("kitti/velodyne.bin").as_os_str(),
+        "--calib".as_ref(),
+        data("kitti/calib.txt").as_os_str(),
+        "--crop".as_ref(),
+        "96x64".as_ref(),
+        "--weights".as_ref(),
+        fixture("categorical").as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    let (stdout, _) = assert_ok(&o);
+    assert!(stdout.contains("first frame"), "timing printed:\n{stdout}");
+    assert!(
+        stdout.contains("rows 311..375"),
+        "crop described:\n{stdout}"
+    );
+    for n in [
+        "disparity.png",
+        "disparity.pfm",
+        "disparity_color.png",
+        "depth.png",
+        "points.ply",
+    ] {
+        assert!(
+            stdout.contains(&out.join(n).display().to_string()),
+            "{n} listed"
+        );
+    }
+    check_outputs(&out, 96, 64, true, true);
+    // depth.png is f*B / disparity with the calibration's f*B
+    let calib = read_object_calib(data("kitti/calib.txt")).unwrap();
+    let disp = read_pfm(out.join("disparity.pfm")).unwrap();
+    let depth = read_kitti_png(out.join("depth.png")).unwrap();
+    for (d, z) in disp.data.iter().zip(&depth.data) {
+        let want = (calib.fb() / *d as f64) as f32;
+        assert!((z - want).abs() <= 1.0 / 256.0, "depth {z} vs {want}");
+    }
+}
+
+/// LiDAR as KITTI 16-bit depth maps, converted with the authors' 0.54*f table (no calibration: no point
+/// cloud); the inputs sit in the output folder, which is fine as long as no input is overwritten.
+#[test]
+fn infer_lidar_depth_maps_authors_convention_into_the_input_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    for f in ["left.png", "right.png", "lidar_depth.png"] {
+        std::fs::copy(data(&format!("kitti/{f}")), dir.join(f)).unwrap();
+    }
+    let calib = read_object_calib(data("kitti/calib.txt")).unwrap();
+    let pts = read_velodyne(data("kitti/velodyne.bin")).unwrap();
+    let right = project_depth(
+        &pts,
+        &calib,
+        Camera::Right,
+        1242,
+        375,
+        &ProjectionOptions::default(),
+    );
+    write_kitti_png(dir.join("lidar_depth_right.png"), &right).unwrap();
+    let before = files_in(dir);
+    let o = run(&[
+        "infer".as_ref(),
+        "--left".as_ref(),
+        dir.join("left.png").as_os_str(),
+        "--right".as_ref(),
+        dir.join("right.png").as_os_str(),
+        "--lidar-left".as_ref(),
+        dir.join("lidar_depth.png").as_os_str(),
+        "--lidar-right".as_ref(),
+        dir.join("lidar_depth_right.png").as_os_str(),
+        "--lidar-format".as_ref(),
+        "depth".as_ref(),
+        "--focal-convention".as_ref(),
+        "authors".as_ref(),
+        "--crop".as_ref(),
+        "64x64".as_ref(),
+        "--weights".as_ref(),
+        fixture("continuous").as_os_str(),
+        "--out".as_ref(),
+        dir.as_os_str(),
+    ]);
+    let (stdout, stderr) = assert_ok(&o);
+    assert!(stdout.contains("0.54*f"), "{stdout}");
+    assert!(stderr.contains("points.ply skipped"), "{stderr}");
+    check_outputs(dir, 64, 64, true, false);
+    // the inputs are untouched
+    for f in ["left.png", "right.png", "lidar_depth.png"] {
+        assert_eq!(
+            std::fs::read(dir.join(f)).unwrap(),
+            std::fs::read(data(&format!("kitti/{f}"))).unwrap(),
+            "{f} changed"
+        );
+    }
+    let after = files_in(dir);
+    assert_eq!(after.len(), before.len() + 4, "{after:?}");
+    // depth.png uses the same convention: 0.54 * 721.5377 / disparity
+    let conv = DepthToDisparity::authors_for_width(1242).unwrap();
+    let disp = read_pfm(dir.join("disparity.pfm")).unwrap();
+    let depth = read_kitti_png(dir.join("depth.png")).unwrap();
+    for (d, z) in disp.data.iter().zip(&depth.data) {
+        let want = conv.disp_to_depth(*d);
+        assert!((z - want).abs() <= 1.0 / 256.0, "depth {z} vs {want}");
+    }
+}
+
+#[test]
+fn infer_refuses_to_overwrite_an_input_named_like_an_output() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let lidar = dir.join("disparity.png"); // an input with an output's name
+    std::fs::copy(data("kitti/lidar_disp.png"), &lidar).unwrap();
+    let o = run(&[
+        "infer".as_ref(),
+        "--left".as_ref(),
+        data("kitti/left.png").as_os_str(),
+        "--right".as_ref(),
+        data("kitti/right.png").as_os_str(),
+        "--lidar-left".as_ref(),
+        lidar.as_os_str(),
+        "--lidar-right".as_ref(),
+        lidar.as_os_str(),
+        "--crop".as_ref(),
+        "64x64".as_ref(),
+        "--weights".as_ref(),
+        fixture("categorical").as_os_str(),
+        "--out".as_ref(),
+        dir.as_os_str(),
+    ]);
+    assert_fails(&o, &["refusing to overwrite an input", "disparity.png"]);
+    assert_eq!(
+        std::fs::read(&lidar).unwrap(),
+        std::fs::read(data("kitti/lidar_disp.png")).unwrap()
+    );
+    assert_eq!(files_in(dir), vec!["disparity.png"], "nothing written");
+}
+
+#[test]
+fn infer_with_gcnet_ignores_lidar_politely() {
+    // Both runs stop on purpose before inference (a 16x16 crop is below the network's minimum), after the
+    // LiDAR handling: GC-Net weights need no LiDAR argument, and LiDAR arguments only get a note.
+    let tmp = tempfile::tempdir().unwrap();
+    let o = run(&[
+        "infer".as_ref(),
+        "--left".as_ref(),
+        data("kitti/left.png").as_os_str(),
+        "--right".as_ref(),
+        data("kitti/right.png").as_os_str(),
+        "--crop".as_ref(),
+        "16x16".as_ref(),
+        "--weights".as_ref(),
+        fixture("gcnet").as_os_str(),
+        "--out".as_ref(),
+        tmp.path().join("o").as_os_str(),
+    ]);
+    // 16x16 is below the network's minimum: a clear error, not a LiDAR complaint
+    let err = assert_fails(&o, &["at least 32x32"]);
+    assert!(!err.contains("LiDAR"), "{err}");
+    assert!(
+        !tmp.path().join("o").exists(),
+        "no output folder on failure"
+    );
+    // and with LiDAR arguments, a note says they are ignored
+    let o = run(&[
+        "infer".as_ref(),
+        "--left".as_ref(),
+        data("kitti/left.png").as_os_str(),
+        "--right".as_ref(),
+        data("kitti/right.png").as_os_str(),
+        "--velodyne".as_ref(),
+        data("kitti/velodyne.bin").as_os_str(),
+        "--calib".as_ref(),
+        data("kitti/calib.txt").as_os_str(),
+        "--crop".as_ref(),
+        "16x16".as_ref(),
+        "--weights".as_ref(),
+        fixture("gcnet").as_os_str(),
+        "--out".as_ref(),
+        tmp.path().join("o").as_os_str(),
+    ]);
+    assert_fails(
+        &o,
+        &["GC-Net weights, which use no LiDAR", "at least 32x32"],
+    );
+}
+
+#[test]
+fn bad_inputs_fail_naming_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let out = dir.join("out");
+    let base = |left: &Path, right: &Path, velo: &Path, calib: &Path, weights: &Path| {
+        run(&[
+            "infer".as_ref(),
+            "--left".as_ref(),
+            left.as_os_str(),
+            "--right".as_ref(),
+            right.as_os_str(),
+            "--velodyne".as_ref(),
+            velo.as_os_str(),
+            "--calib".as_ref(),
+            calib.as_os_str(),
+            "--crop".as_ref(),
+            "64x64".as_ref(),
+            "--weights".as_ref(),
+            weights.as_os_str(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ])
+    };
+    let (l, r, v, c, w) = (
+        data("kitti/left.png"),
+        data("kitti/right.png"),
+        data("kitti/velodyne.bin"),
+        data("kitti/calib.txt"),
+        fixture("categorical"),
+    );
+    let s = |p: &Path| p.display().to_string();
+
+    // missing left image
+    let missing = dir.join("no_such_left.png");
+    assert_fails(&base(&missing, &r, &v, &c, &w), &[&s(&missing)]);
+
+    // left/right of different sizes: both named
+    let other = data("middlebury-motorcycle/right.png");
+    assert_fails(
+        &base(&l, &other, &v, &c, &w),
+        &[&s(&l), &s(&other), "1242x375", "741x500"],
+    );
+
+    // a Velodyne file whose length is not a multiple of 16
+    let bad_velo = dir.join("short.bin");
+    std::fs::write(&bad_velo, [0u8; 17]).unwrap();
+    assert_fails(
+        &base(&l, &r, &bad_velo, &c, &w),
+        &[&s(&bad_velo), "multiple of 16"],
+    );
+
+    // a calibration without P2
+    let text = std::fs::read_to_string(&c).unwrap();
+    let no_p2: String = text
+        .lines()
+        .filter(|l| !l.starts_with("P2:"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let bad_calib = dir.join("calib_no_p2.txt");
+    std::fs::write(&bad_calib, no_p2).unwrap();
+    assert_fails(&base(&l, &r, &v, &bad_calib, &w), &[&s(&bad_calib), "P2"]);
+
+    // a corrupt weights file
+    let bad_w = dir.join("corrupt.safetensors");
+    std::fs::write(&bad_w, b"this is not a safetensors file at all").unwrap();
+    assert_fails(&base(&l, &r, &v, &c, &bad_w), &[&s(&bad_w)]);
+
+    // a missing weights file, with the hint
+    let no_w = dir.join("absent.safetensors");
+    assert_fails(
+        &base(&l, &r, &v, &c, &no_w),
+        &[&s(&no_w), "weights/README.md"],
+    );
+
+    // a LiDAR map of the wrong size
+    let small = dir.join("small_lidar.png");
+    std::fs::copy(data("middlebury-motorcycle/disp_gt.png"), &small).unwrap();
+    let o = run(&[
+        "infer".as_ref(),
+        "--left".as_ref(),
+        l.as_os_str(),
+        "--right".as_ref(),
+        r.as_os_str(),
+        "--lidar-left".as_ref(),
+        small.as_os_str(),
+        "--lidar-right".as_ref(),
+        small.as_os_str(),
+        "--weights".as_ref(),
+        w.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_fails(&o, &[&s(&small), "size mismatch"]);
+
+    // a LiDAR model without LiDAR
+    let o = run(&[
+        "infer".as_ref(),
+        "--left".as_ref(),
+        l.as_os_str(),
+        "--right".as_ref(),
+        r.as_os_str(),
+        "--weights".as_ref(),
+        w.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_fails(&o, &["--velodyne"]);
+
+    // depth maps without any focal*baseline
+    let o = run(&[
+        "infer".as_ref(),
+        "--left".as_ref(),
+        l.as_os_str(),
+        "--right".as_ref(),
+        r.as_os_str(),
+        "--lidar-left".as_ref(),
+        data("kitti/lidar_depth.png").as_os_str(),
+        "--lidar-right".as_ref(),
+        data("kitti/lidar_depth.png").as_os_str(),
+        "--lidar-format".as_ref(),
+        "depth".as_ref(),
+        "--weights".as_ref(),
+        w.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_fails(&o, &["lidar_depth.png", "--calib"]);
+
+    // a crop larger than the image
+    let o = run(&[
+        "infer".as_ref(),
+        "--left".as_ref(),
+        l.as_os_str(),
+        "--right".as_ref(),
+        r.as_os_str(),
+        "--velodyne".as_ref(),
+        v.as_os_str(),
+        "--calib".as_ref(),
+        c.as_os_str(),
+        "--crop".as_ref(),
+        "2000x64".as_ref(),
+        "--weights".as_ref(),
+        w.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_fails(&o, &[&s(&l), "does not fit"]);
+
+    // --velodyne without --calib is a usage error
+    let o = run(&[
+        "infer".as_ref(),
+        "--left".as_ref(),
+        l.as_os_str(),
+        "--right".as_ref(),
+        r.as_os_str(),
+        "--velodyne".as_ref(),
+        v.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_fails(&o, &["--calib"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        !out.exists(),
+        "no output folder after any of these failures"
+    );
+}
+
+/// Writes a `w x h` crop at (x, y) of the Middlebury Motorcycle pair as a scene folder in the Middlebury
+/// layout (im0.png, im1.png, disp0GT.pfm).
+fn middlebury_scene(dir: &Path, x: u32, y: u32, w: u32, h: u32) {
+    std::fs::create_dir_all(dir).unwrap();
+    let rect = CropRect {
+        x,
+        y,
+        width: w,
+        height: h,
+    };
+    let src = |f: &str| data(&format!("middlebury-motorcycle/{f}"));
+    let l = read_rgb(src("left.png")).unwrap();
+    let r = read_rgb(src("right.png")).unwrap();
+    let gt = read_pfm(src("disp_gt.pfm")).unwrap();
+    write_rgb_png(dir.join("im0.png"), &l.crop(&rect, dir).unwrap()).unwrap();
+    write_rgb_png(dir.join("im1.png"), &r.crop(&rect, dir).unwrap()).unwrap();
+    write_pfm(dir.join("disp0GT.pfm"), &gt.crop(&rect, dir).unwrap()).unwrap();
+}
+
+#[test]
+fn eval_middlebury_reports_and_skips_a_broken_frame() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("middlebury");
+    middlebury_scene(&ds.join("a_good"), 300, 200, 64, 64);
+    middlebury_scene(&ds.join("b_broken"), 300, 200, 64, 64);
+    // the broken frame's right image has another size
+    let r = read_rgb(data("middlebury-motorcycle/right.png")).unwrap();
+    let small = CropRect {
+        x: 0,
+        y: 0,
+        width: 48,
+        height: 40,
+    };
+    let broken_right = ds.join("b_broken/im1.png");
+    write_rgb_png(&broken_right, &r.crop(&small, &ds).unwrap()).unwrap();
+
+    let out = tmp.path().join("eval");
+    let o = run(&[
+        "eval".as_ref(),
+        "--dataset".as_ref(),
+        ds.as_os_str(),
+        "--layout".as_ref(),
+        "middlebury".as_ref(),
+        "--weights".as_ref(),
+        fixture("categorical").as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    let stderr = assert_fails(
+        &o,
+        &[
+            "b_broken",
+            &broken_right.display().to_string(),
+            "1 of 2 frames failed",
+        ],
+    );
+    let (stdout, _) = text(&o);
+    assert!(stdout.contains("a_good"), "table:\n{stdout}\n{stderr}");
+
+    // metrics.csv: the good frame and the mean row, not the broken one
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 3, "{csv}");
+    assert!(lines[0]
+        .starts_with("frame,frames,disp_valid_px,err_1px,err_2px,err_3px,d1,rmse_px,mae_px"));
+    assert!(lines[1].starts_with("a_good,1,"), "{csv}");
+    assert!(lines[2].starts_with("mean,1,"), "{csv}");
+    assert!(!csv.contains("b_broken"));
+    let row: Vec<&str> = lines[1].split(',').collect();
+    let valid: u64 = row[2].parse().unwrap();
+    assert!(valid > 2000, "GT pixels of a 64x64 crop: {valid}");
+    for v in &row[3..9] {
+        let x: f64 = v.parse().unwrap();
+        assert!(x.is_finite() && x >= 0.0);
+    }
+
+    // metrics.json: the same numbers plus the failure
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(json["layout"], "middlebury");
+    assert_eq!(json["frames"].as_array().unwrap().len(), 1);
+    assert_eq!(json["frames"][0]["frame"], "a_good");
+    assert_eq!(json["mean"]["frames"], 1);
+    assert_eq!(json["failed"][0]["frame"], "b_broken");
+    assert!(json["failed"][0]["error"]
+        .as_str()
+        .unwrap()
+        .contains("im1.png"));
+    let e1: f64 = row[3].parse().unwrap();
+    assert!((json["frames"][0]["err_1px"].as_f64().unwrap() - e1).abs() < 1e-12);
+
+    // the error map: the frame's size plus the scale bar
+    let em = read_rgb(out.join("error_maps/a_good.png")).unwrap();
+    assert_eq!(
+        (em.width, em.height),
+        colorized_size(64, 64, &ColorizeOptions::default())
+    );
+    assert!(!out.join("error_maps/b_broken.png").exists());
+}
+
+/// The two KITTI layouts, one small frame each (the sample frame stands in for every file; its LiDAR depth
+/// map doubles as ground truth).
+#[test]
+fn eval_kitti_layouts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let k = |f: &str| data(&format!("kitti/{f}"));
+    let put = |dst: PathBuf, src: PathBuf| {
+        std::fs::create_dir_all(dst.parent().unwrap()).unwrap();
+        std::fs::copy(src, dst).unwrap();
+    };
+
+    // kitti2015: training/ with an object-format calib/, LiDAR as the authors copy it (velodyne_2/NNNNNN.png);
+    // the second frame has no LiDAR and is left out, as in the paper
+    let t = tmp.path().join("kitti2015/training");
+    for id in ["000000", "000001"] {
+        put(t.join(format!("image_2/{id}_10.png")), k("left.png"));
+        put(t.join(format!("image_3/{id}_10.png")), k("right.png"));
+        put(
+            t.join(format!("disp_noc_0/{id}_10.png")),
+            k("lidar_disp.png"),
+        );
+    }
+    put(t.join("velodyne_2/000000.png"), k("lidar_depth.png"));
+    put(t.join("velodyne_3/000000.png"), k("lidar_depth.png"));
+    put(t.join("calib/000000.txt"), k("calib.txt"));
+    let out = tmp.path().join("out2015");
+    let o = run(&[
+        "eval".as_ref(),
+        "--dataset".as_ref(),
+        tmp.path().join("kitti2015").as_os_str(),
+        "--layout".as_ref(),
+        "kitti2015".as_ref(),
+        "--crop".as_ref(),
+        "64x64".as_ref(),
+        "--weights".as_ref(),
+        fixture("categorical").as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    let (stdout, stderr) = assert_ok(&o);
+    assert!(stderr.contains("1 frame has no velodyne_2"), "{stderr}");
+    assert!(stdout.contains("from the calibration"), "{stdout}");
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(csv.lines().nth(1).unwrap().starts_with("000000_10,1,"));
+    assert!(out.join("error_maps/000000_10.png").exists());
+
+    // kitti-depth-completion: a date folder with two drives, raw images under image_0x/data/, the authors'
+    // focal table (no calibration); --limit 1 takes the first drive only
+    let date = tmp.path().join("2011_09_26");
+    for drive in ["drive_a_sync", "drive_b_sync"] {
+        let d = date.join(drive);
+        let n = "0000000005.png";
+        put(d.join("image_02/data").join(n), k("left.png"));
+        put(d.join("image_03/data").join(n), k("right.png"));
+        put(
+            d.join("proj_depth/velodyne_raw/image_02").join(n),
+            k("lidar_depth.png"),
+        );
+        put(
+            d.join("proj_depth/velodyne_raw/image_03").join(n),
+            k("lidar_depth.png"),
+        );
+        put(
+            d.join("proj_depth/groundtruth/image_02").join(n),
+            k("lidar_depth.png"),
+        );
+    }
+    let out = tmp.path().join("outkdc");
+    let o = run(&[
+        "eval".as_ref(),
+        "--dataset".as_ref(),
+        date.as_os_str(),
+        "--layout".as_ref(),
+        "kitti-depth-completion".as_ref(),
+        "--crop".as_ref(),
+        "64x64".as_ref(),
+        "--limit".as_ref(),
+        "1".as_ref(),
+        "--weights".as_ref(),
+        fixture("categorical").as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    let (stdout, _) = assert_ok(&o);
+    assert!(stdout.contains("1 of 2 frames"), "{stdout}");
+    assert!(stdout.contains("0.54*f"), "{stdout}");
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    let f = &json["frames"][0];
+    assert_eq!(f["frame"], "drive_a_sync/0000000005");
+    for key in [
+        "err_3px",
+        "d1",
+        "rmse_px",
+        "rmse_mm",
+        "mae_mm",
+        "irmse_1km",
+        "imae_1km",
+        "mre",
+    ] {
+        assert!(f[key].as_f64().unwrap().is_finite(), "{key}: {f}");
+    }
+    assert_eq!(f["depth_valid_px"], f["disp_valid_px"]);
+    assert!(out.join("error_maps/drive_a_sync_0000000005.png").exists());
+}
+
+#[test]
+fn eval_refuses_a_missing_or_foreign_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    for layout in ["kitti2015", "kitti-depth-completion", "middlebury"] {
+        let o = run(&[
+            "eval".as_ref(),
+            "--dataset".as_ref(),
+            tmp.path().as_os_str(),
+            "--layout".as_ref(),
+            layout.as_ref(),
+            "--weights".as_ref(),
+            fixture("categorical").as_os_str(),
+            "--out".as_ref(),
+            tmp.path().join("out").as_os_str(),
+        ]);
+        assert_fails(&o, &[&tmp.path().display().to_string()]);
+    }
+    assert!(!tmp.path().join("out").exists());
+}
+
+#[test]
+fn demo_runs_the_shipped_frame_with_given_weights() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    // no subcommand: the demo, with its options at the top level
+    let o = run_in(
+        tmp.path(),
+        &[
+            "--weights".as_ref(),
+            fixture("categorical").as_os_str(),
+            "--crop".as_ref(),
+            "64x64".as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ],
+    );
+    let (stdout, _) = assert_ok(&o);
+    assert!(stdout.contains("demo:"), "{stdout}");
+    assert!(stdout.contains("first frame"), "{stdout}");
+    check_outputs(&out, 64, 64, true, true);
+}
+
+#[test]
+fn demo_without_weights_says_which_file_and_where_to_read() {
+    let tmp = tempfile::tempdir().unwrap();
+    let absent = tmp.path().join("ccvnorm_full.safetensors");
+    let o = run_in(
+        tmp.path(),
+        &[
+            "demo".as_ref(),
+            "--weights".as_ref(),
+            absent.as_os_str(),
+            "--out".as_ref(),
+            tmp.path().join("o").as_os_str(),
+        ],
+    );
+    assert_fails(&o, &[&absent.display().to_string(), "weights/README.md"]);
+    // the default weights, when they are not there yet
+    if !root().join("weights/ccvnorm_full.safetensors").exists() {
+        let o = run_in(tmp.path(), &["demo"]);
+        assert_fails(
+            &o,
+            &["weights/ccvnorm_full.safetensors", "weights/README.md"],
+        );
+        assert!(!tmp.path().join("out").exists());
+    }
+}
+
+#[test]
+fn devices_and_run_tensors_still_work() {
+    let o = run(&["devices"]);
+    let (stdout, _) = assert_ok(&o);
+    assert!(stdout.contains("max_buffer_size"), "{stdout}");
+    // run-tensors keeps its own input guard
+    let w = fixture("gcnet");
+    let o = run(&[
+        "run-tensors".as_ref(),
+        "--weights".as_ref(),
+        w.as_os_str(),
+        "--inputs".as_ref(),
+        w.as_os_str(),
+        "--out".as_ref(),
+        w.as_os_str(),
+    ]);
+    assert_fails(&o, &["refusing to write an output over an input"]);
+}
