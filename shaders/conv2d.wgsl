@@ -37,7 +37,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let b = wid.z;
 
     //@unroll {{OCB4}}
-    var acc$ = vec4<f32>(0.0);
+    var acc$0 = vec4<f32>(0.0);
     let kk = p.k * p.k;
     for (var ci = 0u; ci < p.cin; ci++) {
         let ibase = (b * p.cin + ci) * p.hin;
@@ -50,14 +50,14 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
                 if (xi >= 0 && u32(xi) < p.win) { v = inp[(ibase + u32(yi)) * p.win + u32(xi)]; }
                 let wb = (ci * kk + kh * p.k + kw) * p.cout4 + ob * OCB4;
                 //@unroll {{OCB4}}
-                    acc$ += wt[wb + $u] * v;
+                    acc$0 += wt[wb + $0u] * v;
             }
         }
     }
     let plane = p.hout * p.wout;
     var accs: array<vec4<f32>, OCB4>;
     //@unroll {{OCB4}}
-    accs[$] = acc$;
+    accs[$0] = acc$0;
     for (var j = 0u; j < OCB4; j++) {
         for (var e = 0u; e < 4u; e++) {
             let o = (ob * OCB4 + j) * 4u + e;

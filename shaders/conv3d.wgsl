@@ -1,18 +1,23 @@
-// Conv3d, kernel 3x3x3, stride 1 or 2, zero padding 1, gather form (spec §5.3), with bias and a fused
-// epilogue (ReLU, then skip add). Register-blocked: each invocation computes 4*OCB4 output channels
-// at one voxel. With COST = 1 the input is the feature pair and the cost volume of spec §4 is gathered
-// on the fly, so the 64-channel volume is never stored.
+// Conv3d, kernel 3x3x3, stride S (1 or 2), zero padding 1, gather form (spec §5.3), with bias and a
+// fused epilogue (ReLU, then skip add). With COST = 1 the input is the feature pair and the cost volume
+// of spec §4 is gathered on the fly, so the 64-channel volume is never stored.
 //
-// Grid: x = chunks of 64 positions of the output (y, x) plane, y = output slice of the dispatch,
+// Register blocking: each invocation computes XB consecutive x positions times 4*OCB4 output channels.
+// Per input channel and (kd, kh) it loads one row segment of NL = (XB-1)*S+3 values and 3*OCB4 weight
+// vectors, and does 3*XB*4*OCB4 multiply-adds. Loops over x, taps and channels are unrolled by the
+// host's preprocessor (`//@unroll`), so accumulators stay in registers.
+//
+// Grid: x = chunks of 64 blocks of the output (y, x) plane, y = output slice of the dispatch,
 // z = output-channel block. Control flow depends only on the workgroup (per-lane conditions are
-// selects on clamped addresses), so weight loads stay uniform: one broadcast load per workgroup
-// instead of a gather on SIMD CPUs such as lavapipe.
+// selects on clamped addresses), so weight loads are uniform.
 //
 // Tensors are D-major: [D][C][H][W] f32. A dispatch covers output slices z0 .. z0+nz; every binding may
 // be a window of its tensor that starts at element *_off.
 
-override COST: u32 = 0u;
+const COST: u32 = {{COST}}u;
 const OCB4: u32 = {{OCB4}}u;
+const XB: u32 = {{XB}}u;
+const S: i32 = {{S}};
 
 struct Params {
     cin: u32, cout: u32, din: u32, hin: u32,
@@ -34,73 +39,78 @@ struct Params {
 // [Dout][Cout][Hout][Wout] f32, window from element out_off
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
 
+fn store(o: u32, idx: u32, a: f32) {
+    var v = a + bias[o];
+    if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
+    if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
+    outp[idx - p.out_off] = v;
+}
+
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let npos = p.hout * p.wout;
-    let pos = wid.x * 64u + lid;
-    let live = pos < npos;
-    let q = min(pos, npos - 1u);
-    let x = q % p.wout;
-    let y = q / p.wout;
+    let nxb = (p.wout + XB - 1u) / XB;
+    let nblk = p.hout * nxb;
+    let blk = min(wid.x * 64u + lid, nblk - 1u);
+    let live = wid.x * 64u + lid < nblk;
+    let x0 = (blk % nxb) * XB;
+    let y = blk / nxb;
     let z = p.z0 + wid.y;
     let ob = wid.z;
-    let s = i32(p.stride);
     let plane = p.hin * p.win;
+    let wl = i32(p.win) - 1;
 
-    //@unroll {{OCB4}}
-    var acc$ = vec4<f32>(0.0);
+    //@unroll {{XB}} {{OCB4}}
+    var a$0_$1 = vec4<f32>(0.0);
     for (var kd = 0; kd < 3; kd++) {
-        let zi = i32(z) * s + kd - 1;
+        let zi = i32(z) * S + kd - 1;
         if (zi < 0 || zi >= i32(p.din)) { continue; } // uniform: z is the workgroup's slice
         for (var kh = 0; kh < 3; kh++) {
-            let yi = i32(y) * s + kh - 1;
+            let yi = i32(y) * S + kh - 1;
             let vy = yi >= 0 && yi < i32(p.hin);
-            let yc = u32(clamp(yi, 0, i32(p.hin) - 1));
-            for (var kw = 0; kw < 3; kw++) {
-                let xi = i32(x) * s + kw - 1;
-                var ok = vy && xi >= 0 && xi < i32(p.win);
-                var ibase: u32;
-                var rbase: u32; // COST: the right view's address, shifted by the disparity zi
-                var okr = ok;
-                if (COST == 1u) {
-                    ibase = yc * p.win + u32(clamp(xi, 0, i32(p.win) - 1));
-                    let xs = xi - zi;
-                    okr = ok && xs >= 0;
-                    rbase = p.feat * plane + yc * p.win + u32(clamp(xs, 0, i32(p.win) - 1));
-                } else {
-                    ibase = u32(zi) * p.cin * plane + yc * p.win + u32(clamp(xi, 0, i32(p.win) - 1)) - p.in_off;
-                }
-                let tap = u32(kd * 9 + kh * 3 + kw);
-                var wb = tap * p.cout4 + ob * OCB4;
-                let wstep = 27u * p.cout4;
-                for (var ci = 0u; ci < p.cin; ci++) {
-                    var v: f32;
-                    if (COST == 1u && ci >= p.feat) {
-                        v = select(0.0, inp[rbase + (ci - p.feat) * plane], okr);
-                    } else {
-                        v = select(0.0, inp[ibase + ci * plane], ok);
-                    }
-                    //@unroll {{OCB4}}
-                    acc$ += wt[wb + $u] * v;
+            let row = u32(clamp(yi, 0, i32(p.hin) - 1)) * p.win;
+            let xs0 = i32(x0) * S - 1; // input x of row element 0
+            //@unroll {{NL}}
+            let ok$0 = vy && xs0 + $0 >= 0 && xs0 + $0 <= wl;
+            //@unroll {{NL}}
+            let ix$0 = row + u32(clamp(xs0 + $0, 0, wl));
+            var base = 0u;
+            if (COST == 0u) { base = u32(zi) * p.cin * plane - p.in_off; }
+            var wb = u32(kd * 9 + kh * 3) * p.cout4 + ob * OCB4;
+            let wstep = 27u * p.cout4;
+            let nleft = select(p.cin, p.feat, COST == 1u);
+            for (var ci = 0u; ci < nleft; ci++) {
+                //@unroll {{NL}}
+                let r$0 = select(0.0, inp[base + ix$0], ok$0);
+                //@unroll 3 {{OCB4}}
+                let w$0_$1 = wt[wb + $0u * p.cout4 + $1u];
+                //@unroll 3 {{XB}} {{OCB4}}
+                a$1_$2 += w$0_$2 * r[[$1 * {{S}} + $0]];
+                base += plane;
+                wb += wstep;
+            }
+            if (COST == 1u) {
+                // right-view channels: the same row shifted left by the disparity zi (0 where x < d)
+                let xr0 = xs0 - zi;
+                //@unroll {{NL}}
+                let okr$0 = ok$0 && xr0 + $0 >= 0;
+                //@unroll {{NL}}
+                let ixr$0 = row + u32(clamp(xr0 + $0, 0, wl));
+                for (var ci = p.feat; ci < p.cin; ci++) {
+                    //@unroll {{NL}}
+                    let r$0 = select(0.0, inp[base + ixr$0], okr$0);
+                    //@unroll 3 {{OCB4}}
+                    let w$0_$1 = wt[wb + $0u * p.cout4 + $1u];
+                    //@unroll 3 {{XB}} {{OCB4}}
+                    a$1_$2 += w$0_$2 * r[[$1 * {{S}} + $0]];
+                    base += plane;
                     wb += wstep;
                 }
             }
         }
     }
     if (!live) { return; }
-    var accs: array<vec4<f32>, OCB4>;
-    //@unroll {{OCB4}}
-    accs[$] = acc$;
-    let obase = (z * p.cout) * npos + q;
-    for (var j = 0u; j < OCB4; j++) {
-        for (var e = 0u; e < 4u; e++) {
-            let o = (ob * OCB4 + j) * 4u + e;
-            if (o >= p.cout) { break; }
-            var v = accs[j][e] + bias[o];
-            if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
-            let idx = obase + o * npos;
-            if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
-            outp[idx - p.out_off] = v;
-        }
-    }
+    let npos = p.hout * p.wout;
+    let obase = (z * p.cout) * npos + y * p.wout + x0;
+    //@unroll {{XB}} {{OCB4}}
+    if (x0 + $0u < p.wout) { let o = (ob * OCB4 + $1u) * 4u; let i = obase + $0u + o * npos; if (o < p.cout) { store(o, i, a$0_$1.x); } if (o + 1u < p.cout) { store(o + 1u, i + npos, a$0_$1.y); } if (o + 2u < p.cout) { store(o + 2u, i + 2u * npos, a$0_$1.z); } if (o + 3u < p.cout) { store(o + 3u, i + 3u * npos, a$0_$1.w); } }
 }

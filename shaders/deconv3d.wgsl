@@ -53,7 +53,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let ob = wid.z;
 
     //@unroll {{OCB4}}
-    var acc$ = vec4<f32>(0.0);
+    var acc$0 = vec4<f32>(0.0);
     for (var az = 0u; az < 2u; az++) {
         let tz = tap(z, az, p.din);
         if (tz.x >= p.din) { continue; }
@@ -70,7 +70,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
                     let v = inp[ibase + ci * istep];
                     let wb = (ci * 27u + k) * p.cout4 + ob * OCB4;
                     //@unroll {{OCB4}}
-                    acc$ += wt[wb + $u] * v;
+                    acc$0 += wt[wb + $0u] * v;
                 }
             }
         }
@@ -79,7 +79,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let obase = (z * p.cout) * plane + y * p.wout + x;
     var accs: array<vec4<f32>, OCB4>;
     //@unroll {{OCB4}}
-    accs[$] = acc$;
+    accs[$0] = acc$0;
     for (var j = 0u; j < OCB4; j++) {
         for (var e = 0u; e < 4u; e++) {
             let o = (ob * OCB4 + j) * 4u + e;

@@ -635,3 +635,76 @@ fn soft_argmin_stable_and_cropped() {
     let g = gpu_with(Some(4096));
     check_soft_argmin(&g, 52, 192, 7, 13, 7, 12, 3.0);
 }
+
+fn check_fused(g: &Gpu, seed: u64, s: soft_argmin::FusedShape) {
+    let mut rg = rng(seed);
+    let (ci, d, h, w) = (
+        s.cin as usize,
+        s.din as usize,
+        s.hin as usize,
+        s.win as usize,
+    );
+    let x = randn(&mut rg, d * ci * h * w, 1.0);
+    let wt = randn(&mut rg, ci * 27, 1.0);
+    let b = randn(&mut rg, 1, 1.0);
+    let cost = r::deconv3d(&x, ci, d, h, w, &wt, &b, 1);
+    let want = r::soft_argmin(&cost, 2 * d, 2 * h, 2 * w, s.ho as usize, s.wo as usize);
+    let xb = g.upload("x", &x).unwrap();
+    let wb = g.upload("w", &wt).unwrap();
+    let bb = g.upload("b", &b).unwrap();
+    let st = poisoned(g, "state", (s.state_bytes() / 4) as usize);
+    let ob = poisoned(g, "out", (s.ho * s.wo) as usize);
+    let steps = soft_argmin::record_fused(g, "fused", &s, &xb, &wb, &bb, &st, &ob).unwrap();
+    g.run(&steps).unwrap();
+    let got = g.read_f32(&ob, 0, want.len()).unwrap();
+    assert_close(
+        &format!("deconv+soft-argmin {s:?} ({} slabs)", steps.len()),
+        &got,
+        &want,
+        2e-4,
+        1e-5,
+        1e-5,
+    );
+}
+
+#[test]
+fn deconv_soft_argmin_fused_matches_reference() {
+    let g = gpu();
+    check_fused(
+        &g,
+        60,
+        soft_argmin::FusedShape {
+            cin: 5,
+            din: 9,
+            hin: 5,
+            win: 7,
+            ho: 9,
+            wo: 13,
+        },
+    );
+    check_fused(
+        &g,
+        61,
+        soft_argmin::FusedShape {
+            cin: 3,
+            din: 4,
+            hin: 3,
+            win: 3,
+            ho: 6,
+            wo: 6,
+        },
+    );
+    let g = gpu_with(Some(1024));
+    check_fused(
+        &g,
+        62,
+        soft_argmin::FusedShape {
+            cin: 4,
+            din: 12,
+            hin: 3,
+            win: 5,
+            ho: 6,
+            wo: 10,
+        },
+    );
+}

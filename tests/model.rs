@@ -145,15 +145,26 @@ fn check_case(variant: &str, size: &str, want_variant: Variant) -> (f32, f64) {
         .sum();
     let den: f64 = want.iter().map(|b| (*b as f64).powi(2)).sum();
 
-    // the reusing plan gives the same bits as the debug plan, frame after frame
+    // the production plan (buffer reuse, l37 fused with the soft-argmin) meets the same bounds, and
+    // gives the same bits frame after frame
     let a = engine.infer(&inp.frame()).unwrap();
     let b = engine.infer(&inp.frame()).unwrap();
-    assert!(
-        a == disp && b == disp,
-        "{variant}/{size}: buffer reuse or repetition changed the output"
+    assert_close(
+        &format!("{variant}/{size} fused disparity"),
+        &a,
+        &want,
+        1e-3,
+        0.0,
+        1e-5,
     );
+    assert!(a == b, "{variant}/{size}: repetition changed the output");
+    let fused_max = a
+        .iter()
+        .zip(&want)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max);
     let (me, rl2) = (max_abs, (num / den).sqrt());
-    eprintln!("{variant}/{size}: max abs error {me:e} px, relative L2 {rl2:e}");
+    eprintln!("{variant}/{size}: max abs error {me:e} px (fused tail {fused_max:e} px), relative L2 {rl2:e}");
     (me, rl2)
 }
 
@@ -195,7 +206,10 @@ fn tiled_model_matches_untiled() {
     assert_close("tiled vs untiled", &db, &da, 1e-5, 1e-6, 1e-7);
     let (sa, ops) = a.recorded(64, 128).unwrap();
     let (sb, _) = b.recorded(64, 128).unwrap();
-    assert!(sa == ops && sb > ops + 20, "tiling: {sa} and {sb} steps for {ops} ops");
+    assert!(
+        sa == ops && sb > ops + 20,
+        "tiling: {sa} and {sb} steps for {ops} ops"
+    );
 }
 
 /// The fixture's state_dict in memory, to corrupt.

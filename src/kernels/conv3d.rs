@@ -43,6 +43,9 @@ impl Conv3dShape {
     }
 }
 
+/// Consecutive x positions per invocation (register blocking along the row).
+pub const XB: u32 = 4;
+
 /// Packed weights on the device.
 pub struct Conv3dWeights {
     pub weight: wgpu::Buffer,
@@ -133,9 +136,12 @@ pub fn record(
     let tiles = slabs(dout, fits)
         .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 3 * in_plane)))?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
+    let xb = XB;
     let key = KernelKey::Conv3d {
         cost: s.cost.is_some(),
         ocb: w.ocb,
+        xb,
+        stride: s.stride,
     };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
@@ -203,7 +209,11 @@ pub fn record(
                 offset: ow.offset,
                 size: ow.size,
             }],
-            [(hout * wout).div_ceil(super::WG), nz, cout4 / (w.ocb / 4)],
+            [
+                (hout * wout.div_ceil(xb)).div_ceil(super::WG),
+                nz,
+                cout4 / (w.ocb / 4),
+            ],
         )?);
     }
     Ok(steps)

@@ -29,6 +29,7 @@ pub mod source {
     pub const LIDAR: &str = include_str!("../../shaders/lidar.wgsl");
     pub const CCVNORM: &str = include_str!("../../shaders/ccvnorm.wgsl");
     pub const SOFT_ARGMIN: &str = include_str!("../../shaders/soft_argmin.wgsl");
+    pub const DECONV_SOFT_ARGMIN: &str = include_str!("../../shaders/deconv_soft_argmin.wgsl");
     /// Every source with its file name, for validation.
     pub const ALL: &[(&str, &str)] = &[
         ("conv2d.wgsl", CONV2D),
@@ -37,6 +38,7 @@ pub mod source {
         ("lidar.wgsl", LIDAR),
         ("ccvnorm.wgsl", CCVNORM),
         ("soft_argmin.wgsl", SOFT_ARGMIN),
+        ("deconv_soft_argmin.wgsl", DECONV_SOFT_ARGMIN),
     ];
 }
 
@@ -48,9 +50,12 @@ pub const OCB: u32 = 16;
 pub enum KernelKey {
     Conv2d,
     /// `cost`: the input is the pair of feature maps, gathered into the cost volume on the fly.
+    /// `xb` x positions per invocation, `stride` 1 or 2 (compile-time for the unrolled row loads).
     Conv3d {
         cost: bool,
         ocb: u32,
+        xb: u32,
+        stride: u32,
     },
     Deconv3d {
         ocb: u32,
@@ -59,6 +64,8 @@ pub enum KernelKey {
     LidarContinuous,
     CcvNorm(ccvnorm::Mode),
     SoftArgmin,
+    /// The last transposed conv (to one channel) fused with the soft-argmin.
+    DeconvSoftArgmin,
 }
 
 struct KernelDef {
@@ -87,10 +94,18 @@ impl KernelKey {
                 k.defines.push(("OCB4", (OCB / 4).to_string()));
                 k
             }
-            KernelKey::Conv3d { cost, ocb } => {
+            KernelKey::Conv3d {
+                cost,
+                ocb,
+                xb,
+                stride,
+            } => {
                 let mut k = d(source::CONV3D, "main", 4, 1);
-                k.constants.push(("COST", if cost { 1.0 } else { 0.0 }));
+                k.defines.push(("COST", (cost as u32).to_string()));
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k.defines.push(("XB", xb.to_string()));
+                k.defines.push(("S", stride.to_string()));
+                k.defines.push(("NL", ((xb - 1) * stride + 3).to_string()));
                 k
             }
             KernelKey::Deconv3d { ocb } => {
@@ -106,6 +121,7 @@ impl KernelKey {
                 k
             }
             KernelKey::SoftArgmin => d(source::SOFT_ARGMIN, "main", 1, 2),
+            KernelKey::DeconvSoftArgmin => d(source::DECONV_SOFT_ARGMIN, "main", 3, 2),
         }
     }
 }
@@ -123,30 +139,37 @@ pub struct Kernel {
 #[derive(Default)]
 pub struct KernelCache(Mutex<HashMap<KernelKey, Arc<Kernel>>>);
 
-/// Applies the `{{NAME}}` substitutions of a kernel variant, then expands `//@unroll N` lines: the
-/// line after one is repeated N times with `$` replaced by 0..N (register blocking without arrays,
-/// which some compilers, llvmpipe's among them, keep in memory).
+/// Applies the `{{NAME}}` substitutions of a kernel variant, then expands `//@unroll N0 N1 ...`
+/// lines: the line after one is repeated for every index tuple (i0 < N0, i1 < N1, ...), with `$0`,
+/// `$1`, ... replaced by the indices and then every `[[a*b+c]]` replaced by its integer value. This is
+/// register blocking without arrays, which some compilers (llvmpipe's among them) keep in memory.
 pub fn preprocess(src: &str, defines: &[(&str, String)]) -> String {
     let mut s = src.to_string();
     for (k, v) in defines {
         s = s.replace(&format!("{{{{{k}}}}}"), v);
     }
     let mut out = String::with_capacity(s.len() * 2);
-    let mut repeat: Option<usize> = None;
+    let mut repeat: Option<Vec<usize>> = None;
     for line in s.lines() {
         if let Some(n) = line.trim().strip_prefix("//@unroll ") {
-            repeat = Some(
-                n.trim()
-                    .trim_end_matches('u')
-                    .parse()
-                    .expect("//@unroll count"),
-            );
+            let dims = n
+                .split_whitespace()
+                .map(|d| d.trim_end_matches('u').parse().expect("//@unroll count"))
+                .collect();
+            repeat = Some(dims);
             continue;
         }
         match repeat.take() {
-            Some(n) => {
-                for j in 0..n {
-                    out.push_str(&line.replace('$', &j.to_string()));
+            Some(dims) => {
+                let total: usize = dims.iter().product();
+                for flat in 0..total {
+                    let mut l = line.to_string();
+                    let mut rem = flat;
+                    for (k, &d) in dims.iter().enumerate().rev() {
+                        l = l.replace(&format!("${k}"), &(rem % d).to_string());
+                        rem /= d;
+                    }
+                    out.push_str(&eval_brackets(&l));
                     out.push('\n');
                 }
             }
@@ -156,6 +179,28 @@ pub fn preprocess(src: &str, defines: &[(&str, String)]) -> String {
             }
         }
     }
+    out
+}
+
+/// Replaces `[[expr]]` (integers joined by `+` and `*`) by its value.
+fn eval_brackets(line: &str) -> String {
+    let mut out = String::new();
+    let mut rest = line;
+    while let Some(a) = rest.find("[[") {
+        let b = rest[a..].find("]]").expect("unclosed [[") + a;
+        out.push_str(&rest[..a]);
+        let v: i64 = rest[a + 2..b]
+            .split('+')
+            .map(|t| {
+                t.split('*')
+                    .map(|f| f.trim().parse::<i64>().expect("[[int expr]]"))
+                    .product::<i64>()
+            })
+            .sum();
+        out.push_str(&v.to_string());
+        rest = &rest[b + 2..];
+    }
+    out.push_str(rest);
     out
 }
 
@@ -422,8 +467,15 @@ mod tests {
     fn shaders_validate() {
         use wgpu::naga;
         for (name, src) in source::ALL {
-            for ocb4 in ["1", "2", "4"] {
-                let s = preprocess(src, &[("OCB4", ocb4.to_string())]);
+            for (ocb4, xb, st) in [(1, 1, 1), (2, 4, 2), (4, 4, 1), (2, 3, 1)] {
+                let defs = [
+                    ("OCB4", format!("{ocb4}")),
+                    ("XB", format!("{xb}")),
+                    ("S", format!("{st}")),
+                    ("NL", format!("{}", (xb - 1) * st + 3)),
+                    ("COST", format!("{}", xb % 2)),
+                ];
+                let s = preprocess(src, &defs);
                 let module = naga::front::wgsl::parse_str(&s)
                     .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(&s)));
                 naga::valid::Validator::new(

@@ -95,3 +95,114 @@ pub fn record(
     }
     Ok(steps)
 }
+
+/// The fused last layer: l37's input `[din][cin][hin][win]`, output levels `2 din` at `2 hin x 2 win`,
+/// cropped to `ho x wo`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FusedShape {
+    pub cin: u32,
+    pub din: u32,
+    pub hin: u32,
+    pub win: u32,
+    pub ho: u32,
+    pub wo: u32,
+}
+
+impl FusedShape {
+    pub fn state_bytes(&self) -> u64 {
+        4 * self.hin as u64 * self.win as u64 * 12
+    }
+    /// Multiply-accumulates of the transposed conv.
+    pub fn macs(&self) -> u64 {
+        let taps = |n: u64| 3 * n - 1;
+        taps(self.din as u64) * taps(self.hin as u64) * taps(self.win as u64) * self.cin as u64
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct FusedParams {
+    cin: u32,
+    din: u32,
+    hin: u32,
+    win: u32,
+    d0: u32,
+    nd: u32,
+    first: u32,
+    last: u32,
+    in_off: u32,
+    ho: u32,
+    wo: u32,
+    _p: u32,
+}
+
+/// Records l37 + soft-argmin. `weight` is the ConvTranspose3d weight `[cin][1][3][3][3]` as `[cin][27]`,
+/// `bias` `[1]`; `state` holds [`FusedShape::state_bytes`].
+#[allow(clippy::too_many_arguments)]
+pub fn record_fused(
+    gpu: &Gpu,
+    label: &str,
+    s: &FusedShape,
+    input: &wgpu::Buffer,
+    weight: &wgpu::Buffer,
+    bias: &wgpu::Buffer,
+    state: &wgpu::Buffer,
+    out: &wgpu::Buffer,
+) -> Result<Vec<Step>> {
+    let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
+    let in_range = |d0: u32, nd: u32| {
+        let lo = (d0 / 2) as u64;
+        let hi = (((d0 + nd - 1) / 2 + 2) as u64).min(s.din as u64);
+        (lo * in_plane, hi * in_plane)
+    };
+    let fits = |d0: u32, nd: u32| {
+        let (a, b) = in_range(d0, nd);
+        window_bytes(gpu, a, b) <= gpu.max_binding
+    };
+    let tiles = slabs(2 * s.din, fits)
+        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, 2 * in_plane)))?;
+    let n = tiles.len();
+    let mut steps = Vec::new();
+    for (t, &(d0, nd)) in tiles.iter().enumerate() {
+        let (a, b) = in_range(d0, nd);
+        let iw = window(gpu, input.size(), a, b);
+        let p = FusedParams {
+            cin: s.cin,
+            din: s.din,
+            hin: s.hin,
+            win: s.win,
+            d0,
+            nd,
+            first: (t == 0) as u32,
+            last: (t + 1 == n) as u32,
+            in_off: iw.elem_off,
+            ho: s.ho,
+            wo: s.wo,
+            _p: 0,
+        };
+        steps.push(gpu.step_grid(
+            KernelKey::DeconvSoftArgmin,
+            &format!("{label}[{t}]"),
+            bytemuck::bytes_of(&p),
+            &[
+                BufRange {
+                    buffer: input,
+                    offset: iw.offset,
+                    size: iw.size,
+                },
+                BufRange::whole(weight),
+                BufRange::whole(bias),
+            ],
+            &[
+                BufRange::whole(state),
+                BufRange {
+                    buffer: out,
+                    offset: 0,
+                    size: s.ho as u64 * s.wo as u64 * 4,
+                },
+            ],
+            [(s.hin * s.win).div_ceil(super::WG), 1, 4],
+        )?);
+    }
+    Ok(steps)
+}

@@ -158,6 +158,11 @@ impl Engine {
             .iter()
             .map(|(l, t)| Ok((*l, gpu.upload(&format!("l{l}.tables"), t)?)))
             .collect::<Result<Vec<_>, GpuError>>()?;
+        let l37 = &host.l3d[37 - 19];
+        let l37 = (
+            gpu.upload("l37.weight", &l37.weight)?,
+            gpu.upload("l37.bias", &l37.bias)?,
+        );
         Ok(Engine {
             gpu,
             spec,
@@ -165,6 +170,7 @@ impl Engine {
                 conv2d: c2d,
                 conv3d: c3d,
                 tables,
+                l37,
             },
             plans: HashMap::new(),
         })
@@ -183,12 +189,12 @@ impl Engine {
 
     /// Bytes the plan for an `h x w` frame allocates (without allocating anything).
     pub fn planned_peak_bytes(spec: &ModelSpec, h: u32, w: u32) -> u64 {
-        super::plan::MemoryPlan::new(&Graph::build(spec, h, w), true).peak_bytes()
+        super::plan::MemoryPlan::new(&Graph::build(spec, h, w, true), true).peak_bytes()
     }
 
     /// Multiply-accumulates of one `h x w` frame.
     pub fn macs(spec: &ModelSpec, h: u32, w: u32) -> u64 {
-        Graph::build(spec, h, w).macs()
+        Graph::build(spec, h, w, true).macs()
     }
 
     fn check_frame(&self, f: &Frame) -> Result<(), ModelError> {
@@ -246,7 +252,8 @@ impl Engine {
             self.plans.remove(&key);
         }
         if !self.plans.contains_key(&key) {
-            let graph = Graph::build(&self.spec, h, w);
+            // the debug plan keeps l37's output as a tensor to dump it
+            let graph = Graph::build(&self.spec, h, w, reuse);
             let plan = Plan::new(&self.gpu, graph, &self.weights, reuse)?;
             let slots = (0..2)
                 .map(|i| {

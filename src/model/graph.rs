@@ -6,7 +6,7 @@ use crate::kernels::conv2d::{Conv2dShape, Epilogue};
 use crate::kernels::conv3d::Conv3dShape;
 use crate::kernels::deconv3d::Deconv3dShape;
 use crate::kernels::lidar::LevelShape;
-use crate::kernels::soft_argmin::SoftArgminShape;
+use crate::kernels::soft_argmin::{FusedShape, SoftArgminShape};
 
 /// Index of a tensor in [`Graph::tensors`].
 pub type T = usize;
@@ -91,6 +91,13 @@ pub enum Op {
         state: T,
         out: T,
     },
+    /// l37 fused with the soft-argmin: the cost volume is never stored.
+    DeconvSoftArgmin {
+        s: FusedShape,
+        input: T,
+        state: T,
+        out: T,
+    },
 }
 
 impl Op {
@@ -109,6 +116,7 @@ impl Op {
                 .flatten()
                 .collect(),
             Op::SoftArgmin { cost, state, .. } => vec![*cost, *state],
+            Op::DeconvSoftArgmin { input, state, .. } => vec![*input, *state],
         }
     }
     /// Tensors written.
@@ -119,7 +127,9 @@ impl Op {
             }
             Op::Lidar { out, .. } => vec![*out],
             Op::Ccv { x, .. } => vec![*x],
-            Op::SoftArgmin { state, out, .. } => vec![*state, *out],
+            Op::SoftArgmin { state, out, .. } | Op::DeconvSoftArgmin { state, out, .. } => {
+                vec![*state, *out]
+            }
         }
     }
     /// Multiply-accumulates.
@@ -128,6 +138,7 @@ impl Op {
             Op::Conv2d { s, .. } => s.macs(),
             Op::Conv3d { s, .. } => s.macs(),
             Op::Deconv3d { s, .. } => s.macs(),
+            Op::DeconvSoftArgmin { s, .. } => s.macs(),
             _ => 0,
         }
     }
@@ -177,8 +188,10 @@ impl Graph {
         self.tensors.len() - 1
     }
 
-    /// The whole network for an `ho x wo` input, run at the padded size.
-    pub fn build(spec: &ModelSpec, ho: u32, wo: u32) -> Graph {
+    /// The whole network for an `ho x wo` input, run at the padded size. `fused_tail` runs l37 and the
+    /// soft-argmin as one kernel (the cost volume is not stored); without it l37's output is a tensor
+    /// (debug dumps).
+    pub fn build(spec: &ModelSpec, ho: u32, wo: u32, fused_tail: bool) -> Graph {
         let (hp, wp) = (pad32(ho), pad32(wo));
         let mut g = Graph {
             tensors: vec![],
@@ -455,26 +468,43 @@ impl Graph {
         let x34 = layer(&mut g, 34, x33, 4, 1, Some(x26));
         let x35 = layer(&mut g, 35, x34, 3, 1, Some(x23));
         let x36 = layer(&mut g, 36, x35, 2, 1, Some(x20));
-        let cost = layer(&mut g, 37, x36, 1, 1, None);
-
         // soft-argmin (spec §6), cropped back to the input size
-        let s = SoftArgminShape {
-            d: 2 * d,
-            h: hp,
-            w: wp,
-            ho,
-            wo,
-        };
-        let state = g.raw(
-            "softargmin.state",
-            crate::kernels::soft_argmin::state_bytes(&s),
-        );
-        g.ops.push(Op::SoftArgmin {
-            s,
-            cost,
-            state,
-            out: g.disparity,
-        });
+        if fused_tail {
+            let s = FusedShape {
+                cin: spec.c1 as u32,
+                din: d,
+                hin: h2,
+                win: w2,
+                ho,
+                wo,
+            };
+            let state = g.raw("softargmin.state", s.state_bytes());
+            g.ops.push(Op::DeconvSoftArgmin {
+                s,
+                input: x36,
+                state,
+                out: g.disparity,
+            });
+        } else {
+            let cost = layer(&mut g, 37, x36, 1, 1, None);
+            let s = SoftArgminShape {
+                d: 2 * d,
+                h: hp,
+                w: wp,
+                ho,
+                wo,
+            };
+            let state = g.raw(
+                "softargmin.state",
+                crate::kernels::soft_argmin::state_bytes(&s),
+            );
+            g.ops.push(Op::SoftArgmin {
+                s,
+                cost,
+                state,
+                out: g.disparity,
+            });
+        }
         g
     }
 

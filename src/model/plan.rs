@@ -65,6 +65,8 @@ pub struct DeviceWeights {
     /// Indexed by layer - 19.
     pub conv3d: Vec<conv3d::Conv3dWeights>,
     pub tables: Vec<(u32, wgpu::Buffer)>,
+    /// l37 weight `[cin][27]` and bias `[1]` unpacked, for the fused tail.
+    pub l37: (wgpu::Buffer, wgpu::Buffer),
 }
 
 /// A graph with its buffers allocated and its dispatches recorded.
@@ -208,6 +210,23 @@ impl Plan {
                         skip.map(buf),
                         buf(*x),
                         *relu,
+                    )?);
+                }
+                Op::DeconvSoftArgmin {
+                    s,
+                    input,
+                    state,
+                    out,
+                } => {
+                    steps.extend(soft_argmin::record_fused(
+                        gpu,
+                        "l37+soft_argmin",
+                        s,
+                        buf(*input),
+                        &w.l37.0,
+                        &w.l37.1,
+                        buf(*state),
+                        buf(*out),
                     )?);
                 }
                 Op::SoftArgmin {
