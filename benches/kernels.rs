@@ -81,9 +81,9 @@ fn main() {
         "conv1",
         &s,
         &wts,
-        &i,
+        (&i).into(),
         None,
-        &o,
+        (&o).into(),
         conv2d::Epilogue {
             relu: true,
             ..Default::default()
@@ -114,9 +114,9 @@ fn main() {
         "res",
         &s,
         &wts,
-        &i,
-        Some(&i),
-        &o,
+        (&i).into(),
+        Some((&i).into()),
+        (&o).into(),
         conv2d::Epilogue {
             relu: false,
             residual: true,
@@ -224,7 +224,7 @@ fn main() {
             buf(s.in_len())
         };
         let o = buf(s.out_len());
-        let st = conv3d::record(&g, name, &s, &wts, &i, None, &o, true).unwrap();
+        let st = conv3d::record(&g, name, &s, &wts, (&i).into(), None, (&o).into(), true).unwrap();
         row(
             name,
             median_ms(&g, &st, reps),
@@ -277,7 +277,8 @@ fn main() {
         )
         .unwrap();
         let (i, o) = (buf(s.in_len()), buf(s.out_len()));
-        let st = deconv3d::record(&g, name, &s, &wts, &i, None, &o, true).unwrap();
+        let st =
+            deconv3d::record(&g, name, &s, &wts, (&i).into(), None, (&o).into(), true).unwrap();
         row(
             name,
             median_ms(&g, &st, reps),
@@ -294,7 +295,7 @@ fn main() {
         nlevel: 192,
     };
     let cond = buf(ls.categorical_words());
-    let st = lidar::record(&g, "M4", &ls, false, &sd, &cond).unwrap();
+    let st = lidar::record(&g, "M4", &ls, false, (&sd).into(), (&cond).into()).unwrap();
     row(
         "lidar map M4 (categorical)",
         median_ms(&g, &[st], reps),
@@ -321,7 +322,18 @@ fn main() {
         } else {
             cond.clone()
         };
-        let st = ccv::record(&g, "ccv", mode, &cs, &cb, &tb, Some(&sk), &x, true).unwrap();
+        let st = ccv::record(
+            &g,
+            "ccv",
+            mode,
+            &cs,
+            (&cb).into(),
+            &tb,
+            Some((&sk).into()),
+            (&x).into(),
+            true,
+        )
+        .unwrap();
         row(
             &format!("ccvnorm {mode:?} l21 (+relu+skip)"),
             median_ms(&g, &st, reps),
@@ -341,7 +353,7 @@ fn main() {
         buf(3 * (h * w) as u64),
         buf((h * w) as u64),
     );
-    let st = soft_argmin::record(&g, "sa", &ss, &c, &stt, &o).unwrap();
+    let st = soft_argmin::record(&g, "sa", &ss, (&c).into(), (&stt).into(), (&o).into()).unwrap();
     row(
         "soft-argmin 192 levels",
         median_ms(&g, &st, reps),

@@ -17,7 +17,7 @@ fn main() {
                     "{name:8} {:16} {h:4}x{w:<5} {:8.1} GMAC  peak {:8.1} MiB",
                     v.name(),
                     Engine::macs(&spec, h, w) as f64 / 1e9,
-                    Engine::planned_peak_bytes(&spec, h, w) as f64 / 1048576.0
+                    Engine::planned_peak_bytes(&spec, h, w, 2147483647) as f64 / 1048576.0
                 );
             }
         }

@@ -17,13 +17,13 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 // categorical/hier: [h][w][1 + nw] u32 (flags, multi-hot bits); continuous: [h][w] f32 bits
-@group(0) @binding(1) var<storage, read> cond: array<u32>;
+@group(0) @binding(1) var<storage, read_write> cond: array<u32>;
 // MODE 0: weight [c*dc][dc+1] then bias [c*dc][dc+1]
 // MODE 1: [8][c][dc]: phi_g, psi_g, phi_h, psi_h, gtab, htab, inv_w, inv_b
 // MODE 2: [4][c*dc]: gamma_conv w, gamma_conv b, beta_conv w, beta_conv b
 @group(0) @binding(2) var<storage, read> tab: array<f32>;
 // [dc][c][h][w] f32, window from skip_off (read only when flags bit1)
-@group(0) @binding(3) var<storage, read> skip: array<f32>;
+@group(0) @binding(3) var<storage, read_write> skip: array<f32>;
 // [dc][c][h][w] f32, window from x_off; overwritten with the result
 @group(0) @binding(4) var<storage, read_write> x: array<f32>;
 

@@ -15,13 +15,13 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [N][Cin][Hin][Win] f32
-@group(0) @binding(1) var<storage, read> inp: array<f32>;
+@group(0) @binding(1) var<storage, read_write> inp: array<f32>;
 // [Cin][k*k][cout4] vec4<f32>
 @group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
 // [cout padded] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 // [N][Cout][Hout][Wout] f32 (read only when flags bit1)
-@group(0) @binding(4) var<storage, read> res: array<f32>;
+@group(0) @binding(4) var<storage, read_write> res: array<f32>;
 // [N][Cout][Hout][Wout] f32
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
 

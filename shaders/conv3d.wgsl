@@ -29,13 +29,13 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [Din][Cin][Hin][Win] f32, window from element in_off; COST: features [2][feat][Hin][Win], left then right
-@group(0) @binding(1) var<storage, read> inp: array<f32>;
+@group(0) @binding(1) var<storage, read_write> inp: array<f32>;
 // [Cin][27][cout4] vec4<f32>: packed weights, output channels padded to 4*OCB4
 @group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
 // [cout padded] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from element skip_off (read only when flags bit1)
-@group(0) @binding(4) var<storage, read> skip: array<f32>;
+@group(0) @binding(4) var<storage, read_write> skip: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from element out_off
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
 

@@ -10,19 +10,19 @@ const OCB4: u32 = {{OCB4}}u;
 struct Params {
     cin: u32, cout: u32, din: u32, hin: u32,
     win: u32, dout: u32, hout: u32, wout: u32,
-    z0: u32, nz: u32, flags: u32, in_off: u32,      // flags: bit0 ReLU, bit1 skip add
+    z0: u32, nz: u32, flags: u32, in_off: u32,      // flags: bit0 ReLU, bit1 skip add, bit2 skip add from outp itself
     out_off: u32, skip_off: u32, total: u32, cout4: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [Din][Cin][Hin][Win] f32, window from element in_off
-@group(0) @binding(1) var<storage, read> inp: array<f32>;
+@group(0) @binding(1) var<storage, read_write> inp: array<f32>;
 // [Cin][27][cout4] vec4<f32>: weight[i][o][kd][kh][kw] packed, output channels padded
 @group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
 // [cout padded] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from skip_off
-@group(0) @binding(4) var<storage, read> skip: array<f32>;
+@group(0) @binding(4) var<storage, read_write> skip: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from out_off
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
 
@@ -88,6 +88,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
             if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
             let idx = obase + o * plane;
             if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
+            if ((p.flags & 4u) != 0u) { v += outp[idx - p.out_off]; }
             outp[idx - p.out_off] = v;
         }
     }

@@ -14,7 +14,7 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [din][cin][hin][win] f32, window from element in_off
-@group(0) @binding(1) var<storage, read> inp: array<f32>;
+@group(0) @binding(1) var<storage, read_write> inp: array<f32>;
 // [cin][27] f32: weight[i][0][kd][kh][kw]
 @group(0) @binding(2) var<storage, read> wt: array<f32>;
 // [1] f32

@@ -15,7 +15,7 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [H][W] f32: left sparse disparity, pixels, 0 = invalid
-@group(0) @binding(1) var<storage, read> sd: array<f32>;
+@group(0) @binding(1) var<storage, read_write> sd: array<f32>;
 // categorical: [hc][wc][1 + nw] u32; continuous: [hc][wc] f32 bits
 @group(0) @binding(2) var<storage, read_write> cond: array<u32>;
 

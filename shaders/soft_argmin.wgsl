@@ -11,7 +11,7 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [D][1][h][w] f32 cost (l37 output), window from element in_off
-@group(0) @binding(1) var<storage, read> cost: array<f32>;
+@group(0) @binding(1) var<storage, read_write> cost: array<f32>;
 // [h*w][3] f32 running state
 @group(0) @binding(2) var<storage, read_write> state: array<f32>;
 // [ho][wo] f32 disparity

@@ -48,9 +48,9 @@ fn check_conv2d(g: &Gpu, seed: u64, s: conv2d::Conv2dShape, ep: conv2d::Epilogue
         "conv2d",
         &s,
         &wts,
-        &xb,
-        ep.residual.then_some(&rb),
-        &ob,
+        (&xb).into(),
+        ep.residual.then_some((&rb).into()),
+        (&ob).into(),
         ep,
     )
     .unwrap();
@@ -166,9 +166,9 @@ fn check_conv3d(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool, with_ski
         "conv3d",
         &s,
         &wts,
-        &xb,
-        with_skip.then_some(&sb),
-        &ob,
+        (&xb).into(),
+        with_skip.then_some((&sb).into()),
+        (&ob).into(),
         relu,
     )
     .unwrap();
@@ -304,9 +304,9 @@ fn check_deconv(g: &Gpu, seed: u64, s: deconv3d::Deconv3dShape, relu: bool, with
         "deconv3d",
         &s,
         &wts,
-        &xb,
-        with_skip.then_some(&sb),
-        &ob,
+        (&xb).into(),
+        with_skip.then_some((&sb).into()),
+        (&ob).into(),
         relu,
     )
     .unwrap();
@@ -425,7 +425,7 @@ fn lidar_maps_match_cascaded_maxpool() {
         let cb = g.storage("cond", s.categorical_words() * 4).unwrap();
         g.write(&cb, 0, &vec![0xAAu8; (s.categorical_words() * 4) as usize])
             .unwrap();
-        let step = lidar::record(&g, "lidar", &s, false, &sdb, &cb).unwrap();
+        let step = lidar::record(&g, "lidar", &s, false, (&sdb).into(), (&cb).into()).unwrap();
         g.run(&[step]).unwrap();
         let got = g.read_u32(&cb, 0, s.categorical_words() as usize).unwrap();
         let (cells, hc, wc) = r::lidar_categorical(&sd, h, w, nlevel as usize, level);
@@ -458,7 +458,7 @@ fn lidar_maps_match_cascaded_maxpool() {
         }
         // continuous
         let cc = poisoned(&g, "cont", (hc * wc) as usize);
-        let step = lidar::record(&g, "lidar_cont", &s, true, &sdb, &cc).unwrap();
+        let step = lidar::record(&g, "lidar_cont", &s, true, (&sdb).into(), (&cc).into()).unwrap();
         g.run(&[step]).unwrap();
         let got = g.read_f32(&cc, 0, hc * wc).unwrap();
         assert_close(
@@ -541,7 +541,8 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
     let tb = g.upload("tables", &ccv::pack_tables(&parts)).unwrap();
     let xb = g.upload("x", &x).unwrap();
     let sb = g.upload("skip", &skip).unwrap();
-    let mut steps = vec![lidar::record(g, "lidar", &ls, continuous, &sdb, &cond).unwrap()];
+    let mut steps =
+        vec![lidar::record(g, "lidar", &ls, continuous, (&sdb).into(), (&cond).into()).unwrap()];
     let s = ccv::CcvShape {
         c: c as u32,
         dc: dc as u32,
@@ -549,7 +550,20 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
         w: w as u32,
         nw: ls.nw(),
     };
-    steps.extend(ccv::record(g, "ccv", mode, &s, &cond, &tb, Some(&sb), &xb, true).unwrap());
+    steps.extend(
+        ccv::record(
+            g,
+            "ccv",
+            mode,
+            &s,
+            (&cond).into(),
+            &tb,
+            Some((&sb).into()),
+            (&xb).into(),
+            true,
+        )
+        .unwrap(),
+    );
     g.run(&steps).unwrap();
     let got = g.read_f32(&xb, 0, x.len()).unwrap();
     assert_close(
@@ -613,7 +627,15 @@ fn check_soft_argmin(
     let cb = g.upload("cost", &cost).unwrap();
     let st = poisoned(g, "state", (soft_argmin::state_bytes(&s) / 4) as usize);
     let ob = poisoned(g, "out", ho * wo);
-    let steps = soft_argmin::record(g, "softargmin", &s, &cb, &st, &ob).unwrap();
+    let steps = soft_argmin::record(
+        g,
+        "softargmin",
+        &s,
+        (&cb).into(),
+        (&st).into(),
+        (&ob).into(),
+    )
+    .unwrap();
     g.run(&steps).unwrap();
     let got = g.read_f32(&ob, 0, ho * wo).unwrap();
     assert_close(
@@ -654,7 +676,17 @@ fn check_fused(g: &Gpu, seed: u64, s: soft_argmin::FusedShape) {
     let bb = g.upload("b", &b).unwrap();
     let st = poisoned(g, "state", (s.state_bytes() / 4) as usize);
     let ob = poisoned(g, "out", (s.ho * s.wo) as usize);
-    let steps = soft_argmin::record_fused(g, "fused", &s, &xb, &wb, &bb, &st, &ob).unwrap();
+    let steps = soft_argmin::record_fused(
+        g,
+        "fused",
+        &s,
+        (&xb).into(),
+        &wb,
+        &bb,
+        (&st).into(),
+        (&ob).into(),
+    )
+    .unwrap();
     g.run(&steps).unwrap();
     let got = g.read_f32(&ob, 0, want.len()).unwrap();
     assert_close(
@@ -707,4 +739,52 @@ fn deconv_soft_argmin_fused_matches_reference() {
             wo: 10,
         },
     );
+}
+
+#[test]
+fn deconv3d_in_place_skip() {
+    // the skip tensor is the output buffer itself (l36 adding onto x20), also across slabs
+    for g in [gpu(), gpu_with(Some(4096))] {
+        let s = deconv3d::Deconv3dShape {
+            cin: 4,
+            cout: 6,
+            din: 5,
+            hin: 3,
+            win: 5,
+        };
+        let mut rg = rng(70);
+        let x = randn(&mut rg, s.in_len() as usize, 1.0);
+        let w = randn(&mut rg, (s.cout * s.cin * 27) as usize, 0.3);
+        let b = randn(&mut rg, s.cout as usize, 0.5);
+        let skip = randn(&mut rg, s.out_len() as usize, 1.0);
+        let mut want = r::deconv3d(&x, 4, 5, 3, 5, &w, &b, 6);
+        for (v, k) in want.iter_mut().zip(&skip) {
+            *v = v.max(0.0) + k;
+        }
+        let xb = g.upload("x", &x).unwrap();
+        let ob = g.upload("skip-and-out", &skip).unwrap();
+        let wts = deconv3d::upload(&g, "d", &s, &w, &b).unwrap();
+        let steps = deconv3d::record_with(
+            &g,
+            "deconv3d",
+            &s,
+            &wts,
+            (&xb).into(),
+            None,
+            (&ob).into(),
+            true,
+            true,
+        )
+        .unwrap();
+        g.run(&steps).unwrap();
+        let got = g.read_f32(&ob, 0, want.len()).unwrap();
+        assert_close(
+            &format!("in-place deconv ({} slabs)", steps.len()),
+            &got,
+            &want,
+            1e-4,
+            1e-4,
+            1e-5,
+        );
+    }
 }

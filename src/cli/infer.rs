@@ -148,7 +148,7 @@ pub fn run_job(job: &InferJob) -> Result<()> {
             String::new()
         },
         Engine::macs(&spec, h, w) as f64 / 1e9,
-        Engine::planned_peak_bytes(&spec, h, w) as f64 / (1 << 20) as f64
+        Engine::planned_peak_bytes(&spec, h, w, u64::MAX) as f64 / (1 << 20) as f64
     );
 
     let t0 = Instant::now();

@@ -1,7 +1,7 @@
 //! CCVNorm lookup-and-affine (spec §8) fused with the following ReLU and skip add, applied in place to
 //! the output of the conv before it (which already carries the running-statistics normalisation).
 
-use super::{binding_error, slabs, window, window_bytes, KernelKey, Step};
+use super::{binding_error, slabs, window_bytes, KernelKey, Step, TRef};
 use crate::error::Result;
 use crate::gpu::{BufRange, Gpu};
 
@@ -66,10 +66,10 @@ pub fn record(
     label: &str,
     mode: Mode,
     s: &CcvShape,
-    cond: &wgpu::Buffer,
+    cond: TRef<'_>,
     tables: &wgpu::Buffer,
-    skip: Option<&wgpu::Buffer>,
-    x: &wgpu::Buffer,
+    skip: Option<TRef<'_>>,
+    x: TRef<'_>,
     relu: bool,
 ) -> Result<Vec<Step>> {
     let plane = s.c as u64 * s.h as u64 * s.w as u64;
@@ -80,12 +80,12 @@ pub fn record(
         slabs(s.dc, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, plane)))?;
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
-        let xw = window(gpu, x.size(), z0 as u64 * plane, (z0 + nz) as u64 * plane);
-        let sk = skip.unwrap_or(tables);
+        let xw = x.window(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane);
+        let sk = skip.unwrap_or(x);
         let sw = if skip.is_some() {
-            window(gpu, sk.size(), z0 as u64 * plane, (z0 + nz) as u64 * plane)
+            sk.window(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane)
         } else {
-            window(gpu, sk.size(), 0, 1)
+            sk.window(gpu, 0, 1)
         };
         let total = nz as u64 * plane;
         let p = Params {
@@ -106,20 +106,8 @@ pub fn record(
             KernelKey::CcvNorm(mode),
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
-            &[
-                BufRange::whole(cond),
-                BufRange::whole(tables),
-                BufRange {
-                    buffer: sk,
-                    offset: sw.offset,
-                    size: sw.size,
-                },
-            ],
-            &[BufRange {
-                buffer: x,
-                offset: xw.offset,
-                size: xw.size,
-            }],
+            &[cond.whole(), BufRange::whole(tables), sk.bind(sw)],
+            &[x.bind(xw)],
             total,
         )?);
     }

@@ -2,7 +2,7 @@
 //! residual add / ReLU-after-add, over a batch of images (both views at once).
 
 use super::conv3d::ocb_for;
-use super::{pack_weights, pad_bias, KernelKey, Step};
+use super::{pack_weights, pad_bias, KernelKey, Step, TRef};
 use crate::error::Result;
 use crate::gpu::{BufRange, Gpu};
 
@@ -97,9 +97,9 @@ pub fn record(
     label: &str,
     s: &Conv2dShape,
     w: &Conv2dWeights,
-    input: &wgpu::Buffer,
-    residual: Option<&wgpu::Buffer>,
-    out: &wgpu::Buffer,
+    input: TRef<'_>,
+    residual: Option<TRef<'_>>,
+    out: TRef<'_>,
     ep: Epilogue,
 ) -> Result<Step> {
     assert_eq!(ep.residual, residual.is_some(), "{label}: residual flag");
@@ -134,34 +134,22 @@ pub fn record(
             });
         }
     }
-    let res = residual.unwrap_or(&w.bias);
+    let res = residual.unwrap_or(out);
     gpu.step_grid(
         KernelKey::Conv2d,
         label,
         bytemuck::bytes_of(&p),
         &[
-            BufRange {
-                buffer: input,
-                offset: 0,
-                size: in_bytes,
-            },
+            input.first(in_bytes),
             BufRange::whole(&w.weight),
             BufRange::whole(&w.bias),
-            BufRange {
-                buffer: res,
-                offset: 0,
-                size: if residual.is_some() {
-                    out_bytes
-                } else {
-                    res.size()
-                },
-            },
+            res.first(if residual.is_some() {
+                out_bytes
+            } else {
+                res.bytes
+            }),
         ],
-        &[BufRange {
-            buffer: out,
-            offset: 0,
-            size: out_bytes,
-        }],
+        &[out.first(out_bytes)],
         [(hout * wout).div_ceil(super::WG), cout4 / (w.ocb / 4), s.n],
     )
 }

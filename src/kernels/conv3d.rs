@@ -3,7 +3,7 @@
 //! binding stays under the device's storage-binding limit.
 
 use super::{
-    binding_error, pack_weights, pad_bias, slabs, window, window_bytes, KernelKey, Step, OCB,
+    binding_error, pack_weights, pad_bias, slabs, window_bytes, KernelKey, Step, TRef, OCB,
 };
 use crate::error::Result;
 use crate::gpu::{BufRange, Gpu};
@@ -112,9 +112,9 @@ pub fn record(
     label: &str,
     s: &Conv3dShape,
     w: &Conv3dWeights,
-    input: &wgpu::Buffer,
-    skip: Option<&wgpu::Buffer>,
-    out: &wgpu::Buffer,
+    input: TRef<'_>,
+    skip: Option<TRef<'_>>,
+    out: TRef<'_>,
     relu: bool,
 ) -> Result<Vec<Step>> {
     let (dout, hout, wout) = s.out_dims();
@@ -145,24 +145,14 @@ pub fn record(
     };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
-        let ow = window(
-            gpu,
-            out.size(),
-            z0 as u64 * out_plane,
-            (z0 + nz) as u64 * out_plane,
-        );
+        let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
         let (a, b) = in_range(z0, nz);
-        let iw = window(gpu, input.size(), a, b);
-        let sk = skip.unwrap_or(&w.bias);
+        let iw = input.window(gpu, a, b);
+        let sk = skip.unwrap_or(out);
         let sw = if skip.is_some() {
-            window(
-                gpu,
-                sk.size(),
-                z0 as u64 * out_plane,
-                (z0 + nz) as u64 * out_plane,
-            )
+            sk.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane)
         } else {
-            window(gpu, sk.size(), 0, 1)
+            sk.window(gpu, 0, 1)
         };
         let total = (wout * hout * nz) as u64 * (cout4 / (w.ocb / 4)) as u64;
         let p = Params {
@@ -191,24 +181,12 @@ pub fn record(
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[
-                BufRange {
-                    buffer: input,
-                    offset: iw.offset,
-                    size: iw.size,
-                },
+                input.bind(iw),
                 BufRange::whole(&w.weight),
                 BufRange::whole(&w.bias),
-                BufRange {
-                    buffer: sk,
-                    offset: sw.offset,
-                    size: sw.size,
-                },
+                sk.bind(sw),
             ],
-            &[BufRange {
-                buffer: out,
-                offset: ow.offset,
-                size: ow.size,
-            }],
+            &[out.bind(ow)],
             [
                 (hout * wout.div_ceil(xb)).div_ceil(super::WG),
                 nz,

@@ -2,7 +2,7 @@
 //! skip add. Tiled along the output D so that every binding fits the storage-binding limit.
 
 use super::conv3d::ocb_for;
-use super::{binding_error, pack_weights, pad_bias, slabs, window, window_bytes, KernelKey, Step};
+use super::{binding_error, pack_weights, pad_bias, slabs, window_bytes, KernelKey, Step, TRef};
 use crate::error::Result;
 use crate::gpu::{BufRange, Gpu};
 
@@ -88,18 +88,36 @@ struct Params {
     cout4: u32,
 }
 
-/// Records `out = relu?(deconv(input) + bias) (+ skip)`.
+/// Records `out = relu?(deconv(input) + bias) (+ skip)`. With `in_place_skip`, the skip is `out`
+/// itself: each element adds the value it overwrites.
 #[allow(clippy::too_many_arguments)]
 pub fn record(
     gpu: &Gpu,
     label: &str,
     s: &Deconv3dShape,
     w: &DeconvWeights,
-    input: &wgpu::Buffer,
-    skip: Option<&wgpu::Buffer>,
-    out: &wgpu::Buffer,
+    input: TRef<'_>,
+    skip: Option<TRef<'_>>,
+    out: TRef<'_>,
     relu: bool,
 ) -> Result<Vec<Step>> {
+    record_with(gpu, label, s, w, input, skip, out, relu, false)
+}
+
+/// [`record`] with the in-place skip option.
+#[allow(clippy::too_many_arguments)]
+pub fn record_with(
+    gpu: &Gpu,
+    label: &str,
+    s: &Deconv3dShape,
+    w: &DeconvWeights,
+    input: TRef<'_>,
+    skip: Option<TRef<'_>>,
+    out: TRef<'_>,
+    relu: bool,
+    in_place_skip: bool,
+) -> Result<Vec<Step>> {
+    assert!(!(in_place_skip && skip.is_some()), "{label}: two skips");
     let (dout, hout, wout) = s.out_dims();
     let out_plane = s.cout as u64 * hout as u64 * wout as u64;
     let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
@@ -118,24 +136,14 @@ pub fn record(
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
-        let ow = window(
-            gpu,
-            out.size(),
-            z0 as u64 * out_plane,
-            (z0 + nz) as u64 * out_plane,
-        );
+        let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
         let (a, b) = in_range(z0, nz);
-        let iw = window(gpu, input.size(), a, b);
-        let sk = skip.unwrap_or(&w.bias);
+        let iw = input.window(gpu, a, b);
+        let sk = skip.unwrap_or(out);
         let sw = if skip.is_some() {
-            window(
-                gpu,
-                sk.size(),
-                z0 as u64 * out_plane,
-                (z0 + nz) as u64 * out_plane,
-            )
+            sk.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane)
         } else {
-            window(gpu, sk.size(), 0, 1)
+            sk.window(gpu, 0, 1)
         };
         let total = (wout * hout * nz) as u64 * (cout4 / (w.ocb / 4)) as u64;
         let p = Params {
@@ -149,7 +157,7 @@ pub fn record(
             wout,
             z0,
             nz,
-            flags: relu as u32 | (skip.is_some() as u32) << 1,
+            flags: relu as u32 | (skip.is_some() as u32) << 1 | (in_place_skip as u32) << 2,
             in_off: iw.elem_off,
             out_off: ow.elem_off,
             skip_off: sw.elem_off,
@@ -161,24 +169,12 @@ pub fn record(
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[
-                BufRange {
-                    buffer: input,
-                    offset: iw.offset,
-                    size: iw.size,
-                },
+                input.bind(iw),
                 BufRange::whole(&w.weight),
                 BufRange::whole(&w.bias),
-                BufRange {
-                    buffer: sk,
-                    offset: sw.offset,
-                    size: sw.size,
-                },
+                sk.bind(sw),
             ],
-            &[BufRange {
-                buffer: out,
-                offset: ow.offset,
-                size: ow.size,
-            }],
+            &[out.bind(ow)],
             [(hout * wout).div_ceil(super::WG), nz, cout4 / (w.ocb / 4)],
         )?);
     }

@@ -1,9 +1,9 @@
 //! LiDAR conditioning maps (spec §7): per level, the multi-hot bin mask with invalid flag (categorical
 //! variants) or the max-pooled raw disparity (continuous), computed in closed form on the device.
 
-use super::{KernelKey, Step};
+use super::{KernelKey, Step, TRef};
 use crate::error::Result;
-use crate::gpu::{BufRange, Gpu};
+use crate::gpu::Gpu;
 
 /// One level of conditioning: full-resolution `h x w`, block factor `f`, `nlevel` full-res bins.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -59,8 +59,8 @@ pub fn record(
     label: &str,
     s: &LevelShape,
     continuous: bool,
-    sd: &wgpu::Buffer,
-    cond: &wgpu::Buffer,
+    sd: TRef<'_>,
+    cond: TRef<'_>,
 ) -> Result<Step> {
     let (hc, wc) = s.cells();
     assert!(
@@ -89,12 +89,8 @@ pub fn record(
         key,
         label,
         bytemuck::bytes_of(&p),
-        &[BufRange {
-            buffer: sd,
-            offset: 0,
-            size: s.h as u64 * s.w as u64 * 4,
-        }],
-        &[BufRange::whole(cond)],
+        &[sd.first(s.h as u64 * s.w as u64 * 4)],
+        &[cond.whole()],
         (hc * wc) as u64,
     )
 }

@@ -73,6 +73,11 @@ struct KernelDef {
     entry: &'static str,
     read_only: u32,
     read_write: u32,
+    /// Access of each storage binding in order: `r` read-only (weights), `w` read-write. Activations
+    /// are bound read-write even when only read: the memory plan packs several tensors into one
+    /// buffer, and wgpu tracks usage per buffer, so one dispatch may not mix read-only and
+    /// read-write bindings of the same buffer.
+    access: &'static str,
     constants: Vec<(&'static str, f64)>,
     /// Text substitutions applied to the source (for array sizes that must be compile-time).
     defines: Vec<(&'static str, String)>,
@@ -80,17 +85,18 @@ struct KernelDef {
 
 impl KernelKey {
     fn def(self) -> KernelDef {
-        let d = |source, entry, read_only, read_write| KernelDef {
+        let d = |source, entry, access: &'static str| KernelDef {
             source,
             entry,
-            read_only,
-            read_write,
+            read_only: 0,
+            read_write: access.len() as u32,
+            access,
             constants: vec![],
             defines: vec![],
         };
         match self {
             KernelKey::Conv2d => {
-                let mut k = d(source::CONV2D, "main", 4, 1);
+                let mut k = d(source::CONV2D, "main", "wrrww");
                 k.defines.push(("OCB4", (OCB / 4).to_string()));
                 k
             }
@@ -100,7 +106,7 @@ impl KernelKey {
                 xb,
                 stride,
             } => {
-                let mut k = d(source::CONV3D, "main", 4, 1);
+                let mut k = d(source::CONV3D, "main", "wrrww");
                 k.defines.push(("COST", (cost as u32).to_string()));
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k.defines.push(("XB", xb.to_string()));
@@ -109,19 +115,19 @@ impl KernelKey {
                 k
             }
             KernelKey::Deconv3d { ocb } => {
-                let mut k = d(source::DECONV3D, "main", 4, 1);
+                let mut k = d(source::DECONV3D, "main", "wrrww");
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k
             }
-            KernelKey::LidarCategorical => d(source::LIDAR, "categorical", 1, 1),
-            KernelKey::LidarContinuous => d(source::LIDAR, "continuous", 1, 1),
+            KernelKey::LidarCategorical => d(source::LIDAR, "categorical", "ww"),
+            KernelKey::LidarContinuous => d(source::LIDAR, "continuous", "ww"),
             KernelKey::CcvNorm(mode) => {
-                let mut k = d(source::CCVNORM, "main", 3, 1);
+                let mut k = d(source::CCVNORM, "main", "wrww");
                 k.constants.push(("MODE", mode as u32 as f64));
                 k
             }
-            KernelKey::SoftArgmin => d(source::SOFT_ARGMIN, "main", 1, 2),
-            KernelKey::DeconvSoftArgmin => d(source::DECONV_SOFT_ARGMIN, "main", 3, 2),
+            KernelKey::SoftArgmin => d(source::SOFT_ARGMIN, "main", "www"),
+            KernelKey::DeconvSoftArgmin => d(source::DECONV_SOFT_ARGMIN, "main", "wrrww"),
         }
     }
 }
@@ -235,7 +241,7 @@ impl Gpu {
                     visibility: wgpu::ShaderStages::COMPUTE,
                     ty: wgpu::BindingType::Buffer {
                         ty: wgpu::BufferBindingType::Storage {
-                            read_only: i < def.read_only,
+                            read_only: def.access.as_bytes()[i as usize] == b'r',
                         },
                         has_dynamic_offset: false,
                         min_binding_size: None,
@@ -315,15 +321,11 @@ impl Gpu {
         groups: [u32; 3],
     ) -> Result<Step> {
         let k = self.kernel(key)?;
+        // the two lists are the bindings in order; the layout decides each one's access
         assert_eq!(
-            read_only.len() as u32,
-            k.read_only,
-            "{label}: read-only buffer count"
-        );
-        assert_eq!(
-            read_write.len() as u32,
-            k.read_write,
-            "{label}: read-write buffer count"
+            (read_only.len() + read_write.len()) as u32,
+            k.read_only + k.read_write,
+            "{label}: storage buffer count"
         );
         let max = self.limits.max_compute_workgroups_per_dimension;
         assert!(
@@ -424,15 +426,61 @@ pub struct Window {
     pub elem_off: u32,
 }
 
-/// The aligned window of a buffer that covers elements `[lo, hi)` (4-byte elements).
-pub fn window(gpu: &Gpu, buf_bytes: u64, lo: u64, hi: u64) -> Window {
-    let align = gpu.limits.min_storage_buffer_offset_alignment as u64;
-    let start = (lo * 4) / align * align;
-    let end = (hi * 4).max(start + 4).min(buf_bytes.max(start + 4));
-    Window {
-        offset: start,
-        size: (end - start).div_ceil(4) * 4,
-        elem_off: (start / 4) as u32,
+/// A tensor: `bytes` bytes at offset `base` (aligned) of a buffer, as the memory plan places it.
+#[derive(Clone, Copy, Debug)]
+pub struct TRef<'a> {
+    pub buf: &'a wgpu::Buffer,
+    pub base: u64,
+    pub bytes: u64,
+}
+
+impl<'a> From<&'a wgpu::Buffer> for TRef<'a> {
+    fn from(buf: &'a wgpu::Buffer) -> Self {
+        TRef {
+            buf,
+            base: 0,
+            bytes: buf.size(),
+        }
+    }
+}
+
+impl<'a> TRef<'a> {
+    /// The aligned window that covers elements `[lo, hi)` (4-byte elements) of the tensor.
+    pub fn window(&self, gpu: &Gpu, lo: u64, hi: u64) -> Window {
+        let align = gpu.limits.min_storage_buffer_offset_alignment as u64;
+        debug_assert_eq!(self.base % align, 0, "tensor base alignment");
+        let start = (self.base + lo * 4) / align * align;
+        let end = (self.base + hi * 4)
+            .min(self.base + self.bytes)
+            .max(start + 4);
+        Window {
+            offset: start,
+            size: (end - start).div_ceil(4) * 4,
+            elem_off: ((start - self.base) / 4) as u32,
+        }
+    }
+    /// The binding of a window.
+    pub fn bind(&self, w: Window) -> BufRange<'a> {
+        BufRange {
+            buffer: self.buf,
+            offset: w.offset,
+            size: w.size,
+        }
+    }
+    /// The whole tensor (or its first `bytes`).
+    pub fn whole(&self) -> BufRange<'a> {
+        BufRange {
+            buffer: self.buf,
+            offset: self.base,
+            size: self.bytes,
+        }
+    }
+    pub fn first(&self, bytes: u64) -> BufRange<'a> {
+        BufRange {
+            buffer: self.buf,
+            offset: self.base,
+            size: bytes.min(self.bytes).div_ceil(4) * 4,
+        }
     }
 }
 

@@ -1,7 +1,7 @@
 //! Soft-argmin over the disparity axis (spec §6) as an online softmax over slabs of the cost volume,
 //! writing the disparity cropped to the output size.
 
-use super::{binding_error, slabs, window, window_bytes, KernelKey, Step};
+use super::{binding_error, slabs, window_bytes, KernelKey, Step, TRef};
 use crate::error::Result;
 use crate::gpu::{BufRange, Gpu};
 
@@ -41,9 +41,9 @@ pub fn record(
     gpu: &Gpu,
     label: &str,
     s: &SoftArgminShape,
-    cost: &wgpu::Buffer,
-    state: &wgpu::Buffer,
-    out: &wgpu::Buffer,
+    cost: TRef<'_>,
+    state: TRef<'_>,
+    out: TRef<'_>,
 ) -> Result<Vec<Step>> {
     let plane = s.h as u64 * s.w as u64;
     let fits = |z0: u32, nz: u32| {
@@ -54,12 +54,7 @@ pub fn record(
     let n = tiles.len();
     let mut steps = Vec::new();
     for (t, &(d0, nd)) in tiles.iter().enumerate() {
-        let cw = window(
-            gpu,
-            cost.size(),
-            d0 as u64 * plane,
-            (d0 + nd) as u64 * plane,
-        );
+        let cw = cost.window(gpu, d0 as u64 * plane, (d0 + nd) as u64 * plane);
         let p = Params {
             h: s.h,
             w: s.w,
@@ -77,19 +72,8 @@ pub fn record(
             KernelKey::SoftArgmin,
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
-            &[BufRange {
-                buffer: cost,
-                offset: cw.offset,
-                size: cw.size,
-            }],
-            &[
-                BufRange::whole(state),
-                BufRange {
-                    buffer: out,
-                    offset: 0,
-                    size: s.ho as u64 * s.wo as u64 * 4,
-                },
-            ],
+            &[cost.bind(cw)],
+            &[state.whole(), out.first(s.ho as u64 * s.wo as u64 * 4)],
             plane,
         )?);
     }
@@ -143,11 +127,11 @@ pub fn record_fused(
     gpu: &Gpu,
     label: &str,
     s: &FusedShape,
-    input: &wgpu::Buffer,
+    input: TRef<'_>,
     weight: &wgpu::Buffer,
     bias: &wgpu::Buffer,
-    state: &wgpu::Buffer,
-    out: &wgpu::Buffer,
+    state: TRef<'_>,
+    out: TRef<'_>,
 ) -> Result<Vec<Step>> {
     let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
     let in_range = |d0: u32, nd: u32| {
@@ -165,7 +149,7 @@ pub fn record_fused(
     let mut steps = Vec::new();
     for (t, &(d0, nd)) in tiles.iter().enumerate() {
         let (a, b) = in_range(d0, nd);
-        let iw = window(gpu, input.size(), a, b);
+        let iw = input.window(gpu, a, b);
         let p = FusedParams {
             cin: s.cin,
             din: s.din,
@@ -185,22 +169,11 @@ pub fn record_fused(
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[
-                BufRange {
-                    buffer: input,
-                    offset: iw.offset,
-                    size: iw.size,
-                },
+                input.bind(iw),
                 BufRange::whole(weight),
                 BufRange::whole(bias),
             ],
-            &[
-                BufRange::whole(state),
-                BufRange {
-                    buffer: out,
-                    offset: 0,
-                    size: s.ho as u64 * s.wo as u64 * 4,
-                },
-            ],
+            &[state.whole(), out.first(s.ho as u64 * s.wo as u64 * 4)],
             [(s.hin * s.win).div_ceil(super::WG), 1, 4],
         )?);
     }

@@ -187,9 +187,10 @@ impl Engine {
         &self.gpu
     }
 
-    /// Bytes the plan for an `h x w` frame allocates (without allocating anything).
-    pub fn planned_peak_bytes(spec: &ModelSpec, h: u32, w: u32) -> u64 {
-        super::plan::MemoryPlan::new(&Graph::build(spec, h, w, true), true).peak_bytes()
+    /// Bytes the plan for an `h x w` frame allocates (without allocating anything), with arenas of at
+    /// most `cap` bytes (the device's `max_buffer_size`).
+    pub fn planned_peak_bytes(spec: &ModelSpec, h: u32, w: u32, cap: u64) -> u64 {
+        super::plan::MemoryPlan::new(&Graph::build(spec, h, w, true), true, cap).peak_bytes()
     }
 
     /// Multiply-accumulates of one `h x w` frame.
@@ -306,12 +307,18 @@ impl Engine {
                 }
             }
         }
-        self.gpu
-            .write(p.buffer(g.img), 0, bytemuck::cast_slice(&img))?;
+        self.gpu.write(
+            p.tensor(g.img).buf,
+            p.tensor(g.img).base,
+            bytemuck::cast_slice(&img),
+        )?;
         if self.spec.variant.uses_lidar() {
             let sd = &img[3 * hp * wp..4 * hp * wp];
-            self.gpu
-                .write(p.buffer(g.sd), 0, bytemuck::cast_slice(sd))?;
+            self.gpu.write(
+                p.tensor(g.sd).buf,
+                p.tensor(g.sd).base,
+                bytemuck::cast_slice(sd),
+            )?;
         }
         Ok(())
     }
@@ -329,7 +336,7 @@ impl Engine {
         })?;
         self.upload(&prep.plan, f)?;
         let gpu = &self.gpu;
-        let out = prep.plan.buffer(prep.plan.graph.disparity);
+        let out = prep.plan.tensor(prep.plan.graph.disparity);
         let bytes = f.height as u64 * f.width as u64 * 4;
         gpu.scoped("frame", || {
             let mut enc = gpu
@@ -346,7 +353,13 @@ impl Engine {
                     s.encode(&mut pass);
                 }
             }
-            enc.copy_buffer_to_buffer(out, 0, &prep.slots[slot].staging, 0, bytes.div_ceil(4) * 4);
+            enc.copy_buffer_to_buffer(
+                out.buf,
+                out.base,
+                &prep.slots[slot].staging,
+                0,
+                bytes.div_ceil(4) * 4,
+            );
             gpu.queue.submit([enc.finish()]);
         })?;
         self.plans.get_mut(&key).unwrap().slots[slot].busy = true;
@@ -406,9 +419,9 @@ impl Engine {
         let p = &prep.plan;
         let mut dumps = Vec::new();
         for (t, info) in p.graph.tensors.iter().enumerate() {
-            let data = self
-                .gpu
-                .read_f32(p.buffer(t), 0, (info.bytes / 4) as usize)?;
+            let data =
+                self.gpu
+                    .read_f32(p.tensor(t).buf, p.tensor(t).base, (info.bytes / 4) as usize)?;
             match info.layout {
                 Layout::Nchw { n, c, h, w } => {
                     if info.name == "feat" {

@@ -377,8 +377,13 @@ impl Graph {
                 } else {
                     lv_in
                 };
-                let out = out3(g, l, lv_out);
                 let conditional = ccv_level(l).filter(|_| mode.is_some());
+                // production plan: l36 adds its result onto x20 in place (x20 is not needed after),
+                // which keeps two 1.25 GiB tensors out of the peak at KITTI size
+                let out = match skip {
+                    Some(sk) if fused_tail && l == 36 && conditional.is_none() => sk,
+                    _ => out3(g, l, lv_out),
+                };
                 let relu = l != 37;
                 let (k_skip, k_relu) = if conditional.is_some() {
                     (None, false)

@@ -1,16 +1,21 @@
-//! Memory planning by liveness and the recorded frame: every tensor gets a buffer (shared by tensors
-//! whose lifetimes do not overlap, "greedy by size" as in arXiv 2001.03288), then every op becomes
-//! dispatches recorded once and replayed every frame in one submission.
+//! Memory planning by liveness and the recorded frame. Tensors whose lifetimes do not overlap share
+//! memory: each gets an offset in one of a few arenas ("greedy by size for offset calculation",
+//! arXiv 2001.03288: largest tensors first, each at the lowest offset that no live tensor occupies),
+//! arenas capped at the device's largest buffer. Then every op becomes dispatches, recorded once and
+//! replayed every frame in one submission.
 
 use super::graph::{Graph, Op};
 use crate::error::{GpuError, Result};
 use crate::gpu::Gpu;
-use crate::kernels::{ccvnorm, conv2d, conv3d, deconv3d, lidar, soft_argmin, Step};
+use crate::kernels::{ccvnorm, conv2d, conv3d, deconv3d, lidar, soft_argmin, Step, TRef};
 
-/// Which buffer each tensor lives in, and the buffer sizes.
+/// Offsets are aligned to this (a multiple of every adapter's storage offset alignment).
+pub const ALIGN: u64 = 256;
+
+/// Where each tensor lives (arena, byte offset), and the arena sizes.
 #[derive(Clone, Debug)]
 pub struct MemoryPlan {
-    pub assign: Vec<usize>,
+    pub assign: Vec<(usize, u64)>,
     pub buffers: Vec<u64>,
 }
 
@@ -19,8 +24,8 @@ impl MemoryPlan {
         self.buffers.iter().sum()
     }
 
-    /// `reuse = false` gives every tensor its own buffer (debug dumps).
-    pub fn new(g: &Graph, reuse: bool) -> MemoryPlan {
+    /// `reuse = false` gives every tensor its own buffer (debug dumps). `cap`: largest arena.
+    pub fn new(g: &Graph, reuse: bool, cap: u64) -> MemoryPlan {
         let n = g.tensors.len();
         let (mut first, mut last) = (vec![usize::MAX; n], vec![0usize; n]);
         for (i, op) in g.ops.iter().enumerate() {
@@ -29,31 +34,54 @@ impl MemoryPlan {
                 last[t] = last[t].max(i);
             }
         }
+        let size = |t: usize| g.tensors[t].bytes.div_ceil(ALIGN) * ALIGN;
         let mut order: Vec<usize> = (0..n).collect();
-        order.sort_by_key(|&t| std::cmp::Reverse(g.tensors[t].bytes));
-        let mut assign = vec![usize::MAX; n];
+        order.sort_by_key(|&t| (std::cmp::Reverse(size(t)), t));
+        let mut assign = vec![(usize::MAX, 0u64); n];
         let mut buffers: Vec<u64> = Vec::new();
+        // arena -> tensors placed in it; persistent tensors (inputs, outputs) get arenas of their own
         let mut users: Vec<Vec<usize>> = Vec::new();
+        let mut shared: Vec<bool> = Vec::new();
         for t in order {
-            let info = &g.tensors[t];
-            let shareable = reuse && !info.persistent;
-            let overlaps = |u: &usize| !(last[*u] < first[t] || last[t] < first[*u]);
-            let pick = if shareable {
-                // the smallest free buffer that is large enough (tensors come largest first)
-                (0..buffers.len())
-                    .filter(|&b| buffers[b] >= info.bytes && !users[b].iter().any(overlaps))
-                    .filter(|&b| users[b].iter().all(|&u| !g.tensors[u].persistent))
-                    .min_by_key(|&b| buffers[b])
-            } else {
-                None
-            };
-            let b = pick.unwrap_or_else(|| {
-                buffers.push(info.bytes);
+            let sz = size(t);
+            let shareable = reuse && !g.tensors[t].persistent;
+            let mut best: Option<(usize, u64)> = None;
+            if shareable {
+                for a in 0..buffers.len() {
+                    if !shared[a] {
+                        continue;
+                    }
+                    // occupied ranges of the tensors alive at the same time, by offset
+                    let mut busy: Vec<(u64, u64)> = users[a]
+                        .iter()
+                        .filter(|&&u| !(last[u] < first[t] || last[t] < first[u]))
+                        .map(|&u| (assign[u].1, assign[u].1 + size(u)))
+                        .collect();
+                    busy.sort();
+                    let mut off = 0u64;
+                    for (s0, s1) in busy {
+                        if s0 >= off + sz {
+                            break;
+                        }
+                        off = off.max(s1);
+                    }
+                    if off + sz <= cap {
+                        let grow = (off + sz).saturating_sub(buffers[a]);
+                        if best.is_none_or(|(b, o)| grow < (o + sz).saturating_sub(buffers[b])) {
+                            best = Some((a, off));
+                        }
+                    }
+                }
+            }
+            let (a, off) = best.unwrap_or_else(|| {
+                buffers.push(0);
                 users.push(vec![]);
-                buffers.len() - 1
+                shared.push(shareable);
+                (buffers.len() - 1, 0)
             });
-            users[b].push(t);
-            assign[t] = b;
+            buffers[a] = buffers[a].max(off + sz);
+            users[a].push(t);
+            assign[t] = (a, off);
         }
         MemoryPlan { assign, buffers }
     }
@@ -80,15 +108,21 @@ pub struct Plan {
 }
 
 impl Plan {
-    pub fn buffer(&self, t: usize) -> &wgpu::Buffer {
-        &self.buffers[self.memory.assign[t]]
+    /// The buffer and byte offset of tensor `t`.
+    pub fn tensor(&self, t: usize) -> TRef<'_> {
+        let (a, base) = self.memory.assign[t];
+        TRef {
+            buf: &self.buffers[a],
+            base,
+            bytes: self.graph.tensors[t].bytes,
+        }
     }
 
     pub fn new(gpu: &Gpu, graph: Graph, w: &DeviceWeights, reuse: bool) -> Result<Plan> {
-        let memory = MemoryPlan::new(&graph, reuse);
+        let memory = MemoryPlan::new(&graph, reuse, gpu.limits.max_buffer_size);
         for (i, &b) in memory.buffers.iter().enumerate() {
             if b > gpu.limits.max_buffer_size {
-                let name = graph.tensors[memory.assign.iter().position(|&a| a == i).unwrap()]
+                let name = graph.tensors[memory.assign.iter().position(|&(a, _)| a == i).unwrap()]
                     .name
                     .clone();
                 return Err(GpuError::BufferTooLarge {
@@ -104,7 +138,14 @@ impl Plan {
             .enumerate()
             .map(|(i, &b)| gpu.storage(&format!("pool{i}"), b))
             .collect::<Result<Vec<_>>>()?;
-        let buf = |t: usize| &buffers[memory.assign[t]];
+        let buf = |t: usize| {
+            let (a, base) = memory.assign[t];
+            TRef {
+                buf: &buffers[a],
+                base,
+                bytes: graph.tensors[t].bytes,
+            }
+        };
         let mut steps = Vec::new();
         let mut op_steps = Vec::new();
         for op in &graph.ops {
@@ -159,15 +200,17 @@ impl Plan {
                     relu,
                 } => {
                     let label = format!("l{l}");
-                    steps.extend(deconv3d::record(
+                    let in_place = *skip == Some(*out);
+                    steps.extend(deconv3d::record_with(
                         gpu,
                         &label,
                         s,
                         &w.conv3d[(*l - 19) as usize],
                         buf(*input),
-                        skip.map(buf),
+                        skip.filter(|_| !in_place).map(buf),
                         buf(*out),
                         *relu,
+                        in_place,
                     )?);
                 }
                 Op::Lidar {
@@ -254,5 +297,83 @@ impl Plan {
             steps,
             op_steps,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::weights::{ModelSpec, Variant};
+
+    /// No two tensors alive at the same op share bytes, for every variant and a few sizes and caps.
+    #[test]
+    fn live_tensors_never_overlap() {
+        for v in [
+            Variant::CategoricalHier,
+            Variant::Categorical,
+            Variant::Continuous,
+            Variant::GcNet,
+        ] {
+            let spec = ModelSpec {
+                variant: v,
+                cin: if v == Variant::GcNet { 3 } else { 4 },
+                f: 32,
+                c1: 32,
+                c2: 64,
+                c3: 128,
+                maxdisp: 192,
+            };
+            for (h, w, cap, fused) in [
+                (64, 128, u64::MAX, true),
+                (50, 90, 1 << 22, false),
+                (352, 1216, 1 << 31, true),
+            ] {
+                let g = Graph::build(&spec, h, w, fused);
+                let m = MemoryPlan::new(&g, true, cap);
+                let n = g.tensors.len();
+                let (mut first, mut last) = (vec![usize::MAX; n], vec![0; n]);
+                for (i, op) in g.ops.iter().enumerate() {
+                    for t in op.writes().into_iter().chain(op.reads()) {
+                        first[t] = first[t].min(i);
+                        last[t] = last[t].max(i);
+                    }
+                }
+                for a in 0..n {
+                    let (ba, oa) = m.assign[a];
+                    assert!(oa + g.tensors[a].bytes <= m.buffers[ba]);
+                    assert_eq!(oa % ALIGN, 0);
+                    for b in a + 1..n {
+                        let (bb, ob) = m.assign[b];
+                        let live = !(last[a] < first[b] || last[b] < first[a]);
+                        let bytes =
+                            !(oa + g.tensors[a].bytes <= ob || ob + g.tensors[b].bytes <= oa);
+                        assert!(
+                            !(ba == bb && live && bytes),
+                            "{v:?} {h}x{w}: {} and {} overlap",
+                            g.tensors[a].name,
+                            g.tensors[b].name
+                        );
+                    }
+                }
+                let largest = g
+                    .tensors
+                    .iter()
+                    .map(|t| t.bytes.div_ceil(ALIGN) * ALIGN)
+                    .max()
+                    .unwrap();
+                assert!(
+                    m.buffers.iter().all(|&b| b <= cap.max(largest)),
+                    "arena over the cap"
+                );
+                // sharing really happens: the plan is far below the sum of all tensors
+                let total: u64 = g.tensors.iter().map(|t| t.bytes).sum();
+                assert!(
+                    cap < 1 << 30 || m.peak_bytes() * 4 < total * 3,
+                    "{v:?} {h}x{w}: peak {} of {}",
+                    m.peak_bytes(),
+                    total
+                );
+            }
+        }
     }
 }

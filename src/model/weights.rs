@@ -290,6 +290,9 @@ impl ModelSpec {
     }
 }
 
+/// The largest channel width or maximum disparity [`detect`] accepts (the paper's are 32–128 and 192).
+pub const MAX_DIM: usize = 1 << 16;
+
 fn shape_of(src: &dyn WeightSource, name: &str) -> Option<Vec<usize>> {
     src.get(name).map(|(_, s, _)| s)
 }
@@ -344,16 +347,31 @@ pub fn detect(src: &dyn WeightSource, gcnet_maxdisp: usize) -> Result<ModelSpec,
     };
     let c2 = need(&format!("layer3d.l21.{mid}.weight"), 5)?[0];
     let c3 = need(&format!("layer3d.l30.{mid}.weight"), 5)?[0];
+    // A shape with a 0 dimension holds no data, so safetensors accepts any size in its other dimensions:
+    // bound the widths and the disparity range before any arithmetic on them (`4 * dc`, `2 * f`, `c * dc`).
+    let x4 = |n: usize| n.checked_mul(4).unwrap_or(usize::MAX);
     let maxdisp = match variant {
         Variant::GcNet => gcnet_maxdisp,
-        Variant::CategoricalHier => 4 * need(&format!("{b}.catcbn_weight_weight"), 3)?[2],
-        Variant::Categorical => 4 * (need(&format!("{b}.weight"), 3)?[2] - 1),
-        Variant::Continuous => 4 * need(&format!("{b}.weight"), 4)?[2],
+        Variant::CategoricalHier => x4(need(&format!("{b}.catcbn_weight_weight"), 3)?[2]),
+        Variant::Categorical => x4(need(&format!("{b}.weight"), 3)?[2] - 1),
+        Variant::Continuous => x4(need(&format!("{b}.weight"), 4)?[2]),
     };
-    if maxdisp == 0 || maxdisp % 32 != 0 {
+    if maxdisp == 0 || maxdisp % 32 != 0 || maxdisp > MAX_DIM {
         return Err(err(format!(
-            "maximum disparity {maxdisp} is not a positive multiple of 32"
+            "maximum disparity {maxdisp} is not a positive multiple of 32 up to {MAX_DIM}"
         )));
+    }
+    for (what, v) in [
+        ("layer2d.conv1.0.weight", f),
+        ("layer3d.l19.0.weight", c1),
+        (&*format!("layer3d.l21.{mid}.weight"), c2),
+        (&*format!("layer3d.l30.{mid}.weight"), c3),
+    ] {
+        if v == 0 || v > MAX_DIM {
+            return Err(err(format!(
+                "'{what}' gives a channel width of {v}, expected 1 to {MAX_DIM}"
+            )));
+        }
     }
     let expect_cin = if variant == Variant::GcNet { 3 } else { 4 };
     if cin != expect_cin {
