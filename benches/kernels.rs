@@ -53,6 +53,7 @@ fn main() {
     let g = Gpu::new(&GpuOptions {
         choice: DeviceChoice::from_env().unwrap(),
         max_binding_override: None,
+        ..Default::default()
     })
     .unwrap();
     println!("device: {}\nlayer sizes of a {h}x{w} frame", g.describe());

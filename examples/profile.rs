@@ -10,6 +10,7 @@ fn main() -> Result<()> {
     let gpu = Gpu::new(&GpuOptions {
         choice: DeviceChoice::from_env()?,
         max_binding_override: None,
+        ..Default::default()
     })?;
     let mut e = Engine::from_file(gpu, a[1].as_ref())?;
     let n = (h * w) as usize;

@@ -50,6 +50,7 @@ fn main() -> Result<()> {
     let gpu = Gpu::new(&GpuOptions {
         choice: DeviceChoice::from_env()?,
         max_binding_override: None,
+        ..Default::default()
     })?;
     println!("device: {}", gpu.describe());
     let mut engine =

@@ -314,3 +314,58 @@ fn bad_frames_are_refused() {
     };
     assert!(matches!(e.infer(&f), Err(ModelError::Input(m)) if m.contains("right_sd")));
 }
+
+#[test]
+fn frames_too_large_for_the_memory_budget_are_refused_before_allocating() {
+    use ccvnorm::error::GpuError;
+    use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
+    let dir = fixtures().join("categorical");
+    let inp = inputs(&dir.join("inputs_64x128.safetensors"));
+    let spec = weights::load(&memory_copy("categorical"), 192)
+        .unwrap()
+        .spec;
+    let open = |budget: u64| {
+        let g = Gpu::new(&GpuOptions {
+            choice: DeviceChoice::from_env().unwrap(),
+            memory_budget: Some(budget),
+            ..Default::default()
+        })
+        .unwrap();
+        Engine::from_file(g, &dir.join("weights.safetensors")).unwrap()
+    };
+    let need = Engine::planned_peak_bytes(&spec, 64, 128, u64::MAX);
+    match open(need / 2).infer(&inp.frame()) {
+        Err(ModelError::Gpu(GpuError::TooLarge {
+            needed_mib,
+            available_mib,
+            ..
+        })) => {
+            assert!(
+                needed_mib > available_mib,
+                "{needed_mib} vs {available_mib}"
+            );
+            let msg = open(need / 2).infer(&inp.frame()).unwrap_err().to_string();
+            assert!(msg.contains("needs") && msg.contains("available"), "{msg}");
+        }
+        other => panic!("expected a memory refusal, got {:?}", other.map(|_| ())),
+    }
+    // with room for the plan it runs
+    open(need + (64 << 20)).infer(&inp.frame()).unwrap();
+}
+
+#[test]
+fn a_lost_device_gives_an_error_not_a_hang_or_panic() {
+    let dir = fixtures().join("categorical");
+    let inp = inputs(&dir.join("inputs_64x128.safetensors"));
+    let g = gpu();
+    let mut e = Engine::from_file(g.clone(), &dir.join("weights.safetensors")).unwrap();
+    e.infer(&inp.frame()).unwrap();
+    g.device.destroy();
+    let t = std::time::Instant::now();
+    let err = e
+        .infer(&inp.frame())
+        .expect_err("a destroyed device must fail");
+    assert!(t.elapsed().as_secs() < 60, "took {:?}", t.elapsed());
+    let msg = err.to_string();
+    assert!(msg.contains("lost") || msg.contains("GPU"), "{msg}");
+}

@@ -37,6 +37,7 @@ impl DeviceArgs {
         let gpu = Gpu::new(&GpuOptions {
             choice,
             max_binding_override: None,
+            ..Default::default()
         })?;
         eprintln!("device: {}", gpu.describe());
         Ok(gpu)

@@ -45,6 +45,10 @@ pub struct GpuOptions {
     /// Cap on the storage-binding size the engine will use (bytes), below the adapter's own limit.
     /// Tests use it to force tiling; `CCVNORM_MAX_BINDING` sets it from the environment.
     pub max_binding_override: Option<u64>,
+    /// Device memory the engine may plan for, in bytes. Default: `CCVNORM_MEMORY_LIMIT` (bytes, or
+    /// with a K/M/G suffix), else for a CPU adapter the host's available memory, else unknown (a GPU's
+    /// out-of-memory error is then caught when the plan allocates).
+    pub memory_budget: Option<u64>,
 }
 
 /// An open device: the queue, the limits in force and the pipeline cache.
@@ -55,6 +59,8 @@ pub struct Gpu {
     pub limits: wgpu::Limits,
     /// Largest storage binding the engine uses, in bytes (a multiple of 4).
     pub max_binding: u64,
+    /// Memory the engine may plan for (see [`GpuOptions::memory_budget`]).
+    pub memory_budget: Option<u64>,
     pub(crate) kernels: crate::kernels::KernelCache,
     lost: Arc<Mutex<Option<String>>>,
     uncaptured: Arc<Mutex<Vec<String>>>,
@@ -119,6 +125,26 @@ fn pick(adapters: Vec<wgpu::Adapter>, choice: DeviceChoice) -> Result<wgpu::Adap
     })
 }
 
+/// "123", "64K", "512M", "2G" (binary units) as bytes.
+pub fn parse_bytes(s: &str) -> Option<u64> {
+    let s = s.trim();
+    let (num, mul) = match s.chars().last()? {
+        'k' | 'K' => (&s[..s.len() - 1], 1u64 << 10),
+        'm' | 'M' => (&s[..s.len() - 1], 1 << 20),
+        'g' | 'G' => (&s[..s.len() - 1], 1 << 30),
+        _ => (s, 1),
+    };
+    num.trim().parse::<u64>().ok().map(|n| n * mul)
+}
+
+/// MemAvailable from /proc/meminfo (Linux), for CPU adapters whose memory is the host's.
+fn host_available_memory() -> Option<u64> {
+    let m = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = m.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
 impl Gpu {
     /// Opens a device on the chosen adapter with the adapter's own limits.
     pub fn new(opts: &GpuOptions) -> Result<Arc<Gpu>> {
@@ -159,11 +185,24 @@ impl Gpu {
             .flatten()
             .min()
             .unwrap();
+        let memory_budget = opts
+            .memory_budget
+            .or_else(|| {
+                std::env::var("CCVNORM_MEMORY_LIMIT")
+                    .ok()
+                    .and_then(|v| parse_bytes(&v))
+            })
+            .or_else(|| {
+                (info.device_type == wgpu::DeviceType::Cpu)
+                    .then(host_available_memory)
+                    .flatten()
+            });
         Ok(Arc::new(Gpu {
             device,
             queue,
             info,
             limits,
+            memory_budget,
             max_binding: (cap / 256).max(1) * 256,
             kernels: Default::default(),
             lost,

@@ -252,8 +252,8 @@ pub(crate) fn decode_any(bytes: &[u8], path: &Path) -> IoResult<::image::Dynamic
             path: path.to_path_buf(),
             reason: e.to_string(),
         })?;
-    match reader.format() {
-        Some(::image::ImageFormat::Png) | Some(::image::ImageFormat::Jpeg) => {}
+    let format = match reader.format() {
+        Some(f @ (::image::ImageFormat::Png | ::image::ImageFormat::Jpeg)) => f,
         Some(f) => {
             return Err(IoError::CorruptImage {
                 path: path.to_path_buf(),
@@ -266,12 +266,34 @@ pub(crate) fn decode_any(bytes: &[u8], path: &Path) -> IoResult<::image::Dynamic
                 reason: "not a PNG or JPEG file (unrecognised signature)".into(),
             })
         }
+    };
+    // The header's size is checked before decoding: a JPEG of a few hundred bytes can claim 2563x63000 pixels,
+    // which the decoder would fill (0.5 GB) and the planar float conversion quadruple (2 GB).
+    let (w, h) = ::image::ImageReader::with_format(Cursor::new(bytes), format)
+        .into_dimensions()
+        .map_err(|e| IoError::CorruptImage {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+    if w as u64 * h as u64 > MAX_IMAGE_PIXELS {
+        return Err(IoError::Invalid {
+            path: path.to_path_buf(),
+            reason: format!(
+                "image is {w}x{h} pixels, more than the {} megapixels this reader accepts",
+                MAX_IMAGE_PIXELS >> 20
+            ),
+        });
     }
     reader.decode().map_err(|e| IoError::CorruptImage {
         path: path.to_path_buf(),
         reason: e.to_string(),
     })
 }
+
+/// The largest image (width · height) the readers decode: 64 Mi pixels, far above any stereo frame the engine
+/// can run (KITTI is 0.47 Mpx, Middlebury full size about 6 Mpx), and small enough that a tiny file claiming a
+/// huge size cannot make the reader allocate gigabytes.
+pub const MAX_IMAGE_PIXELS: u64 = 1 << 26;
 
 /// Encodes an [`RgbImage`] as an 8-bit RGB PNG (`round(v · 255)`).
 pub fn encode_rgb_png(img: &RgbImage, path: &Path) -> IoResult<Vec<u8>> {

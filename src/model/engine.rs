@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use super::fold::HostModel;
 use super::graph::{Graph, Layout};
-use super::plan::{DeviceWeights, Plan};
+use super::plan::{DeviceWeights, MemoryPlan, Plan};
 use super::weights::{self, ModelSpec, SafetensorsFile, StateDict, WeightSource};
 use crate::error::{GpuError, ModelError};
 use crate::gpu::Gpu;
@@ -190,7 +190,7 @@ impl Engine {
     /// Bytes the plan for an `h x w` frame allocates (without allocating anything), with arenas of at
     /// most `cap` bytes (the device's `max_buffer_size`).
     pub fn planned_peak_bytes(spec: &ModelSpec, h: u32, w: u32, cap: u64) -> u64 {
-        super::plan::MemoryPlan::new(&Graph::build(spec, h, w, true), true, cap).peak_bytes()
+        MemoryPlan::new(&Graph::build(spec, h, w, true), true, cap).peak_bytes()
     }
 
     /// Multiply-accumulates of one `h x w` frame.
@@ -255,7 +255,23 @@ impl Engine {
         if !self.plans.contains_key(&key) {
             // the debug plan keeps l37's output as a tensor to dump it
             let graph = Graph::build(&self.spec, h, w, reuse);
-            let plan = Plan::new(&self.gpu, graph, &self.weights, reuse)?;
+            // refuse before allocating anything when the plan cannot fit
+            let memory = MemoryPlan::new(&graph, reuse, self.gpu.limits.max_buffer_size);
+            let need = memory.peak_bytes();
+            if let Some(avail) = self.gpu.memory_budget {
+                if need > avail {
+                    return Err(GpuError::TooLarge {
+                        what: format!("a {w}x{h} frame"),
+                        needed_mib: need as f64 / 1048576.0,
+                        available_mib: avail as f64 / 1048576.0,
+                        detail: format!(
+                            "planned activation memory of the {} model; try a smaller crop",
+                            self.spec.variant.name()
+                        ),
+                    });
+                }
+            }
+            let plan = Plan::new(&self.gpu, graph, memory, &self.weights)?;
             let slots = (0..2)
                 .map(|i| {
                     let staging = self.gpu.scoped("staging", || {

@@ -118,8 +118,8 @@ impl Plan {
         }
     }
 
-    pub fn new(gpu: &Gpu, graph: Graph, w: &DeviceWeights, reuse: bool) -> Result<Plan> {
-        let memory = MemoryPlan::new(&graph, reuse, gpu.limits.max_buffer_size);
+    /// Allocates `memory` (from [`MemoryPlan::new`] over `graph`) and records every op.
+    pub fn new(gpu: &Gpu, graph: Graph, memory: MemoryPlan, w: &DeviceWeights) -> Result<Plan> {
         for (i, &b) in memory.buffers.iter().enumerate() {
             if b > gpu.limits.max_buffer_size {
                 let name = graph.tensors[memory.assign.iter().position(|&(a, _)| a == i).unwrap()]
