@@ -17,6 +17,7 @@ pub fn gpu_with(max_binding: Option<u64>) -> Arc<Gpu> {
     Gpu::new(&GpuOptions {
         choice,
         max_binding_override: max_binding,
+        ..Default::default()
     })
     .unwrap_or_else(|e| {
         panic!("no GPU adapter for the tests (set VK_DRIVER_FILES for lavapipe): {e}")
