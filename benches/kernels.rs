@@ -287,6 +287,34 @@ fn main() {
             4.0 * (s.in_len() + s.out_len()) as f64,
         );
     }
+    // l37 fused with the soft-argmin (what the engine runs)
+    let fs = soft_argmin::FusedShape {
+        cin: 32,
+        din: 96,
+        hin: h / 2,
+        win: w / 2,
+        ho: h,
+        wo: w,
+    };
+    let (i, wt, b) = (buf(96 * 32 * (h / 2 * w / 2) as u64), buf(32 * 27), buf(1));
+    let (stt, o) = (buf(fs.state_bytes() / 4), buf((h * w) as u64));
+    let st = soft_argmin::record_fused(
+        &g,
+        "l37+soft-argmin fused",
+        &fs,
+        (&i).into(),
+        &wt,
+        &b,
+        (&stt).into(),
+        (&o).into(),
+    )
+    .unwrap();
+    row(
+        "l37+soft-argmin fused 32->1",
+        median_ms(&g, &st, reps),
+        2.0 * fs.macs() as f64,
+        4.0 * (96 * 32 * (h / 2 * w / 2)) as f64,
+    );
     // LiDAR maps, CCVNorm (l21 size), soft-argmin
     let sd = buf((h * w) as u64);
     let ls = lidar::LevelShape {

@@ -267,26 +267,45 @@ pub(crate) fn decode_any(bytes: &[u8], path: &Path) -> IoResult<::image::Dynamic
             })
         }
     };
-    // The header's size is checked before decoding: a JPEG of a few hundred bytes can claim 2563x63000 pixels,
-    // which the decoder would fill (0.5 GB) and the planar float conversion quadruple (2 GB).
-    let (w, h) = ::image::ImageReader::with_format(Cursor::new(bytes), format)
-        .into_dimensions()
-        .map_err(|e| IoError::CorruptImage {
+    guard_decoder(path, || {
+        // The header's size is checked before decoding: a JPEG of a few hundred bytes can claim 2563x63000
+        // pixels, which the decoder would fill (0.5 GB) and the planar float conversion quadruple (2 GB).
+        let (w, h) = ::image::ImageReader::with_format(Cursor::new(bytes), format)
+            .into_dimensions()
+            .map_err(|e| IoError::CorruptImage {
+                path: path.to_path_buf(),
+                reason: e.to_string(),
+            })?;
+        if w as u64 * h as u64 > MAX_IMAGE_PIXELS {
+            return Err(IoError::Invalid {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "image is {w}x{h} pixels, more than the {} megapixels this reader accepts",
+                    MAX_IMAGE_PIXELS >> 20
+                ),
+            });
+        }
+        reader.decode().map_err(|e| IoError::CorruptImage {
             path: path.to_path_buf(),
             reason: e.to_string(),
-        })?;
-    if w as u64 * h as u64 > MAX_IMAGE_PIXELS {
-        return Err(IoError::Invalid {
+        })
+    })
+}
+
+/// Runs the third-party decoder, turning a panic inside it into [`IoError::CorruptImage`]: a decoder bug on a
+/// corrupt file must not take the program down (fuzzing found zune-jpeg 0.5.15 overflowing an `i32` on a
+/// corrupt JPEG, a panic whenever overflow checks are on). The decoder's state is dropped with the panic.
+fn guard_decoder<T>(path: &Path, decode: impl FnOnce() -> IoResult<T>) -> IoResult<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode)).unwrap_or_else(|payload| {
+        let what = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown panic".into());
+        Err(IoError::CorruptImage {
             path: path.to_path_buf(),
-            reason: format!(
-                "image is {w}x{h} pixels, more than the {} megapixels this reader accepts",
-                MAX_IMAGE_PIXELS >> 20
-            ),
-        });
-    }
-    reader.decode().map_err(|e| IoError::CorruptImage {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
+            reason: format!("the image decoder failed on this file ({what})"),
+        })
     })
 }
 

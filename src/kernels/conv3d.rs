@@ -136,7 +136,8 @@ pub fn record(
     let tiles = slabs(dout, fits)
         .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 3 * in_plane)))?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
-    let xb = XB;
+    // narrow planes (the 1/16 and 1/32 levels) would leave most blocked lanes idle
+    let xb = if wout >= 4 * XB { XB } else { 1 };
     let key = KernelKey::Conv3d {
         cost: s.cost.is_some(),
         ocb: w.ocb,
