@@ -66,6 +66,7 @@ fn main() -> Result<()> {
     };
     let mut pending = None;
     let mut started = Vec::new();
+    let mut last_done: Option<Instant> = None;
     for i in 0..=n {
         // submit frame i, then collect frame i-1 while i runs
         let next = if i < n {
@@ -76,12 +77,19 @@ fn main() -> Result<()> {
         };
         if let Some(t) = pending.take() {
             let disp = engine.collect(t)?;
+            let now = Instant::now();
             let mean = disp.iter().sum::<f32>() / disp.len() as f32;
+            // latency: submit to result (includes waiting behind the frame before it);
+            // interval: time since the previous result (the throughput of the stream)
+            let interval = last_done.map_or(String::from("-"), |l| {
+                format!("{:.1} ms", (now - l).as_secs_f64() * 1e3)
+            });
             println!(
-                "frame {:3}: {:8.1} ms (mean disparity {mean:.2} px)",
+                "frame {:3}: latency {:8.1} ms, interval {interval:>10} (mean disparity {mean:.2} px)",
                 i - 1,
-                started[i - 1].elapsed().as_secs_f64() * 1e3
+                (now - started[i - 1]).as_secs_f64() * 1e3
             );
+            last_done = Some(now);
         }
         pending = next;
     }

@@ -121,12 +121,26 @@ impl Gpu {
 
     /// Maps a MAP_READ buffer and copies out its first `size` bytes.
     pub fn map_read(&self, staging: &wgpu::Buffer, size: usize) -> Result<Vec<u8>> {
+        self.map_read_after(staging, size, None)
+    }
+
+    /// [`Gpu::map_read`] that waits only for submission `after` (and those before it), not for work
+    /// submitted later, so a frame can be read while the next one runs.
+    pub fn map_read_after(
+        &self,
+        staging: &wgpu::Buffer,
+        size: usize,
+        after: Option<wgpu::SubmissionIndex>,
+    ) -> Result<Vec<u8>> {
         let (tx, rx) = std::sync::mpsc::channel();
         let slice = staging.slice(..);
         slice.map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
         });
-        self.wait()?;
+        match after {
+            Some(idx) => self.wait_for(idx)?,
+            None => self.wait()?,
+        }
         match rx.recv() {
             Ok(Ok(())) => {}
             Ok(Err(e)) => {

@@ -264,6 +264,17 @@ impl Gpu {
         self.check_lost()
     }
 
+    /// Blocks until submission `idx` (and everything before it) is done.
+    pub fn wait_for(&self, idx: wgpu::SubmissionIndex) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: Some(idx),
+                timeout: None,
+            })
+            .map_err(|e| GpuError::DeviceLost(e.to_string()))?;
+        self.check_lost()
+    }
+
     /// One line describing the adapter.
     pub fn describe(&self) -> String {
         format!(

@@ -42,6 +42,7 @@ pub struct Dump {
 struct Slot {
     staging: wgpu::Buffer,
     busy: bool,
+    submission: Option<wgpu::SubmissionIndex>,
 }
 
 struct Prepared {
@@ -285,6 +286,7 @@ impl Engine {
                     Ok(Slot {
                         staging,
                         busy: false,
+                        submission: None,
                     })
                 })
                 .collect::<Result<Vec<_>, GpuError>>()?;
@@ -354,7 +356,7 @@ impl Engine {
         let gpu = &self.gpu;
         let out = prep.plan.tensor(prep.plan.graph.disparity);
         let bytes = f.height as u64 * f.width as u64 * 4;
-        gpu.scoped("frame", || {
+        let idx = gpu.scoped("frame", || {
             let mut enc = gpu
                 .device
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -376,9 +378,11 @@ impl Engine {
                 0,
                 bytes.div_ceil(4) * 4,
             );
-            gpu.queue.submit([enc.finish()]);
+            gpu.queue.submit([enc.finish()])
         })?;
-        self.plans.get_mut(&key).unwrap().slots[slot].busy = true;
+        let s = &mut self.plans.get_mut(&key).unwrap().slots[slot];
+        s.busy = true;
+        s.submission = Some(idx);
         Ok(Ticket { key, slot })
     }
 
@@ -388,7 +392,9 @@ impl Engine {
         let n = t.key.0 as usize * t.key.1 as usize;
         let slot = &mut prep.slots[t.slot];
         slot.busy = false;
-        let bytes = self.gpu.map_read(&slot.staging, n * 4)?;
+        let bytes = self
+            .gpu
+            .map_read_after(&slot.staging, n * 4, slot.submission.take())?;
         Ok(bytemuck::pod_collect_to_vec(&bytes))
     }
 
