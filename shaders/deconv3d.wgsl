@@ -1,11 +1,17 @@
 // ConvTranspose3d, kernel 3, stride 2, padding 1, output_padding 1 (output = 2n per dim), in the gather
 // form of spec §5.3: even output o = 2t takes input t through tap 1; odd o = 2t+1 takes input t through
 // tap 2 and input t+1 through tap 0 (when t+1 < n). No multiply-by-zero taps. Bias and a fused epilogue
-// (ReLU, then skip add). Lanes are grouped by x parity so neighbouring invocations take the same taps.
+// (ReLU, then skip add; or the skip read from the output itself, for in-place accumulation).
+//
+// Grid: x = chunks of 64 blocks of (ty, tx) input positions, y = output slice, z = output-channel
+// block * 4 + the (y, x) parity class of the outputs. Every tap choice depends only on the workgroup,
+// and each invocation computes XB outputs of one class along x (x = 2 (tx0 + j) + px) times 4*OCB4
+// channels, loading XB+1 inputs per channel and tap row: register blocking unrolled by the host.
 //
 // Tensors are D-major: [D][C][H][W] f32; bindings may be windows starting at element *_off.
 
 const OCB4: u32 = {{OCB4}}u;
+const XB: u32 = {{XB}}u;
 
 struct Params {
     cin: u32, cout: u32, din: u32, hin: u32,
@@ -26,70 +32,74 @@ struct Params {
 // [Dout][Cout][Hout][Wout] f32, window from out_off
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
 
-// Tap a (0 or 1) of output index o: vec2(input index, kernel index); input index n means "no tap".
-fn tap(o: u32, a: u32, n: u32) -> vec2<u32> {
-    let t = o / 2u;
-    if ((o & 1u) == 0u) {
-        if (a == 0u) { return vec2<u32>(t, 1u); }
-        return vec2<u32>(n, 0u);
-    }
-    if (a == 0u) { return vec2<u32>(t, 2u); }
-    if (t + 1u < n) { return vec2<u32>(t + 1u, 0u); }
-    return vec2<u32>(n, 0u);
+fn store(o: u32, idx: u32, a: f32) {
+    var v = a + bias[o];
+    if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
+    if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
+    if ((p.flags & 4u) != 0u) { v += outp[idx - p.out_off]; }
+    outp[idx - p.out_off] = v;
 }
 
-// Grid: x = chunks of 64 positions of the output plane, y = output slice, z = output-channel block
-// (weights uniform over a workgroup).
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let pos = wid.x * 64u + lid;
-    if (pos >= p.hout * p.wout) { return; }
-    let xl = pos % p.wout;
-    let half = (p.wout + 1u) / 2u;
-    var x = 2u * xl;
-    if (xl >= half) { x = 2u * (xl - half) + 1u; }
-    let y = pos / p.wout;
+    let nxb = (p.win + XB - 1u) / XB;
+    let nblk = p.hin * nxb;
+    let live = wid.x * 64u + lid < nblk;
+    let blk = min(wid.x * 64u + lid, nblk - 1u);
+    let ty = blk / nxb;
+    let tx0 = (blk % nxb) * XB;
+    let cls = wid.z % 4u;
+    let ob = wid.z / 4u;
+    let py = cls / 2u;
+    let px = cls % 2u;
     let z = p.z0 + wid.y;
-    let ob = wid.z;
+    let plane = p.hin * p.win;
+    let wl = p.win - 1u;
 
-    //@unroll {{OCB4}}
-    var acc$0 = vec4<f32>(0.0);
-    for (var az = 0u; az < 2u; az++) {
-        let tz = tap(z, az, p.din);
-        if (tz.x >= p.din) { continue; }
-        for (var ay = 0u; ay < 2u; ay++) {
-            let ty = tap(y, ay, p.hin);
-            if (ty.x >= p.hin) { continue; }
-            for (var ax = 0u; ax < 2u; ax++) {
-                let tx = tap(x, ax, p.win);
-                if (tx.x >= p.win) { continue; }
-                let k = tz.y * 9u + ty.y * 3u + tx.y;
-                let ibase = ((tz.x * p.cin) * p.hin + ty.x) * p.win + tx.x - p.in_off;
-                let istep = p.hin * p.win;
-                for (var ci = 0u; ci < p.cin; ci++) {
-                    let v = inp[ibase + ci * istep];
-                    let wb = (ci * 27u + k) * p.cout4 + ob * OCB4;
+    //@unroll {{XB}} {{OCB4}}
+    var a$0_$1 = vec4<f32>(0.0);
+    for (var az = 0u; az < 1u + (z & 1u); az++) {
+        let iz = z / 2u + az;
+        if (iz >= p.din) { continue; } // uniform: z is the workgroup's slice
+        var kz = 1u;
+        if ((z & 1u) == 1u) { kz = select(0u, 2u, az == 0u); }
+        for (var ay = 0u; ay < 1u + py; ay++) {
+            let iy = ty + ay;
+            let vy = iy < p.hin;
+            var ky = 1u;
+            if (py == 1u) { ky = select(0u, 2u, ay == 0u); }
+            let row = (iz * p.cin * p.hin + min(iy, p.hin - 1u)) * p.win - p.in_off;
+            //@unroll {{NL}}
+            let ok$0 = vy && tx0 + $0u <= wl;
+            //@unroll {{NL}}
+            var ix$0 = row + min(tx0 + $0u, wl);
+            var wb = (kz * 9u + ky * 3u) * p.cout4 + ob * OCB4;
+            let wstep = 27u * p.cout4;
+            for (var ci = 0u; ci < p.cin; ci++) {
+                //@unroll {{NL}}
+                let r$0 = select(0.0, inp[ix$0], ok$0);
+                if (px == 0u) {
                     //@unroll {{OCB4}}
-                    acc$0 += wt[wb + $0u] * v;
+                    let w$0 = wt[wb + p.cout4 + $0u];
+                    //@unroll {{XB}} {{OCB4}}
+                    a$0_$1 += w$1 * r$0;
+                } else {
+                    //@unroll {{OCB4}}
+                    let u$0 = wt[wb + 2u * p.cout4 + $0u];
+                    //@unroll {{OCB4}}
+                    let v$0 = wt[wb + $0u];
+                    //@unroll {{XB}} {{OCB4}}
+                    a$0_$1 += u$1 * r$0 + v$1 * r[[$0 + 1]];
                 }
+                //@unroll {{NL}}
+                ix$0 += plane;
+                wb += wstep;
             }
         }
     }
-    let plane = p.hout * p.wout;
-    let obase = (z * p.cout) * plane + y * p.wout + x;
-    var accs: array<vec4<f32>, OCB4>;
-    //@unroll {{OCB4}}
-    accs[$0] = acc$0;
-    for (var j = 0u; j < OCB4; j++) {
-        for (var e = 0u; e < 4u; e++) {
-            let o = (ob * OCB4 + j) * 4u + e;
-            if (o >= p.cout) { break; }
-            var v = accs[j][e] + bias[o];
-            if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
-            let idx = obase + o * plane;
-            if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
-            if ((p.flags & 4u) != 0u) { v += outp[idx - p.out_off]; }
-            outp[idx - p.out_off] = v;
-        }
-    }
+    if (!live) { return; }
+    let npos = p.hout * p.wout;
+    let obase = (z * p.cout) * npos + (2u * ty + py) * p.wout + px;
+    //@unroll {{XB}} {{OCB4}}
+    if (tx0 + $0u <= wl) { let o = (ob * OCB4 + $1u) * 4u; let i = obase + 2u * (tx0 + $0u) + o * npos; if (o < p.cout) { store(o, i, a$0_$1.x); } if (o + 1u < p.cout) { store(o + 1u, i + npos, a$0_$1.y); } if (o + 2u < p.cout) { store(o + 2u, i + 2u * npos, a$0_$1.z); } if (o + 3u < p.cout) { store(o + 3u, i + 3u * npos, a$0_$1.w); } }
 }

@@ -356,6 +356,38 @@ fn deconv3d_gather_matches_scatter() {
 }
 
 #[test]
+fn deconv3d_row_blocked_wide_planes() {
+    // win >= 16 takes the 4-wide row blocking; 18 and 21 leave ragged blocks at the right edge
+    let g = gpu();
+    check_deconv(
+        &g,
+        24,
+        deconv3d::Deconv3dShape {
+            cin: 5,
+            cout: 6,
+            din: 2,
+            hin: 3,
+            win: 18,
+        },
+        true,
+        true,
+    );
+    check_deconv(
+        &g,
+        25,
+        deconv3d::Deconv3dShape {
+            cin: 3,
+            cout: 17,
+            din: 3,
+            hin: 2,
+            win: 21,
+        },
+        false,
+        false,
+    );
+}
+
+#[test]
 fn deconv3d_tiled_under_small_binding_limit() {
     let g = gpu_with(Some(4096));
     check_deconv(

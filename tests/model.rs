@@ -150,7 +150,7 @@ fn check_case(variant: &str, size: &str, want_variant: Variant) -> (f32, f64) {
     let a = engine.infer(&inp.frame()).unwrap();
     let b = engine.infer(&inp.frame()).unwrap();
     assert_close(
-        &format!("{variant}/{size} fused disparity"),
+        &format!("{variant}/{size} production-plan disparity"),
         &a,
         &want,
         1e-3,
@@ -164,7 +164,7 @@ fn check_case(variant: &str, size: &str, want_variant: Variant) -> (f32, f64) {
         .map(|(x, y)| (x - y).abs())
         .fold(0f32, f32::max);
     let (me, rl2) = (max_abs, (num / den).sqrt());
-    eprintln!("{variant}/{size}: max abs error {me:e} px (fused tail {fused_max:e} px), relative L2 {rl2:e}");
+    eprintln!("{variant}/{size}: max abs error {me:e} px (production plan {fused_max:e} px), relative L2 {rl2:e}");
     (me, rl2)
 }
 

@@ -134,6 +134,8 @@ pub fn record_with(
     let tiles = slabs(dout, fits)
         .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 2 * in_plane)))?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
+    // outputs per invocation along x (within one parity class); narrow planes take one
+    let xb = if s.win >= 16 { 4 } else { 1 };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
@@ -165,7 +167,7 @@ pub fn record_with(
             cout4,
         };
         steps.push(gpu.step_grid(
-            KernelKey::Deconv3d { ocb: w.ocb },
+            KernelKey::Deconv3d { ocb: w.ocb, xb },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[
@@ -175,7 +177,11 @@ pub fn record_with(
                 sk.bind(sw),
             ],
             &[out.bind(ow)],
-            [(hout * wout).div_ceil(super::WG), nz, cout4 / (w.ocb / 4)],
+            [
+                (s.hin * s.win.div_ceil(xb)).div_ceil(super::WG),
+                nz,
+                4 * (cout4 / (w.ocb / 4)),
+            ],
         )?);
     }
     Ok(steps)

@@ -59,6 +59,7 @@ pub enum KernelKey {
     },
     Deconv3d {
         ocb: u32,
+        xb: u32,
     },
     LidarCategorical,
     LidarContinuous,
@@ -114,9 +115,11 @@ impl KernelKey {
                 k.defines.push(("NL", ((xb - 1) * stride + 3).to_string()));
                 k
             }
-            KernelKey::Deconv3d { ocb } => {
+            KernelKey::Deconv3d { ocb, xb } => {
                 let mut k = d(source::DECONV3D, "main", "wrrww");
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k.defines.push(("XB", xb.to_string()));
+                k.defines.push(("NL", (xb + 1).to_string()));
                 k
             }
             KernelKey::LidarCategorical => d(source::LIDAR, "categorical", "ww"),

@@ -191,12 +191,12 @@ impl Engine {
     /// Bytes the plan for an `h x w` frame allocates (without allocating anything), with arenas of at
     /// most `cap` bytes (the device's `max_buffer_size`).
     pub fn planned_peak_bytes(spec: &ModelSpec, h: u32, w: u32, cap: u64) -> u64 {
-        MemoryPlan::new(&Graph::build(spec, h, w, true), true, cap).peak_bytes()
+        super::plan::production(spec, h, w, cap).1.peak_bytes()
     }
 
     /// Multiply-accumulates of one `h x w` frame.
     pub fn macs(spec: &ModelSpec, h: u32, w: u32) -> u64 {
-        Graph::build(spec, h, w, true).macs()
+        super::plan::production(spec, h, w, u64::MAX).0.macs()
     }
 
     fn check_frame(&self, f: &Frame) -> Result<(), ModelError> {
@@ -254,10 +254,16 @@ impl Engine {
             self.plans.remove(&key);
         }
         if !self.plans.contains_key(&key) {
-            // the debug plan keeps l37's output as a tensor to dump it
-            let graph = Graph::build(&self.spec, h, w, reuse);
+            // the debug plan keeps every output (l36 not in place, l37 not fused) to dump it
+            let cap = self.gpu.limits.max_buffer_size;
+            let (graph, memory) = if reuse {
+                super::plan::production(&self.spec, h, w, cap)
+            } else {
+                let g = Graph::build(&self.spec, h, w, false, false);
+                let m = MemoryPlan::new(&g, false, cap);
+                (g, m)
+            };
             // refuse before allocating anything when the plan cannot fit
-            let memory = MemoryPlan::new(&graph, reuse, self.gpu.limits.max_buffer_size);
             let need = memory.peak_bytes();
             if let Some(avail) = self.gpu.memory_budget {
                 if need > avail {

@@ -188,10 +188,11 @@ impl Graph {
         self.tensors.len() - 1
     }
 
-    /// The whole network for an `ho x wo` input, run at the padded size. `fused_tail` runs l37 and the
+    /// The whole network for an `ho x wo` input, run at the padded size. `production` lets l36 add onto
+    /// x20 in place (the debug plan keeps every layer's output); `fused_tail` runs l37 and the
     /// soft-argmin as one kernel (the cost volume is not stored); without it l37's output is a tensor
     /// (debug dumps).
-    pub fn build(spec: &ModelSpec, ho: u32, wo: u32, fused_tail: bool) -> Graph {
+    pub fn build(spec: &ModelSpec, ho: u32, wo: u32, production: bool, fused_tail: bool) -> Graph {
         let (hp, wp) = (pad32(ho), pad32(wo));
         let mut g = Graph {
             tensors: vec![],
@@ -381,7 +382,7 @@ impl Graph {
                 // production plan: l36 adds its result onto x20 in place (x20 is not needed after),
                 // which keeps two 1.25 GiB tensors out of the peak at KITTI size
                 let out = match skip {
-                    Some(sk) if fused_tail && l == 36 && conditional.is_none() => sk,
+                    Some(sk) if production && l == 36 && conditional.is_none() => sk,
                     _ => out3(g, l, lv_out),
                 };
                 let relu = l != 37;

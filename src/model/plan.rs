@@ -87,6 +87,26 @@ impl MemoryPlan {
     }
 }
 
+/// The graph and memory plan a frame runs with: l36 in place, and l37 fused with the soft-argmin only
+/// when that lowers the planned peak (the fused tail saves the cost volume's memory but, on lavapipe,
+/// runs slower than the blocked transposed conv plus the reduction).
+pub fn production(
+    spec: &super::weights::ModelSpec,
+    h: u32,
+    w: u32,
+    cap: u64,
+) -> (Graph, MemoryPlan) {
+    let plain = Graph::build(spec, h, w, true, false);
+    let pm = MemoryPlan::new(&plain, true, cap);
+    let fused = Graph::build(spec, h, w, true, true);
+    let fm = MemoryPlan::new(&fused, true, cap);
+    if fm.peak_bytes() < pm.peak_bytes() {
+        (fused, fm)
+    } else {
+        (plain, pm)
+    }
+}
+
 /// Device-resident weights of a model.
 pub struct DeviceWeights {
     pub conv2d: Vec<conv2d::Conv2dWeights>,
@@ -328,7 +348,7 @@ mod tests {
                 (50, 90, 1 << 22, false),
                 (352, 1216, 1 << 31, true),
             ] {
-                let g = Graph::build(&spec, h, w, fused);
+                let g = Graph::build(&spec, h, w, fused, fused);
                 let m = MemoryPlan::new(&g, true, cap);
                 let n = g.tensors.len();
                 let (mut first, mut last) = (vec![usize::MAX; n], vec![0; n]);
