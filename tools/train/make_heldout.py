@@ -1,0 +1,51 @@
+#!/usr/bin/env python3
+"""Held-out synthetic set (seeds disjoint from training) in the layout the CLI reads:
+
+    heldout/<frame>/left.png  right.png            8-bit RGB
+                    disp_gt.png                    uint16, d*256, dense left disparity (all pixels), 0 = invalid
+                    disp_noc.png                   uint16, as disp_gt but 0 where occluded in / outside the right view
+                    lidar_left.png lidar_right.png uint16 KITTI disparity PNG (d*256, 0 = no point)
+
+    python tools/train/make_heldout.py [--n 8] [--out tools/train/heldout]
+"""
+import argparse
+import os
+import sys
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from pngio import write_png  # noqa: E402
+from synth import make_frame  # noqa: E402
+
+HELDOUT_SEED0 = 900_000_000  # training uses seed*1_000_003 + k with k < 10^6
+
+
+def to16(d):
+    return np.clip(np.rint(np.asarray(d, np.float64) * 256), 0, 65535).astype(np.uint16)
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--n", type=int, default=8)
+    p.add_argument("--H", type=int, default=256)
+    p.add_argument("--W", type=int, default=512)
+    p.add_argument("--out", default=os.path.join(HERE, "heldout"))
+    a = p.parse_args()
+    for i in range(a.n):
+        f = make_frame(HELDOUT_SEED0 + i, a.H, a.W)
+        d = os.path.join(a.out, "%06d" % i)
+        os.makedirs(d, exist_ok=True)
+        write_png(os.path.join(d, "left.png"), f["left"].astype(np.uint8))
+        write_png(os.path.join(d, "right.png"), f["right"].astype(np.uint8))
+        write_png(os.path.join(d, "disp_gt.png"), to16(f["disp"]))
+        write_png(os.path.join(d, "disp_noc.png"), to16(f["disp_noc"]))
+        write_png(os.path.join(d, "lidar_left.png"), to16(f["lidar_left"]))
+        write_png(os.path.join(d, "lidar_right.png"), to16(f["lidar_right"]))
+        print("%s: lidar %.2f%%, d max %.1f, noc %.1f%%" % (d, 100 * (f["lidar_left"] > 0).mean(), f["disp"].max(),
+                                                            100 * (f["disp_noc"] > 0).mean()), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,28 @@
+"""Checks: training cost volume == reference cost volume; training forward (eval mode) == reference forward."""
+import os
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import trainable as T  # noqa: E402
+
+R = T.R
+torch.manual_seed(0)
+fl, fr = torch.randn(1, 8, 4, 40), torch.randn(1, 8, 4, 40)
+assert torch.equal(T.cost_volume(fl, fr, 48), R.build_cost_volume(fl, fr, 48))
+for variant in ("categorical_hier", "gcnet"):
+    m = T.build(variant, dict(F=8, c1=8, c2=16, c3=16, maxdisp=192))
+    for mod in m.modules():  # non-trivial running stats
+        if hasattr(mod, "running_var") and mod.running_var is not None:
+            mod.running_mean.uniform_(-0.1, 0.1)
+            mod.running_var.uniform_(0.5, 2)
+    m.eval()
+    l, r = torch.rand(1, 3, 64, 128), torch.rand(1, 3, 64, 128)
+    sd = (torch.rand(1, 1, 64, 128) < 0.05) * torch.rand(1, 1, 64, 128) * 150
+    with torch.no_grad():
+        a = T.forward_train(m, l, r, sd, sd)
+    b = R.forward(m, l, r, sd, sd)
+    print(variant, "max |diff| %.2e" % (a - b).abs().max().item())
+    assert (a - b).abs().max() < 1e-4
+print("selftest ok")

@@ -1,0 +1,392 @@
+"""Synthetic stereo + LiDAR generator for training CCVNorm / GC-Net (numpy only, deterministic per seed).
+
+Scene model (all in left-camera pixel coordinates, KITTI-like pixel scale: disparity d = b*f/z, b*f ~ 389 px*m):
+  * every layer is a planar surface d(x, y) = a + b*x + c*y with a shape mask and its own texture, so both views
+    (and the LiDAR's own view) can be rendered *exactly* by inverting the plane per pixel and z-buffering
+    (larger disparity = nearer wins): correct occlusions, no forward-warping holes;
+  * layers: a far background (d in [1, 4]), a ground plane ramping from the horizon to ~60-115 px at the bottom
+    row, optional slanted side walls, and 6-18 objects (boxes, ellipses, poles, polygons), mostly standing on the
+    ground, with a KITTI-like disparity distribution (log-uniform 3..120 px, plus 20% near objects 100..190 px);
+  * textures: value noise at several scales, stripes, blobs, checkers, colour mixing, some weakly textured
+    layers (road, sky-like background) so LiDAR matters;
+  * photometric differences between the views: per-view gain (per channel), bias, gamma, sensor noise;
+  * LiDAR: a Velodyne-like sensor mounted ~0.06 m right of and ~0.08 m above the left camera, rendered as its own
+    view (so it sees points hidden to the camera at foreground edges: the LiDAR-camera parallax), 64 beams with
+    uneven elevation spacing mapped to sensor rows, azimuth step of a few px, ~4% density in the camera image,
+    range noise (disparity noise grows with d^2), random and per-surface dropouts, no returns from the far
+    background, 0.3% outliers; each point is projected into the left view (rounded, nearest kept) and, shifted by
+    its disparity, into the right view.
+Ground truth: dense left disparity (all pixels), plus a non-occluded version (0 where the left pixel is occluded
+in, or out of, the right view).
+
+    from synth import make_frame
+    fr = make_frame(seed, H=256, W=512)   # dict of float32 arrays: left, right [H,W,3] in 0..255,
+                                          # disp [H,W], disp_noc [H,W], lidar_left [H,W], lidar_right [H,W] (0=none)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+BF = 389.63          # 0.54 m * 721.5377 px (the repo's KITTI convention)
+ALPHA = 0.06 / 0.54  # LiDAR offset to the right of the left camera, in units of the baseline
+BETA = 0.08 / 0.54   # LiDAR offset above the left camera, in units of the baseline
+MX0, MX1, MY = 48, 224, 48   # canvas margins (left, right, top/bottom) around the image
+
+
+# --------------------------------------------------------------------------------------------------------------
+# small helpers
+# --------------------------------------------------------------------------------------------------------------
+
+def _bilinear(img, xs, ys):
+    """Sample img [h, w, ...] at float coords (clamped)."""
+    h, w = img.shape[:2]
+    xs = np.clip(xs, 0, w - 1.001)
+    ys = np.clip(ys, 0, h - 1.001)
+    x0 = np.floor(xs).astype(np.int32)
+    y0 = np.floor(ys).astype(np.int32)
+    fx = (xs - x0)
+    fy = (ys - y0)
+    if img.ndim == 3:
+        fx = fx[..., None]
+        fy = fy[..., None]
+    a = img[y0, x0]
+    b = img[y0, x0 + 1]
+    c = img[y0 + 1, x0]
+    d = img[y0 + 1, x0 + 1]
+    return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
+
+
+def _noise(rng, h, w, cell):
+    """Value noise: random grid with spacing `cell` px, bilinearly upsampled to h x w, ~N(0,1)."""
+    gh, gw = int(h / cell) + 3, int(w / cell) + 3
+    g = rng.standard_normal((gh, gw)).astype(np.float32)
+    ys = np.arange(h, dtype=np.float32)[:, None] / cell + rng.uniform(0, 1)
+    xs = np.arange(w, dtype=np.float32)[None, :] / cell + rng.uniform(0, 1)
+    return _bilinear(g, np.broadcast_to(xs, (h, w)), np.broadcast_to(ys, (h, w)))
+
+
+def _texture(rng, h, w, weak=False):
+    """Random RGB texture [h, w, 3] in ~0..255."""
+    t = np.zeros((h, w), np.float32)
+    kind = rng.integers(0, 5)
+    # multi-scale noise with a random spectrum slope
+    slope = rng.uniform(0.3, 1.2)
+    for cell in (1.5, 3, 6, 12, 24, 48):
+        t += _noise(rng, h, w, cell) * (cell ** slope) / 48 ** slope * rng.uniform(0.5, 1.5)
+    t /= t.std() + 1e-6
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    if kind == 1:      # stripes
+        th = rng.uniform(0, np.pi)
+        period = rng.uniform(3, 30)
+        t = 0.6 * t + 1.2 * np.sin((xx * np.cos(th) + yy * np.sin(th)) * 2 * np.pi / period)
+    elif kind == 2:    # blobs
+        n = int(h * w / rng.uniform(150, 1500))
+        bx, by = rng.uniform(0, w, n), rng.uniform(0, h, n)
+        br = rng.uniform(1.0, 6.0, n)
+        bv = rng.choice([-1.0, 1.0], n) * rng.uniform(1, 2.5, n)
+        blob = np.zeros((h, w), np.float32)
+        for i in range(n):
+            r = br[i]
+            x0, x1 = int(max(0, bx[i] - 3 * r)), int(min(w, bx[i] + 3 * r + 1))
+            y0, y1 = int(max(0, by[i] - 3 * r)), int(min(h, by[i] + 3 * r + 1))
+            if x1 <= x0 or y1 <= y0:
+                continue
+            sub = ((xx[y0:y1, x0:x1] - bx[i]) ** 2 + (yy[y0:y1, x0:x1] - by[i]) ** 2) / (r * r)
+            blob[y0:y1, x0:x1] += bv[i] * np.exp(-sub)
+        t = 0.4 * t + blob
+    elif kind == 3:    # checker / bricks
+        sx, sy = rng.uniform(4, 24), rng.uniform(4, 24)
+        t = 0.5 * t + 1.0 * np.sign(np.sin(xx * np.pi / sx) * np.sin(yy * np.pi / sy))
+    t /= t.std() + 1e-6
+    amp = rng.uniform(4, 12) if weak else rng.uniform(15, 60)
+    c1 = rng.uniform(20, 235, 3)
+    c2 = np.clip(c1 + rng.normal(0, 40, 3), 0, 255)
+    m = np.clip(0.5 + 0.5 * _noise(rng, h, w, rng.uniform(20, 80)), 0, 1)[..., None]
+    base = c1 * (1 - m) + c2 * m
+    img = base + amp * t[..., None] * rng.uniform(0.7, 1.3, 3)
+    # smooth shading gradient
+    img *= (1 + 0.15 * _noise(rng, h, w, 60))[..., None]
+    return np.clip(img, 0, 255).astype(np.float32)
+
+
+class Layer:
+    __slots__ = ("a", "b", "c", "mask", "tex", "lidar_keep", "ox", "oy")
+
+    def __init__(self, a, b, c, mask, rng, lidar_keep, weak=False):
+        """tex: texture generated over the mask's bounding box only (offset ox, oy in canvas cells)."""
+        self.a, self.b, self.c = float(a), float(b), float(c)
+        self.mask, self.lidar_keep = mask, float(lidar_keep)
+        ys, xs = np.nonzero(mask.any(1))[0], np.nonzero(mask.any(0))[0]
+        y0, y1 = max(0, ys[0] - 2), min(mask.shape[0], ys[-1] + 3)
+        x0, x1 = max(0, xs[0] - 2), min(mask.shape[1], xs[-1] + 3)
+        self.ox, self.oy = x0, y0
+        self.tex = _texture(rng, y1 - y0, x1 - x0, weak=weak)
+
+    def disp(self, x, y):
+        return self.a + self.b * x + self.c * y
+
+
+def _canvas_coords(H, W):
+    ch, cw = H + 2 * MY, W + MX0 + MX1
+    yy, xx = np.mgrid[0:ch, 0:cw].astype(np.float32)
+    return xx - MX0, yy - MY  # image coordinates of every canvas cell
+
+
+def _mask_lookup(mask, x, y):
+    ch, cw = mask.shape
+    xi = np.clip(np.rint(x + MX0).astype(np.int32), 0, cw - 1)
+    yi = np.clip(np.rint(y + MY).astype(np.int32), 0, ch - 1)
+    inside = (x + MX0 >= -0.5) & (x + MX0 <= cw - 0.5) & (y + MY >= -0.5) & (y + MY <= ch - 0.5)
+    return mask[yi, xi] & inside
+
+
+# --------------------------------------------------------------------------------------------------------------
+# scene
+# --------------------------------------------------------------------------------------------------------------
+
+def _make_scene(rng, H, W):
+    X, Y = _canvas_coords(H, W)
+    ch, cw = X.shape
+    layers = []
+    full = np.ones((ch, cw), bool)
+
+    # horizon row and ground ramp (d at the bottom image row ~ 60..115 px)
+    yh = rng.uniform(0.12, 0.35) * H
+    d_bottom = rng.uniform(60, 115)
+    gc = d_bottom / (H - 1 - yh)
+    gb = rng.uniform(-0.02, 0.02)
+    ga = -gc * yh - gb * W / 2
+
+    # far background (sky / far buildings): d in [1, 4], almost no LiDAR returns
+    layers.append(Layer(rng.uniform(1, 4), rng.uniform(-0.002, 0.002), 0.0, full, rng, 0.0,
+                        weak=rng.uniform() < 0.5))
+    # a far structure band near the horizon (buildings/trees), d 3..15
+    if rng.uniform() < 0.7:
+        dfar = rng.uniform(3, 15)
+        top = yh - rng.uniform(10, 0.5 * H)
+        prof = top + 15 * _noise(rng, 1, cw, rng.uniform(8, 60))[0]
+        mask = Y >= prof[None, :]
+        if mask.any():
+            layers.append(Layer(dfar, rng.uniform(-0.01, 0.01), 0.0, mask, rng, 0.9))
+    # ground
+    gmask = (ga + gb * X + gc * Y) > 0.5
+    layers.append(Layer(ga, gb, gc, gmask, rng, 0.97, weak=rng.uniform() < 0.6))
+
+    # slanted side walls (d grows towards the image border)
+    for side in (0, 1):
+        if rng.uniform() < 0.35:
+            d_in = rng.uniform(4, 30)
+            slope = rng.uniform(0.05, 0.35)
+            x_in = rng.uniform(0.15, 0.4) * W if side == 0 else rng.uniform(0.6, 0.85) * W
+            b = -slope if side == 0 else slope
+            a = d_in - b * x_in
+            d_here = a + b * X
+            mask = (X <= x_in) if side == 0 else (X >= x_in)
+            top = yh - d_here * rng.uniform(0.5, 2.0)
+            mask &= (Y >= top) & (d_here > 1) & (d_here < 190)
+            if mask.any():
+                layers.append(Layer(a, b, 0.0, mask, rng, rng.uniform(0.6, 1.0)))
+
+    # objects
+    n_obj = rng.integers(6, 19)
+    for _ in range(n_obj):
+        if rng.uniform() < 0.2:
+            d0 = rng.uniform(100, 190)
+        else:
+            d0 = float(np.exp(rng.uniform(np.log(3), np.log(120))))
+        kind = rng.choice(["box", "box", "ellipse", "pole", "poly"])
+        ppm = d0 / 0.54  # px per metre at this disparity
+        if kind == "pole":
+            w_m, h_m = rng.uniform(0.1, 0.5), rng.uniform(1.5, 5)
+        elif kind == "box":
+            w_m, h_m = rng.uniform(0.6, 5), rng.uniform(0.5, 3)
+        else:
+            w_m, h_m = rng.uniform(0.5, 3), rng.uniform(0.5, 2.5)
+        if d0 > 60:  # near objects: keep them from filling the frame (parts of things seen close up)
+            w_m, h_m = w_m * 60 / d0, h_m * 60 / d0 * rng.uniform(1, 2)
+        wpx = float(np.clip(w_m * ppm, 4, 0.5 * W))
+        hpx = float(np.clip(h_m * ppm, 4, 0.8 * H))
+        # stand on the ground where the ground disparity equals d0, else float
+        y_foot = (d0 - ga - gb * W / 2) / gc
+        if rng.uniform() < 0.8 and -0.2 * H < y_foot < H + 0.5 * hpx:
+            yb = y_foot + rng.uniform(-2, 2)
+        else:
+            yb = rng.uniform(0.3 * H, H + 0.3 * hpx)
+        xc = rng.uniform(-0.1 * W, 1.1 * W + 0.5 * d0)
+        x0, x1, y0, y1 = xc - wpx / 2, xc + wpx / 2, yb - hpx, yb
+        if kind == "ellipse":
+            mask = ((X - xc) / (wpx / 2)) ** 2 + ((Y - (y0 + y1) / 2) / (hpx / 2)) ** 2 <= 1
+        elif kind == "poly":
+            n = rng.integers(3, 8)
+            ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+            rad = rng.uniform(0.5, 1.0, n)
+            px = xc + np.cos(ang) * rad * wpx / 2
+            py = (y0 + y1) / 2 + np.sin(ang) * rad * hpx / 2
+            mask = np.ones((ch, cw), bool)
+            for i in range(n):  # convex polygon: intersection of half-planes (angles sorted => CCW)
+                ax, ay, bx, by = px[i], py[i], px[(i + 1) % n], py[(i + 1) % n]
+                mask &= ((bx - ax) * (Y - ay) - (by - ay) * (X - ax)) >= 0
+        else:
+            mask = (X >= x0) & (X <= x1) & (Y >= y0) & (Y <= y1)
+            if kind == "box" and rng.uniform() < 0.4:  # car-like: narrower cabin on top
+                cab = (Y < y0 + 0.4 * hpx) & ((X < x0 + 0.2 * wpx) | (X > x1 - 0.25 * wpx))
+                mask &= ~cab
+        # slant: mostly fronto-parallel, some yawed (x-slant) or tilted
+        b = rng.normal(0, 0.04) if rng.uniform() < 0.7 else rng.uniform(-0.3, 0.3)
+        c = rng.normal(0, 0.02)
+        a = d0 - b * xc - c * yb
+        d_here = a + b * X + c * Y
+        mask &= (d_here >= 1) & (d_here <= 190)
+        if not mask.any():
+            continue
+        layers.append(Layer(a, b, c, mask, rng, 0.0 if rng.uniform() < 0.08 else rng.uniform(0.5, 1.0)))
+    return layers
+
+
+def _render(layers, H, W, view):
+    """Z-buffered rendering. view: 'left', 'right' or 'lidar' (sensor coordinates, same grid as the image).
+
+    For each output pixel (u, v) and layer, the left-image point (x, y) mapping to it is found in closed form:
+      left:  x = u, y = v
+      right: u = x - d(x, y)                      (rows unchanged)
+      lidar: u = x - ALPHA*d(x, y),  v = y + BETA*d(x, y)
+    Returns (disp [H,W] of the visible layer, layer index [H,W], x_left [H,W], y_left [H,W])."""
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    zbuf = np.full((H, W), -np.inf)
+    idx = np.full((H, W), -1, np.int32)
+    xl = np.zeros((H, W))
+    yl = np.zeros((H, W))
+    for i, L in enumerate(layers):
+        if view == "left":
+            x, y = u, v
+        elif view == "right":
+            x = (u + L.a + L.c * v) / (1 - L.b)
+            y = v
+        else:
+            # [(1 - A b), -A c; B b, 1 + B c] [x; y] = [u + A a; v - B a]
+            A, B = ALPHA, BETA
+            m11, m12, m21, m22 = 1 - A * L.b, -A * L.c, B * L.b, 1 + B * L.c
+            r1, r2 = u + A * L.a, v - B * L.a
+            det = m11 * m22 - m12 * m21
+            x = (r1 * m22 - m12 * r2) / det
+            y = (m11 * r2 - m21 * r1) / det
+        d = L.disp(x, y)
+        cov = _mask_lookup(L.mask, x, y) & (d > zbuf)
+        zbuf[cov] = d[cov]
+        idx[cov] = i
+        xl[cov] = x[cov]
+        yl[cov] = y[cov]
+    return zbuf.astype(np.float32), idx, xl, yl
+
+
+def _shade(layers, idx, xl, yl):
+    H, W = idx.shape
+    img = np.zeros((H, W, 3), np.float32)
+    for i, L in enumerate(layers):
+        sel = idx == i
+        if sel.any():
+            img[sel] = _bilinear(L.tex, xl[sel] + MX0 - L.ox, yl[sel] + MY - L.oy)
+    return img
+
+
+def _photometric(rng, img):
+    gain = rng.uniform(0.8, 1.2) * rng.uniform(0.95, 1.05, 3)
+    bias = rng.uniform(-12, 12)
+    gamma = rng.uniform(0.8, 1.25)
+    out = 255.0 * (np.clip(img * gain + bias, 0, 255) / 255.0) ** gamma
+    out += rng.normal(0, rng.uniform(0.5, 3.0), out.shape)
+    return np.clip(np.rint(out), 0, 255).astype(np.float32)
+
+
+def _lidar(rng, layers, H, W, yh, gt_left):
+    """Velodyne-like scan in the sensor's own view, projected into the left and right images."""
+    dl, il, xl, yl = _render(layers, H, W, "lidar")
+    # 64 beams: HDL-64-like uneven elevation spacing (upper block ~1/3 deg, lower ~1/2 deg), f = 721.5 px
+    elev = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.8, 32)])
+    elev = elev + rng.normal(0, 0.03, 64)
+    rows = yh + 721.5 * np.tan(np.deg2rad(-elev)) + rng.uniform(-3, 3)
+    step = rng.uniform(2.6, 3.6)          # azimuth step in px (tuned for ~4% density in the camera image)
+    pts = []
+    for r in rows:
+        if r < 0 or r > H - 1:
+            continue
+        phase = rng.uniform(0, step)
+        us = np.arange(phase, W, step)
+        us = us + rng.normal(0, 0.15, us.shape)
+        # beams are cones: rows curve slightly across the image
+        vs = r + 1e-5 * (us - W / 2) ** 2 * rng.uniform(-1, 1)
+        ui = np.clip(np.rint(us).astype(int), 0, W - 1)
+        vi = np.clip(np.rint(vs).astype(int), 0, H - 1)
+        pts.append(np.stack([ui, vi], 1))
+    if not pts:
+        z = np.zeros((H, W), np.float32)
+        return z, z.copy()
+    pts = np.concatenate(pts)
+    ui, vi = pts[:, 0], pts[:, 1]
+    lay = il[vi, ui]
+    d = dl[vi, ui].astype(np.float64)
+    x, y = xl[vi, ui], yl[vi, ui]
+    keep = lay >= 0
+    keep &= np.array([layers[k].lidar_keep if k >= 0 else 0.0 for k in lay]) > rng.uniform(0, 1, len(lay))
+    keep &= rng.uniform(0, 1, len(lay)) > rng.uniform(0.03, 0.12)     # random dropouts
+    keep &= d > 1.6                                                     # out of range (> ~240 m)
+    # range noise: sigma_z ~ 2-3 cm -> sigma_d = d^2 sigma_z / BF, plus a small calibration jitter
+    sz = rng.uniform(0.015, 0.03)
+    d = d + rng.normal(0, 1, d.shape) * (d * d * sz / BF + 0.05)
+    out = rng.uniform(0, 1, d.shape) < 0.003
+    d[out] = rng.uniform(1, 190, out.sum())
+    # project into the left camera (x, y already are left-image coords of the hit point)
+    xi = np.rint(x).astype(int)
+    yi = np.rint(y).astype(int)
+    keep &= (xi >= 0) & (xi < W) & (yi >= 0) & (yi < H) & (d > 0.5)
+    xi, yi, d = xi[keep], yi[keep], d[keep].astype(np.float32)
+    left = np.zeros((H, W), np.float32)
+    right = np.zeros((H, W), np.float32)
+    # nearest wins (max disparity): write in increasing d order
+    o = np.argsort(d)
+    left[yi[o], xi[o]] = d[o]
+    xr = np.rint(x[keep] - d).astype(int)[o]
+    ok = (xr >= 0) & (xr < W)
+    right[yi[o][ok], xr[ok]] = d[o][ok]
+    return left, right
+
+
+def make_frame(seed: int, H: int = 256, W: int = 512) -> dict:
+    rng = np.random.default_rng(seed)
+    for _ in range(20):
+        layers = _make_scene(rng, H, W)
+        # find the horizon used by the ground layer (third or second layer with c > 0)
+        ground = [L for L in layers if L.c > 0.05][0]
+        yh = -(ground.a + ground.b * W / 2) / ground.c
+        dL, iL, xL, yL = _render(layers, H, W, "left")
+        if dL.max() <= 190.5:
+            break
+    dR, iR, xR, yR = _render(layers, H, W, "right")
+    left = _shade(layers, iL, xL, yL)
+    right = _shade(layers, iR, xR, yR)
+    # a little extra lighting difference: right view slightly blurred or sharpened
+    left = _photometric(rng, left)
+    right = _photometric(rng, right)
+    # non-occluded GT: left pixel visible in the right view (same layer sees it at x - d)
+    v, u = np.mgrid[0:H, 0:W]
+    xr = u - dL
+    xri = np.rint(xr).astype(int)
+    inview = (xri >= 0) & (xri < W)
+    xri = np.clip(xri, 0, W - 1)
+    noc = inview & (dR[v, xri] <= dL + 1.0)
+    lid_l, lid_r = _lidar(rng, layers, H, W, yh, dL)
+    disp = np.clip(dL, 0, 191).astype(np.float32)
+    return dict(left=left, right=right, disp=disp, disp_noc=np.where(noc, disp, 0).astype(np.float32),
+                lidar_left=lid_l, lidar_right=lid_r)
+
+
+if __name__ == "__main__":
+    import time
+    t = time.time()
+    for s in range(3):
+        f = make_frame(s)
+        print(s, "dmax %.1f" % f["disp"].max(), "dmean %.1f" % f["disp"].mean(),
+              "lidar density %.2f%%" % (100 * (f["lidar_left"] > 0).mean()),
+              "noc %.1f%%" % (100 * (f["disp_noc"] > 0).mean()))
+    print("%.2f s/frame" % ((time.time() - t) / 3))
