@@ -17,7 +17,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 /// Mutated inputs per parser (on top of the seeds themselves and the checked-in regressions).
-const CASES: usize = 3000;
+const CASES: usize = 10_000;
 
 const INTERESTING: [u8; 8] = [0x00, 0x01, 0x7f, 0x80, 0xff, b'0', b'9', b'\n'];
 const TOKENS: [&[u8]; 8] = [

@@ -91,6 +91,67 @@ fn truncated_image_is_a_corrupt_image_error() {
 }
 
 #[test]
+fn image_claiming_a_huge_size_is_refused_before_decoding() {
+    // found by fuzzing: 963 bytes of JPEG whose header claims 2563x63000 pixels; decoding it allocated
+    // 0.5 GB and the float conversion 2 GB more
+    let p = root().join("fuzz/regressions/rgb_image/jpeg_claims_2563x63000.jpg");
+    let t = std::time::Instant::now();
+    let e = read_rgb(&p).unwrap_err();
+    assert!(t.elapsed().as_secs_f64() < 1.0, "took {:?}", t.elapsed());
+    assert!(matches!(e, IoError::Invalid { .. }), "{e}");
+    assert_names(&e, &p);
+    assert!(e.to_string().contains("2563x63000"), "{e}");
+    // a PNG header claiming 2^16 x 2^16 (CRCs correct, no pixel data)
+    let mut png = b"\x89PNG\r\n\x1a\n\0\0\0\x0dIHDR".to_vec();
+    png.extend_from_slice(&65536u32.to_be_bytes());
+    png.extend_from_slice(&65536u32.to_be_bytes());
+    png.extend_from_slice(&[8, 2, 0, 0, 0]);
+    let crc = crc32(&png[12..]);
+    png.extend_from_slice(&crc.to_be_bytes());
+    // an empty IDAT chunk: the header is complete, the pixels are missing
+    png.extend_from_slice(b"\0\0\0\0IDAT");
+    png.extend_from_slice(&crc32(b"IDAT").to_be_bytes());
+    let p = Path::new("huge.png");
+    let e = ccvnorm::io::decode_rgb(&png, p).unwrap_err();
+    assert!(matches!(e, IoError::Invalid { .. }), "{e}");
+    assert_names(&e, p);
+}
+
+#[test]
+fn image_decoder_panic_is_a_corrupt_image_error() {
+    // found by fuzzing: a corrupt JPEG on which zune-jpeg 0.5.15 overflows an i32 (a panic when overflow
+    // checks are on, as in tests and debug builds); the reader catches it
+    let p = root().join("fuzz/regressions/rgb_image/zune_jpeg_i32_mul_overflow.jpg");
+    match read_rgb(&p) {
+        Err(e) => {
+            assert!(matches!(e, IoError::CorruptImage { .. }), "{e}");
+            assert_names(&e, &p);
+        }
+        // without overflow checks the decoder wraps and may produce an image
+        Ok(img) => {
+            if cfg!(debug_assertions) {
+                panic!("decoded {}x{} despite the overflow", img.width, img.height);
+            }
+        }
+    }
+}
+
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut c = !0u32;
+    for &b in bytes {
+        c ^= b as u32;
+        for _ in 0..8 {
+            c = if c & 1 != 0 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}
+
+#[test]
 fn grayscale_image_is_a_channel_count_error() {
     let tmp = tempfile::tempdir().unwrap();
     let gray = image::GrayImage::from_fn(40, 36, |x, y| image::Luma([(x * 5 + y) as u8]));
@@ -294,22 +355,19 @@ fn calib_missing_matrix_is_calib_missing_naming_the_file_that_lacks_it() {
 #[test]
 fn calib_malformed_matrix_is_calib_malformed() {
     let p = Path::new("calib/000042.txt");
-    let p2 = "P2: 7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.72854e+02 2.163791e-01 0 0 1";
+    let p2 = "P2: 7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.72854e+02 2.163791e-01 0 0 1 2.745884e-03";
     for (line, needle) in [
         // 11 numbers for a 3x4 matrix
-        (p2.to_string(), "11 numbers"),
+        (p2.replace(" 2.745884e-03", ""), "11 numbers"),
         // 13 numbers
-        (format!("{p2} 2.745884e-03 7"), "13 numbers"),
+        (format!("{p2} 7"), "13 numbers"),
         // not a number
         (p2.replace("6.095593e+02", "six"), "not a number"),
         // not finite
         (p2.replace("6.095593e+02", "inf"), "not finite"),
         (p2.replace("6.095593e+02", "NaN"), "not finite"),
         // a zero focal length
-        (
-            format!("{} 2.745884e-03", p2.replace("7.215377e+02 0 6", "0 0 6")),
-            "not positive",
-        ),
+        (p2.replace("7.215377e+02 0 6", "0 0 6"), "not positive"),
     ] {
         let text = replace_line(&calib_text(), "P2", &line);
         let e = parse_object_calib(&text, p).unwrap_err();
@@ -532,4 +590,31 @@ fn non_finite_weight_is_a_non_finite_error() {
         "{e}"
     );
     assert_model_names(&e, m.origin());
+}
+
+#[test]
+fn absurd_or_zero_widths_in_weights_are_a_variant_error() {
+    // found by fuzzing from an all-empty state_dict: a shape with a 0 dimension holds no data, so any size
+    // in its other dimensions passes the safetensors checks; detection overflowed (`4 * dc`, `c * dc`)
+    for (file, needle) in [
+        ("detect_maxdisp_overflow.safetensors", "maximum disparity"),
+        (
+            "expected_width_overflow.safetensors",
+            "layer3d.l21.conv3d.weight",
+        ),
+        ("zero_widths.safetensors", "channel width of 0"),
+    ] {
+        let p = root().join("fuzz/regressions/safetensors").join(file);
+        let f = SafetensorsFile::open(&p).unwrap();
+        let e = weights::load(&f, 192)
+            .err()
+            .unwrap_or_else(|| panic!("{file} loaded"));
+        assert!(matches!(e, ModelError::Variant { .. }), "{file}: {e}");
+        assert!(e.to_string().contains(needle), "{file}: {e}");
+        assert_model_names(&e, &p);
+    }
+    // GC-Net's maximum disparity comes from the caller; it is bounded too
+    let f = SafetensorsFile::open(&gcnet_weights()).unwrap();
+    let e = weights::load(&f, usize::MAX - 31).err().unwrap();
+    assert!(matches!(e, ModelError::Variant { .. }), "{e}");
 }

@@ -349,7 +349,7 @@ pub fn detect(src: &dyn WeightSource, gcnet_maxdisp: usize) -> Result<ModelSpec,
     let c3 = need(&format!("layer3d.l30.{mid}.weight"), 5)?[0];
     // A shape with a 0 dimension holds no data, so safetensors accepts any size in its other dimensions:
     // bound the widths and the disparity range before any arithmetic on them (`4 * dc`, `2 * f`, `c * dc`).
-    let x4 = |n: usize| n.checked_mul(4).unwrap_or(usize::MAX);
+    let x4 = |n: usize| n.saturating_mul(4);
     let maxdisp = match variant {
         Variant::GcNet => gcnet_maxdisp,
         Variant::CategoricalHier => x4(need(&format!("{b}.catcbn_weight_weight"), 3)?[2]),
