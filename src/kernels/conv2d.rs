@@ -1,8 +1,7 @@
 //! Conv2d (3x3 pad 1 or 5x5 pad 2, stride 1 or 2) with bias, folded batch norm, and fused ReLU /
 //! residual add / ReLU-after-add, over a batch of images (both views at once).
 
-use super::conv3d::ocb_for;
-use super::{pack_weights, pad_bias, KernelKey, Step, TRef};
+use super::{KernelKey, Step, TRef};
 use crate::error::Result;
 use crate::gpu::{BufRange, Gpu};
 
@@ -41,34 +40,12 @@ pub struct Epilogue {
     pub relu_after: bool,
 }
 
-pub struct Conv2dWeights {
-    pub weight: wgpu::Buffer,
-    pub bias: wgpu::Buffer,
-    pub ocb: u32,
-}
+/// Conv2d weights on the device.
+pub type Conv2dWeights = super::PackedConv;
 
-impl Conv2dWeights {
-    /// `weight` `[cout][cin][k][k]` (batch norm already folded in), `bias` `[cout]`.
-    pub fn upload(
-        gpu: &Gpu,
-        label: &str,
-        s: &Conv2dShape,
-        weight: &[f32],
-        bias: &[f32],
-    ) -> Result<Self> {
-        let ocb = ocb_for(s.cout);
-        let w = pack_weights(
-            weight,
-            s.cout as usize,
-            s.cin as usize,
-            (s.k * s.k) as usize,
-            ocb as usize,
-        );
-        Ok(Conv2dWeights {
-            weight: gpu.upload(&format!("{label}.weight"), &w)?,
-            bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
-            ocb,
-        })
+impl super::ConvShape for Conv2dShape {
+    fn conv_dims(&self) -> (u32, u32, u32) {
+        (self.cout, self.cin, self.k * self.k)
     }
 }
 

@@ -2,9 +2,7 @@
 //! input from the left/right feature pair as the cost volume of spec §4. Tiled along D so that every
 //! binding stays under the device's storage-binding limit.
 
-use super::{
-    binding_error, pack_weights, pad_bias, slabs, window_bytes, KernelKey, Step, TRef, OCB,
-};
+use super::{binding_error, slabs, window_bytes, KernelKey, Step, TRef};
 use crate::error::Result;
 use crate::gpu::{BufRange, Gpu};
 
@@ -46,38 +44,12 @@ impl Conv3dShape {
 /// Consecutive x positions per invocation (register blocking along the row).
 pub const XB: u32 = 4;
 
-/// Packed weights on the device.
-pub struct Conv3dWeights {
-    pub weight: wgpu::Buffer,
-    pub bias: wgpu::Buffer,
-    pub ocb: u32,
-}
+/// Conv3d weights on the device.
+pub type Conv3dWeights = super::PackedConv;
 
-/// Output-channel block for a layer width: 4 for tiny layers, else [`OCB`].
-pub fn ocb_for(cout: u32) -> u32 {
-    if cout <= 4 {
-        4
-    } else {
-        OCB
-    }
-}
-
-impl Conv3dWeights {
-    /// `weight` in PyTorch layout `[cout][cin][3][3][3]`, `bias` `[cout]`.
-    pub fn upload(
-        gpu: &Gpu,
-        label: &str,
-        s: &Conv3dShape,
-        weight: &[f32],
-        bias: &[f32],
-    ) -> Result<Self> {
-        let ocb = ocb_for(s.cout);
-        let w = pack_weights(weight, s.cout as usize, s.cin as usize, 27, ocb as usize);
-        Ok(Conv3dWeights {
-            weight: gpu.upload(&format!("{label}.weight"), &w)?,
-            bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
-            ocb,
-        })
+impl super::ConvShape for Conv3dShape {
+    fn conv_dims(&self) -> (u32, u32, u32) {
+        (self.cout, self.cin, 27)
     }
 }
 

@@ -1,8 +1,7 @@
 //! ConvTranspose3d (k 3, stride 2, pad 1, output_padding 1) in gather form, with bias and fused ReLU /
 //! skip add. Tiled along the output D so that every binding fits the storage-binding limit.
 
-use super::conv3d::ocb_for;
-use super::{binding_error, pack_weights, pad_bias, slabs, window_bytes, KernelKey, Step, TRef};
+use super::{binding_error, slabs, window_bytes, KernelKey, Step, TRef};
 use crate::error::Result;
 use crate::gpu::{BufRange, Gpu};
 
@@ -37,7 +36,8 @@ impl Deconv3dShape {
     }
 }
 
-pub use super::conv3d::Conv3dWeights as DeconvWeights;
+/// Transposed-conv weights on the device (packed like a conv after transposing in/out).
+pub type DeconvWeights = super::PackedConv;
 
 /// Uploads PyTorch ConvTranspose3d weights `[cin][cout][3][3][3]` and bias `[cout]`.
 pub fn upload(
@@ -58,13 +58,7 @@ pub fn upload(
             }
         }
     }
-    let ocb = ocb_for(s.cout);
-    let w = pack_weights(&t, co, ci, 27, ocb as usize);
-    Ok(DeconvWeights {
-        weight: gpu.upload(&format!("{label}.weight"), &w)?,
-        bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
-        ocb,
-    })
+    DeconvWeights::pack(gpu, label, s.cout, s.cin, 27, &t, bias)
 }
 
 #[repr(C)]

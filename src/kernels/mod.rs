@@ -487,6 +487,68 @@ impl<'a> TRef<'a> {
     }
 }
 
+/// Output-channel block for a layer width: 4 for tiny layers (l37), else [`OCB`].
+pub fn ocb_for(cout: u32) -> u32 {
+    if cout <= 4 {
+        4
+    } else {
+        OCB
+    }
+}
+
+/// Conv weights on the device, packed for the register-blocked kernels: `[cin][taps][cout padded to
+/// ocb]` as vec4s, and the bias padded the same way. Shared by conv2d, conv3d and the transposed conv.
+pub struct PackedConv {
+    pub weight: wgpu::Buffer,
+    pub bias: wgpu::Buffer,
+    pub ocb: u32,
+}
+
+/// A conv shape's (output channels, input channels, kernel taps).
+pub trait ConvShape {
+    fn conv_dims(&self) -> (u32, u32, u32);
+}
+
+impl PackedConv {
+    /// `weight` in PyTorch conv layout `[cout][cin][kernel...]` (batch norm already folded in),
+    /// `bias` `[cout]`.
+    pub fn upload(
+        gpu: &Gpu,
+        label: &str,
+        s: &impl ConvShape,
+        weight: &[f32],
+        bias: &[f32],
+    ) -> Result<Self> {
+        let (cout, cin, taps) = s.conv_dims();
+        Self::pack(gpu, label, cout, cin, taps, weight, bias)
+    }
+
+    /// `weight` in PyTorch conv layout `[cout][cin][taps]`, `bias` `[cout]`.
+    pub fn pack(
+        gpu: &Gpu,
+        label: &str,
+        cout: u32,
+        cin: u32,
+        taps: u32,
+        weight: &[f32],
+        bias: &[f32],
+    ) -> Result<Self> {
+        let ocb = ocb_for(cout);
+        let w = pack_weights(
+            weight,
+            cout as usize,
+            cin as usize,
+            taps as usize,
+            ocb as usize,
+        );
+        Ok(PackedConv {
+            weight: gpu.upload(&format!("{label}.weight"), &w)?,
+            bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
+            ocb,
+        })
+    }
+}
+
 /// Repacks conv weights `[Cout][Cin][taps]` into `[Cin][taps][Cout padded to ocb]` for vec4 loads.
 pub fn pack_weights(w: &[f32], cout: usize, cin: usize, taps: usize, ocb: usize) -> Vec<f32> {
     assert_eq!(w.len(), cout * cin * taps, "weight size");
