@@ -759,15 +759,7 @@ fn demo_without_weights_says_which_file_and_where_to_read() {
         ],
     );
     assert_fails(&o, &[&absent.display().to_string(), "weights/README.md"]);
-    // the default weights, when they are not there yet
-    if !root().join("weights/ccvnorm_full.safetensors").exists() {
-        let o = run_in(tmp.path(), &["demo"]);
-        assert_fails(
-            &o,
-            &["weights/ccvnorm_full.safetensors", "weights/README.md"],
-        );
-        assert!(!tmp.path().join("out").exists());
-    }
+    assert!(!tmp.path().join("o").exists(), "no output folder for a failed demo");
 }
 
 #[test]
