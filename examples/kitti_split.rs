@@ -21,11 +21,20 @@ fn main() -> Result<()> {
     let even: Vec<_> = pts.iter().step_by(2).copied().collect();
     let n_in = (even.len() as f64 * keep).round() as usize;
     // a deterministic spread-out subset of the even points
-    let input: Vec<_> = (0..n_in).map(|i| even[i * even.len() / n_in.max(1)]).collect();
+    let input: Vec<_> = (0..n_in)
+        .map(|i| even[i * even.len() / n_in.max(1)])
+        .collect();
     let held: Vec<_> = pts.iter().skip(1).step_by(2).copied().collect();
     let opts = ProjectionOptions::default();
     let conv = DepthToDisparity::from_calib(&calib);
-    for d in ["image_2", "image_3", "disp_noc_0", "velodyne_2", "velodyne_3", "calib"] {
+    for d in [
+        "image_2",
+        "image_3",
+        "disp_noc_0",
+        "velodyne_2",
+        "velodyne_3",
+        "calib",
+    ] {
         std::fs::create_dir_all(out.join(d))?;
     }
     std::fs::copy(data.join("left.png"), out.join("image_2/000000_10.png"))?;
