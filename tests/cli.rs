@@ -759,7 +759,10 @@ fn demo_without_weights_says_which_file_and_where_to_read() {
         ],
     );
     assert_fails(&o, &[&absent.display().to_string(), "weights/README.md"]);
-    assert!(!tmp.path().join("o").exists(), "no output folder for a failed demo");
+    assert!(
+        !tmp.path().join("o").exists(),
+        "no output folder for a failed demo"
+    );
 }
 
 #[test]
