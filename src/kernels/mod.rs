@@ -72,8 +72,6 @@ pub enum KernelKey {
 struct KernelDef {
     source: &'static str,
     entry: &'static str,
-    read_only: u32,
-    read_write: u32,
     /// Access of each storage binding in order: `r` read-only (weights), `w` read-write. Activations
     /// are bound read-write even when only read: the memory plan packs several tensors into one
     /// buffer, and wgpu tracks usage per buffer, so one dispatch may not mix read-only and
@@ -89,8 +87,6 @@ impl KernelKey {
         let d = |source, entry, access: &'static str| KernelDef {
             source,
             entry,
-            read_only: 0,
-            read_write: access.len() as u32,
             access,
             constants: vec![],
             defines: vec![],
@@ -140,8 +136,8 @@ pub struct Kernel {
     pub key: KernelKey,
     pub pipeline: wgpu::ComputePipeline,
     pub layout: wgpu::BindGroupLayout,
-    read_only: u32,
-    read_write: u32,
+    /// Storage bindings after the uniform.
+    bindings: u32,
 }
 
 /// The per-device pipeline cache.
@@ -238,7 +234,7 @@ impl Gpu {
                 },
                 count: None,
             }];
-            for i in 0..def.read_only + def.read_write {
+            for i in 0..def.access.len() as u32 {
                 entries.push(wgpu::BindGroupLayoutEntry {
                     binding: 1 + i,
                     visibility: wgpu::ShaderStages::COMPUTE,
@@ -282,22 +278,23 @@ impl Gpu {
                 key,
                 pipeline,
                 layout,
-                read_only: def.read_only,
-                read_write: def.read_write,
+                bindings: def.access.len() as u32,
             })
         })?;
         self.kernels.0.lock().unwrap().insert(key, k.clone());
         Ok(k)
     }
 
-    /// Records one dispatch: uniform `params`, its buffers, and `invocations` spread over the grid.
+    /// Records one dispatch: uniform `params`, its storage buffers in binding order (`inputs`, then
+    /// `outputs`; each binding's access comes from the kernel's layout), and `invocations` spread over
+    /// the grid.
     pub fn step(
         &self,
         key: KernelKey,
         label: &str,
         params: &[u8],
-        read_only: &[BufRange],
-        read_write: &[BufRange],
+        inputs: &[BufRange],
+        outputs: &[BufRange],
         invocations: u64,
     ) -> Result<Step> {
         let groups = invocations.div_ceil(WG as u64).max(1);
@@ -307,8 +304,8 @@ impl Gpu {
             key,
             label,
             params,
-            read_only,
-            read_write,
+            inputs,
+            outputs,
             [gx as u32, gy as u32, 1],
         )
     }
@@ -319,15 +316,14 @@ impl Gpu {
         key: KernelKey,
         label: &str,
         params: &[u8],
-        read_only: &[BufRange],
-        read_write: &[BufRange],
+        inputs: &[BufRange],
+        outputs: &[BufRange],
         groups: [u32; 3],
     ) -> Result<Step> {
         let k = self.kernel(key)?;
-        // the two lists are the bindings in order; the layout decides each one's access
         assert_eq!(
-            (read_only.len() + read_write.len()) as u32,
-            k.read_only + k.read_write,
+            (inputs.len() + outputs.len()) as u32,
+            k.bindings,
             "{label}: storage buffer count"
         );
         let max = self.limits.max_compute_workgroups_per_dimension;
@@ -354,7 +350,7 @@ impl Gpu {
                 binding: 0,
                 resource: uniform.as_entire_binding(),
             }];
-            for (i, r) in read_only.iter().chain(read_write).enumerate() {
+            for (i, r) in inputs.iter().chain(outputs).enumerate() {
                 entries.push(wgpu::BindGroupEntry {
                     binding: 1 + i as u32,
                     resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
