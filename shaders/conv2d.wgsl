@@ -9,7 +9,7 @@ const OCB4: u32 = {{OCB4}}u;
 struct Params {
     cin: u32, cout: u32, hin: u32, win: u32,
     hout: u32, wout: u32, k: u32, stride: u32,
-    pad: u32, n: u32, flags: u32, total: u32,   // flags: bit0 ReLU before add, bit1 residual add, bit2 ReLU after add
+    pad: u32, n: u32, flags: u32, _p3: u32,   // flags: bit0 ReLU before add, bit1 residual add, bit2 ReLU after add
     cout4: u32, _p0: u32, _p1: u32, _p2: u32,
 }
 

@@ -24,7 +24,7 @@ struct Params {
     win: u32, dout: u32, hout: u32, wout: u32,
     stride: u32, z0: u32, nz: u32, flags: u32,     // flags: bit0 ReLU, bit1 skip add
     in_off: u32, out_off: u32, skip_off: u32, feat: u32, // feat: channels per view (COST only)
-    total: u32, cout4: u32, _p0: u32, _p1: u32,
+    cout4: u32, _p0: u32, _p1: u32, _p2: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;

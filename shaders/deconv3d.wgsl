@@ -17,7 +17,7 @@ struct Params {
     cin: u32, cout: u32, din: u32, hin: u32,
     win: u32, dout: u32, hout: u32, wout: u32,
     z0: u32, nz: u32, flags: u32, in_off: u32,      // flags: bit0 ReLU, bit1 skip add, bit2 skip add from outp itself
-    out_off: u32, skip_off: u32, total: u32, cout4: u32,
+    out_off: u32, skip_off: u32, cout4: u32, _p0: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;

@@ -63,7 +63,7 @@ struct Params {
     pad: u32,
     n: u32,
     flags: u32,
-    total: u32,
+    _p3: u32,
     cout4: u32,
     _p: [u32; 3],
 }
@@ -82,7 +82,6 @@ pub fn record(
     assert_eq!(ep.residual, residual.is_some(), "{label}: residual flag");
     let (hout, wout) = s.out_dims();
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
-    let total = s.n as u64 * (cout4 / (w.ocb / 4)) as u64 * hout as u64 * wout as u64;
     let p = Params {
         cin: s.cin,
         cout: s.cout,
@@ -95,7 +94,7 @@ pub fn record(
         pad: s.pad,
         n: s.n,
         flags: ep.relu as u32 | (ep.residual as u32) << 1 | (ep.relu_after as u32) << 2,
-        total: total as u32,
+        _p3: 0,
         cout4,
         _p: [0; 3],
     };

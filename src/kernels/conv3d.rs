@@ -72,9 +72,8 @@ struct Params {
     out_off: u32,
     skip_off: u32,
     feat: u32,
-    total: u32,
     cout4: u32,
-    _p: [u32; 2],
+    _p: [u32; 3],
 }
 
 /// Records the dispatches of one conv3d: `out = relu?(conv(input) + bias) (+ skip)`.
@@ -127,7 +126,6 @@ pub fn record(
         } else {
             sk.window(gpu, 0, 1)
         };
-        let total = (wout * hout * nz) as u64 * (cout4 / (w.ocb / 4)) as u64;
         let p = Params {
             cin: s.cin,
             cout: s.cout,
@@ -145,9 +143,8 @@ pub fn record(
             out_off: ow.elem_off,
             skip_off: sw.elem_off,
             feat: s.cost.unwrap_or(0),
-            total: total as u32,
             cout4,
-            _p: [0; 2],
+            _p: [0; 3],
         };
         steps.push(gpu.step_grid(
             key,

@@ -78,8 +78,8 @@ struct Params {
     in_off: u32,
     out_off: u32,
     skip_off: u32,
-    total: u32,
     cout4: u32,
+    _p: u32,
 }
 
 /// Records `out = relu?(deconv(input) + bias) (+ skip)`. With `in_place_skip`, the skip is `out`
@@ -141,7 +141,6 @@ pub fn record_with(
         } else {
             sk.window(gpu, 0, 1)
         };
-        let total = (wout * hout * nz) as u64 * (cout4 / (w.ocb / 4)) as u64;
         let p = Params {
             cin: s.cin,
             cout: s.cout,
@@ -157,8 +156,8 @@ pub fn record_with(
             in_off: iw.elem_off,
             out_off: ow.elem_off,
             skip_off: sw.elem_off,
-            total: total as u32,
             cout4,
+            _p: 0,
         };
         steps.push(gpu.step_grid(
             KernelKey::Deconv3d { ocb: w.ocb, xb },
