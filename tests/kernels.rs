@@ -4,7 +4,7 @@
 mod common;
 
 use ccvnorm::gpu::Gpu;
-use ccvnorm::kernels::{ccvnorm as ccv, conv2d, conv3d, deconv3d, lidar, soft_argmin};
+use ccvnorm::kernels::{ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin};
 use ccvnorm::reference as r;
 use common::*;
 use rand::Rng;
@@ -269,6 +269,103 @@ fn conv3d_tiled_under_small_binding_limit() {
         true,
         false,
     );
+}
+
+/// The factored cost-volume conv (l19 / l21 form) against the dense reference conv over the explicit
+/// cost volume of spec §4.
+fn check_costconv(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool) {
+    let f = s.cost.unwrap();
+    let mut rg = rng(seed);
+    let x = randn(&mut rg, s.in_len() as usize, 1.0);
+    let w = randn(&mut rg, (s.cout * s.cin * 27) as usize, 0.2);
+    let b = randn(&mut rg, s.cout as usize, 0.5);
+    let vol = r::cost_volume(&x, f as usize, s.din as usize, s.hin as usize, s.win as usize);
+    let (mut want, _, _, _) = r::conv3d(
+        &vol,
+        s.cin as usize,
+        s.din as usize,
+        s.hin as usize,
+        s.win as usize,
+        &w,
+        &b,
+        s.cout as usize,
+        s.stride as usize,
+    );
+    if relu {
+        want.iter_mut().for_each(|v| *v = v.max(0.0));
+    }
+    assert!(costconv::fits(g, &s), "{s:?} fits the test device");
+    let xb = g.upload("x", &x).unwrap();
+    let maps = poisoned(g, "maps", costconv::maps_len(&s) as usize);
+    let ob = poisoned(g, "out", want.len());
+    let wts = costconv::CostWeights::upload(g, "c", s.cout, f, &w, &b).unwrap();
+    let steps = costconv::record(
+        g,
+        "costconv",
+        &s,
+        &wts,
+        (&xb).into(),
+        (&maps).into(),
+        (&ob).into(),
+        relu,
+    )
+    .unwrap();
+    g.run(&steps).unwrap();
+    let got = g.read_f32(&ob, 0, want.len()).unwrap();
+    assert_close(
+        &format!("costconv {s:?} ({} steps)", steps.len()),
+        &got,
+        &want,
+        1e-4,
+        1e-4,
+        1e-5,
+    );
+}
+
+#[test]
+fn costconv_matches_dense_conv_over_cost_volume() {
+    let g = gpu();
+    // D larger than W (the x < d border), odd H and W, cout not a multiple of 4
+    let s = conv3d::Conv3dShape {
+        cin: 10,
+        cout: 7,
+        din: 19,
+        hin: 5,
+        win: 13,
+        stride: 1,
+        cost: Some(5),
+    };
+    check_costconv(&g, 30, s, true);
+    check_costconv(&g, 31, conv3d::Conv3dShape { stride: 2, cout: 18, ..s }, false);
+    // even sizes as in the model, D < W, odd D with stride 2
+    let s = conv3d::Conv3dShape {
+        cin: 6,
+        cout: 16,
+        din: 9,
+        hin: 8,
+        win: 22,
+        stride: 2,
+        cost: Some(3),
+    };
+    check_costconv(&g, 32, s, true);
+    check_costconv(&g, 33, conv3d::Conv3dShape { stride: 1, cout: 5, ..s }, true);
+}
+
+#[test]
+fn costconv_tiled_under_small_binding_limit() {
+    // 8 KiB bindings: the output in many D slabs, map windows with unaligned starts
+    let g = gpu_with(Some(8192));
+    let s = conv3d::Conv3dShape {
+        cin: 4,
+        cout: 5,
+        din: 11,
+        hin: 5,
+        win: 7,
+        stride: 1,
+        cost: Some(2),
+    };
+    check_costconv(&g, 34, s, true);
+    check_costconv(&g, 35, conv3d::Conv3dShape { stride: 2, ..s }, true);
 }
 
 fn check_deconv(g: &Gpu, seed: u64, s: deconv3d::Deconv3dShape, relu: bool, with_skip: bool) {

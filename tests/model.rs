@@ -208,8 +208,9 @@ fn tiled_model_matches_untiled() {
     assert_close("tiled vs untiled", &db, &da, 5e-4, 0.0, 1e-6);
     let (sa, ops) = a.recorded(64, 128).unwrap();
     let (sb, _) = b.recorded(64, 128).unwrap();
+    // untiled: one dispatch per op, except the two cost-volume convs (three map dispatches + one)
     assert!(
-        sa == ops && sb > ops + 20,
+        sa == ops + 6 && sb > sa + 20,
         "tiling: {sa} and {sb} steps for {ops} ops"
     );
 }

@@ -8,6 +8,7 @@
 pub mod ccvnorm;
 pub mod conv2d;
 pub mod conv3d;
+pub mod costconv;
 pub mod deconv3d;
 pub mod lidar;
 pub mod soft_argmin;
@@ -30,6 +31,8 @@ pub mod source {
     pub const CCVNORM: &str = include_str!("../../shaders/ccvnorm.wgsl");
     pub const SOFT_ARGMIN: &str = include_str!("../../shaders/soft_argmin.wgsl");
     pub const DECONV_SOFT_ARGMIN: &str = include_str!("../../shaders/deconv_soft_argmin.wgsl");
+    pub const COST_PREP: &str = include_str!("../../shaders/cost_prep.wgsl");
+    pub const COST_COMBINE: &str = include_str!("../../shaders/cost_combine.wgsl");
     /// Every source with its file name, for validation.
     pub const ALL: &[(&str, &str)] = &[
         ("conv2d.wgsl", CONV2D),
@@ -39,6 +42,8 @@ pub mod source {
         ("ccvnorm.wgsl", CCVNORM),
         ("soft_argmin.wgsl", SOFT_ARGMIN),
         ("deconv_soft_argmin.wgsl", DECONV_SOFT_ARGMIN),
+        ("cost_prep.wgsl", COST_PREP),
+        ("cost_combine.wgsl", COST_COMBINE),
     ];
 }
 
@@ -61,6 +66,14 @@ pub enum KernelKey {
         ocb: u32,
         xb: u32,
     },
+    /// The 2D per-view maps of the factored cost-volume conv (l19, l21).
+    CostPrep {
+        ocb: u32,
+        xb: u32,
+        stride: u32,
+    },
+    /// Sums the maps into the cost-volume conv's output.
+    CostCombine,
     LidarCategorical,
     LidarContinuous,
     CcvNorm(ccvnorm::Mode),
@@ -118,6 +131,15 @@ impl KernelKey {
                 k.defines.push(("NL", (xb + 1).to_string()));
                 k
             }
+            KernelKey::CostPrep { ocb, xb, stride } => {
+                let mut k = d(source::COST_PREP, "main", "wrw");
+                k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k.defines.push(("XB", xb.to_string()));
+                k.defines.push(("S", stride.to_string()));
+                k.defines.push(("NL", ((xb - 1) * stride + 3).to_string()));
+                k
+            }
+            KernelKey::CostCombine => d(source::COST_COMBINE, "main", "wwwrw"),
             KernelKey::LidarCategorical => d(source::LIDAR, "categorical", "ww"),
             KernelKey::LidarContinuous => d(source::LIDAR, "continuous", "ww"),
             KernelKey::CcvNorm(mode) => {

@@ -12,7 +12,7 @@ use super::plan::{DeviceWeights, MemoryPlan, Plan};
 use super::weights::{self, ModelSpec, SafetensorsFile, StateDict, WeightSource};
 use crate::error::{GpuError, ModelError};
 use crate::gpu::Gpu;
-use crate::kernels::{conv2d, conv3d, deconv3d};
+use crate::kernels::{conv2d, conv3d, costconv, deconv3d};
 
 /// One stereo frame: planar RGB in [0, 1] (`[3][h][w]`), and sparse disparity maps in pixels
 /// (`[h][w]`, 0 = invalid) for the LiDAR variants.
@@ -159,6 +159,19 @@ impl Engine {
             .iter()
             .map(|(l, t)| Ok((*l, gpu.upload(&format!("l{l}.tables"), t)?)))
             .collect::<Result<Vec<_>, GpuError>>()?;
+        let cost = [19u32, 21].map(|l| {
+            let fw = &host.l3d[(l - 19) as usize];
+            costconv::CostWeights::upload(
+                &gpu,
+                &format!("l{l}"),
+                spec.io(l).1 as u32,
+                f,
+                &fw.weight,
+                &fw.bias,
+            )
+        });
+        let [c19, c21] = cost;
+        let cost = [c19?, c21?];
         let l37 = &host.l3d[37 - 19];
         let l37 = (
             gpu.upload("l37.weight", &l37.weight)?,
@@ -170,6 +183,7 @@ impl Engine {
             weights: DeviceWeights {
                 conv2d: c2d,
                 conv3d: c3d,
+                cost,
                 tables,
                 l37,
             },

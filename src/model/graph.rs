@@ -61,6 +61,16 @@ pub enum Op {
         out: T,
         relu: bool,
     },
+    /// l19 / l21: a conv over the cost volume of `feat`, factored by view (kernels::costconv), with
+    /// `maps` as scratch; falls back to the gathering conv3d where the maps exceed a binding.
+    CostConv {
+        s: Conv3dShape,
+        w: u32,
+        feat: T,
+        maps: T,
+        out: T,
+        relu: bool,
+    },
     Deconv3d {
         s: Deconv3dShape,
         w: u32,
@@ -110,6 +120,7 @@ impl Op {
             Op::Conv3d { input, skip, .. } | Op::Deconv3d { input, skip, .. } => {
                 [Some(*input), *skip].into_iter().flatten().collect()
             }
+            Op::CostConv { feat, .. } => vec![*feat],
             Op::Lidar { sd, .. } => vec![*sd],
             Op::Ccv { cond, skip, x, .. } => [Some(*cond), *skip, Some(*x)]
                 .into_iter()
@@ -125,6 +136,7 @@ impl Op {
             Op::Conv2d { out, .. } | Op::Conv3d { out, .. } | Op::Deconv3d { out, .. } => {
                 vec![*out]
             }
+            Op::CostConv { maps, out, .. } => vec![*maps, *out],
             Op::Lidar { out, .. } => vec![*out],
             Op::Ccv { x, .. } => vec![*x],
             Op::SoftArgmin { state, out, .. } | Op::DeconvSoftArgmin { state, out, .. } => {
@@ -137,6 +149,7 @@ impl Op {
         match self {
             Op::Conv2d { s, .. } => s.macs(),
             Op::Conv3d { s, .. } => s.macs(),
+            Op::CostConv { s, .. } => crate::kernels::costconv::macs(s),
             Op::Deconv3d { s, .. } => s.macs(),
             Op::DeconvSoftArgmin { s, .. } => s.macs(),
             _ => 0,
@@ -424,14 +437,29 @@ impl Graph {
                         stride,
                         cost,
                     };
-                    g.ops.push(Op::Conv3d {
-                        s,
-                        w: l,
-                        input,
-                        skip: k_skip,
-                        out,
-                        relu: k_relu,
-                    });
+                    if cost.is_some() {
+                        let maps = g.raw(
+                            &format!("l{l}.maps"),
+                            crate::kernels::costconv::maps_len(&s) * 4,
+                        );
+                        g.ops.push(Op::CostConv {
+                            s,
+                            w: l,
+                            feat: input,
+                            maps,
+                            out,
+                            relu: k_relu,
+                        });
+                    } else {
+                        g.ops.push(Op::Conv3d {
+                            s,
+                            w: l,
+                            input,
+                            skip: k_skip,
+                            out,
+                            relu: k_relu,
+                        });
+                    }
                 }
                 if let (Some(level), Some(m)) = (conditional, mode) {
                     let (dd, hh, ww) = dims(lv_out);

@@ -7,7 +7,7 @@
 use super::graph::{Graph, Op};
 use crate::error::{GpuError, Result};
 use crate::gpu::Gpu;
-use crate::kernels::{ccvnorm, conv2d, conv3d, deconv3d, lidar, soft_argmin, Step, TRef};
+use crate::kernels::{ccvnorm, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef};
 
 /// Offsets are aligned to this (a multiple of every adapter's storage offset alignment).
 pub const ALIGN: u64 = 256;
@@ -112,6 +112,8 @@ pub struct DeviceWeights {
     pub conv2d: Vec<conv2d::Conv2dWeights>,
     /// Indexed by layer - 19.
     pub conv3d: Vec<conv3d::Conv3dWeights>,
+    /// l19 and l21 packed for the factored cost-volume conv.
+    pub cost: [costconv::CostWeights; 2],
     pub tables: Vec<(u32, wgpu::Buffer)>,
     /// l37 weight `[cin][27]` and bias `[1]` unpacked, for the fused tail.
     pub l37: (wgpu::Buffer, wgpu::Buffer),
@@ -210,6 +212,41 @@ impl Plan {
                         buf(*out),
                         *relu,
                     )?);
+                }
+                Op::CostConv {
+                    s,
+                    w: l,
+                    feat,
+                    maps,
+                    out,
+                    relu,
+                } => {
+                    let label = format!("l{l}");
+                    // one tap row's maps are about as large as the three input slices l20 / l22
+                    // bind, so in this network the fallback only guards against other shapes
+                    if costconv::fits(gpu, s) {
+                        steps.extend(costconv::record(
+                            gpu,
+                            &label,
+                            s,
+                            &w.cost[(*l == 21) as usize],
+                            buf(*feat),
+                            buf(*maps),
+                            buf(*out),
+                            *relu,
+                        )?);
+                    } else {
+                        steps.extend(conv3d::record(
+                            gpu,
+                            &label,
+                            s,
+                            &w.conv3d[(*l - 19) as usize],
+                            buf(*feat),
+                            None,
+                            buf(*out),
+                            *relu,
+                        )?);
+                    }
                 }
                 Op::Deconv3d {
                     s,

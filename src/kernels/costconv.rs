@@ -1,0 +1,240 @@
+//! The two 3D convs that read the cost volume (l19: stride 1, l21: stride 2), factored by view.
+//!
+//! Every level of the cost volume (spec §4) is the left features, unshifted, stacked on the right
+//! features shifted by the level. A 3x3x3 conv over it is therefore, for each tap row kd, a 2D conv of
+//! the left features that is the same at every level, plus a 2D conv of the right features read at a
+//! position shifted by the level. `cost_prep.wgsl` computes those 2D maps once (3 tap rows x 3 maps,
+//! 27 x 2F x cout multiply-adds per map pixel, i.e. about 1/D of the dense conv), and
+//! `cost_combine.wgsl` sums up to nine map values per output element. Same arithmetic as the dense conv
+//! (the products are identical, only the order of the additions differs); l19 drops from
+//! D x 27 x 2F to ~27 x 2F multiply-adds per output pixel and channel.
+
+use super::conv3d::Conv3dShape;
+use super::{ocb_for, pad_bias, window_bytes, KernelKey, Step, TRef};
+use crate::error::Result;
+use crate::gpu::{BufRange, Gpu};
+
+/// Maps per tap row: A (left view), B (right view) and Bp (right view, tap kx = 2 only).
+pub const NSUB: u32 = 3;
+
+/// Map columns per invocation of the prep kernel.
+pub const XB: u32 = 4;
+
+/// Prep weights, packed `[3 kd][NSUB][feat][9 taps][cout padded]`, and the bias (padded).
+pub struct CostWeights {
+    pub weight: wgpu::Buffer,
+    pub bias: wgpu::Buffer,
+    pub ocb: u32,
+}
+
+/// Map height and width of a cost-volume conv: the output height, the output width + 2 (the right-view
+/// maps are indexed by x - d + 2, which is >= 0 wherever they can be nonzero).
+pub fn map_dims(s: &Conv3dShape) -> (u32, u32) {
+    let (_, h, w) = s.out_dims();
+    (h, w + 2)
+}
+
+/// f32 elements of one tap row's maps.
+pub fn maps_per_kd(s: &Conv3dShape) -> u64 {
+    let (h, wm) = map_dims(s);
+    NSUB as u64 * s.cout as u64 * h as u64 * wm as u64
+}
+
+/// f32 elements of the whole maps tensor `[3 kd][NSUB][cout][h][wm]`.
+pub fn maps_len(s: &Conv3dShape) -> u64 {
+    3 * maps_per_kd(s)
+}
+
+/// Multiply-adds the prep kernel does (zero taps included), the factored conv's arithmetic.
+pub fn macs(s: &Conv3dShape) -> u64 {
+    maps_len(s) * s.cost.unwrap_or(0) as u64 * 9
+}
+
+/// Packs a cost-volume conv's weights (PyTorch `[cout][2 feat][3][3][3]`, batch norm folded) for
+/// `cost_prep.wgsl`.
+pub fn pack(cout: u32, feat: u32, weight: &[f32]) -> (Vec<f32>, u32) {
+    let (co, f) = (cout as usize, feat as usize);
+    assert_eq!(weight.len(), co * 2 * f * 27, "cost conv weight size");
+    let ocb = ocb_for(cout) as usize;
+    let cp = co.div_ceil(ocb) * ocb;
+    let mut out = vec![0.0f32; 3 * NSUB as usize * f * 9 * cp];
+    for kd in 0..3 {
+        for m in 0..NSUB as usize {
+            for c in 0..f {
+                let ch = if m == 0 { c } else { f + c };
+                for ky in 0..3 {
+                    for kx in 0..3 {
+                        let keep = m < 2 || kx == 2;
+                        if !keep {
+                            continue;
+                        }
+                        for o in 0..co {
+                            let src = (o * 2 * f + ch) * 27 + kd * 9 + ky * 3 + kx;
+                            let dst = (((kd * NSUB as usize + m) * f + c) * 9 + ky * 3 + kx) * cp + o;
+                            out[dst] = weight[src];
+                        }
+                    }
+                }
+            }
+        }
+    }
+    (out, ocb as u32)
+}
+
+impl CostWeights {
+    pub fn upload(
+        gpu: &Gpu,
+        label: &str,
+        cout: u32,
+        feat: u32,
+        weight: &[f32],
+        bias: &[f32],
+    ) -> Result<Self> {
+        let (w, ocb) = pack(cout, feat, weight);
+        Ok(CostWeights {
+            weight: gpu.upload(&format!("{label}.prep"), &w)?,
+            bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
+            ocb,
+        })
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct PrepParams {
+    feat: u32,
+    cout: u32,
+    hin: u32,
+    win: u32,
+    hm: u32,
+    wm: u32,
+    kd: u32,
+    cout4: u32,
+    out_off: u32,
+    _p: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct CombineParams {
+    cout: u32,
+    dsrc: u32,
+    win: u32,
+    hout: u32,
+    wout: u32,
+    wm: u32,
+    z0: u32,
+    nz: u32,
+    stride: u32,
+    flags: u32,
+    out_off: u32,
+    total: u32,
+    m_off: [u32; 3],
+    _p: u32,
+}
+
+/// Whether the factored form can run under the device's binding limit: the features and one tap
+/// row's maps must each fit one binding, and so must one output slice next to them.
+pub fn fits(gpu: &Gpu, s: &Conv3dShape) -> bool {
+    let (_, h, w) = s.out_dims();
+    let per = maps_per_kd(s);
+    window_bytes(gpu, 0, per) <= gpu.max_binding
+        && window_bytes(gpu, 0, s.in_len()) <= gpu.max_binding
+        && window_bytes(gpu, 0, s.cout as u64 * h as u64 * w as u64) <= gpu.max_binding
+}
+
+/// Records `out = relu?(conv3d(cost volume of feat) + bias)` in the factored form, with `maps` (of
+/// [`maps_len`] elements) as scratch. The caller checks [`fits`] first.
+#[allow(clippy::too_many_arguments)]
+pub fn record(
+    gpu: &Gpu,
+    label: &str,
+    s: &Conv3dShape,
+    w: &CostWeights,
+    feat: TRef<'_>,
+    maps: TRef<'_>,
+    out: TRef<'_>,
+    relu: bool,
+) -> Result<Vec<Step>> {
+    let f = s.cost.expect("cost-volume conv");
+    assert_eq!(s.cin, 2 * f, "{label}: cin = 2 feat");
+    let (dout, hout, wout) = s.out_dims();
+    let (hm, wm) = map_dims(s);
+    let per = maps_per_kd(s);
+    let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
+    let fw = feat.window(gpu, 0, s.in_len());
+    let mut steps = Vec::new();
+    let mwin: Vec<_> = (0..3u64)
+        .map(|kd| maps.window(gpu, kd * per, (kd + 1) * per))
+        .collect();
+    for (kd, mw) in mwin.iter().enumerate() {
+        let p = PrepParams {
+            feat: f,
+            cout: s.cout,
+            hin: s.hin,
+            win: s.win,
+            hm,
+            wm,
+            kd: kd as u32,
+            cout4,
+            out_off: mw.elem_off.wrapping_sub((kd as u64 * per) as u32),
+            _p: [0; 3],
+        };
+        steps.push(gpu.step_grid(
+            KernelKey::CostPrep {
+                ocb: w.ocb,
+                xb: XB,
+                stride: s.stride,
+            },
+            &format!("{label}.prep[{kd}]"),
+            bytemuck::bytes_of(&p),
+            &[feat.bind(fw), BufRange::whole(&w.weight)],
+            &[maps.bind(*mw)],
+            [
+                (hm * wm.div_ceil(XB)).div_ceil(super::WG),
+                NSUB,
+                cout4 / (w.ocb / 4),
+            ],
+        )?);
+    }
+    let plane = s.cout as u64 * hout as u64 * wout as u64;
+    let fits_slab = |z0: u32, nz: u32| {
+        window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane) <= gpu.max_binding
+    };
+    let tiles = super::slabs(dout, fits_slab)
+        .ok_or_else(|| super::binding_error(gpu, label, window_bytes(gpu, 0, plane)))?;
+    for (t, &(z0, nz)) in tiles.iter().enumerate() {
+        let ow = out.window(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane);
+        let total = plane;
+        let p = CombineParams {
+            cout: s.cout,
+            dsrc: s.din,
+            win: s.win,
+            hout,
+            wout,
+            wm,
+            z0,
+            nz,
+            stride: s.stride,
+            flags: relu as u32,
+            out_off: ow.elem_off,
+            total: total as u32,
+            m_off: [0u64, 1, 2].map(|kd| mwin[kd as usize].elem_off.wrapping_sub((kd * per) as u32)),
+            _p: 0,
+        };
+        steps.push(gpu.step(
+            KernelKey::CostCombine,
+            &format!("{label}[{t}]"),
+            bytemuck::bytes_of(&p),
+            &[
+                maps.bind(mwin[0]),
+                maps.bind(mwin[1]),
+                maps.bind(mwin[2]),
+                BufRange::whole(&w.bias),
+            ],
+            &[out.bind(ow)],
+            total,
+        )?);
+    }
+    Ok(steps)
+}
