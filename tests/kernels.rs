@@ -216,6 +216,31 @@ fn conv3d_stride2_odd_sizes() {
 }
 
 #[test]
+fn conv3d_row_blocked_wide_planes() {
+    // stride 1 over >= 32 columns: 8 x positions per invocation (37: ragged last block);
+    // stride 2 with 20 output columns: 4 per invocation
+    let g = gpu();
+    let s = conv3d::Conv3dShape {
+        cin: 5,
+        cout: 18,
+        din: 3,
+        hin: 4,
+        win: 37,
+        stride: 1,
+        cost: None,
+    };
+    assert_eq!(conv3d::row_block(1, 37), 8);
+    check_conv3d(&g, 40, s, true, true);
+    let s = conv3d::Conv3dShape {
+        win: 39,
+        stride: 2,
+        ..s
+    };
+    assert_eq!(conv3d::row_block(2, 20), 4);
+    check_conv3d(&g, 41, s, true, false);
+}
+
+#[test]
 fn conv3d_cost_volume_gather() {
     let g = gpu();
     // D larger than W exercises the x < d border; stride 1 (l19) and stride 2 (l21)
@@ -279,7 +304,13 @@ fn check_costconv(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool) {
     let x = randn(&mut rg, s.in_len() as usize, 1.0);
     let w = randn(&mut rg, (s.cout * s.cin * 27) as usize, 0.2);
     let b = randn(&mut rg, s.cout as usize, 0.5);
-    let vol = r::cost_volume(&x, f as usize, s.din as usize, s.hin as usize, s.win as usize);
+    let vol = r::cost_volume(
+        &x,
+        f as usize,
+        s.din as usize,
+        s.hin as usize,
+        s.win as usize,
+    );
     let (mut want, _, _, _) = r::conv3d(
         &vol,
         s.cin as usize,
@@ -336,7 +367,16 @@ fn costconv_matches_dense_conv_over_cost_volume() {
         cost: Some(5),
     };
     check_costconv(&g, 30, s, true);
-    check_costconv(&g, 31, conv3d::Conv3dShape { stride: 2, cout: 18, ..s }, false);
+    check_costconv(
+        &g,
+        31,
+        conv3d::Conv3dShape {
+            stride: 2,
+            cout: 18,
+            ..s
+        },
+        false,
+    );
     // even sizes as in the model, D < W, odd D with stride 2
     let s = conv3d::Conv3dShape {
         cin: 6,
@@ -348,7 +388,16 @@ fn costconv_matches_dense_conv_over_cost_volume() {
         cost: Some(3),
     };
     check_costconv(&g, 32, s, true);
-    check_costconv(&g, 33, conv3d::Conv3dShape { stride: 1, cout: 5, ..s }, true);
+    check_costconv(
+        &g,
+        33,
+        conv3d::Conv3dShape {
+            stride: 1,
+            cout: 5,
+            ..s
+        },
+        true,
+    );
 }
 
 #[test]
@@ -482,6 +531,22 @@ fn deconv3d_row_blocked_wide_planes() {
         false,
         false,
     );
+}
+
+#[test]
+fn deconv3d_eight_wide_blocks_for_halving_layers() {
+    // cout < cin packs 8 output channels per block, and win >= 32 then takes 8 x positions per
+    // invocation; 35 leaves a ragged block, cout 10 a partial channel block
+    let g = gpu();
+    let s = deconv3d::Deconv3dShape {
+        cin: 12,
+        cout: 10,
+        din: 2,
+        hin: 3,
+        win: 35,
+    };
+    assert_eq!(deconv3d::row_block(8, s.win), 8);
+    check_deconv(&g, 26, s, true, true);
 }
 
 #[test]

@@ -44,6 +44,22 @@ impl Conv3dShape {
 /// Consecutive x positions per invocation (register blocking along the row).
 pub const XB: u32 = 4;
 
+/// x positions per invocation of stride-1 convs over planes at least 32 wide: with 16 output channels
+/// that is 128 accumulators per invocation, which measured fastest on llvmpipe (l22 at 64x128, one
+/// thread: 8.4 GFLOP/s with 4, 12.3 with 8, 4.3 with 16 positions; 8 channels x 8 positions 11.9).
+pub const XB_WIDE: u32 = 8;
+
+/// The row blocking a conv3d of output width `wout` runs with.
+pub fn row_block(stride: u32, wout: u32) -> u32 {
+    if stride == 1 && wout >= 4 * XB_WIDE {
+        XB_WIDE
+    } else if wout >= 4 * XB {
+        XB
+    } else {
+        1
+    }
+}
+
 /// Conv3d weights on the device.
 pub type Conv3dWeights = super::PackedConv;
 
@@ -108,7 +124,7 @@ pub fn record(
         .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 3 * in_plane)))?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     // narrow planes (the 1/16 and 1/32 levels) would leave most blocked lanes idle
-    let xb = if wout >= 4 * XB { XB } else { 1 };
+    let xb = row_block(s.stride, wout);
     let key = KernelKey::Conv3d {
         cost: s.cost.is_some(),
         ocb: w.ocb,

@@ -70,7 +70,8 @@ pub fn pack(cout: u32, feat: u32, weight: &[f32]) -> (Vec<f32>, u32) {
                         }
                         for o in 0..co {
                             let src = (o * 2 * f + ch) * 27 + kd * 9 + ky * 3 + kx;
-                            let dst = (((kd * NSUB as usize + m) * f + c) * 9 + ky * 3 + kx) * cp + o;
+                            let dst =
+                                (((kd * NSUB as usize + m) * f + c) * 9 + ky * 3 + kx) * cp + o;
                             out[dst] = weight[src];
                         }
                     }
@@ -219,7 +220,8 @@ pub fn record(
             flags: relu as u32,
             out_off: ow.elem_off,
             total: total as u32,
-            m_off: [0u64, 1, 2].map(|kd| mwin[kd as usize].elem_off.wrapping_sub((kd * per) as u32)),
+            m_off: [0u64, 1, 2]
+                .map(|kd| mwin[kd as usize].elem_off.wrapping_sub((kd * per) as u32)),
             _p: 0,
         };
         steps.push(gpu.step(

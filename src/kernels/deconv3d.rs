@@ -58,7 +58,27 @@ pub fn upload(
             }
         }
     }
-    DeconvWeights::pack(gpu, label, s.cout, s.cin, 27, &t, bias)
+    // halving layers (l33, l36) in blocks of 8 output channels: with 8 x positions per invocation
+    // that measured fastest for l36 (64->32 at 128x256, one llvmpipe thread: 1.60 s with 16 channels
+    // x 4 positions, 1.21 s with 8 x 8); l35 (64->64) stays at 16 x 4 (171 ms vs 259 ms with 8 x 8)
+    let ocb = if s.cout < s.cin && s.cout > 4 {
+        8
+    } else {
+        super::ocb_for(s.cout)
+    };
+    DeconvWeights::pack_with(gpu, label, s.cout, s.cin, 27, &t, bias, ocb)
+}
+
+/// The row blocking (x outputs per parity class per invocation) of a transposed conv with input width
+/// `win` and weights blocked by `ocb` output channels.
+pub fn row_block(ocb: u32, win: u32) -> u32 {
+    if ocb == 8 && win >= 32 {
+        8
+    } else if win >= 16 {
+        4
+    } else {
+        1
+    }
 }
 
 #[repr(C)]
@@ -129,7 +149,7 @@ pub fn record_with(
         .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 2 * in_plane)))?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     // outputs per invocation along x (within one parity class); narrow planes take one
-    let xb = if s.win >= 16 { 4 } else { 1 };
+    let xb = row_block(w.ocb, s.win);
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);

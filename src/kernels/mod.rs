@@ -551,7 +551,22 @@ impl PackedConv {
         weight: &[f32],
         bias: &[f32],
     ) -> Result<Self> {
-        let ocb = ocb_for(cout);
+        Self::pack_with(gpu, label, cout, cin, taps, weight, bias, ocb_for(cout))
+    }
+
+    /// As [`PackedConv::pack`] with an explicit output-channel block (a multiple of 4).
+    #[allow(clippy::too_many_arguments)]
+    pub fn pack_with(
+        gpu: &Gpu,
+        label: &str,
+        cout: u32,
+        cin: u32,
+        taps: u32,
+        weight: &[f32],
+        bias: &[f32],
+        ocb: u32,
+    ) -> Result<Self> {
+        assert!(ocb % 4 == 0 && ocb > 0, "{label}: ocb {ocb}");
         let w = pack_weights(
             weight,
             cout as usize,
