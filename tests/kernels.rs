@@ -550,6 +550,34 @@ fn deconv3d_eight_wide_blocks_for_halving_layers() {
 }
 
 #[test]
+fn deconv3d_one_output_channel() {
+    // l37's form: one output channel, cin a multiple of 4 (vec4 over input channels); 19 columns take
+    // 8-wide rows with a ragged block, 7 columns one per invocation, and 3 KiB bindings force slabs
+    let s = deconv3d::Deconv3dShape {
+        cin: 8,
+        cout: 1,
+        din: 3,
+        hin: 4,
+        win: 19,
+    };
+    check_deconv(&gpu(), 27, s, false, false);
+    check_deconv(
+        &gpu(),
+        28,
+        deconv3d::Deconv3dShape { win: 7, ..s },
+        true,
+        false,
+    );
+    check_deconv(
+        &gpu_with(Some(3072)),
+        29,
+        deconv3d::Deconv3dShape { hin: 2, ..s },
+        false,
+        false,
+    );
+}
+
+#[test]
 fn deconv3d_tiled_under_small_binding_limit() {
     let g = gpu_with(Some(4096));
     check_deconv(

@@ -299,7 +299,7 @@ def time_torch(model, inp, modes, repeats, cuda):
 
 _DUR = re.compile(r"frame (\d+)x(\d+): ([0-9.]+)(ns|µs|us|ms|s) \(first frame")
 _UNIT = {"ns": 1e-9, "µs": 1e-6, "us": 1e-6, "ms": 1e-3, "s": 1.0}
-_STREAM = re.compile(r"^frame\s+(\d+):\s+([0-9.]+) ms")
+_STREAM = re.compile(r"^frame\s+(\d+):\s+(?:latency\s+)?([0-9.]+) ms")
 
 
 def ccvnorm_env(ccv_dev, threads):

@@ -47,9 +47,23 @@ pub fn upload(
     weight: &[f32],
     bias: &[f32],
 ) -> Result<DeconvWeights> {
-    // transpose to [cout][cin][27] and reuse the conv packing
     let (ci, co) = (s.cin as usize, s.cout as usize);
     assert_eq!(weight.len(), ci * co * 27, "{label}: weight size");
+    if co == 1 && ci % 4 == 0 {
+        // one output channel (l37): `[cin/4][27]` vec4s over four input channels (ocb 1 marks it)
+        let mut t = vec![0.0f32; weight.len()];
+        for i in 0..ci {
+            for k in 0..27 {
+                t[((i / 4) * 27 + k) * 4 + i % 4] = weight[i * 27 + k];
+            }
+        }
+        return Ok(DeconvWeights {
+            weight: gpu.upload(&format!("{label}.weight"), &t)?,
+            bias: gpu.upload(&format!("{label}.bias"), bias)?,
+            ocb: 1,
+        });
+    }
+    // transpose to [cout][cin][27] and reuse the conv packing
     let mut t = vec![0.0f32; weight.len()];
     for i in 0..ci {
         for o in 0..co {
@@ -132,6 +146,13 @@ pub fn record_with(
     in_place_skip: bool,
 ) -> Result<Vec<Step>> {
     assert!(!(in_place_skip && skip.is_some()), "{label}: two skips");
+    if w.ocb == 1 {
+        assert!(
+            skip.is_none() && !in_place_skip,
+            "{label}: one-channel kernel has no skip"
+        );
+        return record_c1(gpu, label, s, w, input, out, relu);
+    }
     let (dout, hout, wout) = s.out_dims();
     let out_plane = s.cout as u64 * hout as u64 * wout as u64;
     let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
@@ -195,6 +216,74 @@ pub fn record_with(
                 nz,
                 4 * (cout4 / (w.ocb / 4)),
             ],
+        )?);
+    }
+    Ok(steps)
+}
+
+/// Input columns per invocation of the one-output-channel kernel (each gives four outputs per row pair).
+pub const XB_C1: u32 = 8;
+
+/// The one-output-channel transposed conv (`shaders/deconv3d_c1.wgsl`).
+fn record_c1(
+    gpu: &Gpu,
+    label: &str,
+    s: &Deconv3dShape,
+    w: &DeconvWeights,
+    input: TRef<'_>,
+    out: TRef<'_>,
+    relu: bool,
+) -> Result<Vec<Step>> {
+    let (dout, hout, wout) = s.out_dims();
+    let out_plane = hout as u64 * wout as u64;
+    let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
+    let in_range = |z0: u32, nz: u32| {
+        let lo = (z0 / 2) as u64;
+        let hi = (((z0 + nz - 1) / 2 + 2) as u64).min(s.din as u64);
+        (lo * in_plane, hi * in_plane)
+    };
+    let fits = |z0: u32, nz: u32| {
+        let (a, b) = in_range(z0, nz);
+        window_bytes(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane) <= gpu.max_binding
+            && window_bytes(gpu, a, b) <= gpu.max_binding
+    };
+    let tiles = slabs(dout, fits)
+        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 2 * in_plane)))?;
+    let xb = if s.win >= 2 * XB_C1 { XB_C1 } else { 1 };
+    let mut steps = Vec::new();
+    for (t, &(z0, nz)) in tiles.iter().enumerate() {
+        let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
+        let (a, b) = in_range(z0, nz);
+        let iw = input.window(gpu, a, b);
+        let p = Params {
+            cin: s.cin,
+            cout: 1,
+            din: s.din,
+            hin: s.hin,
+            win: s.win,
+            dout,
+            hout,
+            wout,
+            z0,
+            nz,
+            flags: relu as u32,
+            in_off: iw.elem_off,
+            out_off: ow.elem_off,
+            skip_off: 0,
+            cout4: 0,
+            _p: 0,
+        };
+        steps.push(gpu.step_grid(
+            KernelKey::Deconv3dC1 { xb },
+            &format!("{label}[{t}]"),
+            bytemuck::bytes_of(&p),
+            &[
+                input.bind(iw),
+                BufRange::whole(&w.weight),
+                BufRange::whole(&w.bias),
+            ],
+            &[out.bind(ow)],
+            [(s.hin * s.win.div_ceil(xb)).div_ceil(super::WG), nz, 1],
         )?);
     }
     Ok(steps)

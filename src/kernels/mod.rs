@@ -31,6 +31,7 @@ pub mod source {
     pub const CCVNORM: &str = include_str!("../../shaders/ccvnorm.wgsl");
     pub const SOFT_ARGMIN: &str = include_str!("../../shaders/soft_argmin.wgsl");
     pub const DECONV_SOFT_ARGMIN: &str = include_str!("../../shaders/deconv_soft_argmin.wgsl");
+    pub const DECONV3D_C1: &str = include_str!("../../shaders/deconv3d_c1.wgsl");
     pub const COST_PREP: &str = include_str!("../../shaders/cost_prep.wgsl");
     pub const COST_COMBINE: &str = include_str!("../../shaders/cost_combine.wgsl");
     /// Every source with its file name, for validation.
@@ -42,6 +43,7 @@ pub mod source {
         ("ccvnorm.wgsl", CCVNORM),
         ("soft_argmin.wgsl", SOFT_ARGMIN),
         ("deconv_soft_argmin.wgsl", DECONV_SOFT_ARGMIN),
+        ("deconv3d_c1.wgsl", DECONV3D_C1),
         ("cost_prep.wgsl", COST_PREP),
         ("cost_combine.wgsl", COST_COMBINE),
     ];
@@ -64,6 +66,10 @@ pub enum KernelKey {
     },
     Deconv3d {
         ocb: u32,
+        xb: u32,
+    },
+    /// Transposed conv to one output channel (l37), vec4s over input channels.
+    Deconv3dC1 {
         xb: u32,
     },
     /// The 2D per-view maps of the factored cost-volume conv (l19, l21).
@@ -127,6 +133,12 @@ impl KernelKey {
             KernelKey::Deconv3d { ocb, xb } => {
                 let mut k = d(source::DECONV3D, "main", "wrrww");
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k.defines.push(("XB", xb.to_string()));
+                k.defines.push(("NL", (xb + 1).to_string()));
+                k
+            }
+            KernelKey::Deconv3dC1 { xb } => {
+                let mut k = d(source::DECONV3D_C1, "main", "wrrw");
                 k.defines.push(("XB", xb.to_string()));
                 k.defines.push(("NL", (xb + 1).to_string()));
                 k
