@@ -1,5 +1,5 @@
 // Conv3d, kernel 3x3x3, stride S (1 or 2), zero padding 1, gather form (spec §5.3), with bias and a
-// fused epilogue (ReLU, then skip add). With COST = 1 the input is the feature pair and the cost volume
+// fused epilogue (CCVNorm where the layer has it, ReLU, then skip add). With COST = 1 the input is the feature pair and the cost volume
 // of spec §4 is gathered on the fly, so the 64-channel volume is never stored.
 //
 // Register blocking: each invocation computes XB consecutive x positions times 4*OCB4 output channels.
@@ -24,7 +24,7 @@ struct Params {
     win: u32, dout: u32, hout: u32, wout: u32,
     stride: u32, z0: u32, nz: u32, flags: u32,     // flags: bit0 ReLU, bit1 skip add
     in_off: u32, out_off: u32, skip_off: u32, feat: u32, // feat: channels per view (COST only)
-    cout4: u32, _p0: u32, _p1: u32, _p2: u32,
+    cout4: u32, nw: u32, _p1: u32, _p2: u32,      // nw: CCVNorm mask words
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -38,9 +38,15 @@ struct Params {
 @group(0) @binding(4) var<storage, read_write> skip: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from element out_off
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
+// CCVNorm epilogue (bindings 6, 7) or the identity
+{{CCV}}
+
+const FUSED: u32 = {{CCVON}}u;
 
 fn store(o: u32, idx: u32, a: f32) {
     var v = a + bias[o];
+    // with a fused CCVNorm the epilogue runs after all stores (finish() below)
+    if (FUSED == 1u) { outp[idx - p.out_off] = v; return; }
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
     if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
     outp[idx - p.out_off] = v;
@@ -113,4 +119,20 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let obase = (z * p.cout) * npos + y * p.wout + x0;
     //@unroll {{XB}} {{OCB4}}
     if (x0 + $0u < p.wout) { let o = (ob * OCB4 + $1u) * 4u; let i = obase + $0u + o * npos; if (o < p.cout) { store(o, i, a$0_$1.x); } if (o + 1u < p.cout) { store(o + 1u, i + npos, a$0_$1.y); } if (o + 2u < p.cout) { store(o + 2u, i + 2u * npos, a$0_$1.z); } if (o + 3u < p.cout) { store(o + 3u, i + 3u * npos, a$0_$1.w); } }
+    if (FUSED == 1u) {
+        // CCVNorm, ReLU, skip over this invocation's outputs, in a loop: one copy of the lookup code
+        // instead of one per unrolled store
+        for (var xi = 0u; xi < XB; xi++) {
+            if (!(x0 + xi < p.wout)) { continue; }
+            for (var oo = 0u; oo < 4u * OCB4; oo++) {
+                let o = ob * OCB4 * 4u + oo;
+                if (o >= p.cout) { break; }
+                let i = obase + xi + o * npos;
+                var v = ccv(outp[i - p.out_off], o, z, y * p.wout + x0 + xi, p.cout, p.dout, p.nw);
+                if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
+                if ((p.flags & 2u) != 0u) { v += skip[i - p.skip_off]; }
+                outp[i - p.out_off] = v;
+            }
+        }
+    }
 }

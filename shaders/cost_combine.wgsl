@@ -1,5 +1,5 @@
 // Factored cost-volume conv, step 2 of 2: every output element of l19 / l21 from the maps of
-// cost_prep.wgsl, then bias and ReLU.
+// cost_prep.wgsl, then bias, CCVNorm (l21 of the LiDAR variants) and ReLU.
 //
 //   out[d][o][y][x] = bias[o] + sum over kd with 0 <= S*d + kd-1 < D of
 //       A_kd[o][y][x] + B_kd[o][y][x-d+2] - (S*x + 1 >= W ? Bp_kd[o][y][x-d+2] : 0)
@@ -12,7 +12,7 @@ struct Params {
     cout: u32, dsrc: u32, win: u32, hout: u32,  // output channels, cost-volume levels D, its width W, output height
     wout: u32, wm: u32, z0: u32, nz: u32,       // output width, map width, first slice, slices
     stride: u32, flags: u32, out_off: u32, total: u32, // flags: bit0 ReLU; total = cout * hout * wout
-    m0_off: u32, m1_off: u32, m2_off: u32, _p0: u32,
+    m0_off: u32, m1_off: u32, m2_off: u32, nw: u32, // nw: CCVNorm mask words
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -24,6 +24,8 @@ struct Params {
 @group(0) @binding(4) var<storage, read> bias: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from element out_off
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
+// CCVNorm epilogue (bindings 6, 7) or the identity
+{{CCV}}
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -63,6 +65,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             v += a2;
             if (k >= 0) { v += m2[ib + j - p.m2_off]; if (border) { v -= m2[ib + sub + j - p.m2_off]; } }
         }
+        v = ccv(v, o, d, y * p.wout + x, p.cout, (p.dsrc + p.stride - 1u) / p.stride, p.nw);
         if (relu) { v = max(v, 0.0); }
         outp[io] = v;
         io += dstep;

@@ -1,7 +1,7 @@
 // ConvTranspose3d, kernel 3, stride 2, padding 1, output_padding 1 (output = 2n per dim), in the gather
 // form of spec §5.3: even output o = 2t takes input t through tap 1; odd o = 2t+1 takes input t through
 // tap 2 and input t+1 through tap 0 (when t+1 < n). No multiply-by-zero taps. Bias and a fused epilogue
-// (ReLU, then skip add; or the skip read from the output itself, for in-place accumulation).
+// (CCVNorm where the layer has it, ReLU, then skip add; or the skip read from the output itself, for in-place accumulation).
 //
 // Grid: x = chunks of 64 blocks of (ty, tx) input positions, y = output slice, z = output-channel
 // block * 4 + the (y, x) parity class of the outputs. Every tap choice depends only on the workgroup,
@@ -17,7 +17,7 @@ struct Params {
     cin: u32, cout: u32, din: u32, hin: u32,
     win: u32, dout: u32, hout: u32, wout: u32,
     z0: u32, nz: u32, flags: u32, in_off: u32,      // flags: bit0 ReLU, bit1 skip add, bit2 skip add from outp itself
-    out_off: u32, skip_off: u32, cout4: u32, _p0: u32,
+    out_off: u32, skip_off: u32, cout4: u32, nw: u32, // nw: CCVNorm mask words
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -31,9 +31,15 @@ struct Params {
 @group(0) @binding(4) var<storage, read_write> skip: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from out_off
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
+// CCVNorm epilogue (bindings 6, 7) or the identity
+{{CCV}}
+
+const FUSED: u32 = {{CCVON}}u;
 
 fn store(o: u32, idx: u32, a: f32) {
     var v = a + bias[o];
+    // with a fused CCVNorm the epilogue runs after all stores (finish() below)
+    if (FUSED == 1u) { outp[idx - p.out_off] = v; return; }
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
     if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
     if ((p.flags & 4u) != 0u) { v += outp[idx - p.out_off]; }
@@ -102,4 +108,20 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let obase = (z * p.cout) * npos + (2u * ty + py) * p.wout + px;
     //@unroll {{XB}} {{OCB4}}
     if (tx0 + $0u <= wl) { let o = (ob * OCB4 + $1u) * 4u; let i = obase + 2u * (tx0 + $0u) + o * npos; if (o < p.cout) { store(o, i, a$0_$1.x); } if (o + 1u < p.cout) { store(o + 1u, i + npos, a$0_$1.y); } if (o + 2u < p.cout) { store(o + 2u, i + 2u * npos, a$0_$1.z); } if (o + 3u < p.cout) { store(o + 3u, i + 3u * npos, a$0_$1.w); } }
+    if (FUSED == 1u) {
+        // CCVNorm, ReLU, skip over this invocation's outputs, in a loop: one copy of the lookup code
+        // instead of one per unrolled store
+        for (var xi = 0u; xi < XB; xi++) {
+            if (!(tx0 + xi <= wl)) { continue; }
+            for (var oo = 0u; oo < 4u * OCB4; oo++) {
+                let o = ob * OCB4 * 4u + oo;
+                if (o >= p.cout) { break; }
+                let i = obase + 2u * (tx0 + xi) + o * npos;
+                var v = ccv(outp[i - p.out_off], o, z, (2u * ty + py) * p.wout + 2u * (tx0 + xi) + px, p.cout, p.dout, p.nw);
+                if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
+                if ((p.flags & 2u) != 0u) { v += skip[i - p.skip_off]; }
+                outp[i - p.out_off] = v;
+            }
+        }
+    }
 }

@@ -170,6 +170,7 @@ fn check_conv3d(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool, with_ski
         with_skip.then_some((&sb).into()),
         (&ob).into(),
         relu,
+        None,
     )
     .unwrap();
     g.run(&steps).unwrap();
@@ -339,6 +340,7 @@ fn check_costconv(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool) {
         (&maps).into(),
         (&ob).into(),
         relu,
+        None,
     )
     .unwrap();
     g.run(&steps).unwrap();
@@ -694,7 +696,10 @@ fn lidar_maps_match_cascaded_maxpool() {
     }
 }
 
-fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
+/// CCVNorm + ReLU + skip against the reference: as its own pass (`fused = false`) or fused into the
+/// epilogue of a conv3d whose weights are the identity (center tap 1 from channel o to o, so the conv
+/// output is exactly x).
+fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: bool) {
     let mut rg = rng(seed);
     let (hf, wf, nlevel) = (64usize, 96usize, 192usize);
     let sd = lidar_map(seed, hf, wf);
@@ -772,24 +777,64 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
         w: w as u32,
         nw: ls.nw(),
     };
-    steps.extend(
-        ccv::record(
-            g,
-            "ccv",
+    let ob = poisoned(g, "out", x.len());
+    if fused {
+        let cs = conv3d::Conv3dShape {
+            cin: c as u32,
+            cout: c as u32,
+            din: dc as u32,
+            hin: h as u32,
+            win: w as u32,
+            stride: 1,
+            cost: None,
+        };
+        let mut wt = vec![0.0f32; c * c * 27];
+        for o in 0..c {
+            wt[(o * c + o) * 27 + 13] = 1.0;
+        }
+        let wts = conv3d::Conv3dWeights::upload(g, "id", &cs, &wt, &vec![0.0; c]).unwrap();
+        let f = ccv::Fused {
             mode,
-            &s,
-            (&cond).into(),
-            &tb,
-            Some((&sb).into()),
-            (&xb).into(),
-            true,
-        )
-        .unwrap(),
-    );
+            nw: ls.nw(),
+            cond: (&cond).into(),
+            tables: &tb,
+        };
+        steps.extend(
+            conv3d::record(
+                g,
+                "conv+ccv",
+                &cs,
+                &wts,
+                (&xb).into(),
+                Some((&sb).into()),
+                (&ob).into(),
+                true,
+                Some(&f),
+            )
+            .unwrap(),
+        );
+    } else {
+        steps.extend(
+            ccv::record(
+                g,
+                "ccv",
+                mode,
+                &s,
+                (&cond).into(),
+                &tb,
+                Some((&sb).into()),
+                (&xb).into(),
+                true,
+            )
+            .unwrap(),
+        );
+    }
     g.run(&steps).unwrap();
-    let got = g.read_f32(&xb, 0, x.len()).unwrap();
+    let got = g
+        .read_f32(if fused { &ob } else { &xb }, 0, x.len())
+        .unwrap();
     assert_close(
-        &format!("ccvnorm {mode:?} level {level}"),
+        &format!("ccvnorm {mode:?} level {level} fused {fused}"),
         &got,
         &want,
         1e-5,
@@ -801,29 +846,44 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
 #[test]
 fn ccvnorm_categorical() {
     let g = gpu();
-    check_ccv(&g, 40, ccv::Mode::Categorical, 5, 2);
-    check_ccv(&g, 41, ccv::Mode::Categorical, 3, 4);
+    check_ccv(&g, 40, ccv::Mode::Categorical, 5, 2, false);
+    check_ccv(&g, 140, ccv::Mode::Categorical, 5, 2, true);
+    check_ccv(&g, 41, ccv::Mode::Categorical, 3, 4, false);
+    check_ccv(&g, 141, ccv::Mode::Categorical, 3, 4, true);
 }
 
 #[test]
 fn ccvnorm_hierarchical() {
     let g = gpu();
-    check_ccv(&g, 42, ccv::Mode::Hierarchical, 5, 2);
-    check_ccv(&g, 43, ccv::Mode::Hierarchical, 7, 5);
+    check_ccv(&g, 42, ccv::Mode::Hierarchical, 5, 2, false);
+    check_ccv(&g, 142, ccv::Mode::Hierarchical, 5, 2, true);
+    check_ccv(&g, 43, ccv::Mode::Hierarchical, 7, 5, false);
+    check_ccv(&g, 143, ccv::Mode::Hierarchical, 7, 5, true);
 }
 
 #[test]
 fn ccvnorm_continuous() {
     let g = gpu();
-    check_ccv(&g, 44, ccv::Mode::Continuous, 5, 2);
-    check_ccv(&g, 45, ccv::Mode::Continuous, 6, 3);
+    check_ccv(&g, 44, ccv::Mode::Continuous, 5, 2, false);
+    check_ccv(&g, 144, ccv::Mode::Continuous, 5, 2, true);
+    check_ccv(&g, 45, ccv::Mode::Continuous, 6, 3, false);
+    check_ccv(&g, 145, ccv::Mode::Continuous, 6, 3, true);
 }
 
 #[test]
 fn ccvnorm_tiled_under_small_binding_limit() {
     // one slice is 7.5 KiB: 12 KiB bindings force one-slice slabs at unaligned starts
     let g = gpu_with(Some(12288));
-    check_ccv(&g, 46, ccv::Mode::Hierarchical, 5, 2);
+    check_ccv(&g, 46, ccv::Mode::Hierarchical, 5, 2, false);
+    // fused: the conv binds three input slices (22.5 KiB); 40 KiB bindings give slabs of a few slices
+    check_ccv(
+        &gpu_with(Some(40 << 10)),
+        146,
+        ccv::Mode::Hierarchical,
+        5,
+        2,
+        true,
+    );
 }
 
 fn check_soft_argmin(
@@ -996,6 +1056,7 @@ fn deconv3d_in_place_skip() {
             (&ob).into(),
             true,
             true,
+            None,
         )
         .unwrap();
         g.run(&steps).unwrap();

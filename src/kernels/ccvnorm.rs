@@ -33,6 +33,31 @@ impl CcvShape {
     }
 }
 
+/// A CCVNorm epilogue fused into a conv kernel: mode, mask words, the layer's conditioning map and
+/// tables. The conv kernels then compute `relu?(ccv(conv + bias)) (+ skip)`.
+#[derive(Clone, Copy)]
+pub struct Fused<'a> {
+    pub mode: Mode,
+    pub nw: u32,
+    pub cond: TRef<'a>,
+    pub tables: &'a wgpu::Buffer,
+}
+
+impl<'a> Fused<'a> {
+    /// The kernel-key field: 0 without, 1 + mode with a fused CCVNorm.
+    pub fn key(f: Option<&Fused<'_>>) -> u32 {
+        f.map_or(0, |f| 1 + f.mode as u32)
+    }
+    /// Mask words for the uniform (0 without).
+    pub fn words(f: Option<&Fused<'_>>) -> u32 {
+        f.map_or(0, |f| f.nw)
+    }
+    /// The two extra bindings (conditioning map, tables), after the kernel's own.
+    pub fn bindings(f: Option<&Fused<'a>>) -> Vec<BufRange<'a>> {
+        f.map_or(vec![], |f| vec![f.cond.whole(), BufRange::whole(f.tables)])
+    }
+}
+
 /// Packs the tables of a layer in the order the kernel reads them (see shaders/ccvnorm.wgsl).
 /// `parts` are the state_dict tensors in kernel order, already flattened:
 /// categorical: weight, bias; hierarchical: catcbn_weight_weight, catcbn_weight_bias, catcbn_bias_weight,

@@ -89,10 +89,11 @@ struct Params {
     skip_off: u32,
     feat: u32,
     cout4: u32,
-    _p: [u32; 3],
+    nw: u32,
+    _p: [u32; 2],
 }
 
-/// Records the dispatches of one conv3d: `out = relu?(conv(input) + bias) (+ skip)`.
+/// Records the dispatches of one conv3d: `out = relu?(ccv?(conv(input) + bias)) (+ skip)`.
 #[allow(clippy::too_many_arguments)]
 pub fn record(
     gpu: &Gpu,
@@ -103,6 +104,7 @@ pub fn record(
     skip: Option<TRef<'_>>,
     out: TRef<'_>,
     relu: bool,
+    ccv: Option<&super::ccvnorm::Fused<'_>>,
 ) -> Result<Vec<Step>> {
     let (dout, hout, wout) = s.out_dims();
     let out_plane = s.cout as u64 * hout as u64 * wout as u64;
@@ -130,6 +132,7 @@ pub fn record(
         ocb: w.ocb,
         xb,
         stride: s.stride,
+        ccv: super::ccvnorm::Fused::key(ccv),
     };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
@@ -160,7 +163,8 @@ pub fn record(
             skip_off: sw.elem_off,
             feat: s.cost.unwrap_or(0),
             cout4,
-            _p: [0; 3],
+            nw: super::ccvnorm::Fused::words(ccv),
+            _p: [0; 2],
         };
         steps.push(gpu.step_grid(
             key,
@@ -172,7 +176,7 @@ pub fn record(
                 BufRange::whole(&w.bias),
                 sk.bind(sw),
             ],
-            &[out.bind(ow)],
+            &[&[out.bind(ow)][..], &super::ccvnorm::Fused::bindings(ccv)].concat(),
             [
                 (hout * wout.div_ceil(xb)).div_ceil(super::WG),
                 nz,

@@ -131,7 +131,7 @@ struct CombineParams {
     out_off: u32,
     total: u32,
     m_off: [u32; 3],
-    _p: u32,
+    nw: u32,
 }
 
 /// Whether the factored form can run under the device's binding limit: the features and one tap
@@ -144,7 +144,7 @@ pub fn fits(gpu: &Gpu, s: &Conv3dShape) -> bool {
         && window_bytes(gpu, 0, s.cout as u64 * h as u64 * w as u64) <= gpu.max_binding
 }
 
-/// Records `out = relu?(conv3d(cost volume of feat) + bias)` in the factored form, with `maps` (of
+/// Records `out = relu?(ccv?(conv3d(cost volume of feat) + bias))` in the factored form, with `maps` (of
 /// [`maps_len`] elements) as scratch. The caller checks [`fits`] first.
 #[allow(clippy::too_many_arguments)]
 pub fn record(
@@ -156,6 +156,7 @@ pub fn record(
     maps: TRef<'_>,
     out: TRef<'_>,
     relu: bool,
+    ccv: Option<&super::ccvnorm::Fused<'_>>,
 ) -> Result<Vec<Step>> {
     let f = s.cost.expect("cost-volume conv");
     assert_eq!(s.cin, 2 * f, "{label}: cin = 2 feat");
@@ -222,10 +223,12 @@ pub fn record(
             total: total as u32,
             m_off: [0u64, 1, 2]
                 .map(|kd| mwin[kd as usize].elem_off.wrapping_sub((kd * per) as u32)),
-            _p: 0,
+            nw: super::ccvnorm::Fused::words(ccv),
         };
         steps.push(gpu.step(
-            KernelKey::CostCombine,
+            KernelKey::CostCombine {
+                ccv: super::ccvnorm::Fused::key(ccv),
+            },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[
@@ -234,7 +237,7 @@ pub fn record(
                 maps.bind(mwin[2]),
                 BufRange::whole(&w.bias),
             ],
-            &[out.bind(ow)],
+            &[&[out.bind(ow)][..], &super::ccvnorm::Fused::bindings(ccv)].concat(),
             total,
         )?);
     }

@@ -113,11 +113,10 @@ struct Params {
     out_off: u32,
     skip_off: u32,
     cout4: u32,
-    _p: u32,
+    nw: u32,
 }
 
-/// Records `out = relu?(deconv(input) + bias) (+ skip)`. With `in_place_skip`, the skip is `out`
-/// itself: each element adds the value it overwrites.
+/// Records `out = relu?(deconv(input) + bias) (+ skip)`.
 #[allow(clippy::too_many_arguments)]
 pub fn record(
     gpu: &Gpu,
@@ -129,10 +128,11 @@ pub fn record(
     out: TRef<'_>,
     relu: bool,
 ) -> Result<Vec<Step>> {
-    record_with(gpu, label, s, w, input, skip, out, relu, false)
+    record_with(gpu, label, s, w, input, skip, out, relu, false, None)
 }
 
-/// [`record`] with the in-place skip option.
+/// [`record`] with the options: `in_place_skip` adds `out`'s own value (the skip is `out` itself),
+/// `ccv` fuses a CCVNorm epilogue: `out = relu?(ccv?(deconv(input) + bias)) (+ skip)`.
 #[allow(clippy::too_many_arguments)]
 pub fn record_with(
     gpu: &Gpu,
@@ -144,6 +144,7 @@ pub fn record_with(
     out: TRef<'_>,
     relu: bool,
     in_place_skip: bool,
+    ccv: Option<&super::ccvnorm::Fused<'_>>,
 ) -> Result<Vec<Step>> {
     assert!(!(in_place_skip && skip.is_some()), "{label}: two skips");
     if w.ocb == 1 {
@@ -198,10 +199,14 @@ pub fn record_with(
             out_off: ow.elem_off,
             skip_off: sw.elem_off,
             cout4,
-            _p: 0,
+            nw: super::ccvnorm::Fused::words(ccv),
         };
         steps.push(gpu.step_grid(
-            KernelKey::Deconv3d { ocb: w.ocb, xb },
+            KernelKey::Deconv3d {
+                ocb: w.ocb,
+                xb,
+                ccv: super::ccvnorm::Fused::key(ccv),
+            },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[
@@ -210,7 +215,7 @@ pub fn record_with(
                 BufRange::whole(&w.bias),
                 sk.bind(sw),
             ],
-            &[out.bind(ow)],
+            &[&[out.bind(ow)][..], &super::ccvnorm::Fused::bindings(ccv)].concat(),
             [
                 (s.hin * s.win.div_ceil(xb)).div_ceil(super::WG),
                 nz,
@@ -271,7 +276,7 @@ fn record_c1(
             out_off: ow.elem_off,
             skip_off: 0,
             cout4: 0,
-            _p: 0,
+            nw: 0,
         };
         steps.push(gpu.step_grid(
             KernelKey::Deconv3dC1 { xb },

@@ -32,6 +32,7 @@ pub mod source {
     pub const SOFT_ARGMIN: &str = include_str!("../../shaders/soft_argmin.wgsl");
     pub const DECONV_SOFT_ARGMIN: &str = include_str!("../../shaders/deconv_soft_argmin.wgsl");
     pub const DECONV3D_C1: &str = include_str!("../../shaders/deconv3d_c1.wgsl");
+    pub const CCV_EPILOGUE: &str = include_str!("../../shaders/ccv_epilogue.wgsl");
     pub const COST_PREP: &str = include_str!("../../shaders/cost_prep.wgsl");
     pub const COST_COMBINE: &str = include_str!("../../shaders/cost_combine.wgsl");
     /// Every source with its file name, for validation.
@@ -58,15 +59,18 @@ pub enum KernelKey {
     Conv2d,
     /// `cost`: the input is the pair of feature maps, gathered into the cost volume on the fly.
     /// `xb` x positions per invocation, `stride` 1 or 2 (compile-time for the unrolled row loads).
+    /// `ccv`: 0, or 1 + the [`ccvnorm::Mode`] of a fused CCVNorm epilogue (two more bindings).
     Conv3d {
         cost: bool,
         ocb: u32,
         xb: u32,
         stride: u32,
+        ccv: u32,
     },
     Deconv3d {
         ocb: u32,
         xb: u32,
+        ccv: u32,
     },
     /// Transposed conv to one output channel (l37), vec4s over input channels.
     Deconv3dC1 {
@@ -79,7 +83,9 @@ pub enum KernelKey {
         stride: u32,
     },
     /// Sums the maps into the cost-volume conv's output.
-    CostCombine,
+    CostCombine {
+        ccv: u32,
+    },
     LidarCategorical,
     LidarContinuous,
     CcvNorm(ccvnorm::Mode),
@@ -95,18 +101,39 @@ struct KernelDef {
     /// are bound read-write even when only read: the memory plan packs several tensors into one
     /// buffer, and wgpu tracks usage per buffer, so one dispatch may not mix read-only and
     /// read-write bindings of the same buffer.
-    access: &'static str,
+    access: String,
     constants: Vec<(&'static str, f64)>,
     /// Text substitutions applied to the source (for array sizes that must be compile-time).
     defines: Vec<(&'static str, String)>,
 }
 
+impl KernelDef {
+    /// Pastes the CCVNorm epilogue function (`ccv != 0`: mode `ccv - 1`, its two bindings numbered
+    /// from `binding`) or the identity into `{{CCV}}`.
+    fn epilogue(&mut self, ccv: u32, binding: u32) {
+        if ccv == 0 {
+            let id = "fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }";
+            self.defines.insert(0, ("CCV", id.to_string()));
+            self.defines.push(("CCVON", "0".into()));
+            return;
+        }
+        // the snippet first, so that its own placeholders are substituted after it
+        self.defines
+            .insert(0, ("CCV", source::CCV_EPILOGUE.to_string()));
+        self.defines.push(("CCVON", "1".into()));
+        self.defines.push(("CCVMODE", (ccv - 1).to_string()));
+        self.defines.push(("CCVB0", binding.to_string()));
+        self.defines.push(("CCVB1", (binding + 1).to_string()));
+        self.access.push_str("wr");
+    }
+}
+
 impl KernelKey {
     fn def(self) -> KernelDef {
-        let d = |source, entry, access: &'static str| KernelDef {
+        let d = |source, entry, access: &str| KernelDef {
             source,
             entry,
-            access,
+            access: access.to_string(),
             constants: vec![],
             defines: vec![],
         };
@@ -121,8 +148,10 @@ impl KernelKey {
                 ocb,
                 xb,
                 stride,
+                ccv,
             } => {
                 let mut k = d(source::CONV3D, "main", "wrrww");
+                k.epilogue(ccv, 6);
                 k.defines.push(("COST", (cost as u32).to_string()));
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k.defines.push(("XB", xb.to_string()));
@@ -130,8 +159,9 @@ impl KernelKey {
                 k.defines.push(("NL", ((xb - 1) * stride + 3).to_string()));
                 k
             }
-            KernelKey::Deconv3d { ocb, xb } => {
+            KernelKey::Deconv3d { ocb, xb, ccv } => {
                 let mut k = d(source::DECONV3D, "main", "wrrww");
+                k.epilogue(ccv, 6);
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k.defines.push(("XB", xb.to_string()));
                 k.defines.push(("NL", (xb + 1).to_string()));
@@ -151,12 +181,17 @@ impl KernelKey {
                 k.defines.push(("NL", ((xb - 1) * stride + 3).to_string()));
                 k
             }
-            KernelKey::CostCombine => d(source::COST_COMBINE, "main", "wwwrw"),
+            KernelKey::CostCombine { ccv } => {
+                let mut k = d(source::COST_COMBINE, "main", "wwwrw");
+                k.epilogue(ccv, 6);
+                k
+            }
             KernelKey::LidarCategorical => d(source::LIDAR, "categorical", "ww"),
             KernelKey::LidarContinuous => d(source::LIDAR, "continuous", "ww"),
             KernelKey::CcvNorm(mode) => {
-                let mut k = d(source::CCVNORM, "main", "wrww");
-                k.constants.push(("MODE", mode as u32 as f64));
+                let mut k = d(source::CCVNORM, "main", "");
+                k.epilogue(1 + mode as u32, 1);
+                k.access.push_str("ww");
                 k
             }
             KernelKey::SoftArgmin => d(source::SOFT_ARGMIN, "main", "www"),
@@ -624,9 +659,25 @@ mod tests {
     #[test]
     fn shaders_validate() {
         use wgpu::naga;
+        let id = "fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }";
         for (name, src) in source::ALL {
-            for (ocb4, xb, st) in [(1, 1, 1), (2, 4, 2), (4, 4, 1), (2, 3, 1)] {
+            // the identity epilogue and the CCVNorm one in each mode (ccvnorm.wgsl: always CCVNorm)
+            let b0 = if *name == "ccvnorm.wgsl" { 1 } else { 6 };
+            let epis: Vec<(String, u32)> = (0..3)
+                .map(|m| (source::CCV_EPILOGUE.to_string(), m))
+                .chain((b0 == 6).then(|| (id.to_string(), 0)))
+                .collect();
+            for ((ocb4, xb, st), (epi, mode)) in [(1, 1, 1), (2, 4, 2), (4, 4, 1), (2, 3, 1)]
+                .into_iter()
+                .flat_map(|t| epis.iter().cloned().map(move |e| (t, e)))
+            {
+                let epi_is_ccv = epi != id;
                 let defs = [
+                    ("CCV", epi),
+                    ("CCVMODE", format!("{mode}")),
+                    ("CCVON", format!("{}", (epi_is_ccv) as u32)),
+                    ("CCVB0", format!("{b0}")),
+                    ("CCVB1", format!("{}", b0 + 1)),
                     ("OCB4", format!("{ocb4}")),
                     ("XB", format!("{xb}")),
                     ("S", format!("{st}")),

@@ -1,7 +1,7 @@
 //! The model as a flat graph of ops over named tensors, built once per padded input size.
 
 use super::weights::{ModelSpec, Variant, CCV_LAYERS};
-use crate::kernels::ccvnorm::{CcvShape, Mode};
+use crate::kernels::ccvnorm::Mode;
 use crate::kernels::conv2d::{Conv2dShape, Epilogue};
 use crate::kernels::conv3d::Conv3dShape;
 use crate::kernels::deconv3d::Deconv3dShape;
@@ -41,6 +41,16 @@ pub struct TensorInfo {
     pub layout: Layout,
 }
 
+/// A CCVNorm fused into a conv's epilogue: its mode, layer (which names the tables), conditioning map
+/// and the map's mask words.
+#[derive(Clone, Copy, Debug)]
+pub struct CcvFuse {
+    pub mode: Mode,
+    pub layer: u32,
+    pub cond: T,
+    pub nw: u32,
+}
+
 #[derive(Clone, Debug)]
 pub enum Op {
     /// `w`: index of the 2D conv (0 conv1, 1..=16 block convs, 17 conv2).
@@ -60,6 +70,7 @@ pub enum Op {
         skip: Option<T>,
         out: T,
         relu: bool,
+        ccv: Option<CcvFuse>,
     },
     /// l19 / l21: a conv over the cost volume of `feat`, factored by view (kernels::costconv), with
     /// `maps` as scratch; falls back to the gathering conv3d where the maps exceed a binding.
@@ -70,6 +81,7 @@ pub enum Op {
         maps: T,
         out: T,
         relu: bool,
+        ccv: Option<CcvFuse>,
     },
     Deconv3d {
         s: Deconv3dShape,
@@ -78,22 +90,13 @@ pub enum Op {
         skip: Option<T>,
         out: T,
         relu: bool,
+        ccv: Option<CcvFuse>,
     },
     Lidar {
         s: LevelShape,
         continuous: bool,
         sd: T,
         out: T,
-    },
-    /// In place on `x`; `layer` names the tables.
-    Ccv {
-        mode: Mode,
-        s: CcvShape,
-        layer: u32,
-        cond: T,
-        skip: Option<T>,
-        x: T,
-        relu: bool,
     },
     SoftArgmin {
         s: SoftArgminShape,
@@ -117,15 +120,20 @@ impl Op {
             Op::Conv2d {
                 input, residual, ..
             } => [Some(*input), *residual].into_iter().flatten().collect(),
-            Op::Conv3d { input, skip, .. } | Op::Deconv3d { input, skip, .. } => {
-                [Some(*input), *skip].into_iter().flatten().collect()
+            Op::Conv3d {
+                input, skip, ccv, ..
             }
-            Op::CostConv { feat, .. } => vec![*feat],
-            Op::Lidar { sd, .. } => vec![*sd],
-            Op::Ccv { cond, skip, x, .. } => [Some(*cond), *skip, Some(*x)]
+            | Op::Deconv3d {
+                input, skip, ccv, ..
+            } => [Some(*input), *skip, ccv.map(|c| c.cond)]
                 .into_iter()
                 .flatten()
                 .collect(),
+            Op::CostConv { feat, ccv, .. } => [Some(*feat), ccv.map(|c| c.cond)]
+                .into_iter()
+                .flatten()
+                .collect(),
+            Op::Lidar { sd, .. } => vec![*sd],
             Op::SoftArgmin { cost, state, .. } => vec![*cost, *state],
             Op::DeconvSoftArgmin { input, state, .. } => vec![*input, *state],
         }
@@ -138,7 +146,6 @@ impl Op {
             }
             Op::CostConv { maps, out, .. } => vec![*maps, *out],
             Op::Lidar { out, .. } => vec![*out],
-            Op::Ccv { x, .. } => vec![*x],
             Op::SoftArgmin { state, out, .. } | Op::DeconvSoftArgmin { state, out, .. } => {
                 vec![*state, *out]
             }
@@ -399,11 +406,21 @@ impl Graph {
                     _ => out3(g, l, lv_out),
                 };
                 let relu = l != 37;
-                let (k_skip, k_relu) = if conditional.is_some() {
-                    (None, false)
-                } else {
-                    (skip, relu)
+                // CCVNorm (with the ReLU and skip after it) runs in the conv's epilogue
+                let ccv = match (conditional, mode) {
+                    (Some(level), Some(m)) => {
+                        assert_eq!(level, lv_out, "l{l}: conditioning level");
+                        let (cond, nw) = cond[&level];
+                        Some(CcvFuse {
+                            mode: m,
+                            layer: l,
+                            cond,
+                            nw,
+                        })
+                    }
+                    _ => None,
                 };
+                let (k_skip, k_relu) = (skip, relu);
                 if deconv {
                     let (dd, hh, ww) = dims(lv_in);
                     let s = Deconv3dShape {
@@ -420,6 +437,7 @@ impl Graph {
                         skip: k_skip,
                         out,
                         relu: k_relu,
+                        ccv,
                     });
                 } else {
                     let cost = (l == 19 || l == 21).then_some(f);
@@ -449,6 +467,7 @@ impl Graph {
                             maps,
                             out,
                             relu: k_relu,
+                            ccv,
                         });
                     } else {
                         g.ops.push(Op::Conv3d {
@@ -458,29 +477,9 @@ impl Graph {
                             skip: k_skip,
                             out,
                             relu: k_relu,
+                            ccv,
                         });
                     }
-                }
-                if let (Some(level), Some(m)) = (conditional, mode) {
-                    let (dd, hh, ww) = dims(lv_out);
-                    assert_eq!(level, lv_out, "l{l}: conditioning level");
-                    let (ct, nw) = cond[&level];
-                    let s = CcvShape {
-                        c: co as u32,
-                        dc: dd,
-                        h: hh,
-                        w: ww,
-                        nw,
-                    };
-                    g.ops.push(Op::Ccv {
-                        mode: m,
-                        s,
-                        layer: l,
-                        cond: ct,
-                        skip,
-                        x: out,
-                        relu: true,
-                    });
                 }
                 out
             };

@@ -168,6 +168,18 @@ impl Plan {
                 bytes: graph.tensors[t].bytes,
             }
         };
+        // a fused CCVNorm's conditioning map and tables
+        let fused = |c: crate::model::graph::CcvFuse| ccvnorm::Fused {
+            mode: c.mode,
+            nw: c.nw,
+            cond: buf(c.cond),
+            tables: &w
+                .tables
+                .iter()
+                .find(|(l, _)| *l == c.layer)
+                .expect("tables of a conditional layer")
+                .1,
+        };
         let mut steps = Vec::new();
         let mut op_steps = Vec::new();
         for op in &graph.ops {
@@ -200,8 +212,10 @@ impl Plan {
                     skip,
                     out,
                     relu,
+                    ccv,
                 } => {
                     let label = format!("l{l}");
+                    let ccv = ccv.map(fused);
                     steps.extend(conv3d::record(
                         gpu,
                         &label,
@@ -211,6 +225,7 @@ impl Plan {
                         skip.map(buf),
                         buf(*out),
                         *relu,
+                        ccv.as_ref(),
                     )?);
                 }
                 Op::CostConv {
@@ -220,8 +235,10 @@ impl Plan {
                     maps,
                     out,
                     relu,
+                    ccv,
                 } => {
                     let label = format!("l{l}");
+                    let ccv = ccv.map(fused);
                     // one tap row's maps are about as large as the three input slices l20 / l22
                     // bind, so in this network the fallback only guards against other shapes
                     if costconv::fits(gpu, s) {
@@ -234,6 +251,7 @@ impl Plan {
                             buf(*maps),
                             buf(*out),
                             *relu,
+                            ccv.as_ref(),
                         )?);
                     } else {
                         steps.extend(conv3d::record(
@@ -245,6 +263,7 @@ impl Plan {
                             None,
                             buf(*out),
                             *relu,
+                            ccv.as_ref(),
                         )?);
                     }
                 }
@@ -255,8 +274,10 @@ impl Plan {
                     skip,
                     out,
                     relu,
+                    ccv,
                 } => {
                     let label = format!("l{l}");
+                    let ccv = ccv.map(fused);
                     let in_place = *skip == Some(*out);
                     steps.extend(deconv3d::record_with(
                         gpu,
@@ -268,6 +289,7 @@ impl Plan {
                         buf(*out),
                         *relu,
                         in_place,
+                        ccv.as_ref(),
                     )?);
                 }
                 Op::Lidar {
@@ -283,33 +305,6 @@ impl Plan {
                         *continuous,
                         buf(*sd),
                         buf(*out),
-                    )?);
-                }
-                Op::Ccv {
-                    mode,
-                    s,
-                    layer,
-                    cond,
-                    skip,
-                    x,
-                    relu,
-                } => {
-                    let tab = &w
-                        .tables
-                        .iter()
-                        .find(|(l, _)| l == layer)
-                        .expect("tables of a conditional layer")
-                        .1;
-                    steps.extend(ccvnorm::record(
-                        gpu,
-                        &format!("l{layer}.ccvnorm"),
-                        *mode,
-                        s,
-                        buf(*cond),
-                        tab,
-                        skip.map(buf),
-                        buf(*x),
-                        *relu,
                     )?);
                 }
                 Op::DeconvSoftArgmin {
