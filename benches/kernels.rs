@@ -6,7 +6,7 @@
 use std::time::Instant;
 
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
-use ccvnorm::kernels::{ccvnorm as ccv, conv2d, conv3d, deconv3d, lidar, soft_argmin, Step};
+use ccvnorm::kernels::{ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step};
 
 fn wanted(name: &str) -> bool {
     std::env::var("BENCH_FILTER").map_or(true, |f| name.contains(&f))
@@ -225,13 +225,46 @@ fn main() {
             buf(s.in_len())
         };
         let o = buf(s.out_len());
-        let st = conv3d::record(&g, name, &s, &wts, (&i).into(), None, (&o).into(), true).unwrap();
+        let st = conv3d::record(&g, name, &s, &wts, (&i).into(), None, (&o).into(), true, None)
+            .unwrap();
         row(
             name,
             median_ms(&g, &st, reps),
             2.0 * s.macs() as f64,
             4.0 * (s.in_len() + s.out_len()) as f64,
         );
+        if let Some(f) = s.cost {
+            // the same layer as the model runs it: factored by view (GFLOP/s of the dense equivalent)
+            let name = format!("{} factored", &name[..3]);
+            let cw = costconv::CostWeights::upload(
+                &g,
+                "w",
+                s.cout,
+                f,
+                &vec![0.001; (s.cout * s.cin * 27) as usize],
+                &vec![0.0; s.cout as usize],
+            )
+            .unwrap();
+            let maps = buf(costconv::maps_len(&s));
+            let st = costconv::record(
+                &g,
+                &name,
+                &s,
+                &cw,
+                (&i).into(),
+                (&maps).into(),
+                (&o).into(),
+                true,
+                None,
+            )
+            .unwrap();
+            row(
+                &format!("{name} (dense-equiv.)"),
+                median_ms(&g, &st, reps),
+                2.0 * s.macs() as f64,
+                4.0 * (s.in_len() + s.out_len() + 2 * costconv::maps_len(&s)) as f64,
+            );
+        }
     }
     let dcases = [
         (
@@ -368,6 +401,65 @@ fn main() {
             median_ms(&g, &st, reps),
             0.0,
             12.0 * cs.len() as f64,
+        );
+    }
+    // CCVNorm fused into the conv epilogue: l24 (stride 2, conditioned at 1/8) with and without it
+    let l8 = lidar::LevelShape {
+        h,
+        w,
+        f: 8,
+        nlevel: 192,
+    };
+    let cond8 = buf(l8.categorical_words());
+    g.run(&[lidar::record(&g, "M8", &l8, false, (&sd).into(), (&cond8).into()).unwrap()])
+        .unwrap();
+    let s24 = conv3d::Conv3dShape {
+        cin: 64,
+        cout: 64,
+        din: 48,
+        hin: h / 4,
+        win: w / 4,
+        stride: 2,
+        cost: None,
+    };
+    let w24 = conv3d::Conv3dWeights::upload(
+        &g,
+        "w",
+        &s24,
+        &vec![0.001; (64 * 64 * 27) as usize],
+        &vec![0.0; 64],
+    )
+    .unwrap();
+    let (i24, o24, t24) = (buf(s24.in_len()), buf(s24.out_len()), buf(8 * 64 * 24));
+    for fused in [false, true] {
+        let f = ccv::Fused {
+            mode: ccv::Mode::Hierarchical,
+            nw: l8.nw(),
+            cond: (&cond8).into(),
+            tables: &t24,
+        };
+        let name = if fused {
+            "l24 conv3d s2 + CCVNorm hier fused"
+        } else {
+            "l24 conv3d s2 + BN (GC-Net form)"
+        };
+        let st = conv3d::record(
+            &g,
+            name,
+            &s24,
+            &w24,
+            (&i24).into(),
+            None,
+            (&o24).into(),
+            true,
+            fused.then_some(&f),
+        )
+        .unwrap();
+        row(
+            name,
+            median_ms(&g, &st, reps),
+            2.0 * s24.macs() as f64,
+            4.0 * (s24.in_len() + s24.out_len()) as f64,
         );
     }
     let ss = soft_argmin::SoftArgminShape {
