@@ -6,7 +6,9 @@
 use std::time::Instant;
 
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
-use ccvnorm::kernels::{ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step};
+use ccvnorm::kernels::{
+    ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step,
+};
 
 fn wanted(name: &str) -> bool {
     std::env::var("BENCH_FILTER").map_or(true, |f| name.contains(&f))
@@ -225,8 +227,18 @@ fn main() {
             buf(s.in_len())
         };
         let o = buf(s.out_len());
-        let st = conv3d::record(&g, name, &s, &wts, (&i).into(), None, (&o).into(), true, None)
-            .unwrap();
+        let st = conv3d::record(
+            &g,
+            name,
+            &s,
+            &wts,
+            (&i).into(),
+            None,
+            (&o).into(),
+            true,
+            None,
+        )
+        .unwrap();
         row(
             name,
             median_ms(&g, &st, reps),
@@ -431,11 +443,25 @@ fn main() {
     )
     .unwrap();
     let (i24, o24, t24) = (buf(s24.in_len()), buf(s24.out_len()), buf(8 * 64 * 24));
+    let cells = (h / 8) * (w / 8);
+    let sums = buf(ccv::hier_sums_bytes(64, cells as u64) / 4);
     for fused in [false, true] {
+        let prep = ccv::record_hier_prep(
+            &g,
+            "l24.binsums",
+            64,
+            24,
+            cells,
+            l8.nw(),
+            (&cond8).into(),
+            &t24,
+            (&sums).into(),
+        )
+        .unwrap();
         let f = ccv::Fused {
             mode: ccv::Mode::Hierarchical,
-            nw: l8.nw(),
-            cond: (&cond8).into(),
+            nw: cells,
+            cond: (&sums).into(),
             tables: &t24,
         };
         let name = if fused {
@@ -455,6 +481,12 @@ fn main() {
             fused.then_some(&f),
         )
         .unwrap();
+        // the fused form includes the per-cell bin sums it reads
+        let st: Vec<Step> = if fused {
+            std::iter::once(prep).chain(st).collect()
+        } else {
+            st
+        };
         row(
             name,
             median_ms(&g, &st, reps),

@@ -43,10 +43,13 @@ struct Params {
 
 const FUSED: u32 = {{CCVON}}u;
 
-fn store(o: u32, idx: u32, a: f32) {
+// FUSED: 0 no CCVNorm; 1 CCVNorm in a loop after all stores (the lookup has loops of its own, which
+// would otherwise be inlined into every unrolled store); 2 CCVNorm inline (the hoisted hierarchical
+// lookup, a few loads)
+fn store(o: u32, idx: u32, a: f32, cell: u32, z: u32) {
     var v = a + bias[o];
-    // with a fused CCVNorm the epilogue runs after all stores (finish() below)
     if (FUSED == 1u) { outp[idx - p.out_off] = v; return; }
+    if (FUSED == 2u) { v = ccv(v, o, z, cell, p.cout, p.dout, p.nw); }
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
     if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
     outp[idx - p.out_off] = v;
@@ -118,7 +121,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let npos = p.hout * p.wout;
     let obase = (z * p.cout) * npos + y * p.wout + x0;
     //@unroll {{XB}} {{OCB4}}
-    if (x0 + $0u < p.wout) { let o = (ob * OCB4 + $1u) * 4u; let i = obase + $0u + o * npos; if (o < p.cout) { store(o, i, a$0_$1.x); } if (o + 1u < p.cout) { store(o + 1u, i + npos, a$0_$1.y); } if (o + 2u < p.cout) { store(o + 2u, i + 2u * npos, a$0_$1.z); } if (o + 3u < p.cout) { store(o + 3u, i + 3u * npos, a$0_$1.w); } }
+    if (x0 + $0u < p.wout) { let o = (ob * OCB4 + $1u) * 4u; let cl = y * p.wout + x0 + $0u; let i = obase + $0u + o * npos; if (o < p.cout) { store(o, i, a$0_$1.x, cl, z); } if (o + 1u < p.cout) { store(o + 1u, i + npos, a$0_$1.y, cl, z); } if (o + 2u < p.cout) { store(o + 2u, i + 2u * npos, a$0_$1.z, cl, z); } if (o + 3u < p.cout) { store(o + 3u, i + 3u * npos, a$0_$1.w, cl, z); } }
     if (FUSED == 1u) {
         // CCVNorm, ReLU, skip over this invocation's outputs, in a loop: one copy of the lookup code
         // instead of one per unrolled store

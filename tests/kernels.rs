@@ -778,6 +778,20 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: b
         nw: ls.nw(),
     };
     let ob = poisoned(g, "out", x.len());
+    let sums = poisoned(
+        g,
+        "sums",
+        (ccv::hier_sums_bytes(c as u32, (h * w) as u64) / 4) as usize,
+    );
+    let tbh = if mode == ccv::Mode::Hierarchical {
+        g.upload(
+            "tables.hoisted",
+            &ccv::hoist_hier_tables(&ccv::pack_tables(&parts)),
+        )
+        .unwrap()
+    } else {
+        g.upload("unused", &[0.0]).unwrap()
+    };
     if fused {
         let cs = conv3d::Conv3dShape {
             cin: c as u32,
@@ -793,11 +807,29 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: b
             wt[(o * c + o) * 27 + 13] = 1.0;
         }
         let wts = conv3d::Conv3dWeights::upload(g, "id", &cs, &wt, &vec![0.0; c]).unwrap();
+        // the hierarchical epilogue reads the layer's per-cell bin sums
+        let hier = mode == ccv::Mode::Hierarchical;
+        if hier {
+            steps.push(
+                ccv::record_hier_prep(
+                    g,
+                    "binsums",
+                    c as u32,
+                    dc as u32,
+                    (h * w) as u32,
+                    ls.nw(),
+                    (&cond).into(),
+                    &tb,
+                    (&sums).into(),
+                )
+                .unwrap(),
+            );
+        }
         let f = ccv::Fused {
             mode,
-            nw: ls.nw(),
-            cond: (&cond).into(),
-            tables: &tb,
+            nw: if hier { (h * w) as u32 } else { ls.nw() },
+            cond: if hier { (&sums).into() } else { (&cond).into() },
+            tables: if hier { &tbh } else { &tb },
         };
         steps.extend(
             conv3d::record(

@@ -33,8 +33,10 @@ impl CcvShape {
     }
 }
 
-/// A CCVNorm epilogue fused into a conv kernel: mode, mask words, the layer's conditioning map and
-/// tables. The conv kernels then compute `relu?(ccv(conv + bias)) (+ skip)`.
+/// A CCVNorm epilogue fused into a conv kernel: mode, mask words, the layer's conditioning and
+/// tables. The conv kernels then compute `relu?(ccv(conv + bias)) (+ skip)`. `cond` is the
+/// conditioning map, except in the hierarchical mode, where it is the layer's per-cell sums from
+/// [`record_hier_prep`] and `nw` is the layer's number of cells.
 #[derive(Clone, Copy)]
 pub struct Fused<'a> {
     pub mode: Mode,
@@ -137,4 +139,61 @@ pub fn record(
         )?);
     }
     Ok(steps)
+}
+
+/// The hierarchical tables (packed by [`pack_tables`]: 8 parts of `c*dc`) re-laid out for the hoisted
+/// epilogue: per (c, d) two vec4s, (phi_g, psi_g, phi_h, psi_h) and (inv_w, inv_b, 0, 0).
+pub fn hoist_hier_tables(tab: &[f32]) -> Vec<f32> {
+    assert_eq!(tab.len() % 8, 0, "hierarchical tables: 8 parts");
+    let n = tab.len() / 8;
+    let mut out = vec![0.0f32; 8 * n];
+    for cd in 0..n {
+        for (j, part) in [0, 1, 2, 3, 6, 7].into_iter().enumerate() {
+            out[cd * 8 + j] = tab[part * n + cd];
+        }
+    }
+    out
+}
+
+/// Bytes of a hierarchical layer's per-(cell, channel) sums: `[c][cells]` vec4.
+pub fn hier_sums_bytes(c: u32, cells: u64) -> u64 {
+    cells * c as u64 * 16
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct HierParams {
+    c: u32,
+    dc: u32,
+    cells: u32,
+    nw: u32,
+}
+
+/// Records the per-(cell, channel) bin sums of a hierarchical layer (`shaders/ccv_hier_prep.wgsl`)
+/// into `sums` ([`hier_sums_bytes`]), for the fused epilogue.
+#[allow(clippy::too_many_arguments)]
+pub fn record_hier_prep(
+    gpu: &Gpu,
+    label: &str,
+    c: u32,
+    dc: u32,
+    cells: u32,
+    nw: u32,
+    cond: TRef<'_>,
+    tables: &wgpu::Buffer,
+    sums: TRef<'_>,
+) -> Result<Step> {
+    let need = hier_sums_bytes(c, cells as u64);
+    if need > gpu.max_binding {
+        return Err(binding_error(gpu, label, need));
+    }
+    let p = HierParams { c, dc, cells, nw };
+    gpu.step(
+        KernelKey::CcvHierPrep,
+        label,
+        bytemuck::bytes_of(&p),
+        &[cond.whole(), BufRange::whole(tables)],
+        &[sums.whole()],
+        cells as u64 * c as u64,
+    )
 }

@@ -33,6 +33,8 @@ pub mod source {
     pub const DECONV_SOFT_ARGMIN: &str = include_str!("../../shaders/deconv_soft_argmin.wgsl");
     pub const DECONV3D_C1: &str = include_str!("../../shaders/deconv3d_c1.wgsl");
     pub const CCV_EPILOGUE: &str = include_str!("../../shaders/ccv_epilogue.wgsl");
+    pub const CCV_HIER_EPILOGUE: &str = include_str!("../../shaders/ccv_hier_epilogue.wgsl");
+    pub const CCV_HIER_PREP: &str = include_str!("../../shaders/ccv_hier_prep.wgsl");
     pub const COST_PREP: &str = include_str!("../../shaders/cost_prep.wgsl");
     pub const COST_COMBINE: &str = include_str!("../../shaders/cost_combine.wgsl");
     /// Every source with its file name, for validation.
@@ -45,6 +47,7 @@ pub mod source {
         ("soft_argmin.wgsl", SOFT_ARGMIN),
         ("deconv_soft_argmin.wgsl", DECONV_SOFT_ARGMIN),
         ("deconv3d_c1.wgsl", DECONV3D_C1),
+        ("ccv_hier_prep.wgsl", CCV_HIER_PREP),
         ("cost_prep.wgsl", COST_PREP),
         ("cost_combine.wgsl", COST_COMBINE),
     ];
@@ -82,6 +85,8 @@ pub enum KernelKey {
         xb: u32,
         stride: u32,
     },
+    /// Per-(cell, channel) bin sums of a hierarchical CCVNorm layer.
+    CcvHierPrep,
     /// Sums the maps into the cost-volume conv's output.
     CostCombine {
         ccv: u32,
@@ -109,8 +114,9 @@ struct KernelDef {
 
 impl KernelDef {
     /// Pastes the CCVNorm epilogue function (`ccv != 0`: mode `ccv - 1`, its two bindings numbered
-    /// from `binding`) or the identity into `{{CCV}}`.
-    fn epilogue(&mut self, ccv: u32, binding: u32) {
+    /// from `binding`) or the identity into `{{CCV}}`. `hoisted`: the hierarchical mode reads the
+    /// per-cell sums of `ccv_hier_prep.wgsl` instead of the conditioning map (fused conv epilogues).
+    fn epilogue(&mut self, ccv: u32, binding: u32, hoisted: bool) {
         if ccv == 0 {
             let id = "fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }";
             self.defines.insert(0, ("CCV", id.to_string()));
@@ -118,9 +124,15 @@ impl KernelDef {
             return;
         }
         // the snippet first, so that its own placeholders are substituted after it
-        self.defines
-            .insert(0, ("CCV", source::CCV_EPILOGUE.to_string()));
-        self.defines.push(("CCVON", "1".into()));
+        let hier = ccv == 1 + ccvnorm::Mode::Hierarchical as u32;
+        let src = if hoisted && hier {
+            source::CCV_HIER_EPILOGUE
+        } else {
+            source::CCV_EPILOGUE
+        };
+        self.defines.insert(0, ("CCV", src.to_string()));
+        let on = if hoisted && hier { "2" } else { "1" };
+        self.defines.push(("CCVON", on.into()));
         self.defines.push(("CCVMODE", (ccv - 1).to_string()));
         self.defines.push(("CCVB0", binding.to_string()));
         self.defines.push(("CCVB1", (binding + 1).to_string()));
@@ -151,7 +163,7 @@ impl KernelKey {
                 ccv,
             } => {
                 let mut k = d(source::CONV3D, "main", "wrrww");
-                k.epilogue(ccv, 6);
+                k.epilogue(ccv, 6, true);
                 k.defines.push(("COST", (cost as u32).to_string()));
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k.defines.push(("XB", xb.to_string()));
@@ -161,7 +173,7 @@ impl KernelKey {
             }
             KernelKey::Deconv3d { ocb, xb, ccv } => {
                 let mut k = d(source::DECONV3D, "main", "wrrww");
-                k.epilogue(ccv, 6);
+                k.epilogue(ccv, 6, true);
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k.defines.push(("XB", xb.to_string()));
                 k.defines.push(("NL", (xb + 1).to_string()));
@@ -183,14 +195,15 @@ impl KernelKey {
             }
             KernelKey::CostCombine { ccv } => {
                 let mut k = d(source::COST_COMBINE, "main", "wwwrw");
-                k.epilogue(ccv, 6);
+                k.epilogue(ccv, 6, true);
                 k
             }
+            KernelKey::CcvHierPrep => d(source::CCV_HIER_PREP, "main", "wrw"),
             KernelKey::LidarCategorical => d(source::LIDAR, "categorical", "ww"),
             KernelKey::LidarContinuous => d(source::LIDAR, "continuous", "ww"),
             KernelKey::CcvNorm(mode) => {
                 let mut k = d(source::CCVNORM, "main", "");
-                k.epilogue(1 + mode as u32, 1);
+                k.epilogue(1 + mode as u32, 1, false);
                 k.access.push_str("ww");
                 k
             }
@@ -666,16 +679,18 @@ mod tests {
             let epis: Vec<(String, u32)> = (0..3)
                 .map(|m| (source::CCV_EPILOGUE.to_string(), m))
                 .chain((b0 == 6).then(|| (id.to_string(), 0)))
+                .chain((b0 == 6).then(|| (source::CCV_HIER_EPILOGUE.to_string(), 1)))
                 .collect();
             for ((ocb4, xb, st), (epi, mode)) in [(1, 1, 1), (2, 4, 2), (4, 4, 1), (2, 3, 1)]
                 .into_iter()
                 .flat_map(|t| epis.iter().cloned().map(move |e| (t, e)))
             {
                 let epi_is_ccv = epi != id;
+                let hoisted = epi.contains("hoisted");
                 let defs = [
                     ("CCV", epi),
                     ("CCVMODE", format!("{mode}")),
-                    ("CCVON", format!("{}", (epi_is_ccv) as u32)),
+                    ("CCVON", format!("{}", epi_is_ccv as u32 + hoisted as u32)),
                     ("CCVB0", format!("{b0}")),
                     ("CCVB1", format!("{}", b0 + 1)),
                     ("OCB4", format!("{ocb4}")),

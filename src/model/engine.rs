@@ -159,6 +159,17 @@ impl Engine {
             .iter()
             .map(|(l, t)| Ok((*l, gpu.upload(&format!("l{l}.tables"), t)?)))
             .collect::<Result<Vec<_>, GpuError>>()?;
+        let hoisted = if host.ccv_mode() == Some(crate::kernels::ccvnorm::Mode::Hierarchical) {
+            host.ccv
+                .iter()
+                .map(|(l, t)| {
+                    let h = crate::kernels::ccvnorm::hoist_hier_tables(t);
+                    Ok((*l, gpu.upload(&format!("l{l}.tables.hoisted"), &h)?))
+                })
+                .collect::<Result<Vec<_>, GpuError>>()?
+        } else {
+            vec![]
+        };
         let cost = [19u32, 21].map(|l| {
             let fw = &host.l3d[(l - 19) as usize];
             costconv::CostWeights::upload(
@@ -185,6 +196,7 @@ impl Engine {
                 conv3d: c3d,
                 cost,
                 tables,
+                hoisted,
                 l37,
             },
             plans: HashMap::new(),

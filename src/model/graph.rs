@@ -41,8 +41,9 @@ pub struct TensorInfo {
     pub layout: Layout,
 }
 
-/// A CCVNorm fused into a conv's epilogue: its mode, layer (which names the tables), conditioning map
-/// and the map's mask words.
+/// A CCVNorm fused into a conv's epilogue: its mode, layer (which names the tables), conditioning (the
+/// level's map; for the hierarchical mode the layer's bin sums) and the map's mask words (hierarchical:
+/// the layer's number of cells, which the hoisted epilogue indexes with).
 #[derive(Clone, Copy, Debug)]
 pub struct CcvFuse {
     pub mode: Mode,
@@ -92,6 +93,16 @@ pub enum Op {
         relu: bool,
         ccv: Option<CcvFuse>,
     },
+    /// Per-(cell, channel) bin sums of hierarchical layer `layer` into `out`, for its fused epilogue.
+    CcvHierPrep {
+        layer: u32,
+        c: u32,
+        dc: u32,
+        cells: u32,
+        nw: u32,
+        cond: T,
+        out: T,
+    },
     Lidar {
         s: LevelShape,
         continuous: bool,
@@ -134,6 +145,7 @@ impl Op {
                 .flatten()
                 .collect(),
             Op::Lidar { sd, .. } => vec![*sd],
+            Op::CcvHierPrep { cond, .. } => vec![*cond],
             Op::SoftArgmin { cost, state, .. } => vec![*cost, *state],
             Op::DeconvSoftArgmin { input, state, .. } => vec![*input, *state],
         }
@@ -145,7 +157,7 @@ impl Op {
                 vec![*out]
             }
             Op::CostConv { maps, out, .. } => vec![*maps, *out],
-            Op::Lidar { out, .. } => vec![*out],
+            Op::Lidar { out, .. } | Op::CcvHierPrep { out, .. } => vec![*out],
             Op::SoftArgmin { state, out, .. } | Op::DeconvSoftArgmin { state, out, .. } => {
                 vec![*state, *out]
             }
@@ -410,7 +422,28 @@ impl Graph {
                 let ccv = match (conditional, mode) {
                     (Some(level), Some(m)) => {
                         assert_eq!(level, lv_out, "l{l}: conditioning level");
-                        let (cond, nw) = cond[&level];
+                        let (map, mut nw) = cond[&level];
+                        let mut cond = map;
+                        if m == Mode::Hierarchical {
+                            // the sums over the cell's bins do not depend on the level: once per layer
+                            let (dd, hh, ww) = dims(lv_out);
+                            let cells = hh * ww;
+                            let c = co as u32;
+                            cond = g.raw(
+                                &format!("l{l}.binsums"),
+                                crate::kernels::ccvnorm::hier_sums_bytes(c, cells as u64),
+                            );
+                            g.ops.push(Op::CcvHierPrep {
+                                layer: l,
+                                c,
+                                dc: dd,
+                                cells,
+                                nw,
+                                cond: map,
+                                out: cond,
+                            });
+                            nw = cells; // what the hoisted epilogue indexes with
+                        }
                         Some(CcvFuse {
                             mode: m,
                             layer: l,

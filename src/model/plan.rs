@@ -115,6 +115,8 @@ pub struct DeviceWeights {
     /// l19 and l21 packed for the factored cost-volume conv.
     pub cost: [costconv::CostWeights; 2],
     pub tables: Vec<(u32, wgpu::Buffer)>,
+    /// Hierarchical layers' tables re-laid out for the hoisted fused epilogue.
+    pub hoisted: Vec<(u32, wgpu::Buffer)>,
     /// l37 weight `[cin][27]` and bias `[1]` unpacked, for the fused tail.
     pub l37: (wgpu::Buffer, wgpu::Buffer),
 }
@@ -169,16 +171,26 @@ impl Plan {
             }
         };
         // a fused CCVNorm's conditioning map and tables
+        let table = |layer: u32| {
+            &w.tables
+                .iter()
+                .find(|(l, _)| *l == layer)
+                .expect("tables of a conditional layer")
+                .1
+        };
         let fused = |c: crate::model::graph::CcvFuse| ccvnorm::Fused {
             mode: c.mode,
             nw: c.nw,
             cond: buf(c.cond),
-            tables: &w
-                .tables
-                .iter()
-                .find(|(l, _)| *l == c.layer)
-                .expect("tables of a conditional layer")
-                .1,
+            tables: if c.mode == ccvnorm::Mode::Hierarchical {
+                &w.hoisted
+                    .iter()
+                    .find(|(l, _)| *l == c.layer)
+                    .expect("hoisted tables of a hierarchical layer")
+                    .1
+            } else {
+                table(c.layer)
+            },
         };
         let mut steps = Vec::new();
         let mut op_steps = Vec::new();
@@ -290,6 +302,27 @@ impl Plan {
                         *relu,
                         in_place,
                         ccv.as_ref(),
+                    )?);
+                }
+                Op::CcvHierPrep {
+                    layer,
+                    c,
+                    dc,
+                    cells,
+                    nw,
+                    cond,
+                    out,
+                } => {
+                    steps.push(ccvnorm::record_hier_prep(
+                        gpu,
+                        &format!("l{layer}.binsums"),
+                        *c,
+                        *dc,
+                        *cells,
+                        *nw,
+                        buf(*cond),
+                        table(*layer),
+                        buf(*out),
                     )?);
                 }
                 Op::Lidar {

@@ -1,0 +1,21 @@
+// Hierarchical CCVNorm (spec §8) as a fused epilogue, from the per-(cell, channel) sums of
+// ccv_hier_prep.wgsl: gamma = phi_g[c,d] * g + psi_g[c,d], beta = phi_h[c,d] * h + psi_h[c,d]; invalid
+// cells read inv_w[c,d], inv_b[c,d]. Same function as ccv_epilogue.wgsl's MODE 1, with the bin sums
+// hoisted out of the per-level work. `nw` carries the layer's number of cells here (there are no mask
+// words to read). ({{CCVMODE}} is unused.)
+
+// [nc][cells] vec4<f32>: (g, h, valid, 0)
+@group(0) @binding({{CCVB0}}) var<storage, read_write> gh: array<vec4<f32>>;
+// [c*dc][2] vec4<f32>: (phi_g, psi_g, phi_h, psi_h), (inv_w, inv_b, 0, 0) (ccvnorm::hoist_hier_tables)
+@group(0) @binding({{CCVB1}}) var<storage, read> tab: array<vec4<f32>>;
+
+fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
+    let cd = c * dc + d;
+    let q = gh[c * nw + cell];
+    let t = tab[2u * cd];
+    let inv = tab[2u * cd + 1u];
+    let valid = q.z != 0.0;
+    let gamma = select(inv.x, t.x * q.x + t.y, valid);
+    let beta = select(inv.y, t.z * q.y + t.w, valid);
+    return x * gamma + beta;
+}
