@@ -76,8 +76,7 @@ fn main() {
         stride: 2,
         pad: 2,
     };
-    let wts =
-        conv2d::Conv2dWeights::upload(&g, "w", &s, &vec![0.01; 32 * 4 * 25], &[0.0; 32]).unwrap();
+    let wts = conv2d::upload(&g, "w", &s, &vec![0.01; 32 * 4 * 25], &[0.0; 32]).unwrap();
     let (i, o) = (buf((2 * 4 * h * w) as u64), buf(s.out_len()));
     let st = conv2d::record(
         &g,
@@ -95,7 +94,7 @@ fn main() {
     .unwrap();
     row(
         "conv2d 5x5 s2 4->32 (conv1)",
-        median_ms(&g, &[st], reps),
+        median_ms(&g, &st, reps),
         2.0 * s.macs() as f64,
         4.0 * (2 * 4 * h * w) as f64 + 4.0 * s.out_len() as f64,
     );
@@ -109,8 +108,7 @@ fn main() {
         stride: 1,
         pad: 1,
     };
-    let wts =
-        conv2d::Conv2dWeights::upload(&g, "w", &s, &vec![0.01; 32 * 32 * 9], &[0.0; 32]).unwrap();
+    let wts = conv2d::upload(&g, "w", &s, &vec![0.01; 32 * 32 * 9], &[0.0; 32]).unwrap();
     let (i, o) = (buf(s.out_len()), buf(s.out_len()));
     let st = conv2d::record(
         &g,
@@ -129,7 +127,7 @@ fn main() {
     .unwrap();
     row(
         "conv2d 3x3 32->32 +res (block)",
-        median_ms(&g, &[st], reps),
+        median_ms(&g, &st, reps),
         2.0 * s.macs() as f64,
         12.0 * s.out_len() as f64,
     );

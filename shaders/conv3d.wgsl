@@ -22,7 +22,7 @@ const S: i32 = {{S}};
 struct Params {
     cin: u32, cout: u32, din: u32, hin: u32,
     win: u32, dout: u32, hout: u32, wout: u32,
-    stride: u32, z0: u32, nz: u32, flags: u32,     // flags: bit0 ReLU, bit1 skip add
+    stride: u32, z0: u32, nz: u32, flags: u32,     // flags: bit0 ReLU, bit1 skip add, bit2 ReLU after the add
     in_off: u32, out_off: u32, skip_off: u32, feat: u32, // feat: channels per view (COST only)
     cout4: u32, nw: u32, _p1: u32, _p2: u32,      // nw: CCVNorm mask words
 }
@@ -52,6 +52,7 @@ fn store(o: u32, idx: u32, a: f32, cell: u32, z: u32) {
     if (FUSED == 2u) { v = ccv(v, o, z, cell, p.cout, p.dout, p.nw); }
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
     if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
+    if ((p.flags & 4u) != 0u) { v = max(v, 0.0); }
     outp[idx - p.out_off] = v;
 }
 
@@ -134,6 +135,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
                 var v = ccv(outp[i - p.out_off], o, z, y * p.wout + x0 + xi, p.cout, p.dout, p.nw);
                 if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
                 if ((p.flags & 2u) != 0u) { v += skip[i - p.skip_off]; }
+                if ((p.flags & 4u) != 0u) { v = max(v, 0.0); }
                 outp[i - p.out_off] = v;
             }
         }

@@ -42,7 +42,7 @@ fn check_conv2d(g: &Gpu, seed: u64, s: conv2d::Conv2dShape, ep: conv2d::Epilogue
     let xb = g.upload("x", &x).unwrap();
     let rb = g.upload("res", &res).unwrap();
     let ob = poisoned(g, "out", want.len());
-    let wts = conv2d::Conv2dWeights::upload(g, "c", &s, &w, &b).unwrap();
+    let wts = conv2d::upload(g, "c", &s, &w, &b).unwrap();
     let step = conv2d::record(
         g,
         "conv2d",
@@ -54,7 +54,7 @@ fn check_conv2d(g: &Gpu, seed: u64, s: conv2d::Conv2dShape, ep: conv2d::Epilogue
         ep,
     )
     .unwrap();
-    g.run(&[step]).unwrap();
+    g.run(&step).unwrap();
     let got = g.read_f32(&ob, 0, want.len()).unwrap();
     assert_close("conv2d", &got, &want, 1e-4, 1e-4, 1e-5);
 }
@@ -75,6 +75,33 @@ fn conv2d_5x5_stride2_fused_bn_relu() {
     check_conv2d(
         &g,
         1,
+        s,
+        conv2d::Epilogue {
+            relu: true,
+            ..Default::default()
+        },
+    );
+}
+
+#[test]
+fn conv2d_3x3_wide_rows_two_images_unaligned() {
+    // 3x3 stride 1 runs as a one-slice conv3d per image: 37 columns take 8-wide rows (ragged), and the
+    // second image starts at an unaligned offset (7*5*37*4 bytes)
+    let g = gpu();
+    let s = conv2d::Conv2dShape {
+        n: 2,
+        cin: 7,
+        cout: 18,
+        hin: 5,
+        win: 37,
+        k: 3,
+        stride: 1,
+        pad: 1,
+    };
+    assert!(conv2d::via_conv3d(&s));
+    check_conv2d(
+        &g,
+        4,
         s,
         conv2d::Epilogue {
             relu: true,

@@ -209,8 +209,9 @@ fn tiled_model_matches_untiled() {
     let (sa, ops) = a.recorded(64, 128).unwrap();
     let (sb, _) = b.recorded(64, 128).unwrap();
     // untiled: one dispatch per op, except the two cost-volume convs (three map dispatches + one)
+    // and the seventeen 3x3 2D convs (one dispatch per view)
     assert!(
-        sa == ops + 6 && sb > sa + 20,
+        sa == ops + 6 + 17 && sb > sa + 20,
         "tiling: {sa} and {sb} steps for {ops} ops"
     );
 }

@@ -43,6 +43,38 @@ pub struct Epilogue {
 /// Conv2d weights on the device.
 pub type Conv2dWeights = super::PackedConv;
 
+/// Whether a conv runs on the conv3d kernel (3x3, stride 1, pad 1: a conv3d over one slice, whose
+/// register-blocked rows are ~4x faster than this file's one-position kernel on llvmpipe).
+pub fn via_conv3d(s: &Conv2dShape) -> bool {
+    s.k == 3 && s.stride == 1 && s.pad == 1
+}
+
+/// Uploads PyTorch Conv2d weights `[cout][cin][k][k]` (batch norm folded) and bias; 3x3 stride-1 convs
+/// are packed as conv3d weights with the 2D taps in the middle tap row (see [`via_conv3d`]).
+pub fn upload(
+    gpu: &Gpu,
+    label: &str,
+    s: &Conv2dShape,
+    weight: &[f32],
+    bias: &[f32],
+) -> Result<Conv2dWeights> {
+    let (co, ci) = (s.cout as usize, s.cin as usize);
+    assert_eq!(
+        weight.len(),
+        co * ci * (s.k * s.k) as usize,
+        "{label}: weight size"
+    );
+    if via_conv3d(s) {
+        let mut w27 = vec![0.0f32; co * ci * 27];
+        for oi in 0..co * ci {
+            w27[oi * 27 + 9..oi * 27 + 18].copy_from_slice(&weight[oi * 9..oi * 9 + 9]);
+        }
+        Conv2dWeights::pack(gpu, label, s.cout, s.cin, 27, &w27, bias)
+    } else {
+        Conv2dWeights::upload(gpu, label, s, weight, bias)
+    }
+}
+
 impl super::ConvShape for Conv2dShape {
     fn conv_dims(&self) -> (u32, u32, u32) {
         (self.cout, self.cin, self.k * self.k)
@@ -69,6 +101,8 @@ struct Params {
 }
 
 /// Records one conv2d. The 2D tensors are small (a few tens of MiB at KITTI size) and are bound whole.
+/// Weights from [`upload`].
+#[allow(clippy::too_many_arguments)]
 pub fn record(
     gpu: &Gpu,
     label: &str,
@@ -78,9 +112,39 @@ pub fn record(
     residual: Option<TRef<'_>>,
     out: TRef<'_>,
     ep: Epilogue,
-) -> Result<Step> {
+) -> Result<Vec<Step>> {
     assert_eq!(ep.residual, residual.is_some(), "{label}: residual flag");
     let (hout, wout) = s.out_dims();
+    if via_conv3d(s) {
+        // each image as a one-slice conv3d: only the middle tap row is inside the volume
+        assert!(!(ep.relu && ep.relu_after), "{label}: two ReLUs");
+        let s3 = super::conv3d::Conv3dShape {
+            cin: s.cin,
+            cout: s.cout,
+            din: 1,
+            hin: s.hin,
+            win: s.win,
+            stride: 1,
+            cost: None,
+        };
+        let (ni, no) = (s3.in_len(), s3.out_len());
+        let mut steps = Vec::new();
+        for b in 0..s.n as u64 {
+            steps.extend(super::conv3d::record_with(
+                gpu,
+                &format!("{label}[{b}]"),
+                &s3,
+                w,
+                input.view(b * ni, ni),
+                residual.map(|r| r.view(b * no, no)),
+                out.view(b * no, no),
+                ep.relu || ep.relu_after,
+                None,
+                ep.relu_after,
+            )?);
+        }
+        return Ok(steps);
+    }
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     let p = Params {
         cin: s.cin,
@@ -111,7 +175,7 @@ pub fn record(
         }
     }
     let res = residual.unwrap_or(out);
-    gpu.step_grid(
+    Ok(vec![gpu.step_grid(
         KernelKey::Conv2d,
         label,
         bytemuck::bytes_of(&p),
@@ -127,5 +191,5 @@ pub fn record(
         ],
         &[out.first(out_bytes)],
         [(hout * wout).div_ceil(super::WG), cout4 / (w.ocb / 4), s.n],
-    )
+    )?])
 }

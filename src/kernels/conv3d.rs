@@ -106,6 +106,24 @@ pub fn record(
     relu: bool,
     ccv: Option<&super::ccvnorm::Fused<'_>>,
 ) -> Result<Vec<Step>> {
+    record_with(gpu, label, s, w, input, skip, out, relu, ccv, false)
+}
+
+/// [`record`] with the ReLU after the skip add instead of before it (`relu_after`: the residual block
+/// tail of the 2D feature extractor, which runs on this kernel).
+#[allow(clippy::too_many_arguments)]
+pub fn record_with(
+    gpu: &Gpu,
+    label: &str,
+    s: &Conv3dShape,
+    w: &Conv3dWeights,
+    input: TRef<'_>,
+    skip: Option<TRef<'_>>,
+    out: TRef<'_>,
+    relu: bool,
+    ccv: Option<&super::ccvnorm::Fused<'_>>,
+    relu_after: bool,
+) -> Result<Vec<Step>> {
     let (dout, hout, wout) = s.out_dims();
     let out_plane = s.cout as u64 * hout as u64 * wout as u64;
     let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
@@ -157,7 +175,9 @@ pub fn record(
             stride: s.stride,
             z0,
             nz,
-            flags: relu as u32 | (skip.is_some() as u32) << 1,
+            flags: (relu && !relu_after) as u32
+                | (skip.is_some() as u32) << 1
+                | ((relu && relu_after) as u32) << 2,
             in_off: iw.elem_off,
             out_off: ow.elem_off,
             skip_off: sw.elem_off,

@@ -507,7 +507,8 @@ pub struct Window {
     pub elem_off: u32,
 }
 
-/// A tensor: `bytes` bytes at offset `base` (aligned) of a buffer, as the memory plan places it.
+/// A tensor: `bytes` bytes at offset `base` of a buffer, as the memory plan places it (aligned), or a
+/// [`TRef::view`] into one.
 #[derive(Clone, Copy, Debug)]
 pub struct TRef<'a> {
     pub buf: &'a wgpu::Buffer,
@@ -527,9 +528,10 @@ impl<'a> From<&'a wgpu::Buffer> for TRef<'a> {
 
 impl<'a> TRef<'a> {
     /// The aligned window that covers elements `[lo, hi)` (4-byte elements) of the tensor.
+    /// For a [`TRef::view`] with an unaligned base the window may start before the view; `elem_off`
+    /// is then negative, as a wrapping u32 (the shaders subtract it with wrapping u32 arithmetic).
     pub fn window(&self, gpu: &Gpu, lo: u64, hi: u64) -> Window {
         let align = gpu.limits.min_storage_buffer_offset_alignment as u64;
-        debug_assert_eq!(self.base % align, 0, "tensor base alignment");
         let start = (self.base + lo * 4) / align * align;
         let end = (self.base + hi * 4)
             .min(self.base + self.bytes)
@@ -537,7 +539,17 @@ impl<'a> TRef<'a> {
         Window {
             offset: start,
             size: (end - start).div_ceil(4) * 4,
-            elem_off: ((start - self.base) / 4) as u32,
+            elem_off: ((start as i64 - self.base as i64) / 4) as i32 as u32,
+        }
+    }
+    /// Elements `[lo, lo + len)` as a tensor of their own. Its base need not be aligned, so bind it
+    /// through [`TRef::window`] only (not `whole` / `first`).
+    pub fn view(&self, lo: u64, len: u64) -> TRef<'a> {
+        assert!((lo + len) * 4 <= self.bytes, "view out of the tensor");
+        TRef {
+            buf: self.buf,
+            base: self.base + lo * 4,
+            bytes: len * 4,
         }
     }
     /// The binding of a window.

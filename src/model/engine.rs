@@ -88,7 +88,7 @@ impl Engine {
             stride: 2,
             pad: 2,
         };
-        c2d.push(conv2d::Conv2dWeights::upload(
+        c2d.push(conv2d::upload(
             &gpu,
             "conv1",
             &s1,
@@ -103,14 +103,14 @@ impl Engine {
             ..s1
         };
         for (i, (a, b)) in host.blocks.iter().enumerate() {
-            c2d.push(conv2d::Conv2dWeights::upload(
+            c2d.push(conv2d::upload(
                 &gpu,
                 &format!("block{i}.conv1"),
                 &s3,
                 &a.weight,
                 &a.bias,
             )?);
-            c2d.push(conv2d::Conv2dWeights::upload(
+            c2d.push(conv2d::upload(
                 &gpu,
                 &format!("block{i}.conv2"),
                 &s3,
@@ -118,7 +118,7 @@ impl Engine {
                 &b.bias,
             )?);
         }
-        c2d.push(conv2d::Conv2dWeights::upload(
+        c2d.push(conv2d::upload(
             &gpu,
             "conv2",
             &s3,

@@ -206,7 +206,7 @@ impl Plan {
                     ep,
                 } => {
                     let label = format!("conv2d.{wi}");
-                    steps.push(conv2d::record(
+                    steps.extend(conv2d::record(
                         gpu,
                         &label,
                         s,
