@@ -1,5 +1,8 @@
 //! End-to-end latency: first frame (pipeline compilation included) and steady state (median of the
 //! frames after it, plan and buffers reused), planned peak device memory, for each model given.
+//! The steady-state frames of all models are interleaved (A B A B ...), so background load on a
+//! shared machine hits them alike, and the ratio of the first two models is also given as the median
+//! of the per-round ratios.
 //!
 //! cargo bench --bench e2e [-- HxW FRAMES WEIGHTS...]
 //! defaults: 128x256, 3 frames, weights/ccvnorm_full.safetensors and weights/gcnet.safetensors
@@ -48,35 +51,38 @@ fn main() {
         "{:38} {:>9} {:>8} {:>12} {:>12} {:>9} {:>10}",
         "model", "size", "GMAC", "first ms", "steady ms", "GFLOP/s", "peak MiB"
     );
-    let mut steady_ms = Vec::new();
+    let f = Frame {
+        width: w,
+        height: h,
+        left_rgb: &left,
+        right_rgb: &right,
+        left_sd: Some(&sd),
+        right_sd: Some(&sd),
+    };
+    let mut engines = Vec::new();
     for wpath in &weights {
-        let mut e = match Engine::from_file(gpu.clone(), wpath.as_ref()) {
-            Ok(e) => e,
-            Err(err) => {
-                println!("{wpath}: {err}");
-                continue;
-            }
-        };
-        let f = Frame {
-            width: w,
-            height: h,
-            left_rgb: &left,
-            right_rgb: &right,
-            left_sd: Some(&sd),
-            right_sd: Some(&sd),
-        };
-        let t = Instant::now();
-        e.infer(&f).unwrap();
-        let first = t.elapsed().as_secs_f64() * 1e3;
-        let mut ts: Vec<f64> = (1..frames)
-            .map(|_| {
+        match Engine::from_file(gpu.clone(), wpath.as_ref()) {
+            Ok(mut e) => {
                 let t = Instant::now();
                 e.infer(&f).unwrap();
-                t.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        ts.sort_by(|a, b| a.partial_cmp(b).unwrap());
-        let med = ts[ts.len() / 2];
+                engines.push((wpath, e, t.elapsed().as_secs_f64() * 1e3, Vec::new()));
+            }
+            Err(err) => println!("{wpath}: {err}"),
+        }
+    }
+    for _ in 1..frames {
+        for (_, e, _, ts) in engines.iter_mut() {
+            let t = Instant::now();
+            e.infer(&f).unwrap();
+            ts.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        v[v.len() / 2]
+    };
+    for (wpath, e, first, ts) in &engines {
+        let med = median(ts.clone());
         let macs = Engine::macs(&e.spec, h, w) as f64;
         let peak = Engine::planned_peak_bytes(&e.spec, h, w, gpu.limits.max_buffer_size) as f64
             / 1048576.0;
@@ -91,12 +97,15 @@ fn main() {
             macs / 1e9,
             2.0 * macs / med / 1e6
         );
-        steady_ms.push(med);
     }
-    if steady_ms.len() == 2 {
+    if engines.len() >= 2 {
+        let (a, b) = (&engines[0].3, &engines[1].3);
+        let per_round: Vec<f64> = a.iter().zip(b).map(|(x, y)| x / y).collect();
         println!(
-            "ratio first/second model, steady state: {:.3}",
-            steady_ms[0] / steady_ms[1]
+            "ratio first/second model, steady state: {:.3} (ratio of medians), {:.3} (median of {} interleaved rounds)",
+            median(a.clone()) / median(b.clone()),
+            median(per_round.clone()),
+            per_round.len()
         );
     }
 }
