@@ -1,5 +1,8 @@
-//! Per-kernel timing at the model's layer sizes: time, GFLOP/s, GB/s (wall clock around one submission,
-//! median of repeats; the first run compiles the pipeline and is not counted).
+//! Per-kernel timing at the model's layer sizes: time, GFLOP/s, GB/s and their fractions of the
+//! device's measured peak (kernels::peak: a multiply-add throughput kernel and a copy kernel, run
+//! first). Times are GPU timestamp queries around the kernel's compute pass where the device has
+//! them, else wall clock around one submission; median of repeats, the first run (which compiles the
+//! pipeline) not counted.
 //!
 //! cargo bench --bench kernels [-- H W]   (default 64x128 layer sizes: the input size of one frame)
 
@@ -18,28 +21,35 @@ fn median_ms(g: &Gpu, steps: &[Step], reps: usize) -> f64 {
     if !wanted(&steps[0].label) {
         return f64::NAN;
     }
-    g.run(steps).unwrap();
-    g.wait().unwrap();
-    let mut t: Vec<f64> = (0..reps)
-        .map(|_| {
-            let s = Instant::now();
-            g.run(steps).unwrap();
-            g.wait().unwrap();
-            s.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
+    let once = || -> f64 {
+        match g.time_steps(steps).unwrap() {
+            Some(t) => t * 1e3,
+            None => {
+                let s = Instant::now();
+                g.run(steps).unwrap();
+                g.wait().unwrap();
+                s.elapsed().as_secs_f64() * 1e3
+            }
+        }
+    };
+    once();
+    let mut t: Vec<f64> = (0..reps).map(|_| once()).collect();
     t.sort_by(|a, b| a.partial_cmp(b).unwrap());
     t[t.len() / 2]
 }
+
+static PEAK: std::sync::OnceLock<ccvnorm::kernels::peak::Peak> = std::sync::OnceLock::new();
 
 fn row(name: &str, ms: f64, flops: f64, bytes: f64) {
     if ms.is_nan() {
         return;
     }
+    let (gf, gb) = (flops / ms / 1e6, bytes / ms / 1e6);
+    let p = PEAK.get().expect("peak measured first");
     println!(
-        "{name:34} {ms:10.2} ms {:9.2} GFLOP/s {:8.2} GB/s",
-        flops / ms / 1e6,
-        bytes / ms / 1e6
+        "{name:38} {ms:10.2} ms {gf:9.2} GFLOP/s {:5.1}% {gb:8.2} GB/s {:5.1}%",
+        100.0 * gf / p.gflops,
+        100.0 * gb / p.gbps
     );
 }
 
@@ -59,6 +69,18 @@ fn main() {
     })
     .unwrap();
     println!("device: {}\nlayer sizes of a {h}x{w} frame", g.describe());
+    let peak = ccvnorm::kernels::peak::measure(&g, 5).unwrap();
+    println!(
+        "measured peak: {:.1} GFLOP/s (vec4 multiply-add), {:.1} GB/s (copy, read + write); clock: {}",
+        peak.gflops,
+        peak.gbps,
+        if peak.timestamps {
+            "GPU timestamp queries"
+        } else {
+            "wall clock (no timestamp queries)"
+        }
+    );
+    PEAK.set(peak).unwrap();
     let buf = |n: u64| {
         let b = g.storage("b", n * 4).unwrap();
         g.fill_f32(&b, 0.01).unwrap();

@@ -4,7 +4,9 @@
 mod common;
 
 use ccvnorm::gpu::Gpu;
-use ccvnorm::kernels::{ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin};
+use ccvnorm::kernels::{
+    ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, peak, soft_argmin,
+};
 use ccvnorm::reference as r;
 use common::*;
 use rand::Rng;
@@ -1129,4 +1131,32 @@ fn deconv3d_in_place_skip() {
             1e-5,
         );
     }
+}
+
+#[test]
+fn peak_microbenchmarks_compute_what_they_claim() {
+    // the fma recurrence against its f64 reference (odd invocation count), the copy exactly, and the
+    // device timer (where there is one) gives a positive time for the copy
+    let g = gpu();
+    let (n, iters) = (1000u32, 37u32);
+    let out = poisoned(&g, "out", 4 * n as usize);
+    g.run(&[peak::record_fma(&g, n, iters, &out).unwrap()])
+        .unwrap();
+    let got = g.read_f32(&out, 0, 4 * n as usize).unwrap();
+    let want: Vec<f32> = (0..n).flat_map(|i| peak::fma_reference(i, iters)).collect();
+    assert_close("peak fma", &got, &want, 1e-4, 1e-4, 1e-5);
+    let mut rg = rng(60);
+    let src = randn(&mut rg, 4 * 777, 1.0);
+    let sb = g.upload("src", &src).unwrap();
+    let db = poisoned(&g, "dst", src.len());
+    let st = peak::record_copy(&g, 777, &sb, &db).unwrap();
+    let t = g.time_steps(std::slice::from_ref(&st)).unwrap();
+    if g.timestamps {
+        assert!(t.is_some_and(|t| t > 0.0), "timestamp time {t:?}");
+    } else {
+        assert!(t.is_none());
+        g.run(&[st]).unwrap();
+    }
+    g.wait().unwrap();
+    assert_eq!(g.read_f32(&db, 0, src.len()).unwrap(), src);
 }

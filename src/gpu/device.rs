@@ -61,6 +61,9 @@ pub struct Gpu {
     pub max_binding: u64,
     /// Memory the engine may plan for (see [`GpuOptions::memory_budget`]).
     pub memory_budget: Option<u64>,
+    /// Timestamp queries are enabled (the adapter has `TIMESTAMP_QUERY`): [`Gpu::time_steps`] then
+    /// measures device time.
+    pub timestamps: bool,
     pub(crate) kernels: crate::kernels::KernelCache,
     lost: Arc<Mutex<Option<String>>>,
     uncaptured: Arc<Mutex<Vec<String>>>,
@@ -151,9 +154,14 @@ impl Gpu {
         let adapter = pick(list_adapters(), opts.choice)?;
         let info = adapter.get_info();
         let limits = adapter.limits();
+        let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
         let desc = wgpu::DeviceDescriptor {
             label: Some("ccvnorm"),
-            required_features: wgpu::Features::empty(),
+            required_features: if timestamps {
+                wgpu::Features::TIMESTAMP_QUERY
+            } else {
+                wgpu::Features::empty()
+            },
             required_limits: limits.clone(),
             ..Default::default()
         };
@@ -204,6 +212,7 @@ impl Gpu {
             limits,
             memory_budget,
             max_binding: (cap / 256).max(1) * 256,
+            timestamps,
             kernels: Default::default(),
             lost,
             uncaptured,

@@ -11,6 +11,7 @@ pub mod conv3d;
 pub mod costconv;
 pub mod deconv3d;
 pub mod lidar;
+pub mod peak;
 pub mod soft_argmin;
 
 use std::collections::HashMap;
@@ -35,6 +36,7 @@ pub mod source {
     pub const CCV_EPILOGUE: &str = include_str!("../../shaders/ccv_epilogue.wgsl");
     pub const CCV_HIER_EPILOGUE: &str = include_str!("../../shaders/ccv_hier_epilogue.wgsl");
     pub const CCV_HIER_PREP: &str = include_str!("../../shaders/ccv_hier_prep.wgsl");
+    pub const PEAK: &str = include_str!("../../shaders/peak.wgsl");
     pub const COST_PREP: &str = include_str!("../../shaders/cost_prep.wgsl");
     pub const COST_COMBINE: &str = include_str!("../../shaders/cost_combine.wgsl");
     /// Every source with its file name, for validation.
@@ -48,6 +50,7 @@ pub mod source {
         ("deconv_soft_argmin.wgsl", DECONV_SOFT_ARGMIN),
         ("deconv3d_c1.wgsl", DECONV3D_C1),
         ("ccv_hier_prep.wgsl", CCV_HIER_PREP),
+        ("peak.wgsl", PEAK),
         ("cost_prep.wgsl", COST_PREP),
         ("cost_combine.wgsl", COST_COMBINE),
     ];
@@ -87,6 +90,9 @@ pub enum KernelKey {
     },
     /// Per-(cell, channel) bin sums of a hierarchical CCVNorm layer.
     CcvHierPrep,
+    /// Peak microbenchmarks (benches).
+    PeakFma,
+    PeakCopy,
     /// Sums the maps into the cost-volume conv's output.
     CostCombine {
         ccv: u32,
@@ -199,6 +205,8 @@ impl KernelKey {
                 k
             }
             KernelKey::CcvHierPrep => d(source::CCV_HIER_PREP, "main", "wrw"),
+            KernelKey::PeakFma => d(source::PEAK, "fma", "ww"),
+            KernelKey::PeakCopy => d(source::PEAK, "copy", "ww"),
             KernelKey::LidarCategorical => d(source::LIDAR, "categorical", "ww"),
             KernelKey::LidarContinuous => d(source::LIDAR, "continuous", "ww"),
             KernelKey::CcvNorm(mode) => {
@@ -476,6 +484,66 @@ impl Gpu {
             }
             self.queue.submit([enc.finish()])
         })
+    }
+}
+
+impl Gpu {
+    /// Runs `steps` in one compute pass and returns the device time between the pass's beginning and
+    /// end timestamps, in seconds; `None` where the device has no timestamp queries (then time it on
+    /// the wall clock around [`Gpu::run`] + [`Gpu::wait`]).
+    pub fn time_steps(&self, steps: &[Step]) -> Result<Option<f64>> {
+        if !self.timestamps {
+            return Ok(None);
+        }
+        let (qs, resolve, read) = self.scoped("timestamp query", || {
+            let qs = self.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("pass time"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2,
+            });
+            let resolve = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamps"),
+                size: 16,
+                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            });
+            let read = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamps read"),
+                size: 16,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            (qs, resolve, read)
+        })?;
+        let _index = self.scoped("timed submit", || {
+            let mut enc = self
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("timed"),
+                });
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("timed"),
+                    timestamp_writes: Some(wgpu::ComputePassTimestampWrites {
+                        query_set: &qs,
+                        beginning_of_pass_write_index: Some(0),
+                        end_of_pass_write_index: Some(1),
+                    }),
+                });
+                for s in steps {
+                    s.encode(&mut pass);
+                }
+            }
+            enc.resolve_query_set(&qs, 0..2, &resolve, 0);
+            enc.copy_buffer_to_buffer(&resolve, 0, &read, 0, 16);
+            self.queue.submit([enc.finish()])
+        })?;
+        let bytes = self.map_read_after(&read, 16, None)?;
+        let t: &[u64] = bytemuck::cast_slice(&bytes);
+        let ticks = t[1].saturating_sub(t[0]);
+        Ok(Some(
+            ticks as f64 * self.queue.get_timestamp_period() as f64 * 1e-9,
+        ))
     }
 }
 
