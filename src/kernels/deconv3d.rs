@@ -155,20 +155,11 @@ pub fn record_with(
         return record_c1(gpu, label, s, w, input, out, relu);
     }
     let (dout, hout, wout) = s.out_dims();
-    let out_plane = s.cout as u64 * hout as u64 * wout as u64;
-    let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
-    let in_range = |z0: u32, nz: u32| {
-        let lo = (z0 / 2) as u64;
-        let hi = (((z0 + nz - 1) / 2 + 2) as u64).min(s.din as u64);
-        (lo * in_plane, hi * in_plane)
-    };
-    let fits = |z0: u32, nz: u32| {
-        let (a, b) = in_range(z0, nz);
-        window_bytes(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane) <= gpu.max_binding
-            && window_bytes(gpu, a, b) <= gpu.max_binding
-    };
-    let tiles = slabs(dout, fits)
-        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 2 * in_plane)))?;
+    let Slabs {
+        out_plane,
+        in_range,
+        tiles,
+    } = slab_plan(gpu, label, s, s.cout)?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     // outputs per invocation along x (within one parity class); narrow planes take one
     let xb = row_block(w.ocb, s.win);
@@ -226,6 +217,39 @@ pub fn record_with(
     Ok(steps)
 }
 
+/// How a transposed conv is split into D slabs: the output plane (elements per output slice), the
+/// input window of a slab, and the slabs whose windows fit one binding.
+struct Slabs {
+    out_plane: u64,
+    in_range: Box<dyn Fn(u32, u32) -> (u64, u64)>,
+    tiles: Vec<(u32, u32)>,
+}
+
+fn slab_plan(gpu: &Gpu, label: &str, s: &Deconv3dShape, cout: u32) -> Result<Slabs> {
+    let (dout, hout, wout) = s.out_dims();
+    let out_plane = cout as u64 * hout as u64 * wout as u64;
+    let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
+    let din = s.din as u64;
+    // output slice z reads input slices z/2 and z/2 + 1
+    let in_range = move |z0: u32, nz: u32| {
+        let lo = (z0 / 2) as u64;
+        let hi = (((z0 + nz - 1) / 2 + 2) as u64).min(din);
+        (lo * in_plane, hi * in_plane)
+    };
+    let fits = |z0: u32, nz: u32| {
+        let (a, b) = in_range(z0, nz);
+        window_bytes(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane) <= gpu.max_binding
+            && window_bytes(gpu, a, b) <= gpu.max_binding
+    };
+    let tiles = slabs(dout, fits)
+        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 2 * in_plane)))?;
+    Ok(Slabs {
+        out_plane,
+        in_range: Box::new(in_range),
+        tiles,
+    })
+}
+
 /// Input columns per invocation of the one-output-channel kernel (each gives four outputs per row pair).
 pub const XB_C1: u32 = 8;
 
@@ -240,20 +264,11 @@ fn record_c1(
     relu: bool,
 ) -> Result<Vec<Step>> {
     let (dout, hout, wout) = s.out_dims();
-    let out_plane = hout as u64 * wout as u64;
-    let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
-    let in_range = |z0: u32, nz: u32| {
-        let lo = (z0 / 2) as u64;
-        let hi = (((z0 + nz - 1) / 2 + 2) as u64).min(s.din as u64);
-        (lo * in_plane, hi * in_plane)
-    };
-    let fits = |z0: u32, nz: u32| {
-        let (a, b) = in_range(z0, nz);
-        window_bytes(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane) <= gpu.max_binding
-            && window_bytes(gpu, a, b) <= gpu.max_binding
-    };
-    let tiles = slabs(dout, fits)
-        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 2 * in_plane)))?;
+    let Slabs {
+        out_plane,
+        in_range,
+        tiles,
+    } = slab_plan(gpu, label, s, 1)?;
     let xb = if s.win >= 2 * XB_C1 { XB_C1 } else { 1 };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {

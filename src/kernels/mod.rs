@@ -467,23 +467,39 @@ impl Gpu {
 
     /// Encodes steps into one compute pass and submits them as one command buffer.
     pub fn run(&self, steps: &[Step]) -> Result<wgpu::SubmissionIndex> {
-        self.scoped("submit", || {
-            let mut enc = self
-                .device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("ccvnorm frame"),
-                });
-            {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("ccvnorm"),
-                    timestamp_writes: None,
-                });
-                for s in steps {
-                    s.encode(&mut pass);
-                }
+        self.scoped("submit", || self.submit_pass(steps, None))
+    }
+
+    /// One compute pass over `steps` (with timestamp writes where given), submitted; with
+    /// `timestamps` the query is resolved into its buffer and copied out after the pass.
+    fn submit_pass(
+        &self,
+        steps: &[Step],
+        timestamps: Option<(&wgpu::QuerySet, &wgpu::Buffer, &wgpu::Buffer)>,
+    ) -> wgpu::SubmissionIndex {
+        let mut enc = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("ccvnorm frame"),
+            });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("ccvnorm"),
+                timestamp_writes: timestamps.map(|(qs, _, _)| wgpu::ComputePassTimestampWrites {
+                    query_set: qs,
+                    beginning_of_pass_write_index: Some(0),
+                    end_of_pass_write_index: Some(1),
+                }),
+            });
+            for s in steps {
+                s.encode(&mut pass);
             }
-            self.queue.submit([enc.finish()])
-        })
+        }
+        if let Some((qs, resolve, read)) = timestamps {
+            enc.resolve_query_set(qs, 0..2, resolve, 0);
+            enc.copy_buffer_to_buffer(resolve, 0, read, 0, 16);
+        }
+        self.queue.submit([enc.finish()])
     }
 }
 
@@ -515,28 +531,8 @@ impl Gpu {
             });
             (qs, resolve, read)
         })?;
-        let _index = self.scoped("timed submit", || {
-            let mut enc = self
-                .device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("timed"),
-                });
-            {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("timed"),
-                    timestamp_writes: Some(wgpu::ComputePassTimestampWrites {
-                        query_set: &qs,
-                        beginning_of_pass_write_index: Some(0),
-                        end_of_pass_write_index: Some(1),
-                    }),
-                });
-                for s in steps {
-                    s.encode(&mut pass);
-                }
-            }
-            enc.resolve_query_set(&qs, 0..2, &resolve, 0);
-            enc.copy_buffer_to_buffer(&resolve, 0, &read, 0, 16);
-            self.queue.submit([enc.finish()])
+        self.scoped("timed submit", || {
+            self.submit_pass(steps, Some((&qs, &resolve, &read)))
         })?;
         let bytes = self.map_read_after(&read, 16, None)?;
         let t: &[u64] = bytemuck::cast_slice(&bytes);
