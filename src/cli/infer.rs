@@ -139,6 +139,10 @@ pub fn run_job(job: &InferJob) -> Result<()> {
             }
         );
     }
+    let t0 = Instant::now();
+    let gpu = job.dev.open()?;
+    let mut engine = Engine::from_file(gpu.clone(), &weights)?;
+    let load = t0.elapsed();
     let (wp, hp) = (w.div_ceil(32) * 32, h.div_ceil(32) * 32);
     println!(
         "plan: {w}x{h}{}, {:.1} GMAC, about {:.0} MiB of device memory",
@@ -148,13 +152,10 @@ pub fn run_job(job: &InferJob) -> Result<()> {
             String::new()
         },
         Engine::macs(&spec, h, w) as f64 / 1e9,
-        Engine::planned_peak_bytes(&spec, h, w, u64::MAX) as f64 / (1 << 20) as f64
+        Engine::planned_peak_bytes(&spec, h, w, gpu.limits.max_buffer_size) as f64
+            / (1 << 20) as f64
     );
 
-    let t0 = Instant::now();
-    let gpu = job.dev.open()?;
-    let mut engine = Engine::from_file(gpu.clone(), &weights)?;
-    let load = t0.elapsed();
     if gpu.is_cpu() {
         eprintln!("note: running on a CPU adapter; a frame can take minutes (use --crop to run a smaller window)");
     }
