@@ -70,3 +70,13 @@ fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
     }
     return x * gamma + beta;
 }
+
+// The split form of ccv() that ccv_hier_epilogue.wgsl uses to hoist its per-cell load; here nothing is
+// hoisted.
+fn ccv_q(c: u32, cell: u32, nc: u32, nw: u32) -> vec4<f32> {
+    return vec4<f32>(0.0);
+}
+
+fn ccv_qx(x: f32, q: vec4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
+    return ccv(x, c, d, cell, nc, dc, nw);
+}

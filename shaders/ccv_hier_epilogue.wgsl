@@ -9,13 +9,21 @@
 // [c*dc][2] vec4<f32>: (phi_g, psi_g, phi_h, psi_h), (inv_w, inv_b, 0, 0) (ccvnorm::hoist_hier_tables)
 @group(0) @binding({{CCVB1}}) var<storage, read> tab: array<vec4<f32>>;
 
-fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
+// The per-(cell, channel) part, loaded once where a kernel loops over levels at a fixed cell.
+fn ccv_q(c: u32, cell: u32, nc: u32, nw: u32) -> vec4<f32> {
+    return gh[c * nw + cell];
+}
+
+fn ccv_qx(x: f32, q: vec4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
     let cd = c * dc + d;
-    let q = gh[c * nw + cell];
     let t = tab[2u * cd];
     let inv = tab[2u * cd + 1u];
     let valid = q.z != 0.0;
     let gamma = select(inv.x, t.x * q.x + t.y, valid);
     let beta = select(inv.y, t.z * q.y + t.w, valid);
     return x * gamma + beta;
+}
+
+fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
+    return ccv_qx(x, ccv_q(c, cell, nc, nw), c, d, cell, nc, dc, nw);
 }

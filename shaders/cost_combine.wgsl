@@ -46,6 +46,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let b = bias[o];
     let relu = (p.flags & 1u) != 0u;
     let ib = sub + row;
+    let cell = y * p.wout + x;
+    let dout = (p.dsrc + p.stride - 1u) / p.stride;
+    let q = ccv_q(o, cell, p.cout, p.nw); // the hoistable part of a fused CCVNorm
     let npos = p.hout * p.wout;
     var io = (p.z0 * p.cout + o) * npos + y * p.wout + x - p.out_off;
     let dstep = p.total; // one output slice
@@ -65,7 +68,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             v += a2;
             if (k >= 0) { v += m2[ib + j - p.m2_off]; if (border) { v -= m2[ib + sub + j - p.m2_off]; } }
         }
-        v = ccv(v, o, d, y * p.wout + x, p.cout, (p.dsrc + p.stride - 1u) / p.stride, p.nw);
+        v = ccv_qx(v, q, o, d, cell, p.cout, dout, p.nw);
         if (relu) { v = max(v, 0.0); }
         outp[io] = v;
         io += dstep;

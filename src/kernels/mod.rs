@@ -118,14 +118,18 @@ struct KernelDef {
     defines: Vec<(&'static str, String)>,
 }
 
+/// The epilogue of kernels without CCVNorm (the functions of `ccv_epilogue.wgsl`, as the identity).
+const CCV_IDENTITY: &str = "fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }
+fn ccv_q(c: u32, cell: u32, nc: u32, nw: u32) -> vec4<f32> { return vec4<f32>(0.0); }
+fn ccv_qx(x: f32, q: vec4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }";
+
 impl KernelDef {
     /// Pastes the CCVNorm epilogue function (`ccv != 0`: mode `ccv - 1`, its two bindings numbered
     /// from `binding`) or the identity into `{{CCV}}`. `hoisted`: the hierarchical mode reads the
     /// per-cell sums of `ccv_hier_prep.wgsl` instead of the conditioning map (fused conv epilogues).
     fn epilogue(&mut self, ccv: u32, binding: u32, hoisted: bool) {
         if ccv == 0 {
-            let id = "fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }";
-            self.defines.insert(0, ("CCV", id.to_string()));
+            self.defines.insert(0, ("CCV", CCV_IDENTITY.to_string()));
             self.defines.push(("CCVON", "0".into()));
             return;
         }
@@ -748,7 +752,7 @@ mod tests {
     #[test]
     fn shaders_validate() {
         use wgpu::naga;
-        let id = "fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }";
+        let id = CCV_IDENTITY;
         for (name, src) in source::ALL {
             // the identity epilogue and the CCVNorm one in each mode (ccvnorm.wgsl: always CCVNorm)
             let b0 = if *name == "ccvnorm.wgsl" { 1 } else { 6 };
