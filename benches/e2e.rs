@@ -4,14 +4,17 @@
 //! shared machine hits them alike, and the ratio of the first two models is also given as the median
 //! of the per-round ratios.
 //!
-//! cargo bench --bench e2e [-- HxW FRAMES WEIGHTS...]
+//! cargo bench --bench e2e [-- HxW FRAMES WEIGHTS[:f16]...]
 //! defaults: 128x256, 3 frames, weights/ccvnorm_full.safetensors and weights/gcnet.safetensors
-//! (same widths, so their ratio is CCVNorm's overhead over plain GC-Net).
+//! (same widths, so their ratio is CCVNorm's overhead over plain GC-Net), then the full model again
+//! with f16 activation storage where the adapter has SHADER_F16. A `:f16` suffix runs a model with
+//! f16 storage; each f16 run is compared with the f32 run of the same file (time ratio and the
+//! largest disparity difference on the bench frame).
 
 use std::time::Instant;
 
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
-use ccvnorm::model::{Engine, Frame};
+use ccvnorm::model::{Engine, Frame, Storage};
 
 fn main() {
     let args: Vec<String> = std::env::args()
@@ -25,18 +28,21 @@ fn main() {
         .unwrap_or((128u32, 256u32));
     let frames: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(3).max(2);
     let mut weights: Vec<String> = args.iter().skip(2).cloned().collect();
-    if weights.is_empty() {
-        weights = vec![
-            "weights/ccvnorm_full.safetensors".into(),
-            "weights/gcnet.safetensors".into(),
-        ];
-    }
     let gpu = Gpu::new(&GpuOptions {
         choice: DeviceChoice::from_env().unwrap(),
         max_binding_override: None,
         ..Default::default()
     })
     .unwrap();
+    if weights.is_empty() {
+        weights = vec![
+            "weights/ccvnorm_full.safetensors".into(),
+            "weights/gcnet.safetensors".into(),
+        ];
+        if gpu.shader_f16 {
+            weights.push("weights/ccvnorm_full.safetensors:f16".into());
+        }
+    }
     println!("device: {}", gpu.describe());
     let n = (h * w) as usize;
     let tex = |c: usize, i: usize, s: usize| {
@@ -60,14 +66,28 @@ fn main() {
         right_sd: Some(&sd),
     };
     let mut engines = Vec::new();
-    for wpath in &weights {
-        match Engine::from_file(gpu.clone(), wpath.as_ref()) {
+    let mut outputs = Vec::new();
+    for spec in &weights {
+        let (wpath, storage) = match spec.strip_suffix(":f16") {
+            Some(p) => (p.to_string(), Storage::F16),
+            None => (spec.clone(), Storage::F32),
+        };
+        let opened = Engine::from_file(gpu.clone(), wpath.as_ref())
+            .map_err(|e| e.to_string())
+            .and_then(|mut e| e.set_storage(storage).map(|_| e).map_err(|e| e.to_string()));
+        match opened {
             Ok(mut e) => {
                 let t = Instant::now();
-                e.infer(&f).unwrap();
-                engines.push((wpath, e, t.elapsed().as_secs_f64() * 1e3, Vec::new()));
+                let out = e.infer(&f).unwrap();
+                engines.push((
+                    wpath.clone(),
+                    e,
+                    t.elapsed().as_secs_f64() * 1e3,
+                    Vec::new(),
+                ));
+                outputs.push(out);
             }
-            Err(err) => println!("{wpath}: {err}"),
+            Err(err) => println!("{spec}: {err}"),
         }
     }
     for _ in 1..frames {
@@ -84,12 +104,15 @@ fn main() {
     for (wpath, e, first, ts) in &engines {
         let med = median(ts.clone());
         let macs = Engine::macs(&e.spec, h, w) as f64;
-        let peak = Engine::planned_peak_bytes(&e.spec, h, w, gpu.limits.max_buffer_size) as f64
-            / 1048576.0;
+        let peak =
+            Engine::planned_peak_bytes(&e.spec, h, w, gpu.limits.max_buffer_size, e.storage())
+                as f64
+                / 1048576.0;
         let name = format!(
-            "{} ({})",
+            "{} ({}, {})",
             wpath.rsplit('/').next().unwrap_or(wpath),
-            e.spec.variant.name()
+            e.spec.variant.name(),
+            e.storage().name()
         );
         println!(
             "{name:38} {:>9} {:>8.1} {first:>12.1} {med:>12.1} {:>9.2} {peak:>10.1}",
@@ -104,6 +127,35 @@ fn main() {
         println!(
             "ratio first/second model, steady state: {:.3} (ratio of medians), {:.3} (median of {} interleaved rounds)",
             median(a.clone()) / median(b.clone()),
+            median(per_round.clone()),
+            per_round.len()
+        );
+    }
+    for (i, (wpath, e, _, ts)) in engines.iter().enumerate() {
+        if e.storage() != Storage::F16 {
+            continue;
+        }
+        let Some(j) = engines
+            .iter()
+            .position(|(p, e2, _, _)| p == wpath && e2.storage() == Storage::F32)
+        else {
+            continue;
+        };
+        let per_round: Vec<f64> = ts.iter().zip(&engines[j].3).map(|(x, y)| x / y).collect();
+        let diff = outputs[i]
+            .iter()
+            .zip(&outputs[j])
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        let mean = outputs[i]
+            .iter()
+            .zip(&outputs[j])
+            .map(|(a, b)| (a - b).abs() as f64)
+            .sum::<f64>()
+            / outputs[i].len() as f64;
+        println!(
+            "f16/f32 storage, {}: time {:.3} (median of {} interleaved rounds), disparity difference max {diff:.4} px, mean {mean:.5} px",
+            wpath.rsplit('/').next().unwrap_or(wpath),
             median(per_round.clone()),
             per_round.len()
         );

@@ -1,5 +1,5 @@
 //! Prints MACs and planned peak memory of the models at a few sizes.
-use ccvnorm::model::{Engine, ModelSpec, Variant};
+use ccvnorm::model::{Engine, ModelSpec, Storage, Variant};
 fn main() {
     for (name, f, c1, c2, c3) in [("full", 32, 32, 64, 128), ("reduced", 16, 16, 24, 32)] {
         for v in [Variant::CategoricalHier, Variant::GcNet] {
@@ -14,10 +14,11 @@ fn main() {
             };
             for (h, w) in [(64, 128), (128, 256), (256, 1216), (352, 1216)] {
                 println!(
-                    "{name:8} {:16} {h:4}x{w:<5} {:8.1} GMAC  peak {:8.1} MiB",
+                    "{name:8} {:16} {h:4}x{w:<5} {:8.1} GMAC  peak {:8.1} MiB (f32), {:8.1} MiB (f16 storage)",
                     v.name(),
                     Engine::macs(&spec, h, w) as f64 / 1e9,
-                    Engine::planned_peak_bytes(&spec, h, w, 2147483647) as f64 / 1048576.0
+                    Engine::planned_peak_bytes(&spec, h, w, 2147483647, Storage::F32) as f64 / 1048576.0,
+                    Engine::planned_peak_bytes(&spec, h, w, 2147483647, Storage::F16) as f64 / 1048576.0
                 );
             }
         }

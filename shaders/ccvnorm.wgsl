@@ -1,3 +1,4 @@
+{{ENABLE}}
 // CCVNorm lookup-and-affine (spec §8) as a pass of its own, fused with the ReLU and the skip addition
 // that follow it, in place on the conv output: x = relu(x * gamma + beta) (+ skip). The model fuses the
 // same function (ccv_epilogue.wgsl) into the conv kernels' epilogues; this pass is the unfused form,
@@ -12,9 +13,9 @@ struct Params {
 @group(0) @binding(0) var<uniform> p: Params;
 {{CCV}}
 // [dc][c][h][w] f32, window from skip_off (read only when flags bit1)
-@group(0) @binding(3) var<storage, read_write> skip: array<f32>;
+@group(0) @binding(3) var<storage, read_write> skip: array<{{TO}}>;
 // [dc][c][h][w] f32, window from x_off; overwritten with the result
-@group(0) @binding(4) var<storage, read_write> x: array<f32>;
+@group(0) @binding(4) var<storage, read_write> x: array<{{TO}}>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -27,8 +28,8 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let c = r % p.c;
     let d = p.z0 + r / p.c;
     let idx = (d * p.c + c) * plane + cell;
-    var v = ccv(x[idx - p.x_off], c, d, cell, p.c, p.dc, p.nw);
+    var v = ccv(f32(x[idx - p.x_off]), c, d, cell, p.c, p.dc, p.nw);
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
-    if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
-    x[idx - p.x_off] = v;
+    if ((p.flags & 2u) != 0u) { v += f32(skip[idx - p.skip_off]); }
+    x[idx - p.x_off] = {{TO}}(v);
 }

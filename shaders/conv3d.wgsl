@@ -1,3 +1,4 @@
+{{ENABLE}}
 // Conv3d, kernel 3x3x3, stride S (1 or 2), zero padding 1, gather form (spec §5.3), with bias and a
 // fused epilogue (CCVNorm where the layer has it, ReLU, then skip add). With COST = 1 the input is the feature pair and the cost volume
 // of spec §4 is gathered on the fly, so the 64-channel volume is never stored.
@@ -29,15 +30,15 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [Din][Cin][Hin][Win] f32, window from element in_off; COST: features [2][feat][Hin][Win], left then right
-@group(0) @binding(1) var<storage, read_write> inp: array<f32>;
+@group(0) @binding(1) var<storage, read_write> inp: array<{{TI}}>;
 // [Cin][27][cout4] vec4<f32>: packed weights, output channels padded to 4*OCB4
 @group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
 // [cout padded] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from element skip_off (read only when flags bit1)
-@group(0) @binding(4) var<storage, read_write> skip: array<f32>;
+@group(0) @binding(4) var<storage, read_write> skip: array<{{TO}}>;
 // [Dout][Cout][Hout][Wout] f32, window from element out_off
-@group(0) @binding(5) var<storage, read_write> outp: array<f32>;
+@group(0) @binding(5) var<storage, read_write> outp: array<{{TO}}>;
 // CCVNorm epilogue (bindings 6, 7) or the identity
 {{CCV}}
 
@@ -48,12 +49,12 @@ const FUSED: u32 = {{CCVON}}u;
 // lookup, a few loads)
 fn store(o: u32, idx: u32, a: f32, cell: u32, z: u32) {
     var v = a + bias[o];
-    if (FUSED == 1u) { outp[idx - p.out_off] = v; return; }
+    if (FUSED == 1u) { outp[idx - p.out_off] = {{TO}}(v); return; }
     if (FUSED == 2u) { v = ccv(v, o, z, cell, p.cout, p.dout, p.nw); }
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
-    if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
+    if ((p.flags & 2u) != 0u) { v += f32(skip[idx - p.skip_off]); }
     if ((p.flags & 4u) != 0u) { v = max(v, 0.0); }
-    outp[idx - p.out_off] = v;
+    outp[idx - p.out_off] = {{TO}}(v);
 }
 
 @compute @workgroup_size(64)
@@ -90,7 +91,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
             let nleft = select(p.cin, p.feat, COST == 1u);
             for (var ci = 0u; ci < nleft; ci++) {
                 //@unroll {{NL}}
-                let r$0 = select(0.0, inp[base + ix$0], ok$0);
+                let r$0 = select(0.0, f32(inp[base + ix$0]), ok$0);
                 //@unroll 3 {{OCB4}}
                 let w$0_$1 = wt[wb + $0u * p.cout4 + $1u];
                 //@unroll 3 {{XB}} {{OCB4}}
@@ -107,7 +108,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
                 let ixr$0 = row + u32(clamp(xr0 + $0, 0, wl));
                 for (var ci = p.feat; ci < p.cin; ci++) {
                     //@unroll {{NL}}
-                    let r$0 = select(0.0, inp[base + ixr$0], okr$0);
+                    let r$0 = select(0.0, f32(inp[base + ixr$0]), okr$0);
                     //@unroll 3 {{OCB4}}
                     let w$0_$1 = wt[wb + $0u * p.cout4 + $1u];
                     //@unroll 3 {{XB}} {{OCB4}}
@@ -132,11 +133,11 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
                 let o = ob * OCB4 * 4u + oo;
                 if (o >= p.cout) { break; }
                 let i = obase + xi + o * npos;
-                var v = ccv(outp[i - p.out_off], o, z, y * p.wout + x0 + xi, p.cout, p.dout, p.nw);
+                var v = ccv(f32(outp[i - p.out_off]), o, z, y * p.wout + x0 + xi, p.cout, p.dout, p.nw);
                 if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
-                if ((p.flags & 2u) != 0u) { v += skip[i - p.skip_off]; }
+                if ((p.flags & 2u) != 0u) { v += f32(skip[i - p.skip_off]); }
                 if ((p.flags & 4u) != 0u) { v = max(v, 0.0); }
-                outp[i - p.out_off] = v;
+                outp[i - p.out_off] = {{TO}}(v);
             }
         }
     }

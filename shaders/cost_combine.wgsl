@@ -1,3 +1,4 @@
+{{ENABLE}}
 // Factored cost-volume conv, step 2 of 2: every output element of l19 / l21 from the maps of
 // cost_prep.wgsl, then bias, CCVNorm (l21 of the LiDAR variants) and ReLU.
 //
@@ -23,7 +24,7 @@ struct Params {
 // [cout padded] f32
 @group(0) @binding(4) var<storage, read> bias: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from element out_off
-@group(0) @binding(5) var<storage, read_write> outp: array<f32>;
+@group(0) @binding(5) var<storage, read_write> outp: array<{{TO}}>;
 // CCVNorm epilogue (bindings 6, 7) or the identity
 {{CCV}}
 
@@ -70,7 +71,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         }
         v = ccv_qx(v, q, o, d, cell, p.cout, dout, p.nw);
         if (relu) { v = max(v, 0.0); }
-        outp[io] = v;
+        outp[io] = {{TO}}(v);
         io += dstep;
     }
 }

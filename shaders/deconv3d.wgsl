@@ -1,3 +1,4 @@
+{{ENABLE}}
 // ConvTranspose3d, kernel 3, stride 2, padding 1, output_padding 1 (output = 2n per dim), in the gather
 // form of spec §5.3: even output o = 2t takes input t through tap 1; odd o = 2t+1 takes input t through
 // tap 2 and input t+1 through tap 0 (when t+1 < n). No multiply-by-zero taps. Bias and a fused epilogue
@@ -22,15 +23,15 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [Din][Cin][Hin][Win] f32, window from element in_off
-@group(0) @binding(1) var<storage, read_write> inp: array<f32>;
+@group(0) @binding(1) var<storage, read_write> inp: array<{{TI}}>;
 // [Cin][27][cout4] vec4<f32>: weight[i][o][kd][kh][kw] packed, output channels padded
 @group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
 // [cout padded] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from skip_off
-@group(0) @binding(4) var<storage, read_write> skip: array<f32>;
+@group(0) @binding(4) var<storage, read_write> skip: array<{{TO}}>;
 // [Dout][Cout][Hout][Wout] f32, window from out_off
-@group(0) @binding(5) var<storage, read_write> outp: array<f32>;
+@group(0) @binding(5) var<storage, read_write> outp: array<{{TO}}>;
 // CCVNorm epilogue (bindings 6, 7) or the identity
 {{CCV}}
 
@@ -41,12 +42,12 @@ const FUSED: u32 = {{CCVON}}u;
 // lookup, a few loads)
 fn store(o: u32, idx: u32, a: f32, cell: u32, z: u32) {
     var v = a + bias[o];
-    if (FUSED == 1u) { outp[idx - p.out_off] = v; return; }
+    if (FUSED == 1u) { outp[idx - p.out_off] = {{TO}}(v); return; }
     if (FUSED == 2u) { v = ccv(v, o, z, cell, p.cout, p.dout, p.nw); }
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
-    if ((p.flags & 2u) != 0u) { v += skip[idx - p.skip_off]; }
-    if ((p.flags & 4u) != 0u) { v += outp[idx - p.out_off]; }
-    outp[idx - p.out_off] = v;
+    if ((p.flags & 2u) != 0u) { v += f32(skip[idx - p.skip_off]); }
+    if ((p.flags & 4u) != 0u) { v += f32(outp[idx - p.out_off]); }
+    outp[idx - p.out_off] = {{TO}}(v);
 }
 
 @compute @workgroup_size(64)
@@ -86,7 +87,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
             let wstep = 27u * p.cout4;
             for (var ci = 0u; ci < p.cin; ci++) {
                 //@unroll {{NL}}
-                let r$0 = select(0.0, inp[ix$0], ok$0);
+                let r$0 = select(0.0, f32(inp[ix$0]), ok$0);
                 if (px == 0u) {
                     //@unroll {{OCB4}}
                     let w$0 = wt[wb + p.cout4 + $0u];
@@ -120,10 +121,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
                 let o = ob * OCB4 * 4u + oo;
                 if (o >= p.cout) { break; }
                 let i = obase + 2u * (tx0 + xi) + o * npos;
-                var v = ccv(outp[i - p.out_off], o, z, (2u * ty + py) * p.wout + 2u * (tx0 + xi) + px, p.cout, p.dout, p.nw);
+                var v = ccv(f32(outp[i - p.out_off]), o, z, (2u * ty + py) * p.wout + 2u * (tx0 + xi) + px, p.cout, p.dout, p.nw);
                 if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
-                if ((p.flags & 2u) != 0u) { v += skip[i - p.skip_off]; }
-                outp[i - p.out_off] = v;
+                if ((p.flags & 2u) != 0u) { v += f32(skip[i - p.skip_off]); }
+                outp[i - p.out_off] = {{TO}}(v);
             }
         }
     }

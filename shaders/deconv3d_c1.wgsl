@@ -1,3 +1,4 @@
+{{ENABLE}}
 // ConvTranspose3d to ONE output channel (l37), kernel 3, stride 2, padding 1, output_padding 1, in the
 // gather form of deconv3d.wgsl (parity classes, no zero taps). With one output channel the general
 // kernel would fill a quarter of its vec4 accumulators; here the vec4 runs over four input channels
@@ -18,13 +19,13 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [Din][Cin][Hin][Win] f32, window from element in_off
-@group(0) @binding(1) var<storage, read_write> inp: array<f32>;
+@group(0) @binding(1) var<storage, read_write> inp: array<{{TI}}>;
 // [Cin/4][27] vec4<f32>: weight[i][0][kd][kh][kw] with four consecutive input channels per vec4
 @group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
 // [1] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 // [Dout][1][Hout][Wout] f32, window from out_off
-@group(0) @binding(4) var<storage, read_write> outp: array<f32>;
+@group(0) @binding(4) var<storage, read_write> outp: array<{{TO}}>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
@@ -59,9 +60,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         var wb = kz * 9u;
         for (var ci = 0u; ci < p.cin; ci += 4u) {
             //@unroll {{NL}}
-            let r$0 = select(vec4<f32>(0.0), vec4<f32>(inp[ix$0], inp[ix$0 + plane], inp[ix$0 + 2u * plane], inp[ix$0 + 3u * plane]), ok$0);
+            let r$0 = select(vec4<f32>(0.0), vec4<f32>(f32(inp[ix$0]), f32(inp[ix$0 + plane]), f32(inp[ix$0 + 2u * plane]), f32(inp[ix$0 + 3u * plane])), ok$0);
             //@unroll {{NL}}
-            let s$0 = select(vec4<f32>(0.0), vec4<f32>(inp[ix$0 + d1], inp[ix$0 + d1 + plane], inp[ix$0 + d1 + 2u * plane], inp[ix$0 + d1 + 3u * plane]), okb$0);
+            let s$0 = select(vec4<f32>(0.0), vec4<f32>(f32(inp[ix$0 + d1]), f32(inp[ix$0 + d1 + plane]), f32(inp[ix$0 + d1 + 2u * plane]), f32(inp[ix$0 + d1 + 3u * plane])), okb$0);
             // w<ky><kx>
             let w00 = wt[wb]; let w01 = wt[wb + 1u]; let w02 = wt[wb + 2u];
             let w10 = wt[wb + 3u]; let w11 = wt[wb + 4u]; let w12 = wt[wb + 5u];
@@ -79,7 +80,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let b = bias[0];
     let relu = (p.flags & 1u) != 0u;
     //@unroll {{XB}}
-    if (tx0 + $0u <= wl) { let xo = 2u * (tx0 + $0u) - p.out_off; outp[ob0 + xo] = act(e$0, b, relu); outp[ob0 + xo + 1u] = act(f$0, b, relu); outp[ob1 + xo] = act(g$0, b, relu); outp[ob1 + xo + 1u] = act(h$0, b, relu); }
+    if (tx0 + $0u <= wl) { let xo = 2u * (tx0 + $0u) - p.out_off; outp[ob0 + xo] = {{TO}}(act(e$0, b, relu)); outp[ob0 + xo + 1u] = {{TO}}(act(f$0, b, relu)); outp[ob1 + xo] = {{TO}}(act(g$0, b, relu)); outp[ob1 + xo + 1u] = {{TO}}(act(h$0, b, relu)); }
 }
 
 fn act(a: vec4<f32>, b: f32, relu: bool) -> f32 {

@@ -1,3 +1,4 @@
+{{ENABLE}}
 // The last layer fused with the disparity regression: l37 (ConvTranspose3d k3 s2 p1 op1, Cin -> 1,
 // gather form of spec §5.3) computed level by level and fed straight into an online soft-argmin over
 // the disparity axis (spec §6), so the [2D][H][W] cost volume is never stored. A dispatch covers output
@@ -14,7 +15,7 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [din][cin][hin][win] f32, window from element in_off
-@group(0) @binding(1) var<storage, read_write> inp: array<f32>;
+@group(0) @binding(1) var<storage, read_write> inp: array<{{TI}}>;
 // [cin][27] f32: weight[i][0][kd][kh][kw]
 @group(0) @binding(2) var<storage, read> wt: array<f32>;
 // [1] f32
@@ -75,7 +76,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
                     var ib = (iz * p.cin * p.hin + yb[ay]) * p.win + xb[ax] - p.in_off;
                     var acc = 0.0;
                     for (var ci = 0u; ci < p.cin; ci++) {
-                        acc += wt[ci * 27u + k] * inp[ib];
+                        acc += wt[ci * 27u + k] * f32(inp[ib]);
                         ib += plane;
                     }
                     c += select(0.0, acc, v);

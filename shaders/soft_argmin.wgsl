@@ -1,3 +1,4 @@
+{{ENABLE}}
 // Soft-argmin over the disparity axis (spec §6): disparity = sum_d d * softmax_d(-cost_d), computed as an
 // online (running max) softmax so the cost volume can arrive in slabs of slices d0 .. d0+nd. The state
 // per pixel is (max of -cost, sum of exp, sum of d * exp); the last slab writes the disparity, cropped to
@@ -11,7 +12,7 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [D][1][h][w] f32 cost (l37 output), window from element in_off
-@group(0) @binding(1) var<storage, read_write> cost: array<f32>;
+@group(0) @binding(1) var<storage, read_write> cost: array<{{TI}}>;
 // [h*w][3] f32 running state
 @group(0) @binding(2) var<storage, read_write> state: array<f32>;
 // [ho][wo] f32 disparity
@@ -33,12 +34,12 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     // max of this slab first, then one rescale, then the sums: one exp per level
     var mm = m;
-    for (var i = 0u; i < p.nd; i++) { mm = max(mm, -cost[(p.d0 + i) * plane + gid - p.in_off]); }
+    for (var i = 0u; i < p.nd; i++) { mm = max(mm, -f32(cost[(p.d0 + i) * plane + gid - p.in_off])); }
     let scale = exp(m - mm);
     s = s * scale;
     ws = ws * scale;
     for (var i = 0u; i < p.nd; i++) {
-        let e = exp(-cost[(p.d0 + i) * plane + gid - p.in_off] - mm);
+        let e = exp(-f32(cost[(p.d0 + i) * plane + gid - p.in_off]) - mm);
         s += e;
         ws += f32(p.d0 + i) * e;
     }

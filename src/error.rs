@@ -36,6 +36,12 @@ pub enum GpuError {
     },
     #[error("invalid device choice '{0}': expected auto, gpu or cpu")]
     BadDeviceChoice(String),
+    #[error("adapter '{adapter}' has no {feature}, which {what} needs")]
+    Unsupported {
+        adapter: String,
+        feature: String,
+        what: String,
+    },
 }
 
 /// Errors from loading weights and building the model.

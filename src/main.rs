@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use ccvnorm::gpu::list_adapters;
-use ccvnorm::model::{Engine, Frame};
+use ccvnorm::model::Frame;
 use ccvnorm::tensorfile;
 use clap::{Parser, Subcommand};
 use cli::common::DeviceArgs;
@@ -102,7 +102,7 @@ fn run_tensors(
     let r = tensorfile::read_f32(&src, "right_rgb", &[Some(1), Some(3), Some(h), Some(w)])?;
     let gpu = dev.open()?;
     let t0 = Instant::now();
-    let mut engine = Engine::from_file(gpu, weights)?;
+    let mut engine = dev.engine(gpu, weights)?;
     eprintln!("model: {:?} loaded in {:.2?}", engine.spec, t0.elapsed());
     let (ls, rs) = if engine.spec.variant.uses_lidar() {
         (

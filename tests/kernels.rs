@@ -149,8 +149,22 @@ fn conv2d_3x3_residual_block_tail() {
 }
 
 fn check_conv3d(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool, with_skip: bool) {
+    check_conv3d_t(g, seed, s, relu, with_skip, false);
+}
+
+/// `half`: the 3D input, skip and output are stored as f16 (the gathered cost-volume input, the 2D
+/// features, stays f32).
+fn check_conv3d_t(
+    g: &Gpu,
+    seed: u64,
+    s: conv3d::Conv3dShape,
+    relu: bool,
+    with_skip: bool,
+    half: bool,
+) {
     let mut rg = rng(seed);
-    let x = randn(&mut rg, s.in_len() as usize, 1.0);
+    let hin = half && s.cost.is_none();
+    let x = f16_round(hin, randn(&mut rg, s.in_len() as usize, 1.0));
     let w = randn(&mut rg, (s.cout * s.cin * 27) as usize, 0.2);
     let b = randn(&mut rg, s.cout as usize, 0.5);
     let (vol, din) = match s.cost {
@@ -177,7 +191,7 @@ fn check_conv3d(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool, with_ski
         s.cout as usize,
         s.stride as usize,
     );
-    let skip = randn(&mut rg, want.len(), 1.0);
+    let skip = f16_round(half, randn(&mut rg, want.len(), 1.0));
     for (i, v) in want.iter_mut().enumerate() {
         if relu {
             *v = v.max(0.0);
@@ -186,31 +200,31 @@ fn check_conv3d(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool, with_ski
             *v += skip[i];
         }
     }
-    let xb = g.upload("x", &x).unwrap();
-    let sb = g.upload("skip", &skip).unwrap();
-    let ob = poisoned(g, "out", want.len());
+    let xb = upload_t(g, "x", &x, hin);
+    let sb = upload_t(g, "skip", &skip, half);
+    let ob = poisoned_t(g, "out", want.len(), half);
     let wts = conv3d::Conv3dWeights::upload(g, "c", &s, &w, &b).unwrap();
     let steps = conv3d::record(
         g,
         "conv3d",
         &s,
         &wts,
-        (&xb).into(),
-        with_skip.then_some((&sb).into()),
-        (&ob).into(),
+        tref(&xb, hin),
+        with_skip.then_some(tref(&sb, half)),
+        tref(&ob, half),
         relu,
         None,
     )
     .unwrap();
     g.run(&steps).unwrap();
-    let got = g.read_f32(&ob, 0, want.len()).unwrap();
+    let got = read_t(g, &ob, want.len(), half);
     assert_close(
-        &format!("conv3d {s:?} ({} slabs)", steps.len()),
+        &format!("conv3d {s:?} f16 {half} ({} slabs)", steps.len()),
         &got,
         &want,
         1e-4,
-        1e-4,
-        1e-5,
+        rtol_t(half, 1e-4),
+        if half { 1e-3 } else { 1e-5 },
     );
 }
 
@@ -329,6 +343,11 @@ fn conv3d_tiled_under_small_binding_limit() {
 /// The factored cost-volume conv (l19 / l21 form) against the dense reference conv over the explicit
 /// cost volume of spec §4.
 fn check_costconv(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool) {
+    check_costconv_t(g, seed, s, relu, false);
+}
+
+/// `half`: the output volume is stored as f16 (the features and maps stay f32).
+fn check_costconv_t(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool, half: bool) {
     let f = s.cost.unwrap();
     let mut rg = rng(seed);
     let x = randn(&mut rg, s.in_len() as usize, 1.0);
@@ -358,7 +377,7 @@ fn check_costconv(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool) {
     assert!(costconv::fits(g, &s), "{s:?} fits the test device");
     let xb = g.upload("x", &x).unwrap();
     let maps = poisoned(g, "maps", costconv::maps_len(&s) as usize);
-    let ob = poisoned(g, "out", want.len());
+    let ob = poisoned_t(g, "out", want.len(), half);
     let wts = costconv::CostWeights::upload(g, "c", s.cout, f, &w, &b).unwrap();
     let steps = costconv::record(
         g,
@@ -367,20 +386,20 @@ fn check_costconv(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool) {
         &wts,
         (&xb).into(),
         (&maps).into(),
-        (&ob).into(),
+        tref(&ob, half),
         relu,
         None,
     )
     .unwrap();
     g.run(&steps).unwrap();
-    let got = g.read_f32(&ob, 0, want.len()).unwrap();
+    let got = read_t(g, &ob, want.len(), half);
     assert_close(
-        &format!("costconv {s:?} ({} steps)", steps.len()),
+        &format!("costconv {s:?} f16 {half} ({} steps)", steps.len()),
         &got,
         &want,
         1e-4,
-        1e-4,
-        1e-5,
+        rtol_t(half, 1e-4),
+        if half { 1e-3 } else { 1e-5 },
     );
 }
 
@@ -449,8 +468,20 @@ fn costconv_tiled_under_small_binding_limit() {
 }
 
 fn check_deconv(g: &Gpu, seed: u64, s: deconv3d::Deconv3dShape, relu: bool, with_skip: bool) {
+    check_deconv_t(g, seed, s, relu, with_skip, false);
+}
+
+/// `half`: input, skip and output stored as f16.
+fn check_deconv_t(
+    g: &Gpu,
+    seed: u64,
+    s: deconv3d::Deconv3dShape,
+    relu: bool,
+    with_skip: bool,
+    half: bool,
+) {
     let mut rg = rng(seed);
-    let x = randn(&mut rg, s.in_len() as usize, 1.0);
+    let x = f16_round(half, randn(&mut rg, s.in_len() as usize, 1.0));
     let w = randn(&mut rg, (s.cout * s.cin * 27) as usize, 0.3);
     let b = randn(&mut rg, s.cout as usize, 0.5);
     let mut want = r::deconv3d(
@@ -463,7 +494,7 @@ fn check_deconv(g: &Gpu, seed: u64, s: deconv3d::Deconv3dShape, relu: bool, with
         &b,
         s.cout as usize,
     );
-    let skip = randn(&mut rg, want.len(), 1.0);
+    let skip = f16_round(half, randn(&mut rg, want.len(), 1.0));
     for (i, v) in want.iter_mut().enumerate() {
         if relu {
             *v = v.max(0.0);
@@ -472,30 +503,30 @@ fn check_deconv(g: &Gpu, seed: u64, s: deconv3d::Deconv3dShape, relu: bool, with
             *v += skip[i];
         }
     }
-    let xb = g.upload("x", &x).unwrap();
-    let sb = g.upload("skip", &skip).unwrap();
-    let ob = poisoned(g, "out", want.len());
+    let xb = upload_t(g, "x", &x, half);
+    let sb = upload_t(g, "skip", &skip, half);
+    let ob = poisoned_t(g, "out", want.len(), half);
     let wts = deconv3d::upload(g, "d", &s, &w, &b).unwrap();
     let steps = deconv3d::record(
         g,
         "deconv3d",
         &s,
         &wts,
-        (&xb).into(),
-        with_skip.then_some((&sb).into()),
-        (&ob).into(),
+        tref(&xb, half),
+        with_skip.then_some(tref(&sb, half)),
+        tref(&ob, half),
         relu,
     )
     .unwrap();
     g.run(&steps).unwrap();
-    let got = g.read_f32(&ob, 0, want.len()).unwrap();
+    let got = read_t(g, &ob, want.len(), half);
     assert_close(
-        &format!("deconv3d {s:?} ({} slabs)", steps.len()),
+        &format!("deconv3d {s:?} f16 {half} ({} slabs)", steps.len()),
         &got,
         &want,
         1e-4,
-        1e-4,
-        1e-5,
+        rtol_t(half, 1e-4),
+        if half { 1e-3 } else { 1e-5 },
     );
 }
 
@@ -729,6 +760,11 @@ fn lidar_maps_match_cascaded_maxpool() {
 /// epilogue of a conv3d whose weights are the identity (center tap 1 from channel o to o, so the conv
 /// output is exactly x).
 fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: bool) {
+    check_ccv_t(g, seed, mode, c, level, fused, false);
+}
+
+/// `half`: the volume, skip and output stored as f16.
+fn check_ccv_t(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: bool, half: bool) {
     let mut rg = rng(seed);
     let (hf, wf, nlevel) = (64usize, 96usize, 192usize);
     let sd = lidar_map(seed, hf, wf);
@@ -749,8 +785,8 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: b
     };
     let cells = r::lidar_categorical(&sd, hf, wf, nlevel, level).0;
     let pooled = r::lidar_continuous(&sd, hf, wf, level);
-    let x = randn(&mut rg, dc * c * h * w, 2.0);
-    let skip = randn(&mut rg, x.len(), 1.0);
+    let x = f16_round(half, randn(&mut rg, dc * c * h * w, 2.0));
+    let skip = f16_round(half, randn(&mut rg, x.len(), 1.0));
     let n = c * dc;
     let tabs: Vec<Vec<f32>> = match mode {
         ccv::Mode::Categorical => vec![
@@ -795,8 +831,8 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: b
     let want = r::ccvnorm(&x, c, dc, h, w, &t, &condr, Some(&skip), true);
     let parts: Vec<&[f32]> = tabs.iter().map(|v| v.as_slice()).collect();
     let tb = g.upload("tables", &ccv::pack_tables(&parts)).unwrap();
-    let xb = g.upload("x", &x).unwrap();
-    let sb = g.upload("skip", &skip).unwrap();
+    let xb = upload_t(g, "x", &x, half);
+    let sb = upload_t(g, "skip", &skip, half);
     let mut steps =
         vec![lidar::record(g, "lidar", &ls, continuous, (&sdb).into(), (&cond).into()).unwrap()];
     let s = ccv::CcvShape {
@@ -806,7 +842,7 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: b
         w: w as u32,
         nw: ls.nw(),
     };
-    let ob = poisoned(g, "out", x.len());
+    let ob = poisoned_t(g, "out", x.len(), half);
     let sums = poisoned(
         g,
         "sums",
@@ -866,9 +902,9 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: b
                 "conv+ccv",
                 &cs,
                 &wts,
-                (&xb).into(),
-                Some((&sb).into()),
-                (&ob).into(),
+                tref(&xb, half),
+                Some(tref(&sb, half)),
+                tref(&ob, half),
                 true,
                 Some(&f),
             )
@@ -883,24 +919,22 @@ fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: b
                 &s,
                 (&cond).into(),
                 &tb,
-                Some((&sb).into()),
-                (&xb).into(),
+                Some(tref(&sb, half)),
+                tref(&xb, half),
                 true,
             )
             .unwrap(),
         );
     }
     g.run(&steps).unwrap();
-    let got = g
-        .read_f32(if fused { &ob } else { &xb }, 0, x.len())
-        .unwrap();
+    let got = read_t(g, if fused { &ob } else { &xb }, x.len(), half);
     assert_close(
-        &format!("ccvnorm {mode:?} level {level} fused {fused}"),
+        &format!("ccvnorm {mode:?} level {level} fused {fused} f16 {half}"),
         &got,
         &want,
         1e-5,
-        1e-5,
-        1e-6,
+        rtol_t(half, 1e-5),
+        if half { 1e-3 } else { 1e-6 },
     );
 }
 
@@ -957,8 +991,24 @@ fn check_soft_argmin(
     wo: usize,
     scale: f32,
 ) {
+    check_soft_argmin_t(g, seed, d, h, w, ho, wo, scale, false);
+}
+
+/// `half`: the cost volume is stored as f16 (the reference reads the same rounded values).
+#[allow(clippy::too_many_arguments)]
+fn check_soft_argmin_t(
+    g: &Gpu,
+    seed: u64,
+    d: usize,
+    h: usize,
+    w: usize,
+    ho: usize,
+    wo: usize,
+    scale: f32,
+    half: bool,
+) {
     let mut rg = rng(seed);
-    let cost = randn(&mut rg, d * h * w, scale);
+    let cost = f16_round(half, randn(&mut rg, d * h * w, scale));
     let want = r::soft_argmin(&cost, d, h, w, ho, wo);
     let s = soft_argmin::SoftArgminShape {
         d: d as u32,
@@ -967,14 +1017,14 @@ fn check_soft_argmin(
         ho: ho as u32,
         wo: wo as u32,
     };
-    let cb = g.upload("cost", &cost).unwrap();
+    let cb = upload_t(g, "cost", &cost, half);
     let st = poisoned(g, "state", (soft_argmin::state_bytes(&s) / 4) as usize);
     let ob = poisoned(g, "out", ho * wo);
     let steps = soft_argmin::record(
         g,
         "softargmin",
         &s,
-        (&cb).into(),
+        tref(&cb, half),
         (&st).into(),
         (&ob).into(),
     )
@@ -982,7 +1032,10 @@ fn check_soft_argmin(
     g.run(&steps).unwrap();
     let got = g.read_f32(&ob, 0, ho * wo).unwrap();
     assert_close(
-        &format!("soft-argmin scale {scale} ({} slabs)", steps.len()),
+        &format!(
+            "soft-argmin scale {scale} f16 {half} ({} slabs)",
+            steps.len()
+        ),
         &got,
         &want,
         2e-4,
@@ -1002,6 +1055,11 @@ fn soft_argmin_stable_and_cropped() {
 }
 
 fn check_fused(g: &Gpu, seed: u64, s: soft_argmin::FusedShape) {
+    check_fused_t(g, seed, s, false);
+}
+
+/// `half`: l36's output (the input) stored as f16.
+fn check_fused_t(g: &Gpu, seed: u64, s: soft_argmin::FusedShape, half: bool) {
     let mut rg = rng(seed);
     let (ci, d, h, w) = (
         s.cin as usize,
@@ -1009,12 +1067,12 @@ fn check_fused(g: &Gpu, seed: u64, s: soft_argmin::FusedShape) {
         s.hin as usize,
         s.win as usize,
     );
-    let x = randn(&mut rg, d * ci * h * w, 1.0);
+    let x = f16_round(half, randn(&mut rg, d * ci * h * w, 1.0));
     let wt = randn(&mut rg, ci * 27, 1.0);
     let b = randn(&mut rg, 1, 1.0);
     let cost = r::deconv3d(&x, ci, d, h, w, &wt, &b, 1);
     let want = r::soft_argmin(&cost, 2 * d, 2 * h, 2 * w, s.ho as usize, s.wo as usize);
-    let xb = g.upload("x", &x).unwrap();
+    let xb = upload_t(g, "x", &x, half);
     let wb = g.upload("w", &wt).unwrap();
     let bb = g.upload("b", &b).unwrap();
     let st = poisoned(g, "state", (s.state_bytes() / 4) as usize);
@@ -1023,7 +1081,7 @@ fn check_fused(g: &Gpu, seed: u64, s: soft_argmin::FusedShape) {
         g,
         "fused",
         &s,
-        (&xb).into(),
+        tref(&xb, half),
         &wb,
         &bb,
         (&st).into(),
@@ -1033,7 +1091,10 @@ fn check_fused(g: &Gpu, seed: u64, s: soft_argmin::FusedShape) {
     g.run(&steps).unwrap();
     let got = g.read_f32(&ob, 0, want.len()).unwrap();
     assert_close(
-        &format!("deconv+soft-argmin {s:?} ({} slabs)", steps.len()),
+        &format!(
+            "deconv+soft-argmin {s:?} f16 {half} ({} slabs)",
+            steps.len()
+        ),
         &got,
         &want,
         2e-4,
@@ -1159,4 +1220,131 @@ fn peak_microbenchmarks_compute_what_they_claim() {
     }
     g.wait().unwrap();
     assert_eq!(g.read_f32(&db, 0, src.len()).unwrap(), src);
+}
+
+/// f16 activation storage: every kernel that touches the cost-volume network's tensors, with its
+/// inputs rounded to f16 as stored, f32 arithmetic, and outputs rounded once on store. Odd sizes,
+/// both strides, the cost gather (f32 features in, f16 out), row-blocked and one-channel transposed
+/// convs, the three CCVNorm modes standalone and fused, tiling with unaligned window starts.
+#[test]
+fn f16_storage_matches_reference() {
+    let g = gpu();
+    assert!(
+        g.shader_f16,
+        "the test adapter has no SHADER_F16 (lavapipe and every current desktop GPU have it)"
+    );
+    let s = conv3d::Conv3dShape {
+        cin: 5,
+        cout: 11,
+        din: 7,
+        hin: 9,
+        win: 13,
+        stride: 1,
+        cost: None,
+    };
+    check_conv3d_t(&g, 210, s, true, true, true);
+    check_conv3d_t(
+        &g,
+        211,
+        conv3d::Conv3dShape { stride: 2, ..s },
+        false,
+        false,
+        true,
+    );
+    check_conv3d_t(
+        &g,
+        212,
+        conv3d::Conv3dShape {
+            cin: 6,
+            cout: 16,
+            din: 3,
+            hin: 5,
+            win: 67,
+            ..s
+        },
+        true,
+        false,
+        true,
+    );
+    check_conv3d_t(
+        &g,
+        213,
+        conv3d::Conv3dShape {
+            cin: 6,
+            cout: 7,
+            din: 9,
+            hin: 5,
+            win: 11,
+            stride: 1,
+            cost: Some(3),
+        },
+        true,
+        false,
+        true,
+    );
+    check_costconv_t(
+        &g,
+        214,
+        conv3d::Conv3dShape {
+            cin: 10,
+            cout: 7,
+            din: 19,
+            hin: 5,
+            win: 13,
+            stride: 2,
+            cost: Some(5),
+        },
+        true,
+        true,
+    );
+    let d = deconv3d::Deconv3dShape {
+        cin: 6,
+        cout: 5,
+        din: 3,
+        hin: 4,
+        win: 35,
+    };
+    check_deconv_t(&g, 215, d, true, true, true);
+    check_deconv_t(
+        &g,
+        216,
+        deconv3d::Deconv3dShape {
+            cin: 8,
+            cout: 1,
+            ..d
+        },
+        false,
+        false,
+        true,
+    );
+    for (i, mode) in [
+        ccv::Mode::Categorical,
+        ccv::Mode::Hierarchical,
+        ccv::Mode::Continuous,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        check_ccv_t(&g, 220 + i as u64, mode, 5, 2, false, true);
+        check_ccv_t(&g, 230 + i as u64, mode, 5, 2, true, true);
+    }
+    check_soft_argmin_t(&g, 240, 192, 7, 13, 5, 11, 3.0, true);
+    check_fused_t(
+        &g,
+        241,
+        soft_argmin::FusedShape {
+            cin: 5,
+            din: 9,
+            hin: 5,
+            win: 7,
+            ho: 9,
+            wo: 13,
+        },
+        true,
+    );
+    // tiled: slabs whose windows start at unaligned f16 elements
+    let t = gpu_with(Some(12 << 10));
+    check_conv3d_t(&t, 250, s, true, true, true);
+    check_deconv_t(&t, 251, d, true, true, true);
+    check_soft_argmin_t(&t, 252, 192, 7, 13, 7, 12, 3.0, true);
 }

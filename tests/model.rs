@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use ccvnorm::error::ModelError;
 use ccvnorm::model::weights::{self, MemorySource, SafetensorsFile, WeightSource};
-use ccvnorm::model::{Engine, Frame, Variant};
+use ccvnorm::model::{Engine, Frame, Storage, Variant};
 use ccvnorm::tensorfile::read_f32;
 use common::*;
 
@@ -337,7 +337,7 @@ fn frames_too_large_for_the_memory_budget_are_refused_before_allocating() {
         .unwrap();
         Engine::from_file(g, &dir.join("weights.safetensors")).unwrap()
     };
-    let need = Engine::planned_peak_bytes(&spec, 64, 128, u64::MAX);
+    let need = Engine::planned_peak_bytes(&spec, 64, 128, u64::MAX, Storage::F32);
     match open(need / 2).infer(&inp.frame()) {
         Err(ModelError::Gpu(GpuError::TooLarge {
             needed_mib,
@@ -372,4 +372,85 @@ fn a_lost_device_gives_an_error_not_a_hang_or_panic() {
     assert!(t.elapsed().as_secs() < 60, "took {:?}", t.elapsed());
     let msg = err.to_string();
     assert!(msg.contains("lost") || msg.contains("GPU"), "{msg}");
+}
+
+/// f16 activation storage against the f32 PyTorch fixtures: every 3D intermediate within f16's
+/// accumulated rounding (relative L2), and the disparity within a small fraction of a pixel.
+/// Returns (max abs, mean abs) disparity error in px.
+fn check_f16(variant: &str, size: &str) -> (f32, f64) {
+    let dir = fixtures().join(variant);
+    let g = gpu();
+    let mut engine = Engine::from_file(g.clone(), &dir.join("weights.safetensors")).unwrap();
+    engine.set_storage(Storage::F16).unwrap();
+    let inp = inputs(&dir.join(format!("inputs_{size}.safetensors")));
+    let exp = SafetensorsFile::open(&dir.join(format!("expected_{size}.safetensors"))).unwrap();
+    let want = read_f32(
+        &exp,
+        "disparity",
+        &[Some(1), Some(1), Some(inp.h), Some(inp.w)],
+    )
+    .unwrap()
+    .data;
+    let (_, dumps) = engine.debug_run(&inp.frame()).unwrap();
+    let mut worst = (0f64, String::new());
+    let mut layers = 0;
+    for d in dumps.iter().filter(|d| d.shape.len() == 5) {
+        let name = &d.name;
+        if exp.get(&format!("{name}.idx")).is_none() {
+            continue;
+        }
+        let idx = i64s(&exp, &format!("{name}.idx"));
+        let val = read_f32(&exp, &format!("{name}.val"), &[Some(idx.len())])
+            .unwrap()
+            .data;
+        let got: Vec<f32> = idx.iter().map(|&i| d.data[i as usize]).collect();
+        let num: f64 = got
+            .iter()
+            .zip(&val)
+            .map(|(a, b)| ((a - b) as f64).powi(2))
+            .sum();
+        let den: f64 = val.iter().map(|b| (*b as f64).powi(2)).sum();
+        let rel = (num / den.max(1e-30)).sqrt();
+        assert!(
+            got.iter().all(|v| v.is_finite()),
+            "{variant}/{size} {name}: non-finite f16 value"
+        );
+        if rel > worst.0 {
+            worst = (rel, name.clone());
+        }
+        layers += 1;
+    }
+    assert!(
+        layers >= 15,
+        "{variant}/{size}: only {layers} 3D intermediates compared"
+    );
+    let disp = engine.infer(&inp.frame()).unwrap();
+    let diffs: Vec<f32> = disp.iter().zip(&want).map(|(a, b)| (a - b).abs()).collect();
+    let max = diffs.iter().fold(0f32, |m, &d| m.max(d));
+    let mean = diffs.iter().map(|&d| d as f64).sum::<f64>() / diffs.len() as f64;
+    eprintln!(
+        "{variant}/{size} f16 storage: worst 3D intermediate {} relative L2 {:e}; disparity max {max:e} px, mean {mean:e} px",
+        worst.1, worst.0
+    );
+    assert!(
+        worst.0 < 3e-3,
+        "{variant}/{size}: f16 intermediate {} off by relative L2 {:e}",
+        worst.1,
+        worst.0
+    );
+    (max, mean)
+}
+
+#[test]
+fn f16_storage_tracks_the_f32_reference() {
+    // measured on lavapipe: intermediates within 8e-4 relative L2; disparity mean error 0.011 to
+    // 0.014 px, max 0.22 to 0.78 px (the fixtures' random weights give flat, sensitive cost volumes;
+    // the categorical mode's kernels are covered in tests/kernels.rs)
+    for v in ["categorical_hier", "continuous", "gcnet"] {
+        let (max, mean) = check_f16(v, "64x128");
+        assert!(
+            max < 1.5 && mean < 0.03,
+            "{v}: f16 disparity max {max} px, mean {mean} px"
+        );
+    }
 }

@@ -15,7 +15,7 @@ use ccvnorm::io::{
 };
 use ccvnorm::metrics::MAX_EVAL_DEPTH_M;
 use ccvnorm::model::weights::{self, SafetensorsFile};
-use ccvnorm::model::{Engine, Frame, ModelSpec};
+use ccvnorm::model::{Engine, Frame, ModelSpec, Storage};
 
 // ---------------------------------------------------------------------------------------------------------------
 // Device
@@ -26,9 +26,33 @@ pub struct DeviceArgs {
     /// auto (a GPU if present, else lavapipe), gpu, or cpu. Default: $CCVNORM_DEVICE or auto.
     #[arg(long)]
     pub device: Option<String>,
+    /// Storage of the 3D cost-volume activations: f32 (default, exact) or f16 (half the memory and
+    /// traffic, arithmetic still f32; needs the adapter's SHADER_F16).
+    #[arg(long, value_enum)]
+    pub storage: Option<StorageArg>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StorageArg {
+    F32,
+    F16,
 }
 
 impl DeviceArgs {
+    pub fn storage(&self) -> Storage {
+        match self.storage {
+            Some(StorageArg::F16) => Storage::F16,
+            _ => Storage::F32,
+        }
+    }
+
+    /// Loads a weights file onto `gpu` with the chosen activation storage.
+    pub fn engine(&self, gpu: Arc<Gpu>, weights: &Path) -> Result<Engine> {
+        let mut engine = Engine::from_file(gpu, weights)?;
+        engine.set_storage(self.storage())?;
+        Ok(engine)
+    }
+
     pub fn open(&self) -> Result<Arc<Gpu>> {
         let choice = match &self.device {
             Some(d) => d.parse::<DeviceChoice>()?,

@@ -140,7 +140,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let t0 = Instant::now();
     let gpu = a.dev.open()?;
     let device = gpu.describe();
-    let mut engine = Engine::from_file(gpu, &weights)?;
+    let mut engine = a.dev.engine(gpu, &weights)?;
     let load_s = t0.elapsed().as_secs_f64();
     println!("timing: load {load_s:.2} s (device + weights)");
 

@@ -141,19 +141,21 @@ pub fn run_job(job: &InferJob) -> Result<()> {
     }
     let t0 = Instant::now();
     let gpu = job.dev.open()?;
-    let mut engine = Engine::from_file(gpu.clone(), &weights)?;
+    let mut engine = job.dev.engine(gpu.clone(), &weights)?;
     let load = t0.elapsed();
     let (wp, hp) = (w.div_ceil(32) * 32, h.div_ceil(32) * 32);
     println!(
-        "plan: {w}x{h}{}, {:.1} GMAC, about {:.0} MiB of device memory",
+        "plan: {w}x{h}{}, {:.1} GMAC, about {:.0} MiB of device memory ({} activations)",
         if (wp, hp) != (w, h) {
             format!(" (padded to {wp}x{hp})")
         } else {
             String::new()
         },
         Engine::macs(&spec, h, w) as f64 / 1e9,
-        Engine::planned_peak_bytes(&spec, h, w, gpu.limits.max_buffer_size) as f64
-            / (1 << 20) as f64
+        Engine::planned_peak_bytes(&spec, h, w, gpu.limits.max_buffer_size, engine.storage())
+            as f64
+            / (1 << 20) as f64,
+        engine.storage().name()
     );
 
     if gpu.is_cpu() {

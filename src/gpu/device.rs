@@ -64,6 +64,9 @@ pub struct Gpu {
     /// Timestamp queries are enabled (the adapter has `TIMESTAMP_QUERY`): [`Gpu::time_steps`] then
     /// measures device time.
     pub timestamps: bool,
+    /// The device has WGSL `f16` (SHADER_F16: 16-bit storage and arithmetic), which f16 activation
+    /// storage needs.
+    pub shader_f16: bool,
     pub(crate) kernels: crate::kernels::KernelCache,
     lost: Arc<Mutex<Option<String>>>,
     uncaptured: Arc<Mutex<Vec<String>>>,
@@ -155,13 +158,17 @@ impl Gpu {
         let info = adapter.get_info();
         let limits = adapter.limits();
         let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
+        let shader_f16 = adapter.features().contains(wgpu::Features::SHADER_F16);
+        let mut features = wgpu::Features::empty();
+        if timestamps {
+            features |= wgpu::Features::TIMESTAMP_QUERY;
+        }
+        if shader_f16 {
+            features |= wgpu::Features::SHADER_F16;
+        }
         let desc = wgpu::DeviceDescriptor {
             label: Some("ccvnorm"),
-            required_features: if timestamps {
-                wgpu::Features::TIMESTAMP_QUERY
-            } else {
-                wgpu::Features::empty()
-            },
+            required_features: features,
             required_limits: limits.clone(),
             ..Default::default()
         };
@@ -213,6 +220,7 @@ impl Gpu {
             memory_budget,
             max_binding: (cap / 256).max(1) * 256,
             timestamps,
+            shader_f16,
             kernels: Default::default(),
             lost,
             uncaptured,

@@ -130,7 +130,7 @@ pub fn record(
             _p: 0,
         };
         steps.push(gpu.step(
-            KernelKey::CcvNorm(mode),
+            KernelKey::CcvNorm(mode, super::Io::of(&x, &x)),
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[cond.whole(), BufRange::whole(tables), sk.bind(sw)],

@@ -151,6 +151,7 @@ pub fn record_with(
         xb,
         stride: s.stride,
         ccv: super::ccvnorm::Fused::key(ccv),
+        io: super::Io::of(&input, &out),
     };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {

@@ -228,6 +228,7 @@ pub fn record(
         steps.push(gpu.step(
             KernelKey::CostCombine {
                 ccv: super::ccvnorm::Fused::key(ccv),
+                io: super::Io::of(&maps, &out),
             },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),

@@ -197,6 +197,7 @@ pub fn record_with(
                 ocb: w.ocb,
                 xb,
                 ccv: super::ccvnorm::Fused::key(ccv),
+                io: super::Io::of(&input, &out),
             },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
@@ -294,7 +295,10 @@ fn record_c1(
             nw: 0,
         };
         steps.push(gpu.step_grid(
-            KernelKey::Deconv3dC1 { xb },
+            KernelKey::Deconv3dC1 {
+                xb,
+                io: super::Io::of(&input, &out),
+            },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[

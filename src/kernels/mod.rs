@@ -72,15 +72,18 @@ pub enum KernelKey {
         xb: u32,
         stride: u32,
         ccv: u32,
+        io: Io,
     },
     Deconv3d {
         ocb: u32,
         xb: u32,
         ccv: u32,
+        io: Io,
     },
     /// Transposed conv to one output channel (l37), vec4s over input channels.
     Deconv3dC1 {
         xb: u32,
+        io: Io,
     },
     /// The 2D per-view maps of the factored cost-volume conv (l19, l21).
     CostPrep {
@@ -96,13 +99,40 @@ pub enum KernelKey {
     /// Sums the maps into the cost-volume conv's output.
     CostCombine {
         ccv: u32,
+        io: Io,
     },
     LidarCategorical,
     LidarContinuous,
-    CcvNorm(ccvnorm::Mode),
-    SoftArgmin,
+    CcvNorm(ccvnorm::Mode, Io),
+    SoftArgmin(Io),
     /// The last transposed conv (to one channel) fused with the soft-argmin.
-    DeconvSoftArgmin,
+    DeconvSoftArgmin(Io),
+}
+
+/// Storage types of a kernel's activation bindings: its input (`TI` in the shader) and its output
+/// and skip (`TO`), f32 or f16 (f16 storage: loaded into f32, computed in f32, rounded on store).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct Io {
+    pub in_f16: bool,
+    pub out_f16: bool,
+}
+
+impl Io {
+    /// The storage types of tensors `input` and `out`.
+    pub fn of(input: &TRef<'_>, out: &TRef<'_>) -> Io {
+        Io {
+            in_f16: input.elem == 2,
+            out_f16: out.elem == 2,
+        }
+    }
+    fn defines(self, k: &mut KernelDef) {
+        let t = |h: bool| if h { "f16" } else { "f32" }.to_string();
+        let any = self.in_f16 || self.out_f16;
+        k.defines
+            .push(("ENABLE", if any { "enable f16;" } else { "" }.into()));
+        k.defines.push(("TI", t(self.in_f16)));
+        k.defines.push(("TO", t(self.out_f16)));
+    }
 }
 
 struct KernelDef {
@@ -171,9 +201,11 @@ impl KernelKey {
                 xb,
                 stride,
                 ccv,
+                io,
             } => {
                 let mut k = d(source::CONV3D, "main", "wrrww");
                 k.epilogue(ccv, 6, true);
+                io.defines(&mut k);
                 k.defines.push(("COST", (cost as u32).to_string()));
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k.defines.push(("XB", xb.to_string()));
@@ -181,16 +213,18 @@ impl KernelKey {
                 k.defines.push(("NL", ((xb - 1) * stride + 3).to_string()));
                 k
             }
-            KernelKey::Deconv3d { ocb, xb, ccv } => {
+            KernelKey::Deconv3d { ocb, xb, ccv, io } => {
                 let mut k = d(source::DECONV3D, "main", "wrrww");
                 k.epilogue(ccv, 6, true);
+                io.defines(&mut k);
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k.defines.push(("XB", xb.to_string()));
                 k.defines.push(("NL", (xb + 1).to_string()));
                 k
             }
-            KernelKey::Deconv3dC1 { xb } => {
+            KernelKey::Deconv3dC1 { xb, io } => {
                 let mut k = d(source::DECONV3D_C1, "main", "wrrw");
+                io.defines(&mut k);
                 k.defines.push(("XB", xb.to_string()));
                 k.defines.push(("NL", (xb + 1).to_string()));
                 k
@@ -203,9 +237,10 @@ impl KernelKey {
                 k.defines.push(("NL", ((xb - 1) * stride + 3).to_string()));
                 k
             }
-            KernelKey::CostCombine { ccv } => {
+            KernelKey::CostCombine { ccv, io } => {
                 let mut k = d(source::COST_COMBINE, "main", "wwwrw");
                 k.epilogue(ccv, 6, true);
+                io.defines(&mut k);
                 k
             }
             KernelKey::CcvHierPrep => d(source::CCV_HIER_PREP, "main", "wrw"),
@@ -213,14 +248,23 @@ impl KernelKey {
             KernelKey::PeakCopy => d(source::PEAK, "copy", "ww"),
             KernelKey::LidarCategorical => d(source::LIDAR, "categorical", "ww"),
             KernelKey::LidarContinuous => d(source::LIDAR, "continuous", "ww"),
-            KernelKey::CcvNorm(mode) => {
+            KernelKey::CcvNorm(mode, io) => {
                 let mut k = d(source::CCVNORM, "main", "");
                 k.epilogue(1 + mode as u32, 1, false);
                 k.access.push_str("ww");
+                io.defines(&mut k);
                 k
             }
-            KernelKey::SoftArgmin => d(source::SOFT_ARGMIN, "main", "www"),
-            KernelKey::DeconvSoftArgmin => d(source::DECONV_SOFT_ARGMIN, "main", "wrrww"),
+            KernelKey::SoftArgmin(io) => {
+                let mut k = d(source::SOFT_ARGMIN, "main", "www");
+                io.defines(&mut k);
+                k
+            }
+            KernelKey::DeconvSoftArgmin(io) => {
+                let mut k = d(source::DECONV_SOFT_ARGMIN, "main", "wrrww");
+                io.defines(&mut k);
+                k
+            }
         }
     }
 }
@@ -571,7 +615,7 @@ pub struct Window {
     pub offset: u64,
     /// Byte size of the binding.
     pub size: u64,
-    /// Element index (f32 units) of the tensor at the start of the binding.
+    /// Element index (in the tensor's elements) of the tensor at the start of the binding.
     pub elem_off: u32,
 }
 
@@ -582,6 +626,8 @@ pub struct TRef<'a> {
     pub buf: &'a wgpu::Buffer,
     pub base: u64,
     pub bytes: u64,
+    /// Bytes per element: 4 (f32) or 2 (f16 storage).
+    pub elem: u64,
 }
 
 impl<'a> From<&'a wgpu::Buffer> for TRef<'a> {
@@ -590,34 +636,45 @@ impl<'a> From<&'a wgpu::Buffer> for TRef<'a> {
             buf,
             base: 0,
             bytes: buf.size(),
+            elem: 4,
         }
     }
 }
 
 impl<'a> TRef<'a> {
-    /// The aligned window that covers elements `[lo, hi)` (4-byte elements) of the tensor.
+    /// A whole buffer holding f16 elements.
+    pub fn f16(buf: &'a wgpu::Buffer) -> Self {
+        TRef {
+            elem: 2,
+            ..TRef::from(buf)
+        }
+    }
+    /// The aligned window that covers elements `[lo, hi)` of the tensor.
     /// For a [`TRef::view`] with an unaligned base the window may start before the view; `elem_off`
     /// is then negative, as a wrapping u32 (the shaders subtract it with wrapping u32 arithmetic).
     pub fn window(&self, gpu: &Gpu, lo: u64, hi: u64) -> Window {
         let align = gpu.limits.min_storage_buffer_offset_alignment as u64;
-        let start = (self.base + lo * 4) / align * align;
-        let end = (self.base + hi * 4)
+        let e = self.elem;
+        let start = (self.base + lo * e) / align * align;
+        let end = (self.base + hi * e)
             .min(self.base + self.bytes)
             .max(start + 4);
         Window {
             offset: start,
             size: (end - start).div_ceil(4) * 4,
-            elem_off: ((start as i64 - self.base as i64) / 4) as i32 as u32,
+            elem_off: ((start as i64 - self.base as i64) / e as i64) as i32 as u32,
         }
     }
     /// Elements `[lo, lo + len)` as a tensor of their own. Its base need not be aligned, so bind it
     /// through [`TRef::window`] only (not `whole` / `first`).
     pub fn view(&self, lo: u64, len: u64) -> TRef<'a> {
-        assert!((lo + len) * 4 <= self.bytes, "view out of the tensor");
+        let e = self.elem;
+        assert!((lo + len) * e <= self.bytes, "view out of the tensor");
         TRef {
             buf: self.buf,
-            base: self.base + lo * 4,
-            bytes: len * 4,
+            base: self.base + lo * e,
+            bytes: len * e,
+            elem: e,
         }
     }
     /// The binding of a window.
@@ -761,9 +818,13 @@ mod tests {
                 .chain((b0 == 6).then(|| (id.to_string(), 0)))
                 .chain((b0 == 6).then(|| (source::CCV_HIER_EPILOGUE.to_string(), 1)))
                 .collect();
-            for ((ocb4, xb, st), (epi, mode)) in [(1, 1, 1), (2, 4, 2), (4, 4, 1), (2, 3, 1)]
-                .into_iter()
-                .flat_map(|t| epis.iter().cloned().map(move |e| (t, e)))
+            for (((ocb4, xb, st), (epi, mode)), (ti, to)) in
+                [(1, 1, 1), (2, 4, 2), (4, 4, 1), (2, 3, 1)]
+                    .into_iter()
+                    .flat_map(|t| epis.iter().cloned().map(move |e| (t, e)))
+                    .flat_map(|t| {
+                        [("f32", "f32"), ("f16", "f16"), ("f32", "f16")].map(|io| (t.clone(), io))
+                    })
             {
                 let epi_is_ccv = epi != id;
                 let hoisted = epi.contains("hoisted");
@@ -778,13 +839,19 @@ mod tests {
                     ("S", format!("{st}")),
                     ("NL", format!("{}", (xb - 1) * st + 3)),
                     ("COST", format!("{}", xb % 2)),
+                    (
+                        "ENABLE",
+                        if to == "f16" { "enable f16;" } else { "" }.into(),
+                    ),
+                    ("TI", ti.into()),
+                    ("TO", to.into()),
                 ];
                 let s = preprocess(src, &defs);
                 let module = naga::front::wgsl::parse_str(&s)
                     .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(&s)));
                 naga::valid::Validator::new(
                     naga::valid::ValidationFlags::all(),
-                    naga::valid::Capabilities::empty(),
+                    naga::valid::Capabilities::SHADER_FLOAT16,
                 )
                 .validate(&module)
                 .unwrap_or_else(|e| panic!("{name}: {e:?}"));

@@ -69,7 +69,7 @@ pub fn record(
             _p: [0; 2],
         };
         steps.push(gpu.step(
-            KernelKey::SoftArgmin,
+            KernelKey::SoftArgmin(super::Io::of(&cost, &out)),
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[cost.bind(cw)],
@@ -165,7 +165,7 @@ pub fn record_fused(
             _p: 0,
         };
         steps.push(gpu.step_grid(
-            KernelKey::DeconvSoftArgmin,
+            KernelKey::DeconvSoftArgmin(super::Io::of(&input, &out)),
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[

@@ -53,12 +53,35 @@ struct Prepared {
 /// The smallest input side the network accepts.
 pub const MIN_SIDE: u32 = 32;
 
+/// How the activations of the cost-volume network (l19 to l37, the 3D tensors that hold almost all
+/// of a frame's memory and traffic) are stored. Arithmetic is f32 either way; the 2D features, the
+/// LiDAR maps and the disparity are always f32.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Storage {
+    /// Exact to the f32 reference.
+    #[default]
+    F32,
+    /// Half the activation memory and traffic; each stored activation is rounded to f16 (needs the
+    /// adapter's SHADER_F16).
+    F16,
+}
+
+impl Storage {
+    pub fn name(self) -> &'static str {
+        match self {
+            Storage::F32 => "f32",
+            Storage::F16 => "f16",
+        }
+    }
+}
+
 /// A loaded model on a device.
 pub struct Engine {
     gpu: Arc<Gpu>,
     pub spec: ModelSpec,
     weights: DeviceWeights,
     plans: HashMap<(u32, u32), Prepared>,
+    storage: Storage,
 }
 
 impl Engine {
@@ -200,7 +223,29 @@ impl Engine {
                 l37,
             },
             plans: HashMap::new(),
+            storage: Storage::F32,
         })
+    }
+
+    /// Selects the activation storage of the frames that follow (recorded plans are dropped). f16
+    /// needs the adapter's SHADER_F16; without it this is an error naming the adapter.
+    pub fn set_storage(&mut self, storage: Storage) -> Result<(), GpuError> {
+        if storage == Storage::F16 && !self.gpu.shader_f16 {
+            return Err(GpuError::Unsupported {
+                adapter: self.gpu.info.name.clone(),
+                feature: "SHADER_F16".into(),
+                what: "f16 activation storage".into(),
+            });
+        }
+        if storage != self.storage {
+            self.plans.clear();
+            self.storage = storage;
+        }
+        Ok(())
+    }
+
+    pub fn storage(&self) -> Storage {
+        self.storage
     }
 
     /// Dispatches recorded for frames of `h x w` (after the first such frame), and the ops they came from.
@@ -216,13 +261,17 @@ impl Engine {
 
     /// Bytes the plan for an `h x w` frame allocates (without allocating anything), with arenas of at
     /// most `cap` bytes (the device's `max_buffer_size`).
-    pub fn planned_peak_bytes(spec: &ModelSpec, h: u32, w: u32, cap: u64) -> u64 {
-        super::plan::production(spec, h, w, cap).1.peak_bytes()
+    pub fn planned_peak_bytes(spec: &ModelSpec, h: u32, w: u32, cap: u64, storage: Storage) -> u64 {
+        super::plan::production(spec, h, w, cap, storage == Storage::F16)
+            .1
+            .peak_bytes()
     }
 
     /// Multiply-accumulates of one `h x w` frame.
     pub fn macs(spec: &ModelSpec, h: u32, w: u32) -> u64 {
-        super::plan::production(spec, h, w, u64::MAX).0.macs()
+        super::plan::production(spec, h, w, u64::MAX, false)
+            .0
+            .macs()
     }
 
     fn check_frame(&self, f: &Frame) -> Result<(), ModelError> {
@@ -282,10 +331,11 @@ impl Engine {
         if !self.plans.contains_key(&key) {
             // the debug plan keeps every output (l36 not in place, l37 not fused) to dump it
             let cap = self.gpu.limits.max_buffer_size;
+            let half = self.storage == Storage::F16;
             let (graph, memory) = if reuse {
-                super::plan::production(&self.spec, h, w, cap)
+                super::plan::production(&self.spec, h, w, cap, half)
             } else {
-                let g = Graph::build(&self.spec, h, w, false, false);
+                let g = Graph::build(&self.spec, h, w, false, false, half);
                 let m = MemoryPlan::new(&g, false, cap);
                 (g, m)
             };
@@ -473,9 +523,18 @@ impl Engine {
         let p = &prep.plan;
         let mut dumps = Vec::new();
         for (t, info) in p.graph.tensors.iter().enumerate() {
-            let data =
+            let data = if info.elem == 2 {
+                let bytes = self
+                    .gpu
+                    .read_bytes(p.tensor(t).buf, p.tensor(t).base, info.bytes)?;
+                bytes
+                    .chunks_exact(2)
+                    .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
+                    .collect()
+            } else {
                 self.gpu
-                    .read_f32(p.tensor(t).buf, p.tensor(t).base, (info.bytes / 4) as usize)?;
+                    .read_f32(p.tensor(t).buf, p.tensor(t).base, (info.bytes / 4) as usize)?
+            };
             match info.layout {
                 Layout::Nchw { n, c, h, w } => {
                     if info.name == "feat" {

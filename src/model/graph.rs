@@ -36,6 +36,8 @@ pub enum Layout {
 pub struct TensorInfo {
     pub name: String,
     pub bytes: u64,
+    /// Bytes per element: 4, or 2 for the cost-volume network's tensors under f16 storage.
+    pub elem: u64,
     /// Inputs and outputs keep their own buffers across frames.
     pub persistent: bool,
     pub layout: Layout,
@@ -188,6 +190,8 @@ pub struct Graph {
     pub wp: u32,
     pub ho: u32,
     pub wo: u32,
+    /// The 3D (`Dchw`) tensors are stored as f16.
+    pub half: bool,
 }
 
 /// Rounds up to the next multiple of 32 (the network needs it; see the README on padding).
@@ -197,14 +201,20 @@ pub fn pad32(n: u32) -> u32 {
 
 impl Graph {
     fn tensor(&mut self, name: &str, layout: Layout, persistent: bool) -> T {
+        let elem = if self.half && matches!(layout, Layout::Dchw { .. }) {
+            2
+        } else {
+            4
+        };
         let bytes = match &layout {
-            Layout::Nchw { n, c, h, w } => (n * c * h * w * 4) as u64,
-            Layout::Dchw { d, c, h, w } => (d * c * h * w * 4) as u64,
+            Layout::Nchw { n, c, h, w } => (n * c * h * w) as u64 * 4,
+            Layout::Dchw { d, c, h, w } => (d * c * h * w) as u64 * elem,
             Layout::Raw => unreachable!("raw tensors use raw()"),
         };
         self.tensors.push(TensorInfo {
             name: name.into(),
             bytes,
+            elem,
             persistent,
             layout,
         });
@@ -214,6 +224,7 @@ impl Graph {
         self.tensors.push(TensorInfo {
             name: name.into(),
             bytes,
+            elem: 4,
             persistent: false,
             layout: Layout::Raw,
         });
@@ -223,8 +234,16 @@ impl Graph {
     /// The whole network for an `ho x wo` input, run at the padded size. `production` lets l36 add onto
     /// x20 in place (the debug plan keeps every layer's output); `fused_tail` runs l37 and the
     /// soft-argmin as one kernel (the cost volume is not stored); without it l37's output is a tensor
-    /// (debug dumps).
-    pub fn build(spec: &ModelSpec, ho: u32, wo: u32, production: bool, fused_tail: bool) -> Graph {
+    /// (debug dumps). `half`: the 3D tensors (every activation of the cost-volume network, l19 to
+    /// l37) are stored as f16; the 2D features, the LiDAR maps and the disparity stay f32.
+    pub fn build(
+        spec: &ModelSpec,
+        ho: u32,
+        wo: u32,
+        production: bool,
+        fused_tail: bool,
+        half: bool,
+    ) -> Graph {
         let (hp, wp) = (pad32(ho), pad32(wo));
         let mut g = Graph {
             tensors: vec![],
@@ -236,6 +255,7 @@ impl Graph {
             wp,
             ho,
             wo,
+            half,
         };
         let (h, w) = (hp as usize, wp as usize);
         g.img = g.tensor(

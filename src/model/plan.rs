@@ -95,10 +95,11 @@ pub fn production(
     h: u32,
     w: u32,
     cap: u64,
+    half: bool,
 ) -> (Graph, MemoryPlan) {
-    let plain = Graph::build(spec, h, w, true, false);
+    let plain = Graph::build(spec, h, w, true, false, half);
     let pm = MemoryPlan::new(&plain, true, cap);
-    let fused = Graph::build(spec, h, w, true, true);
+    let fused = Graph::build(spec, h, w, true, true, half);
     let fm = MemoryPlan::new(&fused, true, cap);
     if fm.peak_bytes() < pm.peak_bytes() {
         (fused, fm)
@@ -139,6 +140,7 @@ impl Plan {
             buf: &self.buffers[a],
             base,
             bytes: self.graph.tensors[t].bytes,
+            elem: self.graph.tensors[t].elem,
         }
     }
 
@@ -168,6 +170,7 @@ impl Plan {
                 buf: &buffers[a],
                 base,
                 bytes: graph.tensors[t].bytes,
+                elem: graph.tensors[t].elem,
             }
         };
         // a fused CCVNorm's conditioning map and tables
@@ -408,12 +411,14 @@ mod tests {
                 c3: 128,
                 maxdisp: 192,
             };
-            for (h, w, cap, fused) in [
-                (64, 128, u64::MAX, true),
-                (50, 90, 1 << 22, false),
-                (352, 1216, 1 << 31, true),
+            for (h, w, cap, fused, half) in [
+                (64, 128, u64::MAX, true, false),
+                (50, 90, 1 << 22, false, false),
+                (352, 1216, 1 << 31, true, false),
+                (64, 128, u64::MAX, true, true),
+                (50, 90, 1 << 22, false, true),
             ] {
-                let g = Graph::build(&spec, h, w, fused, fused);
+                let g = Graph::build(&spec, h, w, fused, fused, half);
                 let m = MemoryPlan::new(&g, true, cap);
                 let n = g.tensors.len();
                 let (mut first, mut last) = (vec![usize::MAX; n], vec![0; n]);

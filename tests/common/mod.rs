@@ -63,3 +63,66 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f32], atol: f32, rtol: f32,
         "{what}: relative L2 {rel:e} > {rel_l2:e} (max abs {max_abs:e})"
     );
 }
+
+/// `v` rounded to the nearest f16 where `half` (the values f16 storage holds), else unchanged.
+pub fn f16_round(half: bool, mut v: Vec<f32>) -> Vec<f32> {
+    if half {
+        v.iter_mut()
+            .for_each(|x| *x = half::f16::from_f32(*x).to_f32());
+    }
+    v
+}
+
+/// Uploads `v` as f32, or as f16 where `half`.
+pub fn upload_t(g: &Gpu, label: &str, v: &[f32], half: bool) -> wgpu::Buffer {
+    if half {
+        let h: Vec<half::f16> = v.iter().map(|&x| half::f16::from_f32(x)).collect();
+        g.upload(label, &pad_f16(h)).unwrap()
+    } else {
+        g.upload(label, v).unwrap()
+    }
+}
+
+fn pad_f16(mut h: Vec<half::f16>) -> Vec<half::f16> {
+    h.resize(h.len().div_ceil(2).max(1) * 2, half::f16::ZERO);
+    h
+}
+
+/// [`poisoned`] with f16 elements where `half`.
+pub fn poisoned_t(g: &Gpu, label: &str, len: usize, half: bool) -> wgpu::Buffer {
+    if !half {
+        return poisoned(g, label, len);
+    }
+    upload_t(g, label, &vec![f32::NAN; len], true)
+}
+
+/// Reads `len` elements (f16 where `half`) as f32.
+pub fn read_t(g: &Gpu, buf: &wgpu::Buffer, len: usize, half: bool) -> Vec<f32> {
+    if !half {
+        return g.read_f32(buf, 0, len).unwrap();
+    }
+    let bytes = g.read_bytes(buf, 0, (len * 2) as u64).unwrap();
+    bytes
+        .chunks_exact(2)
+        .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
+        .collect()
+}
+
+/// The tensor of a whole buffer, f16 where `half`.
+pub fn tref(buf: &wgpu::Buffer, half: bool) -> ccvnorm::kernels::TRef<'_> {
+    if half {
+        ccvnorm::kernels::TRef::f16(buf)
+    } else {
+        buf.into()
+    }
+}
+
+/// The per-element relative tolerance of an output: `rtol`, or f16's rounding (half an ulp is
+/// 2^-11 relative) plus the f32 accumulation's where the output is stored as f16.
+pub fn rtol_t(half: bool, rtol: f32) -> f32 {
+    if half {
+        rtol + 1e-3
+    } else {
+        rtol
+    }
+}
