@@ -54,7 +54,7 @@ fn main() {
         .map(|i| if i % 23 == 0 { 18.0 } else { 0.0 })
         .collect();
     println!(
-        "{:38} {:>9} {:>8} {:>12} {:>12} {:>9} {:>10}",
+        "{:50} {:>9} {:>8} {:>12} {:>12} {:>9} {:>10}",
         "model", "size", "GMAC", "first ms", "steady ms", "GFLOP/s", "peak MiB"
     );
     let f = Frame {
@@ -115,7 +115,7 @@ fn main() {
             e.storage().name()
         );
         println!(
-            "{name:38} {:>9} {:>8.1} {first:>12.1} {med:>12.1} {:>9.2} {peak:>10.1}",
+            "{name:50} {:>9} {:>8.1} {first:>12.1} {med:>12.1} {:>9.2} {peak:>10.1}",
             format!("{h}x{w}"),
             macs / 1e9,
             2.0 * macs / med / 1e6

@@ -2,7 +2,8 @@
 //! device's measured peak (kernels::peak: a multiply-add throughput kernel and a copy kernel, run
 //! first). Times are GPU timestamp queries around the kernel's compute pass where the device has
 //! them, else wall clock around one submission; median of repeats, the first run (which compiles the
-//! pipeline) not counted.
+//! pipeline) not counted. Where the adapter has SHADER_F16, the 3D layers are also timed with f16
+//! activation storage (rows marked f16; their GB/s counts 2-byte elements).
 //!
 //! cargo bench --bench kernels [-- H W]   (default 64x128 layer sizes: the input size of one frame)
 
@@ -10,7 +11,7 @@ use std::time::Instant;
 
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
 use ccvnorm::kernels::{
-    ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step,
+    ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef,
 };
 
 fn wanted(name: &str) -> bool {
@@ -265,6 +266,27 @@ fn main() {
             2.0 * s.macs() as f64,
             4.0 * (s.in_len() + s.out_len()) as f64,
         );
+        if g.shader_f16 && s.cost.is_none() {
+            // the same layer with f16 activation storage (--storage f16)
+            let st = conv3d::record(
+                &g,
+                name,
+                &s,
+                &wts,
+                TRef::f16(&i),
+                None,
+                TRef::f16(&o),
+                true,
+                None,
+            )
+            .unwrap();
+            row(
+                &format!("{name} f16"),
+                median_ms(&g, &st, reps),
+                2.0 * s.macs() as f64,
+                2.0 * (s.in_len() + s.out_len()) as f64,
+            );
+        }
         if let Some(f) = s.cost {
             // the same layer as the model runs it: factored by view (GFLOP/s of the dense equivalent)
             let name = format!("{} factored", &name[..3]);
@@ -351,6 +373,16 @@ fn main() {
             2.0 * s.macs() as f64,
             4.0 * (s.in_len() + s.out_len()) as f64,
         );
+        if g.shader_f16 {
+            let st = deconv3d::record(&g, name, &s, &wts, TRef::f16(&i), None, TRef::f16(&o), true)
+                .unwrap();
+            row(
+                &format!("{name} f16"),
+                median_ms(&g, &st, reps),
+                2.0 * s.macs() as f64,
+                2.0 * (s.in_len() + s.out_len()) as f64,
+            );
+        }
     }
     // l37 fused with the soft-argmin (what the engine runs)
     let fs = soft_argmin::FusedShape {

@@ -3,12 +3,13 @@
 //! upload overlap the device work of the frame before.
 //!
 //! cargo run --release --example stream -- [WEIGHTS.safetensors] [FRAMES] [HEIGHT] [WIDTH]
+//! (CCVNORM_DEVICE picks the device, CCVNORM_STORAGE=f16 the activation storage)
 
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
-use ccvnorm::model::{Engine, Frame};
+use ccvnorm::model::{Engine, Frame, Storage};
 
 /// A synthetic frame: a textured left view, the right view shifted by `shift`, sparse LiDAR on a grid.
 fn synth(h: usize, w: usize, shift: usize, seed: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
@@ -55,6 +56,8 @@ fn main() -> Result<()> {
     println!("device: {}", gpu.describe());
     let mut engine =
         Engine::from_file(gpu, weights.as_ref()).with_context(|| format!("loading {weights}"))?;
+    engine.set_storage(Storage::from_env()?)?;
+    println!("activation storage: {}", engine.storage().name());
     let frames: Vec<_> = (0..n).map(|i| synth(h, w, 8 + i % 5, i)).collect();
     let frame = |i: usize| Frame {
         width: w as u32,

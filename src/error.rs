@@ -36,6 +36,8 @@ pub enum GpuError {
     },
     #[error("invalid device choice '{0}': expected auto, gpu or cpu")]
     BadDeviceChoice(String),
+    #[error("activation storage '{0}' is not one of f32, f16 (--storage or CCVNORM_STORAGE)")]
+    BadStorage(String),
     #[error("adapter '{adapter}' has no {feature}, which {what} needs")]
     Unsupported {
         adapter: String,

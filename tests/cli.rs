@@ -783,3 +783,83 @@ fn devices_and_run_tensors_still_work() {
     ]);
     assert_fails(&o, &["refusing to write an output over an input"]);
 }
+
+/// `--storage f16` runs end to end (stating it and its halved plan), agrees with f32 to a fraction of
+/// a pixel on the real KITTI crop, and a bad CCVNORM_STORAGE is an error that names the setting.
+#[test]
+fn infer_with_f16_storage() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut disp = Vec::new();
+    let mut mib = Vec::new();
+    for storage in ["f32", "f16"] {
+        let out = tmp.path().join(storage);
+        let o = run(&[
+            "infer".as_ref(),
+            "--left".as_ref(),
+            data("kitti/left.png").as_os_str(),
+            "--right".as_ref(),
+            data("kitti/right.png").as_os_str(),
+            "--velodyne".as_ref(),
+            data("kitti/velodyne.bin").as_os_str(),
+            "--calib".as_ref(),
+            data("kitti/calib.txt").as_os_str(),
+            "--crop".as_ref(),
+            "160x96".as_ref(),
+            "--weights".as_ref(),
+            root().join("weights/ccvnorm_full.safetensors").as_os_str(),
+            "--storage".as_ref(),
+            storage.as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ]);
+        let (stdout, _) = assert_ok(&o);
+        assert!(
+            stdout.contains(&format!("({storage} activations)")),
+            "storage stated:\n{stdout}"
+        );
+        let plan = stdout.lines().find(|l| l.starts_with("plan:")).unwrap();
+        let m: f64 = plan
+            .split("about ")
+            .nth(1)
+            .and_then(|s| s.split(' ').next())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("planned MiB in {plan:?}"));
+        mib.push(m);
+        disp.push(read_pfm(out.join("disparity.pfm")).unwrap().data);
+    }
+    assert!(
+        mib[1] < 0.6 * mib[0],
+        "f16 plan {} MiB vs f32 {} MiB",
+        mib[1],
+        mib[0]
+    );
+    let n = disp[0].len();
+    let diffs: Vec<f32> = disp[0]
+        .iter()
+        .zip(&disp[1])
+        .map(|(a, b)| (a - b).abs())
+        .collect();
+    let max = diffs.iter().fold(0f32, |m, &d| m.max(d));
+    let mean = diffs.iter().sum::<f32>() / n as f32;
+    assert!(
+        max < 1.0 && mean < 0.05,
+        "f16 vs f32: max {max} px, mean {mean} px"
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_ccvnorm"))
+        .args(["infer", "--left"])
+        .arg(data("kitti/left.png"))
+        .arg("--right")
+        .arg(data("kitti/right.png"))
+        .arg("--weights")
+        .arg(fixture("gcnet"))
+        .arg("--out")
+        .arg(tmp.path().join("bad"))
+        .env("CCVNORM_STORAGE", "f8")
+        .output()
+        .unwrap();
+    assert_fails(&o, &["'f8'", "CCVNORM_STORAGE"]);
+    assert!(
+        !tmp.path().join("bad").exists(),
+        "no output for a refused run"
+    );
+}

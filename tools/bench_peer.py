@@ -7,7 +7,11 @@ ccvnorm / PyTorch and the largest |disparity difference| in px between the two (
 
     tools/.venv/bin/python tools/bench_peer.py [--weights W.safetensors] [--size HxW | --inputs IN.safetensors]
         [--device cpu|cuda] [--threads 2] [--repeats 3] [--ccvnorm target/release/ccvnorm]
-        [--ccvnorm-device cpu|gpu|auto] [--memory-format auto|contiguous|channels_last_3d] [--json OUT.json]
+        [--ccvnorm-device cpu|gpu|auto] [--storage f32|f16] [--memory-format auto|contiguous|channels_last_3d]
+        [--json OUT.json]
+
+`--storage f16` runs ccvnorm with f16 activation storage in the cost-volume network (CCVNORM_STORAGE=f16 for
+run-tensors and the stream example); PyTorch stays float32, so max |diff| then includes f16's rounding.
 
 Devices. `--device cpu` (the default) runs PyTorch on the CPU with `torch.set_num_threads(--threads)` and
 ccvnorm on lavapipe (Vulkan on the CPU) with LP_NUM_THREADS=--threads (lavapipe's compute thread pool) and
@@ -446,6 +450,8 @@ def main(argv=None):
                     help="stream example binary (default: examples/stream next to --ccvnorm)")
     ap.add_argument("--ccvnorm-device", choices=("cpu", "gpu", "auto"), default=None,
                     help="default: cpu with --device cpu, gpu with --device cuda")
+    ap.add_argument("--storage", choices=("f32", "f16"), default="f32",
+                    help="ccvnorm's activation storage in the cost-volume network (CCVNORM_STORAGE)")
     ap.add_argument("--steady", choices=("auto", "stream", "eval", "none"), default="auto")
     ap.add_argument("--stream-metric", choices=("period", "latency"), default="period",
                     help="steady number from stream: completion interval (default) or its printed latency")
@@ -524,6 +530,7 @@ def main(argv=None):
 
         # ---- ccvnorm
         env = ccvnorm_env(ccv_dev, a.threads)
+        env["CCVNORM_STORAGE"] = a.storage
         log("ccvnorm: device %s%s" % (ccv_dev, (", LP_NUM_THREADS=%s" % env["LP_NUM_THREADS"])
                                       if "LP_NUM_THREADS" in env else ""))
         out_path = os.path.join(tmp, "out.safetensors")
@@ -586,9 +593,9 @@ def main(argv=None):
                fmt_ms(steady["steady_s"] if steady else None), ("%.2f" % ratio) + ("" if steady else "*"),
                "%.3g" % max_diff]
         widths = [max(len(x), len(y)) for x, y in zip(hdr, row)]
-        print("PyTorch %s on %s (%d thread%s) vs ccvnorm --device %s" % (
+        print("PyTorch %s on %s (%d thread%s) vs ccvnorm --device %s --storage %s" % (
             torch.__version__, torch.cuda.get_device_name(0) if cuda else "cpu", a.threads,
-            "" if a.threads == 1 else "s", ccv_dev))
+            "" if a.threads == 1 else "s", ccv_dev, a.storage))
         print("  ".join(x.rjust(n) for x, n in zip(hdr, widths)))
         print("  ".join(x.rjust(n) for x, n in zip(row, widths)))
         for n in notes:
@@ -603,7 +610,8 @@ def main(argv=None):
                                             runs_ms=[t * 1e3 for t in tres[m]["times"]],
                                             warmup_ms=tres[m]["warmup"] * 1e3) for m in modes},
                              layout_max_diff_px=layout_diff, tf32=bool(cuda and a.allow_tf32)),
-                ccvnorm=dict(device_arg=ccv_dev, device=rt["device"], first_frame_ms=rt["first_s"] * 1e3,
+                ccvnorm=dict(device_arg=ccv_dev, storage=a.storage, device=rt["device"],
+                             first_frame_ms=rt["first_s"] * 1e3,
                              run_tensors_wall_ms=rt["wall_s"] * 1e3,
                              steady_ms=steady["steady_s"] * 1e3 if steady else None,
                              steady_source=steady["source"] if steady else None,

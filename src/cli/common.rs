@@ -26,8 +26,8 @@ pub struct DeviceArgs {
     /// auto (a GPU if present, else lavapipe), gpu, or cpu. Default: $CCVNORM_DEVICE or auto.
     #[arg(long)]
     pub device: Option<String>,
-    /// Storage of the 3D cost-volume activations: f32 (default, exact) or f16 (half the memory and
-    /// traffic, arithmetic still f32; needs the adapter's SHADER_F16).
+    /// Storage of the 3D cost-volume activations: f32 (exact) or f16 (half the memory and traffic,
+    /// arithmetic still f32; needs the adapter's SHADER_F16). Default: $CCVNORM_STORAGE or f32.
     #[arg(long, value_enum)]
     pub storage: Option<StorageArg>,
 }
@@ -39,17 +39,18 @@ pub enum StorageArg {
 }
 
 impl DeviceArgs {
-    pub fn storage(&self) -> Storage {
-        match self.storage {
+    pub fn storage(&self) -> Result<Storage> {
+        Ok(match self.storage {
             Some(StorageArg::F16) => Storage::F16,
-            _ => Storage::F32,
-        }
+            Some(StorageArg::F32) => Storage::F32,
+            None => Storage::from_env()?,
+        })
     }
 
     /// Loads a weights file onto `gpu` with the chosen activation storage.
     pub fn engine(&self, gpu: Arc<Gpu>, weights: &Path) -> Result<Engine> {
         let mut engine = Engine::from_file(gpu, weights)?;
-        engine.set_storage(self.storage())?;
+        engine.set_storage(self.storage()?)?;
         Ok(engine)
     }
 

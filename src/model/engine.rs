@@ -73,6 +73,25 @@ impl Storage {
             Storage::F16 => "f16",
         }
     }
+
+    /// `CCVNORM_STORAGE` (`f32` or `f16`), default f32.
+    pub fn from_env() -> Result<Storage, GpuError> {
+        match std::env::var("CCVNORM_STORAGE") {
+            Ok(v) => v.parse(),
+            Err(_) => Ok(Storage::F32),
+        }
+    }
+}
+
+impl std::str::FromStr for Storage {
+    type Err = GpuError;
+    fn from_str(s: &str) -> Result<Storage, GpuError> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "f32" => Ok(Storage::F32),
+            "f16" => Ok(Storage::F16),
+            other => Err(GpuError::BadStorage(other.to_string())),
+        }
+    }
 }
 
 /// A loaded model on a device.
