@@ -10,6 +10,8 @@
 //! with f16 activation storage where the adapter has SHADER_F16. A `:f16` suffix runs a model with
 //! f16 storage; each f16 run is compared with the f32 run of the same file (time ratio and the
 //! largest disparity difference on the bench frame).
+//! With CCVNORM_TUNE=1 the models are then tuned for the device (Engine::tune: row blocks per layer)
+//! and timed again, interleaved the same way, and the tuned / default ratio of each is printed.
 
 use std::time::Instant;
 
@@ -101,6 +103,32 @@ fn main() {
         v.sort_by(|a, b| a.partial_cmp(b).unwrap());
         v[v.len() / 2]
     };
+    let tune = std::env::var("CCVNORM_TUNE").is_ok_and(|v| !v.is_empty() && v != "0");
+    let mut tuned: Vec<Vec<f64>> = vec![Vec::new(); engines.len()];
+    if tune {
+        for (wpath, e, _, _) in engines.iter_mut() {
+            let t = Instant::now();
+            let rows = e.tune(&f).unwrap();
+            let changed = rows.iter().filter(|r| r.best_xb != r.default_xb).count();
+            println!(
+                "tuned {} ({}): {changed} of {} layer shapes changed, {:.1} s",
+                wpath.rsplit('/').next().unwrap_or(wpath),
+                e.storage().name(),
+                rows.len(),
+                t.elapsed().as_secs_f64()
+            );
+        }
+        for (_, e, _, _) in engines.iter_mut() {
+            e.infer(&f).unwrap(); // re-record with the tuned blocks
+        }
+        for _ in 1..frames {
+            for (i, (_, e, _, _)) in engines.iter_mut().enumerate() {
+                let t = Instant::now();
+                e.infer(&f).unwrap();
+                tuned[i].push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+    }
     for (wpath, e, first, ts) in &engines {
         let med = median(ts.clone());
         let macs = Engine::macs(&e.spec, h, w) as f64;
@@ -132,6 +160,16 @@ fn main() {
         );
     }
     for (i, (wpath, e, _, ts)) in engines.iter().enumerate() {
+        if tune {
+            println!(
+                "tuned / default, {} ({}): steady {:.1} -> {:.1} ms, ratio {:.3}",
+                wpath.rsplit('/').next().unwrap_or(wpath),
+                e.storage().name(),
+                median(ts.clone()),
+                median(tuned[i].clone()),
+                median(tuned[i].clone()) / median(ts.clone())
+            );
+        }
         if e.storage() != Storage::F16 {
             continue;
         }

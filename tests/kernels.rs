@@ -1348,3 +1348,55 @@ fn f16_storage_matches_reference() {
     check_deconv_t(&t, 251, d, true, true, true);
     check_soft_argmin_t(&t, 252, 192, 7, 13, 7, 12, 3.0, true);
 }
+
+/// Every row block the tuner may choose ([`ccvnorm::kernels::TuneKey::candidates`]) computes the same
+/// conv: conv3d (both strides), the transposed conv (16- and 8-channel blocks) and the one-channel
+/// transposed conv, each forced to each candidate on the device's tuning table.
+#[test]
+fn every_tunable_row_block_matches_reference() {
+    use ccvnorm::kernels::Io;
+    let g = gpu();
+    for (i, stride) in [1u32, 2].into_iter().enumerate() {
+        let s = conv3d::Conv3dShape {
+            cin: 5,
+            cout: 11,
+            din: 5,
+            hin: 5,
+            win: 37,
+            stride,
+            cost: None,
+        };
+        let key = conv3d::tune_key(&s, ccvnorm::kernels::ocb_for(s.cout), Io::default());
+        let cands = key.candidates();
+        assert!(cands.len() >= 3, "{cands:?}");
+        for xb in cands {
+            g.set_row_block(key, Some(xb));
+            check_conv3d(&g, 300 + i as u64 * 10 + xb as u64, s, true, true);
+        }
+        g.set_row_block(key, None);
+    }
+    for (i, (cin, cout)) in [(6u32, 5u32), (16, 8), (8, 1)].into_iter().enumerate() {
+        let s = deconv3d::Deconv3dShape {
+            cin,
+            cout,
+            din: 3,
+            hin: 3,
+            win: 19,
+        };
+        let ocb = deconv3d::upload(
+            &g,
+            "probe",
+            &s,
+            &vec![0.0; (cin * cout * 27) as usize],
+            &vec![0.0; cout as usize],
+        )
+        .unwrap()
+        .ocb;
+        let key = deconv3d::tune_key(&s, ocb, Io::default());
+        for xb in key.candidates() {
+            g.set_row_block(key, Some(xb));
+            check_deconv(&g, 400 + i as u64 * 10 + xb as u64, s, true, cout > 1);
+        }
+        g.set_row_block(key, None);
+    }
+}

@@ -454,3 +454,37 @@ fn f16_storage_tracks_the_f32_reference() {
         );
     }
 }
+
+/// Tuning changes the time, not the numbers: after `Engine::tune` the disparity equals the untuned
+/// one, and the device's table holds only candidates the kernels support.
+#[test]
+fn tuning_keeps_the_output() {
+    let dir = fixtures().join("categorical");
+    let inp = inputs(&dir.join("inputs_50x90.safetensors"));
+    let g = gpu();
+    let mut e = Engine::from_file(g.clone(), &dir.join("weights.safetensors")).unwrap();
+    let before = e.infer(&inp.frame()).unwrap();
+    let rows = e.tune(&inp.frame()).unwrap();
+    assert!(rows.len() >= 8, "{} layer shapes tuned", rows.len());
+    for r in &rows {
+        assert!(r.best_ms <= r.default_ms, "{r:?}");
+        assert!(r.tried.iter().any(|(x, _)| *x == r.best_xb), "{r:?}");
+    }
+    // the wide layers have several candidates, and the climb tries more than the default there
+    assert!(
+        rows.iter().filter(|r| r.tried.len() >= 2).count() >= 4,
+        "{rows:?}"
+    );
+    for (k, xb) in g.tuned_row_blocks() {
+        assert!(k.candidates().contains(&xb), "{k:?} {xb}");
+    }
+    assert!(e.tune_report(50, 90).is_some());
+    let after = e.infer(&inp.frame()).unwrap();
+    assert_close("tuned vs untuned", &after, &before, 1e-5, 0.0, 1e-7);
+    // the auto-tuning path of a second engine on the same device: tunes its first frame, same output
+    let mut e2 = Engine::from_file(g, &dir.join("weights.safetensors")).unwrap();
+    e2.set_auto_tune(true);
+    let auto = e2.infer(&inp.frame()).unwrap();
+    assert!(e2.tune_report(50, 90).is_some(), "auto-tune ran");
+    assert_close("auto-tuned vs untuned", &auto, &before, 1e-5, 0.0, 1e-7);
+}

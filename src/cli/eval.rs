@@ -187,6 +187,9 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         pb.inc(1);
     }
     pb.finish_and_clear();
+    if engine.tuned_sizes() > 0 {
+        a.dev.save_tune_cache(&engine)?;
+    }
 
     let mean = mean_over_frames(&rows);
     let mut w = csv::Writer::from_writer(Vec::new());

@@ -166,9 +166,19 @@ pub fn run_job(job: &InferJob) -> Result<()> {
         .run(&mut engine)
         .with_context(|| format!("running the model on {}", job.left.display()))?;
     let first = t1.elapsed();
+    if let Some(rows) = engine.tune_report(h, w) {
+        super::common::print_tune_report(rows);
+        job.dev.save_tune_cache(&engine)?;
+    }
     println!(
-        "timing: load {:.2?} (device + weights), first frame {:.2?} (includes pipeline compilation)",
-        load, first
+        "timing: load {:.2?} (device + weights), first frame {:.2?} (includes pipeline compilation{})",
+        load,
+        first,
+        if engine.tune_report(h, w).is_some() {
+            " and tuning"
+        } else {
+            ""
+        }
     );
     println!("disparity: {}", describe_range(&disp, "px"));
 

@@ -68,6 +68,8 @@ pub struct Gpu {
     /// storage needs.
     pub shader_f16: bool,
     pub(crate) kernels: crate::kernels::KernelCache,
+    /// Row blocks tuned on this device ([`crate::kernels::TuneKey`]).
+    pub(crate) tuning: crate::kernels::Tuning,
     lost: Arc<Mutex<Option<String>>>,
     uncaptured: Arc<Mutex<Vec<String>>>,
 }
@@ -222,6 +224,7 @@ impl Gpu {
             timestamps,
             shader_f16,
             kernels: Default::default(),
+            tuning: Default::default(),
             lost,
             uncaptured,
         }))

@@ -60,6 +60,21 @@ pub fn row_block(stride: u32, wout: u32) -> u32 {
     }
 }
 
+/// The tuner's key of a conv3d with weights blocked by `ocb` output channels.
+pub fn tune_key(s: &Conv3dShape, ocb: u32, io: super::Io) -> super::TuneKey {
+    super::TuneKey::Conv3d {
+        cin: s.cin,
+        cout: s.cout,
+        din: s.din,
+        hin: s.hin,
+        win: s.win,
+        stride: s.stride,
+        cost: s.cost.is_some(),
+        ocb,
+        io,
+    }
+}
+
 /// Conv3d weights on the device.
 pub type Conv3dWeights = super::PackedConv;
 
@@ -144,7 +159,10 @@ pub fn record_with(
         .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 3 * in_plane)))?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     // narrow planes (the 1/16 and 1/32 levels) would leave most blocked lanes idle
-    let xb = row_block(s.stride, wout);
+    let xb = gpu.row_block(
+        &tune_key(s, w.ocb, super::Io::of(&input, &out)),
+        row_block(s.stride, wout),
+    );
     let key = KernelKey::Conv3d {
         cost: s.cost.is_some(),
         ocb: w.ocb,

@@ -83,6 +83,20 @@ pub fn upload(
     DeconvWeights::pack_with(gpu, label, s.cout, s.cin, 27, &t, bias, ocb)
 }
 
+/// The tuner's key of a transposed conv with weights blocked by `ocb` output channels (1: the
+/// one-channel kernel).
+pub fn tune_key(s: &Deconv3dShape, ocb: u32, io: super::Io) -> super::TuneKey {
+    super::TuneKey::Deconv3d {
+        cin: s.cin,
+        cout: s.cout,
+        din: s.din,
+        hin: s.hin,
+        win: s.win,
+        ocb,
+        io,
+    }
+}
+
 /// The row blocking (x outputs per parity class per invocation) of a transposed conv with input width
 /// `win` and weights blocked by `ocb` output channels.
 pub fn row_block(ocb: u32, win: u32) -> u32 {
@@ -162,7 +176,10 @@ pub fn record_with(
     } = slab_plan(gpu, label, s, s.cout)?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     // outputs per invocation along x (within one parity class); narrow planes take one
-    let xb = row_block(w.ocb, s.win);
+    let xb = gpu.row_block(
+        &tune_key(s, w.ocb, super::Io::of(&input, &out)),
+        row_block(w.ocb, s.win),
+    );
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
@@ -270,7 +287,10 @@ fn record_c1(
         in_range,
         tiles,
     } = slab_plan(gpu, label, s, 1)?;
-    let xb = if s.win >= 2 * XB_C1 { XB_C1 } else { 1 };
+    let xb = gpu.row_block(
+        &tune_key(s, w.ocb, super::Io::of(&input, &out)),
+        if s.win >= 2 * XB_C1 { XB_C1 } else { 1 },
+    );
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);

@@ -111,7 +111,9 @@ pub enum KernelKey {
 
 /// Storage types of a kernel's activation bindings: its input (`TI` in the shader) and its output
 /// and skip (`TO`), f32 or f16 (f16 storage: loaded into f32, computed in f32, rounded on store).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
 pub struct Io {
     pub in_f16: bool,
     pub out_f16: bool,
@@ -281,6 +283,91 @@ pub struct Kernel {
 /// The per-device pipeline cache.
 #[derive(Default)]
 pub struct KernelCache(Mutex<HashMap<KernelKey, Arc<Kernel>>>);
+
+/// A register-blocked conv layer as the row-block tuner knows it: the kernel, its shape, its weight
+/// blocking and its storage types. The row block (x positions per invocation) is a pipeline variant;
+/// its best value depends on the device (registers, SIMD width, caches), so it is chosen per device by
+/// measuring ([`crate::model::Engine::tune`]), with a heuristic measured on lavapipe as the default.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub enum TuneKey {
+    Conv3d {
+        cin: u32,
+        cout: u32,
+        din: u32,
+        hin: u32,
+        win: u32,
+        stride: u32,
+        cost: bool,
+        ocb: u32,
+        io: Io,
+    },
+    Deconv3d {
+        cin: u32,
+        cout: u32,
+        din: u32,
+        hin: u32,
+        win: u32,
+        ocb: u32,
+        io: Io,
+    },
+}
+
+impl TuneKey {
+    /// The row blocks worth trying for this layer (output positions per invocation along x).
+    pub fn candidates(&self) -> Vec<u32> {
+        let width = match *self {
+            TuneKey::Conv3d { win, stride, .. } => (win + 2 - 3) / stride + 1,
+            TuneKey::Deconv3d { win, .. } => win,
+        };
+        [1, 2, 4, 8]
+            .into_iter()
+            .filter(|&xb| xb == 1 || width >= 2 * xb)
+            .collect()
+    }
+}
+
+/// Row blocks chosen per layer for one device (empty: every layer takes the default heuristic).
+#[derive(Default)]
+pub struct Tuning(Mutex<HashMap<TuneKey, u32>>);
+
+impl Gpu {
+    /// The row block tuned for `key` on this device, or `default`.
+    pub fn row_block(&self, key: &TuneKey, default: u32) -> u32 {
+        self.tuning
+            .0
+            .lock()
+            .unwrap()
+            .get(key)
+            .copied()
+            .unwrap_or(default)
+    }
+    /// Every tuned row block of this device.
+    pub fn tuned_row_blocks(&self) -> Vec<(TuneKey, u32)> {
+        let mut v: Vec<_> = self
+            .tuning
+            .0
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|(k, x)| (*k, *x))
+            .collect();
+        v.sort_by_key(|(k, _)| format!("{k:?}"));
+        v
+    }
+    /// Sets (or with `None` clears) the row block of `key` on this device.
+    pub fn set_row_block(&self, key: TuneKey, xb: Option<u32>) {
+        let mut t = self.tuning.0.lock().unwrap();
+        match xb {
+            Some(x) => {
+                assert!(key.candidates().contains(&x), "row block {x} for {key:?}");
+                t.insert(key, x);
+            }
+            None => {
+                t.remove(&key);
+            }
+        }
+    }
+}
 
 /// Applies the `{{NAME}}` substitutions of a kernel variant, then expands `//@unroll N0 N1 ...`
 /// lines: the line after one is repeated for every index tuple (i0 < N0, i1 < N1, ...), with `$0`,

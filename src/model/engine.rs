@@ -7,12 +7,13 @@ use std::path::Path;
 use std::sync::Arc;
 
 use super::fold::HostModel;
+use super::graph::Op;
 use super::graph::{Graph, Layout};
 use super::plan::{DeviceWeights, MemoryPlan, Plan};
 use super::weights::{self, ModelSpec, SafetensorsFile, StateDict, WeightSource};
 use crate::error::{GpuError, ModelError};
 use crate::gpu::Gpu;
-use crate::kernels::{conv2d, conv3d, costconv, deconv3d};
+use crate::kernels::{conv2d, conv3d, costconv, deconv3d, Step};
 
 /// One stereo frame: planar RGB in [0, 1] (`[3][h][w]`), and sparse disparity maps in pixels
 /// (`[h][w]`, 0 = invalid) for the LiDAR variants.
@@ -101,6 +102,24 @@ pub struct Engine {
     weights: DeviceWeights,
     plans: HashMap<(u32, u32), Prepared>,
     storage: Storage,
+    /// Tune the row blocks on the first frame of each size ([`Engine::tune`]).
+    auto_tune: bool,
+    /// Frame sizes (and storage) already tuned, with what tuning found.
+    tuned: HashMap<(u32, u32, Storage), Vec<TuneRow>>,
+}
+
+/// What [`Engine::tune`] measured for one layer shape: the default row block's time and the best
+/// one's (device time where the device has timestamp queries, else wall clock; median of 3).
+#[derive(Clone, Debug)]
+pub struct TuneRow {
+    /// The ops with this shape (`l20`, `l23+l26`...).
+    pub layers: String,
+    pub default_xb: u32,
+    pub default_ms: f64,
+    pub best_xb: u32,
+    pub best_ms: f64,
+    /// Every row block tried, with its time.
+    pub tried: Vec<(u32, f64)>,
 }
 
 impl Engine {
@@ -243,7 +262,135 @@ impl Engine {
             },
             plans: HashMap::new(),
             storage: Storage::F32,
+            auto_tune: false,
+            tuned: HashMap::new(),
         })
+    }
+
+    /// With `on`, the first frame of each size first runs [`Engine::tune`] on itself.
+    pub fn set_auto_tune(&mut self, on: bool) {
+        self.auto_tune = on;
+    }
+
+    /// Frame sizes (with storage) this engine has tuned.
+    pub fn tuned_sizes(&self) -> usize {
+        self.tuned.len()
+    }
+
+    /// What tuning measured for frames of `h x w` at the current storage, if they were tuned.
+    pub fn tune_report(&self, h: u32, w: u32) -> Option<&[TuneRow]> {
+        self.tuned.get(&(h, w, self.storage)).map(|v| v.as_slice())
+    }
+
+    /// Tunes the register blocking of the 3D convs for this device: runs `f` once, then times every
+    /// conv3d / transposed-conv layer shape of the frame's plan (on the frame's own activations) with
+    /// the row blocks its kernel supports (a hill climb from the default: neighbours are tried while
+    /// they are faster), keeps the fastest where it beats the default heuristic by more than 3%
+    /// (noise), and records the choice on the device ([`Gpu::set_row_block`]), so every later
+    /// plan of any engine on this device uses it. The outputs are the same either way (each output's
+    /// sum runs in the same order); only the time changes.
+    pub fn tune(&mut self, f: &Frame) -> Result<Vec<TuneRow>, ModelError> {
+        use crate::kernels::{Io, TuneKey};
+        let key = (f.height, f.width, self.storage);
+        self.tuned.insert(key, Vec::new()); // no recursion through the frame below
+        self.infer(f)?;
+        let gpu = self.gpu.clone();
+        let prep = &self.plans[&(f.height, f.width)];
+        let plan = &prep.plan;
+        let buf = |t: usize| plan.tensor(t);
+        let mut seen: Vec<(TuneKey, usize)> = Vec::new();
+        let mut rows: Vec<TuneRow> = Vec::new();
+        for op in &plan.graph.ops {
+            let (tk, label) = match op {
+                Op::Conv3d {
+                    s, w, input, out, ..
+                } => (
+                    conv3d::tune_key(
+                        s,
+                        self.weights.conv3d[(*w - 19) as usize].ocb,
+                        Io::of(&buf(*input), &buf(*out)),
+                    ),
+                    format!("l{w}"),
+                ),
+                Op::Deconv3d {
+                    s, w, input, out, ..
+                } => (
+                    deconv3d::tune_key(
+                        s,
+                        self.weights.conv3d[(*w - 19) as usize].ocb,
+                        Io::of(&buf(*input), &buf(*out)),
+                    ),
+                    format!("l{w}"),
+                ),
+                _ => continue,
+            };
+            if let Some(&(_, i)) = seen.iter().find(|(k, _)| *k == tk) {
+                rows[i].layers.push_str(&format!("+{label}"));
+                continue;
+            }
+            let default_xb = default_row_block(op, &self.weights);
+            // hill climb from the default over the candidates (each compiles a pipeline, and the
+            // small row blocks of the big layers take seconds): step to a neighbour while it is faster
+            let cands = tk.candidates();
+            let mut tried: Vec<(u32, f64)> = Vec::new();
+            let time = |xb: u32, tried: &mut Vec<(u32, f64)>| -> Result<f64, ModelError> {
+                if let Some(&(_, t)) = tried.iter().find(|(x, _)| *x == xb) {
+                    return Ok(t);
+                }
+                gpu.set_row_block(tk, Some(xb));
+                let steps = super::plan::record_op(&gpu, op, &buf, &self.weights)?;
+                let t = time_steps(&gpu, &steps, 2)?;
+                tried.push((xb, t));
+                Ok(t)
+            };
+            let mut at = cands.iter().position(|&x| x == default_xb).unwrap_or(0);
+            let mut t_at = time(cands[at], &mut tried)?;
+            for dir in [-1i64, 1] {
+                loop {
+                    let next = at as i64 + dir;
+                    if next < 0 || next >= cands.len() as i64 {
+                        break;
+                    }
+                    let t = time(cands[next as usize], &mut tried)?;
+                    if t < t_at {
+                        at = next as usize;
+                        t_at = t;
+                    } else {
+                        break;
+                    }
+                }
+            }
+            tried.sort_by_key(|t| t.0);
+            let default_ms = tried
+                .iter()
+                .find(|(x, _)| *x == default_xb)
+                .map_or(f64::INFINITY, |t| t.1);
+            let (best_xb, best_ms) =
+                tried
+                    .iter()
+                    .copied()
+                    .fold((default_xb, default_ms), |b, t| {
+                        if t.1 < 0.97 * b.1 {
+                            t
+                        } else {
+                            b
+                        }
+                    });
+            gpu.set_row_block(tk, (best_xb != default_xb).then_some(best_xb));
+            seen.push((tk, rows.len()));
+            rows.push(TuneRow {
+                layers: label,
+                default_xb,
+                default_ms,
+                best_xb,
+                best_ms,
+                tried,
+            });
+        }
+        // later frames re-record with the tuned blocks
+        self.plans.clear();
+        self.tuned.insert(key, rows.clone());
+        Ok(rows)
     }
 
     /// Selects the activation storage of the frames that follow (recorded plans are dropped). f16
@@ -446,6 +593,15 @@ impl Engine {
     pub fn submit(&mut self, f: &Frame) -> Result<Ticket, ModelError> {
         self.check_frame(f)?;
         let key = (f.height, f.width);
+        if self.auto_tune && !self.tuned.contains_key(&(f.height, f.width, self.storage)) {
+            let idle = self
+                .plans
+                .get(&key)
+                .is_none_or(|p| p.slots.iter().all(|s| !s.busy));
+            if idle {
+                self.tune(f)?;
+            }
+        }
         self.prepare(f.height, f.width, true)?;
         let prep = &self.plans[&key];
         let slot = prep.slots.iter().position(|s| !s.busy).ok_or_else(|| {
@@ -593,4 +749,46 @@ impl Engine {
         self.plans.remove(&(f.height, f.width));
         Ok((disp, dumps))
     }
+}
+
+/// The row block a 3D conv op takes without tuning.
+fn default_row_block(op: &Op, w: &DeviceWeights) -> u32 {
+    match op {
+        Op::Conv3d { s, .. } => conv3d::row_block(s.stride, s.out_dims().2),
+        Op::Deconv3d { s, w: l, .. } => {
+            let ocb = w.conv3d[(*l - 19) as usize].ocb;
+            if ocb == 1 {
+                if s.win >= 2 * deconv3d::XB_C1 {
+                    deconv3d::XB_C1
+                } else {
+                    1
+                }
+            } else {
+                deconv3d::row_block(ocb, s.win)
+            }
+        }
+        _ => 1,
+    }
+}
+
+/// Median time of `reps` runs of `steps` after one warm-up run (which compiles the pipelines), in
+/// ms: GPU timestamps where the device has them, else the wall clock around submit + wait.
+fn time_steps(gpu: &Gpu, steps: &[Step], reps: usize) -> Result<f64, GpuError> {
+    gpu.run(steps)?;
+    gpu.wait()?;
+    let mut ts = Vec::new();
+    for _ in 0..reps {
+        let t = match gpu.time_steps(steps)? {
+            Some(s) => s,
+            None => {
+                let t0 = std::time::Instant::now();
+                gpu.run(steps)?;
+                gpu.wait()?;
+                t0.elapsed().as_secs_f64()
+            }
+        };
+        ts.push(t * 1e3);
+    }
+    ts.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    Ok(ts[ts.len() / 2])
 }

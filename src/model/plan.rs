@@ -173,209 +173,11 @@ impl Plan {
                 elem: graph.tensors[t].elem,
             }
         };
-        // a fused CCVNorm's conditioning map and tables
-        let table = |layer: u32| {
-            &w.tables
-                .iter()
-                .find(|(l, _)| *l == layer)
-                .expect("tables of a conditional layer")
-                .1
-        };
-        let fused = |c: crate::model::graph::CcvFuse| ccvnorm::Fused {
-            mode: c.mode,
-            nw: c.nw,
-            cond: buf(c.cond),
-            tables: if c.mode == ccvnorm::Mode::Hierarchical {
-                &w.hoisted
-                    .iter()
-                    .find(|(l, _)| *l == c.layer)
-                    .expect("hoisted tables of a hierarchical layer")
-                    .1
-            } else {
-                table(c.layer)
-            },
-        };
         let mut steps = Vec::new();
         let mut op_steps = Vec::new();
         for op in &graph.ops {
             let start = steps.len();
-            match op {
-                Op::Conv2d {
-                    s,
-                    w: wi,
-                    input,
-                    residual,
-                    out,
-                    ep,
-                } => {
-                    let label = format!("conv2d.{wi}");
-                    steps.extend(conv2d::record(
-                        gpu,
-                        &label,
-                        s,
-                        &w.conv2d[*wi],
-                        buf(*input),
-                        residual.map(buf),
-                        buf(*out),
-                        *ep,
-                    )?);
-                }
-                Op::Conv3d {
-                    s,
-                    w: l,
-                    input,
-                    skip,
-                    out,
-                    relu,
-                    ccv,
-                } => {
-                    let label = format!("l{l}");
-                    let ccv = ccv.map(fused);
-                    steps.extend(conv3d::record(
-                        gpu,
-                        &label,
-                        s,
-                        &w.conv3d[(*l - 19) as usize],
-                        buf(*input),
-                        skip.map(buf),
-                        buf(*out),
-                        *relu,
-                        ccv.as_ref(),
-                    )?);
-                }
-                Op::CostConv {
-                    s,
-                    w: l,
-                    feat,
-                    maps,
-                    out,
-                    relu,
-                    ccv,
-                } => {
-                    let label = format!("l{l}");
-                    let ccv = ccv.map(fused);
-                    // one tap row's maps are about as large as the three input slices l20 / l22
-                    // bind, so in this network the fallback only guards against other shapes
-                    if costconv::fits(gpu, s) {
-                        steps.extend(costconv::record(
-                            gpu,
-                            &label,
-                            s,
-                            &w.cost[(*l == 21) as usize],
-                            buf(*feat),
-                            buf(*maps),
-                            buf(*out),
-                            *relu,
-                            ccv.as_ref(),
-                        )?);
-                    } else {
-                        steps.extend(conv3d::record(
-                            gpu,
-                            &label,
-                            s,
-                            &w.conv3d[(*l - 19) as usize],
-                            buf(*feat),
-                            None,
-                            buf(*out),
-                            *relu,
-                            ccv.as_ref(),
-                        )?);
-                    }
-                }
-                Op::Deconv3d {
-                    s,
-                    w: l,
-                    input,
-                    skip,
-                    out,
-                    relu,
-                    ccv,
-                } => {
-                    let label = format!("l{l}");
-                    let ccv = ccv.map(fused);
-                    let in_place = *skip == Some(*out);
-                    steps.extend(deconv3d::record_with(
-                        gpu,
-                        &label,
-                        s,
-                        &w.conv3d[(*l - 19) as usize],
-                        buf(*input),
-                        skip.filter(|_| !in_place).map(buf),
-                        buf(*out),
-                        *relu,
-                        in_place,
-                        ccv.as_ref(),
-                    )?);
-                }
-                Op::CcvHierPrep {
-                    layer,
-                    c,
-                    dc,
-                    cells,
-                    nw,
-                    cond,
-                    out,
-                } => {
-                    steps.push(ccvnorm::record_hier_prep(
-                        gpu,
-                        &format!("l{layer}.binsums"),
-                        *c,
-                        *dc,
-                        *cells,
-                        *nw,
-                        buf(*cond),
-                        table(*layer),
-                        buf(*out),
-                    )?);
-                }
-                Op::Lidar {
-                    s,
-                    continuous,
-                    sd,
-                    out,
-                } => {
-                    steps.push(lidar::record(
-                        gpu,
-                        &format!("cond.f{}", s.f),
-                        s,
-                        *continuous,
-                        buf(*sd),
-                        buf(*out),
-                    )?);
-                }
-                Op::DeconvSoftArgmin {
-                    s,
-                    input,
-                    state,
-                    out,
-                } => {
-                    steps.extend(soft_argmin::record_fused(
-                        gpu,
-                        "l37+soft_argmin",
-                        s,
-                        buf(*input),
-                        &w.l37.0,
-                        &w.l37.1,
-                        buf(*state),
-                        buf(*out),
-                    )?);
-                }
-                Op::SoftArgmin {
-                    s,
-                    cost,
-                    state,
-                    out,
-                } => {
-                    steps.extend(soft_argmin::record(
-                        gpu,
-                        "soft_argmin",
-                        s,
-                        buf(*cost),
-                        buf(*state),
-                        buf(*out),
-                    )?);
-                }
-            }
+            steps.extend(record_op(gpu, op, &buf, w)?);
             op_steps.push(start..steps.len());
         }
         Ok(Plan {
@@ -386,6 +188,216 @@ impl Plan {
             op_steps,
         })
     }
+}
+
+/// Records one op's dispatches over the tensors `buf` places (a plan's, or any others of the same sizes).
+pub(crate) fn record_op<'b>(
+    gpu: &Gpu,
+    op: &Op,
+    buf: &dyn Fn(usize) -> TRef<'b>,
+    w: &'b DeviceWeights,
+) -> Result<Vec<Step>> {
+    // a fused CCVNorm's conditioning map and tables
+    let table = |layer: u32| {
+        &w.tables
+            .iter()
+            .find(|(l, _)| *l == layer)
+            .expect("tables of a conditional layer")
+            .1
+    };
+    let fused = |c: crate::model::graph::CcvFuse| ccvnorm::Fused {
+        mode: c.mode,
+        nw: c.nw,
+        cond: buf(c.cond),
+        tables: if c.mode == ccvnorm::Mode::Hierarchical {
+            &w.hoisted
+                .iter()
+                .find(|(l, _)| *l == c.layer)
+                .expect("hoisted tables of a hierarchical layer")
+                .1
+        } else {
+            table(c.layer)
+        },
+    };
+    let mut steps = Vec::new();
+    match op {
+        Op::Conv2d {
+            s,
+            w: wi,
+            input,
+            residual,
+            out,
+            ep,
+        } => {
+            let label = format!("conv2d.{wi}");
+            steps.extend(conv2d::record(
+                gpu,
+                &label,
+                s,
+                &w.conv2d[*wi],
+                buf(*input),
+                residual.map(buf),
+                buf(*out),
+                *ep,
+            )?);
+        }
+        Op::Conv3d {
+            s,
+            w: l,
+            input,
+            skip,
+            out,
+            relu,
+            ccv,
+        } => {
+            let label = format!("l{l}");
+            let ccv = ccv.map(fused);
+            steps.extend(conv3d::record(
+                gpu,
+                &label,
+                s,
+                &w.conv3d[(*l - 19) as usize],
+                buf(*input),
+                skip.map(buf),
+                buf(*out),
+                *relu,
+                ccv.as_ref(),
+            )?);
+        }
+        Op::CostConv {
+            s,
+            w: l,
+            feat,
+            maps,
+            out,
+            relu,
+            ccv,
+        } => {
+            let label = format!("l{l}");
+            let ccv = ccv.map(fused);
+            // one tap row's maps are about as large as the three input slices l20 / l22
+            // bind, so in this network the fallback only guards against other shapes
+            if costconv::fits(gpu, s) {
+                steps.extend(costconv::record(
+                    gpu,
+                    &label,
+                    s,
+                    &w.cost[(*l == 21) as usize],
+                    buf(*feat),
+                    buf(*maps),
+                    buf(*out),
+                    *relu,
+                    ccv.as_ref(),
+                )?);
+            } else {
+                steps.extend(conv3d::record(
+                    gpu,
+                    &label,
+                    s,
+                    &w.conv3d[(*l - 19) as usize],
+                    buf(*feat),
+                    None,
+                    buf(*out),
+                    *relu,
+                    ccv.as_ref(),
+                )?);
+            }
+        }
+        Op::Deconv3d {
+            s,
+            w: l,
+            input,
+            skip,
+            out,
+            relu,
+            ccv,
+        } => {
+            let label = format!("l{l}");
+            let ccv = ccv.map(fused);
+            let in_place = *skip == Some(*out);
+            steps.extend(deconv3d::record_with(
+                gpu,
+                &label,
+                s,
+                &w.conv3d[(*l - 19) as usize],
+                buf(*input),
+                skip.filter(|_| !in_place).map(buf),
+                buf(*out),
+                *relu,
+                in_place,
+                ccv.as_ref(),
+            )?);
+        }
+        Op::CcvHierPrep {
+            layer,
+            c,
+            dc,
+            cells,
+            nw,
+            cond,
+            out,
+        } => {
+            steps.push(ccvnorm::record_hier_prep(
+                gpu,
+                &format!("l{layer}.binsums"),
+                *c,
+                *dc,
+                *cells,
+                *nw,
+                buf(*cond),
+                table(*layer),
+                buf(*out),
+            )?);
+        }
+        Op::Lidar {
+            s,
+            continuous,
+            sd,
+            out,
+        } => {
+            steps.push(lidar::record(
+                gpu,
+                &format!("cond.f{}", s.f),
+                s,
+                *continuous,
+                buf(*sd),
+                buf(*out),
+            )?);
+        }
+        Op::DeconvSoftArgmin {
+            s,
+            input,
+            state,
+            out,
+        } => {
+            steps.extend(soft_argmin::record_fused(
+                gpu,
+                "l37+soft_argmin",
+                s,
+                buf(*input),
+                &w.l37.0,
+                &w.l37.1,
+                buf(*state),
+                buf(*out),
+            )?);
+        }
+        Op::SoftArgmin {
+            s,
+            cost,
+            state,
+            out,
+        } => {
+            steps.extend(soft_argmin::record(
+                gpu,
+                "soft_argmin",
+                s,
+                buf(*cost),
+                buf(*state),
+                buf(*out),
+            )?);
+        }
+    }
+    Ok(steps)
 }
 
 #[cfg(test)]
