@@ -3,7 +3,8 @@
 //! upload overlap the device work of the frame before.
 //!
 //! cargo run --release --example stream -- [WEIGHTS.safetensors] [FRAMES] [HEIGHT] [WIDTH]
-//! (CCVNORM_DEVICE picks the device, CCVNORM_STORAGE=f16 the activation storage)
+//! (CCVNORM_DEVICE picks the device, CCVNORM_STORAGE=f16 the activation storage, CCVNORM_TUNE=1 tunes
+//! on the first frame)
 
 use std::time::Instant;
 
@@ -57,6 +58,8 @@ fn main() -> Result<()> {
     let mut engine =
         Engine::from_file(gpu, weights.as_ref()).with_context(|| format!("loading {weights}"))?;
     engine.set_storage(Storage::from_env()?)?;
+    // CCVNORM_TUNE=1: the first frame tunes the row blocks for this device (Engine::tune)
+    engine.set_auto_tune(std::env::var("CCVNORM_TUNE").is_ok_and(|v| !v.is_empty() && v != "0"));
     println!("activation storage: {}", engine.storage().name());
     let frames: Vec<_> = (0..n).map(|i| synth(h, w, 8 + i % 5, i)).collect();
     let frame = |i: usize| Frame {
