@@ -7,8 +7,6 @@
 //!
 //! cargo bench --bench kernels [-- H W]   (default 64x128 layer sizes: the input size of one frame)
 
-use std::time::Instant;
-
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
 use ccvnorm::kernels::{
     ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef,
@@ -22,17 +20,7 @@ fn median_ms(g: &Gpu, steps: &[Step], reps: usize) -> f64 {
     if !wanted(&steps[0].label) {
         return f64::NAN;
     }
-    let once = || -> f64 {
-        match g.time_steps(steps).unwrap() {
-            Some(t) => t * 1e3,
-            None => {
-                let s = Instant::now();
-                g.run(steps).unwrap();
-                g.wait().unwrap();
-                s.elapsed().as_secs_f64() * 1e3
-            }
-        }
-    };
+    let once = || -> f64 { g.time_run(steps).unwrap() * 1e3 };
     once();
     let mut t: Vec<f64> = (0..reps).map(|_| once()).collect();
     t.sort_by(|a, b| a.partial_cmp(b).unwrap());

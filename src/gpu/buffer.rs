@@ -90,6 +90,15 @@ impl Gpu {
         Ok(bytemuck::pod_collect_to_vec(&bytes))
     }
 
+    /// Reads `len` f16 values starting at byte `offset`, as f32.
+    pub fn read_f16(&self, buf: &wgpu::Buffer, offset: u64, len: usize) -> Result<Vec<f32>> {
+        let bytes = self.read_bytes(buf, offset, (len * 2) as u64)?;
+        Ok(bytes
+            .chunks_exact(2)
+            .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
+            .collect())
+    }
+
     /// Reads `len` u32 values starting at byte `offset`.
     pub fn read_u32(&self, buf: &wgpu::Buffer, offset: u64, len: usize) -> Result<Vec<u32>> {
         let bytes = self.read_bytes(buf, offset, (len * 4) as u64)?;

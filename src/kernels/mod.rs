@@ -639,6 +639,18 @@ impl Gpu {
 }
 
 impl Gpu {
+    /// One timed run of `steps`, in seconds: [`Gpu::time_steps`] where the device has timestamp
+    /// queries, else the wall clock around submit + wait.
+    pub fn time_run(&self, steps: &[Step]) -> Result<f64> {
+        if let Some(t) = self.time_steps(steps)? {
+            return Ok(t);
+        }
+        let t0 = std::time::Instant::now();
+        self.run(steps)?;
+        self.wait()?;
+        Ok(t0.elapsed().as_secs_f64())
+    }
+
     /// Runs `steps` in one compute pass and returns the device time between the pass's beginning and
     /// end timestamps, in seconds; `None` where the device has no timestamp queries (then time it on
     /// the wall clock around [`Gpu::run`] + [`Gpu::wait`]).

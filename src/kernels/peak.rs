@@ -105,15 +105,7 @@ pub fn measure(gpu: &Gpu, reps: usize) -> Result<Peak> {
         let steps = std::slice::from_ref(st);
         let mut v = Vec::new();
         for i in 0..=reps {
-            let t = match gpu.time_steps(steps)? {
-                Some(t) => t,
-                None => {
-                    let w = std::time::Instant::now();
-                    gpu.run(steps)?;
-                    gpu.wait()?;
-                    w.elapsed().as_secs_f64()
-                }
-            };
+            let t = gpu.time_run(steps)?;
             if i > 0 {
                 v.push(t); // the first run compiles the pipeline
             }

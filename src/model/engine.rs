@@ -699,13 +699,8 @@ impl Engine {
         let mut dumps = Vec::new();
         for (t, info) in p.graph.tensors.iter().enumerate() {
             let data = if info.elem == 2 {
-                let bytes = self
-                    .gpu
-                    .read_bytes(p.tensor(t).buf, p.tensor(t).base, info.bytes)?;
-                bytes
-                    .chunks_exact(2)
-                    .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
-                    .collect()
+                self.gpu
+                    .read_f16(p.tensor(t).buf, p.tensor(t).base, (info.bytes / 2) as usize)?
             } else {
                 self.gpu
                     .read_f32(p.tensor(t).buf, p.tensor(t).base, (info.bytes / 4) as usize)?
@@ -778,16 +773,7 @@ fn time_steps(gpu: &Gpu, steps: &[Step], reps: usize) -> Result<f64, GpuError> {
     gpu.wait()?;
     let mut ts = Vec::new();
     for _ in 0..reps {
-        let t = match gpu.time_steps(steps)? {
-            Some(s) => s,
-            None => {
-                let t0 = std::time::Instant::now();
-                gpu.run(steps)?;
-                gpu.wait()?;
-                t0.elapsed().as_secs_f64()
-            }
-        };
-        ts.push(t * 1e3);
+        ts.push(gpu.time_run(steps)? * 1e3);
     }
     ts.sort_by(|a, b| a.partial_cmp(b).unwrap());
     Ok(ts[ts.len() / 2])

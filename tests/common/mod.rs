@@ -101,11 +101,7 @@ pub fn read_t(g: &Gpu, buf: &wgpu::Buffer, len: usize, half: bool) -> Vec<f32> {
     if !half {
         return g.read_f32(buf, 0, len).unwrap();
     }
-    let bytes = g.read_bytes(buf, 0, (len * 2) as u64).unwrap();
-    bytes
-        .chunks_exact(2)
-        .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
-        .collect()
+    g.read_f16(buf, 0, len).unwrap()
 }
 
 /// The tensor of a whole buffer, f16 where `half`.
