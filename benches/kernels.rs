@@ -6,6 +6,7 @@
 //! activation storage (rows marked f16; their GB/s counts 2-byte elements).
 //!
 //! cargo bench --bench kernels [-- H W]   (default 64x128 layer sizes: the input size of one frame)
+
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
 use ccvnorm::kernels::{
     ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef,
