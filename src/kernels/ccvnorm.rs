@@ -101,10 +101,10 @@ pub fn record(
 ) -> Result<Vec<Step>> {
     let plane = s.c as u64 * s.h as u64 * s.w as u64;
     let fits = |z0: u32, nz: u32| {
-        window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane) <= gpu.max_binding
+        window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane, x.elem) <= gpu.max_binding
     };
-    let tiles =
-        slabs(s.dc, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, plane)))?;
+    let tiles = slabs(s.dc, fits)
+        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, plane, x.elem)))?;
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let xw = x.window(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane);

@@ -151,12 +151,23 @@ pub fn record_with(
         (lo * in_plane, hi * in_plane)
     };
     let fits = |z0: u32, nz: u32| {
-        let o = window_bytes(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
+        let o = window_bytes(
+            gpu,
+            z0 as u64 * out_plane,
+            (z0 + nz) as u64 * out_plane,
+            out.elem,
+        );
         let (a, b) = in_range(z0, nz);
-        o <= gpu.max_binding && window_bytes(gpu, a, b) <= gpu.max_binding
+        o <= gpu.max_binding && window_bytes(gpu, a, b, input.elem) <= gpu.max_binding
     };
-    let tiles = slabs(dout, fits)
-        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 3 * in_plane)))?;
+    let tiles = slabs(dout, fits).ok_or_else(|| {
+        binding_error(
+            gpu,
+            label,
+            window_bytes(gpu, 0, out_plane, out.elem)
+                + window_bytes(gpu, 0, 3 * in_plane, input.elem),
+        )
+    })?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     // narrow planes (the 1/16 and 1/32 levels) would leave most blocked lanes idle
     let xb = gpu.row_block(

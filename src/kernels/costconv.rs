@@ -139,9 +139,10 @@ struct CombineParams {
 pub fn fits(gpu: &Gpu, s: &Conv3dShape) -> bool {
     let (_, h, w) = s.out_dims();
     let per = maps_per_kd(s);
-    window_bytes(gpu, 0, per) <= gpu.max_binding
-        && window_bytes(gpu, 0, s.in_len()) <= gpu.max_binding
-        && window_bytes(gpu, 0, s.cout as u64 * h as u64 * w as u64) <= gpu.max_binding
+    // maps and features are f32; the output slice is sized as f32 too (an f16 output only needs less)
+    window_bytes(gpu, 0, per, 4) <= gpu.max_binding
+        && window_bytes(gpu, 0, s.in_len(), 4) <= gpu.max_binding
+        && window_bytes(gpu, 0, s.cout as u64 * h as u64 * w as u64, 4) <= gpu.max_binding
 }
 
 /// Records `out = relu?(ccv?(conv3d(cost volume of feat) + bias))` in the factored form, with `maps` (of
@@ -201,10 +202,10 @@ pub fn record(
     }
     let plane = s.cout as u64 * hout as u64 * wout as u64;
     let fits_slab = |z0: u32, nz: u32| {
-        window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane) <= gpu.max_binding
+        window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane, out.elem) <= gpu.max_binding
     };
     let tiles = super::slabs(dout, fits_slab)
-        .ok_or_else(|| super::binding_error(gpu, label, window_bytes(gpu, 0, plane)))?;
+        .ok_or_else(|| super::binding_error(gpu, label, window_bytes(gpu, 0, plane, out.elem)))?;
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let ow = out.window(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane);
         let total = plane;

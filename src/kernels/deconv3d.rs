@@ -173,7 +173,7 @@ pub fn record_with(
         out_plane,
         in_range,
         tiles,
-    } = slab_plan(gpu, label, s, s.cout)?;
+    } = slab_plan(gpu, label, s, s.cout, (input.elem, out.elem))?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     // outputs per invocation along x (within one parity class); narrow planes take one
     let xb = gpu.row_block(
@@ -243,7 +243,15 @@ struct Slabs {
     tiles: Vec<(u32, u32)>,
 }
 
-fn slab_plan(gpu: &Gpu, label: &str, s: &Deconv3dShape, cout: u32) -> Result<Slabs> {
+/// `elems`: bytes per element of the input and of the output.
+fn slab_plan(
+    gpu: &Gpu,
+    label: &str,
+    s: &Deconv3dShape,
+    cout: u32,
+    elems: (u64, u64),
+) -> Result<Slabs> {
+    let (ie, oe) = elems;
     let (dout, hout, wout) = s.out_dims();
     let out_plane = cout as u64 * hout as u64 * wout as u64;
     let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
@@ -256,11 +264,17 @@ fn slab_plan(gpu: &Gpu, label: &str, s: &Deconv3dShape, cout: u32) -> Result<Sla
     };
     let fits = |z0: u32, nz: u32| {
         let (a, b) = in_range(z0, nz);
-        window_bytes(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane) <= gpu.max_binding
-            && window_bytes(gpu, a, b) <= gpu.max_binding
+        window_bytes(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane, oe)
+            <= gpu.max_binding
+            && window_bytes(gpu, a, b, ie) <= gpu.max_binding
     };
-    let tiles = slabs(dout, fits)
-        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, out_plane + 2 * in_plane)))?;
+    let tiles = slabs(dout, fits).ok_or_else(|| {
+        binding_error(
+            gpu,
+            label,
+            window_bytes(gpu, 0, out_plane, oe) + window_bytes(gpu, 0, 2 * in_plane, ie),
+        )
+    })?;
     Ok(Slabs {
         out_plane,
         in_range: Box::new(in_range),
@@ -286,7 +300,7 @@ fn record_c1(
         out_plane,
         in_range,
         tiles,
-    } = slab_plan(gpu, label, s, 1)?;
+    } = slab_plan(gpu, label, s, 1, (input.elem, out.elem))?;
     let xb = gpu.row_block(
         &tune_key(s, w.ocb, super::Io::of(&input, &out)),
         if s.win >= 2 * XB_C1 { XB_C1 } else { 1 },

@@ -999,8 +999,9 @@ pub(crate) fn binding_error(gpu: &Gpu, label: &str, need: u64) -> crate::error::
     }
 }
 
-/// Bytes of a window, including the slack of aligning its start down.
-pub(crate) fn window_bytes(gpu: &Gpu, lo: u64, hi: u64) -> u64 {
+/// Bytes of a window of elements `[lo, hi)` of `elem` bytes each, including the slack of aligning its
+/// start down.
+pub(crate) fn window_bytes(gpu: &Gpu, lo: u64, hi: u64, elem: u64) -> u64 {
     let align = gpu.limits.min_storage_buffer_offset_alignment as u64;
-    (hi - lo) * 4 + align
+    (hi - lo) * elem + align
 }

@@ -47,10 +47,10 @@ pub fn record(
 ) -> Result<Vec<Step>> {
     let plane = s.h as u64 * s.w as u64;
     let fits = |z0: u32, nz: u32| {
-        window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane) <= gpu.max_binding
+        window_bytes(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane, cost.elem) <= gpu.max_binding
     };
-    let tiles =
-        slabs(s.d, fits).ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, plane)))?;
+    let tiles = slabs(s.d, fits)
+        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, plane, cost.elem)))?;
     let n = tiles.len();
     let mut steps = Vec::new();
     for (t, &(d0, nd)) in tiles.iter().enumerate() {
@@ -141,10 +141,10 @@ pub fn record_fused(
     };
     let fits = |d0: u32, nd: u32| {
         let (a, b) = in_range(d0, nd);
-        window_bytes(gpu, a, b) <= gpu.max_binding
+        window_bytes(gpu, a, b, input.elem) <= gpu.max_binding
     };
     let tiles = slabs(2 * s.din, fits)
-        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, 2 * in_plane)))?;
+        .ok_or_else(|| binding_error(gpu, label, window_bytes(gpu, 0, 2 * in_plane, input.elem)))?;
     let n = tiles.len();
     let mut steps = Vec::new();
     for (t, &(d0, nd)) in tiles.iter().enumerate() {
