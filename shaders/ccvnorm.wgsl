@@ -31,5 +31,5 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     var v = ccv(f32(x[idx - p.x_off]), c, d, cell, p.c, p.dc, p.nw);
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
     if ((p.flags & 2u) != 0u) { v += f32(skip[idx - p.skip_off]); }
-    x[idx - p.x_off] = {{TO}}(v);
+    x[idx - p.x_off] = to_out(v);
 }

@@ -71,7 +71,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         }
         v = ccv_qx(v, q, o, d, cell, p.cout, dout, p.nw);
         if (relu) { v = max(v, 0.0); }
-        outp[io] = {{TO}}(v);
+        outp[io] = to_out(v);
         io += dstep;
     }
 }

@@ -42,12 +42,12 @@ const FUSED: u32 = {{CCVON}}u;
 // lookup, a few loads)
 fn store(o: u32, idx: u32, a: f32, cell: u32, z: u32) {
     var v = a + bias[o];
-    if (FUSED == 1u) { outp[idx - p.out_off] = {{TO}}(v); return; }
+    if (FUSED == 1u) { outp[idx - p.out_off] = to_out(v); return; }
     if (FUSED == 2u) { v = ccv(v, o, z, cell, p.cout, p.dout, p.nw); }
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
     if ((p.flags & 2u) != 0u) { v += f32(skip[idx - p.skip_off]); }
     if ((p.flags & 4u) != 0u) { v += f32(outp[idx - p.out_off]); }
-    outp[idx - p.out_off] = {{TO}}(v);
+    outp[idx - p.out_off] = to_out(v);
 }
 
 @compute @workgroup_size(64)
@@ -124,7 +124,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
                 var v = ccv(f32(outp[i - p.out_off]), o, z, (2u * ty + py) * p.wout + 2u * (tx0 + xi) + px, p.cout, p.dout, p.nw);
                 if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
                 if ((p.flags & 2u) != 0u) { v += f32(skip[i - p.skip_off]); }
-                outp[i - p.out_off] = {{TO}}(v);
+                outp[i - p.out_off] = to_out(v);
             }
         }
     }

@@ -80,7 +80,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let b = bias[0];
     let relu = (p.flags & 1u) != 0u;
     //@unroll {{XB}}
-    if (tx0 + $0u <= wl) { let xo = 2u * (tx0 + $0u) - p.out_off; outp[ob0 + xo] = {{TO}}(act(e$0, b, relu)); outp[ob0 + xo + 1u] = {{TO}}(act(f$0, b, relu)); outp[ob1 + xo] = {{TO}}(act(g$0, b, relu)); outp[ob1 + xo + 1u] = {{TO}}(act(h$0, b, relu)); }
+    if (tx0 + $0u <= wl) { let xo = 2u * (tx0 + $0u) - p.out_off; outp[ob0 + xo] = to_out(act(e$0, b, relu)); outp[ob0 + xo + 1u] = to_out(act(f$0, b, relu)); outp[ob1 + xo] = to_out(act(g$0, b, relu)); outp[ob1 + xo + 1u] = to_out(act(h$0, b, relu)); }
 }
 
 fn act(a: vec4<f32>, b: f32, relu: bool) -> f32 {

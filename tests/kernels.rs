@@ -1400,3 +1400,47 @@ fn every_tunable_row_block_matches_reference() {
         g.set_row_block(key, None);
     }
 }
+
+/// An f16 store saturates at f16's largest finite value instead of overflowing to inf (which the next
+/// layers would turn into NaN): a conv whose outputs are ±1e6 stores ±65504; in f32 it stores ±1e6.
+#[test]
+fn f16_stores_saturate_instead_of_overflowing() {
+    let g = gpu();
+    let s = conv3d::Conv3dShape {
+        cin: 3,
+        cout: 5,
+        din: 3,
+        hin: 4,
+        win: 9,
+        stride: 1,
+        cost: None,
+    };
+    let bias = [1e6f32, -1e6, 3.0, 7e4, -7e4];
+    let w = vec![0.0f32; (s.cout * s.cin * 27) as usize];
+    let wts = conv3d::Conv3dWeights::upload(&g, "sat", &s, &w, &bias).unwrap();
+    let x = vec![1.0f32; s.in_len() as usize];
+    for half in [true, false] {
+        let xb = upload_t(&g, "x", &x, half);
+        let ob = poisoned_t(&g, "out", s.out_len() as usize, half);
+        let steps = conv3d::record(
+            &g,
+            "sat",
+            &s,
+            &wts,
+            tref(&xb, half),
+            None,
+            tref(&ob, half),
+            false,
+            None,
+        )
+        .unwrap();
+        g.run(&steps).unwrap();
+        let got = read_t(&g, &ob, s.out_len() as usize, half);
+        let plane = (s.hin * s.win) as usize;
+        for (i, v) in got.iter().enumerate() {
+            let b = bias[(i / plane) % s.cout as usize];
+            let want = if half { b.clamp(-65504.0, 65504.0) } else { b };
+            assert_eq!(*v, want, "f16 {half}: element {i}");
+        }
+    }
+}

@@ -129,11 +129,24 @@ impl Io {
     }
     fn defines(self, k: &mut KernelDef) {
         let t = |h: bool| if h { "f16" } else { "f32" }.to_string();
-        let any = self.in_f16 || self.out_f16;
-        k.defines
-            .push(("ENABLE", if any { "enable f16;" } else { "" }.into()));
+        k.defines.push(("ENABLE", self.prelude()));
         k.defines.push(("TI", t(self.in_f16)));
         k.defines.push(("TO", t(self.out_f16)));
+    }
+    /// The shader's first lines: `enable f16;` where a binding is f16, and `to_out`, the conversion
+    /// of a computed value to the output's storage (f16: saturated to ±65504, f16's largest finite
+    /// value, so that an overflow stays finite instead of becoming inf and then NaN downstream).
+    pub fn prelude(self) -> String {
+        let mut s = String::new();
+        if self.in_f16 || self.out_f16 {
+            s.push_str("enable f16;\n");
+        }
+        s.push_str(if self.out_f16 {
+            "fn to_out(v: f32) -> f16 { return f16(clamp(v, -65504.0, 65504.0)); }"
+        } else {
+            "fn to_out(v: f32) -> f32 { return v; }"
+        });
+        s
     }
 }
 
@@ -940,7 +953,11 @@ mod tests {
                     ("COST", format!("{}", xb % 2)),
                     (
                         "ENABLE",
-                        if to == "f16" { "enable f16;" } else { "" }.into(),
+                        Io {
+                            in_f16: ti == "f16",
+                            out_f16: to == "f16",
+                        }
+                        .prelude(),
                     ),
                     ("TI", ti.into()),
                     ("TO", to.into()),
