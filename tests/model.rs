@@ -444,9 +444,9 @@ fn check_f16(variant: &str, size: &str) -> (f32, f64) {
 #[test]
 fn f16_storage_tracks_the_f32_reference() {
     // measured on lavapipe: intermediates within 8e-4 relative L2; disparity mean error 0.011 to
-    // 0.014 px, max 0.22 to 0.78 px (the fixtures' random weights give flat, sensitive cost volumes;
-    // the categorical mode's kernels are covered in tests/kernels.rs)
-    for v in ["categorical_hier", "continuous", "gcnet"] {
+    // 0.016 px, max 0.22 to 0.78 px (the fixtures' random weights give flat, sensitive cost volumes).
+    // The categorical and continuous modes' f16 kernels are covered in tests/kernels.rs.
+    for v in ["categorical_hier", "gcnet"] {
         let (max, mean) = check_f16(v, "64x128");
         assert!(
             max < 1.5 && mean < 0.03,
