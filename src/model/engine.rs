@@ -343,22 +343,31 @@ impl Engine {
                 tried.push((xb, t));
                 Ok(t)
             };
-            let mut at = cands.iter().position(|&x| x == default_xb).unwrap_or(0);
-            let mut t_at = time(cands[at], &mut tried)?;
-            for dir in [-1i64, 1] {
-                loop {
-                    let next = at as i64 + dir;
-                    if next < 0 || next >= cands.len() as i64 {
-                        break;
-                    }
-                    let t = time(cands[next as usize], &mut tried)?;
-                    if t < t_at {
-                        at = next as usize;
-                        t_at = t;
-                    } else {
-                        break;
+            let climb = |tried: &mut Vec<(u32, f64)>| -> Result<(), ModelError> {
+                let mut at = cands.iter().position(|&x| x == default_xb).unwrap_or(0);
+                let mut t_at = time(cands[at], tried)?;
+                for dir in [-1i64, 1] {
+                    loop {
+                        let next = at as i64 + dir;
+                        if next < 0 || next >= cands.len() as i64 {
+                            break;
+                        }
+                        let t = time(cands[next as usize], tried)?;
+                        if t < t_at {
+                            at = next as usize;
+                            t_at = t;
+                        } else {
+                            break;
+                        }
                     }
                 }
+                Ok(())
+            };
+            if let Err(e) = climb(&mut tried) {
+                // leave this layer on its default, and the plans to be recorded again
+                gpu.set_row_block(tk, None);
+                self.plans.clear();
+                return Err(e);
             }
             tried.sort_by_key(|t| t.0);
             let default_ms = tried
