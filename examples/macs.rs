@@ -4,7 +4,7 @@ use ccvnorm::model::graph::Graph;
 use ccvnorm::model::plan::MemoryPlan;
 use ccvnorm::model::{Engine, ModelSpec, Storage, Variant};
 fn main() {
-    for (name, f, c1, c2, c3) in [("full", 32, 32, 64, 128), ("reduced", 16, 16, 24, 32)] {
+    for (name, f, c1, c2, c3) in [("full", 32, 32, 64, 128), ("shipped", 16, 16, 32, 32)] {
         for v in [Variant::CategoricalHier, Variant::GcNet] {
             let spec = ModelSpec {
                 variant: v,
