@@ -103,7 +103,7 @@ fn main() {
         v.sort_by(|a, b| a.partial_cmp(b).unwrap());
         v[v.len() / 2]
     };
-    let tune = std::env::var("CCVNORM_TUNE").is_ok_and(|v| !v.is_empty() && v != "0");
+    let tune = ccvnorm::model::tune_from_env();
     let mut tuned: Vec<Vec<f64>> = vec![Vec::new(); engines.len()];
     if tune {
         for (wpath, e, _, _) in engines.iter_mut() {

@@ -20,11 +20,25 @@ fn median_ms(g: &Gpu, steps: &[Step], reps: usize) -> f64 {
     if !wanted(&steps[0].label) {
         return f64::NAN;
     }
-    let once = || -> f64 { g.time_run(steps).unwrap() * 1e3 };
-    once();
-    let mut t: Vec<f64> = (0..reps).map(|_| once()).collect();
-    t.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    t[t.len() / 2]
+    g.median_run(steps, reps).unwrap() * 1e3
+}
+
+/// The activation storages a 3D layer is timed with: (bytes per element, row-name suffix); f16
+/// where the adapter has SHADER_F16.
+fn storages(g: &Gpu) -> Vec<(u64, &'static str)> {
+    let mut v = vec![(4, "")];
+    if g.shader_f16 {
+        v.push((2, " f16"));
+    }
+    v
+}
+
+/// A whole buffer as a tensor of `elem`-byte elements.
+fn tensor(b: &wgpu::Buffer, elem: u64) -> TRef<'_> {
+    TRef {
+        elem,
+        ..TRef::from(b)
+    }
 }
 
 static PEAK: std::sync::OnceLock<ccvnorm::kernels::peak::Peak> = std::sync::OnceLock::new();
@@ -236,43 +250,28 @@ fn main() {
             buf(s.in_len())
         };
         let o = buf(s.out_len());
-        let st = conv3d::record(
-            &g,
-            name,
-            &s,
-            &wts,
-            (&i).into(),
-            None,
-            (&o).into(),
-            true,
-            None,
-        )
-        .unwrap();
-        row(
-            name,
-            median_ms(&g, &st, reps),
-            2.0 * s.macs() as f64,
-            4.0 * (s.in_len() + s.out_len()) as f64,
-        );
-        if g.shader_f16 && s.cost.is_none() {
-            // the same layer with f16 activation storage (--storage f16)
+        // f32, and f16 activation storage (--storage f16) for the layers between 3D tensors
+        for (elem, suffix) in storages(&g) {
+            if elem == 2 && s.cost.is_some() {
+                continue;
+            }
             let st = conv3d::record(
                 &g,
                 name,
                 &s,
                 &wts,
-                TRef::f16(&i),
+                tensor(&i, elem),
                 None,
-                TRef::f16(&o),
+                tensor(&o, elem),
                 true,
                 None,
             )
             .unwrap();
             row(
-                &format!("{name} f16"),
+                &format!("{name}{suffix}"),
                 median_ms(&g, &st, reps),
                 2.0 * s.macs() as f64,
-                2.0 * (s.in_len() + s.out_len()) as f64,
+                elem as f64 * (s.in_len() + s.out_len()) as f64,
             );
         }
         if let Some(f) = s.cost {
@@ -353,22 +352,14 @@ fn main() {
         )
         .unwrap();
         let (i, o) = (buf(s.in_len()), buf(s.out_len()));
-        let st =
-            deconv3d::record(&g, name, &s, &wts, (&i).into(), None, (&o).into(), true).unwrap();
-        row(
-            name,
-            median_ms(&g, &st, reps),
-            2.0 * s.macs() as f64,
-            4.0 * (s.in_len() + s.out_len()) as f64,
-        );
-        if g.shader_f16 {
-            let st = deconv3d::record(&g, name, &s, &wts, TRef::f16(&i), None, TRef::f16(&o), true)
-                .unwrap();
+        for (elem, suffix) in storages(&g) {
+            let (ti, to) = (tensor(&i, elem), tensor(&o, elem));
+            let st = deconv3d::record(&g, name, &s, &wts, ti, None, to, true).unwrap();
             row(
-                &format!("{name} f16"),
+                &format!("{name}{suffix}"),
                 median_ms(&g, &st, reps),
                 2.0 * s.macs() as f64,
-                2.0 * (s.in_len() + s.out_len()) as f64,
+                elem as f64 * (s.in_len() + s.out_len()) as f64,
             );
         }
     }

@@ -59,7 +59,7 @@ fn main() -> Result<()> {
         Engine::from_file(gpu, weights.as_ref()).with_context(|| format!("loading {weights}"))?;
     engine.set_storage(Storage::from_env()?)?;
     // CCVNORM_TUNE=1: the first frame tunes the row blocks for this device (Engine::tune)
-    engine.set_auto_tune(std::env::var("CCVNORM_TUNE").is_ok_and(|v| !v.is_empty() && v != "0"));
+    engine.set_auto_tune(ccvnorm::model::tune_from_env());
     println!("activation storage: {}", engine.storage().name());
     let frames: Vec<_> = (0..n).map(|i| synth(h, w, 8 + i % 5, i)).collect();
     let frame = |i: usize| Frame {

@@ -64,6 +64,16 @@ fn i64s(src: &SafetensorsFile, name: &str) -> Vec<i64> {
     bytemuck::pod_collect_to_vec(b)
 }
 
+/// The fixture's sampled values of intermediate `name` and the engine's dump at the same indices:
+/// (got, want).
+fn sampled(exp: &SafetensorsFile, name: &str, dump: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let idx = i64s(exp, &format!("{name}.idx"));
+    let val = read_f32(exp, &format!("{name}.val"), &[Some(idx.len())])
+        .unwrap()
+        .data;
+    (idx.iter().map(|&i| dump[i as usize]).collect(), val)
+}
+
 /// Runs one fixture size; returns (max abs error px, relative L2) of the disparity.
 fn check_case(variant: &str, size: &str, want_variant: Variant) -> (f32, f64) {
     let dir = fixtures().join(variant);
@@ -105,16 +115,12 @@ fn check_case(variant: &str, size: &str, want_variant: Variant) -> (f32, f64) {
             .into_iter()
             .map(|v| v as usize)
             .collect();
-        let idx = i64s(&exp, &format!("{name}.idx"));
-        let val = read_f32(&exp, &format!("{name}.val"), &[Some(idx.len())])
-            .unwrap()
-            .data;
         let d = dumps
             .iter()
             .find(|d| &d.name == name)
             .unwrap_or_else(|| panic!("engine has no intermediate {name}"));
         assert_eq!(d.shape, shape, "{variant}/{size} {name}: shape");
-        let got: Vec<f32> = idx.iter().map(|&i| d.data[i as usize]).collect();
+        let (got, val) = sampled(&exp, name, &d.data);
         let scale = val.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-3);
         assert_close(
             &format!("{variant}/{size} {name}"),
@@ -399,11 +405,7 @@ fn check_f16(variant: &str, size: &str) -> (f32, f64) {
         if exp.get(&format!("{name}.idx")).is_none() {
             continue;
         }
-        let idx = i64s(&exp, &format!("{name}.idx"));
-        let val = read_f32(&exp, &format!("{name}.val"), &[Some(idx.len())])
-            .unwrap()
-            .data;
-        let got: Vec<f32> = idx.iter().map(|&i| d.data[i as usize]).collect();
+        let (got, val) = sampled(&exp, name, &d.data);
         let num: f64 = got
             .iter()
             .zip(&val)

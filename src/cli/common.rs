@@ -40,6 +40,12 @@ pub struct DeviceArgs {
     pub tune_cache: Option<PathBuf>,
 }
 
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StorageArg {
+    F32,
+    F16,
+}
+
 /// The file of `--tune-cache`.
 #[derive(serde::Serialize, serde::Deserialize)]
 struct TuneCache {
@@ -114,15 +120,7 @@ impl DeviceArgs {
         eprintln!("tuning: saved to {}", path.display());
         Ok(())
     }
-}
 
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum StorageArg {
-    F32,
-    F16,
-}
-
-impl DeviceArgs {
     pub fn storage(&self) -> Result<Storage> {
         Ok(match self.storage {
             Some(StorageArg::F16) => Storage::F16,
@@ -136,8 +134,9 @@ impl DeviceArgs {
         let mut engine = Engine::from_file(gpu, weights)?;
         engine.set_storage(self.storage()?)?;
         let cached = self.load_tune_cache(engine.gpu())?;
-        engine
-            .set_auto_tune(!cached && (self.tune || self.tune_cache.is_some() || tune_from_env()));
+        engine.set_auto_tune(
+            !cached && (self.tune || self.tune_cache.is_some() || ccvnorm::model::tune_from_env()),
+        );
         Ok(engine)
     }
 
@@ -154,11 +153,6 @@ impl DeviceArgs {
         eprintln!("device: {}", gpu.describe());
         Ok(gpu)
     }
-}
-
-/// `CCVNORM_TUNE` set to anything but empty or 0.
-pub fn tune_from_env() -> bool {
-    std::env::var("CCVNORM_TUNE").is_ok_and(|v| !v.is_empty() && v != "0")
 }
 
 /// The table of what tuning measured (printed by `infer --tune`).

@@ -166,7 +166,8 @@ pub fn run_job(job: &InferJob) -> Result<()> {
         .run(&mut engine)
         .with_context(|| format!("running the model on {}", job.left.display()))?;
     let first = t1.elapsed();
-    if let Some(rows) = engine.tune_report(h, w) {
+    let tuned = engine.tune_report(h, w);
+    if let Some(rows) = tuned {
         super::common::print_tune_report(rows);
         job.dev.save_tune_cache(&engine)?;
     }
@@ -174,11 +175,7 @@ pub fn run_job(job: &InferJob) -> Result<()> {
         "timing: load {:.2?} (device + weights), first frame {:.2?} (includes pipeline compilation{})",
         load,
         first,
-        if engine.tune_report(h, w).is_some() {
-            " and tuning"
-        } else {
-            ""
-        }
+        if tuned.is_some() { " and tuning" } else { "" }
     );
     println!("disparity: {}", describe_range(&disp, "px"));
 

@@ -169,18 +169,16 @@ pub fn record_with(
         )
     })?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
-    // narrow planes (the 1/16 and 1/32 levels) would leave most blocked lanes idle
-    let xb = gpu.row_block(
-        &tune_key(s, w.ocb, super::Io::of(&input, &out)),
-        row_block(s.stride, wout),
-    );
+    let io = super::Io::of(&input, &out);
+    // tuned for the device, else row_block (narrow planes take 1)
+    let xb = gpu.row_block(&tune_key(s, w.ocb, io));
     let key = KernelKey::Conv3d {
         cost: s.cost.is_some(),
         ocb: w.ocb,
         xb,
         stride: s.stride,
         ccv: super::ccvnorm::Fused::key(ccv),
-        io: super::Io::of(&input, &out),
+        io,
     };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {

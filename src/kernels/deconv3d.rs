@@ -98,9 +98,15 @@ pub fn tune_key(s: &Deconv3dShape, ocb: u32, io: super::Io) -> super::TuneKey {
 }
 
 /// The row blocking (x outputs per parity class per invocation) of a transposed conv with input width
-/// `win` and weights blocked by `ocb` output channels.
+/// `win` and weights blocked by `ocb` output channels (1: the one-channel kernel, [`XB_C1`] columns).
 pub fn row_block(ocb: u32, win: u32) -> u32 {
-    if ocb == 8 && win >= 32 {
+    if ocb == 1 {
+        if win >= 2 * XB_C1 {
+            XB_C1
+        } else {
+            1
+        }
+    } else if ocb == 8 && win >= 32 {
         8
     } else if win >= 16 {
         4
@@ -175,11 +181,9 @@ pub fn record_with(
         tiles,
     } = slab_plan(gpu, label, s, s.cout, (input.elem, out.elem))?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
-    // outputs per invocation along x (within one parity class); narrow planes take one
-    let xb = gpu.row_block(
-        &tune_key(s, w.ocb, super::Io::of(&input, &out)),
-        row_block(w.ocb, s.win),
-    );
+    // outputs per invocation along x (within one parity class): tuned, else row_block
+    let io = super::Io::of(&input, &out);
+    let xb = gpu.row_block(&tune_key(s, w.ocb, io));
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
@@ -214,7 +218,7 @@ pub fn record_with(
                 ocb: w.ocb,
                 xb,
                 ccv: super::ccvnorm::Fused::key(ccv),
-                io: super::Io::of(&input, &out),
+                io,
             },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
@@ -301,10 +305,8 @@ fn record_c1(
         in_range,
         tiles,
     } = slab_plan(gpu, label, s, 1, (input.elem, out.elem))?;
-    let xb = gpu.row_block(
-        &tune_key(s, w.ocb, super::Io::of(&input, &out)),
-        if s.win >= 2 * XB_C1 { XB_C1 } else { 1 },
-    );
+    let io = super::Io::of(&input, &out);
+    let xb = gpu.row_block(&tune_key(s, w.ocb, io));
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
@@ -329,10 +331,7 @@ fn record_c1(
             nw: 0,
         };
         steps.push(gpu.step_grid(
-            KernelKey::Deconv3dC1 {
-                xb,
-                io: super::Io::of(&input, &out),
-            },
+            KernelKey::Deconv3dC1 { xb, io },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[

@@ -326,16 +326,28 @@ pub enum TuneKey {
 }
 
 impl TuneKey {
-    /// The row blocks worth trying for this layer (output positions per invocation along x).
-    pub fn candidates(&self) -> Vec<u32> {
-        let width = match *self {
+    /// The row width the row block divides: the output width of a conv3d, the input width of a
+    /// transposed conv (whose row block counts outputs per parity class).
+    fn width(&self) -> u32 {
+        match *self {
             TuneKey::Conv3d { win, stride, .. } => (win + 2 - 3) / stride + 1,
             TuneKey::Deconv3d { win, .. } => win,
-        };
+        }
+    }
+    /// The row blocks worth trying for this layer (output positions per invocation along x).
+    pub fn candidates(&self) -> Vec<u32> {
+        let width = self.width();
         [1, 2, 4, 8]
             .into_iter()
             .filter(|&xb| xb == 1 || width >= 2 * xb)
             .collect()
+    }
+    /// The row block the layer takes untuned: the heuristic measured on lavapipe.
+    pub fn default_row_block(&self) -> u32 {
+        match *self {
+            TuneKey::Conv3d { stride, .. } => conv3d::row_block(stride, self.width()),
+            TuneKey::Deconv3d { ocb, .. } => deconv3d::row_block(ocb, self.width()),
+        }
     }
 }
 
@@ -344,15 +356,15 @@ impl TuneKey {
 pub struct Tuning(Mutex<HashMap<TuneKey, u32>>);
 
 impl Gpu {
-    /// The row block tuned for `key` on this device, or `default`.
-    pub fn row_block(&self, key: &TuneKey, default: u32) -> u32 {
+    /// The row block tuned for `key` on this device, or its default.
+    pub fn row_block(&self, key: &TuneKey) -> u32 {
         self.tuning
             .0
             .lock()
             .unwrap()
             .get(key)
             .copied()
-            .unwrap_or(default)
+            .unwrap_or_else(|| key.default_row_block())
     }
     /// Every tuned row block of this device.
     pub fn tuned_row_blocks(&self) -> Vec<(TuneKey, u32)> {
@@ -662,6 +674,17 @@ impl Gpu {
         self.run(steps)?;
         self.wait()?;
         Ok(t0.elapsed().as_secs_f64())
+    }
+
+    /// The median of `reps` timed runs of `steps` ([`Gpu::time_run`]), in seconds, after one untimed
+    /// run (the first dispatch of a pipeline compiles it).
+    pub fn median_run(&self, steps: &[Step], reps: usize) -> Result<f64> {
+        self.time_run(steps)?;
+        let mut v = (0..reps.max(1))
+            .map(|_| self.time_run(steps))
+            .collect::<Result<Vec<_>>>()?;
+        v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        Ok(v[v.len() / 2])
     }
 
     /// Runs `steps` in one compute pass and returns the device time between the pass's beginning and

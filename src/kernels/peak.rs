@@ -101,18 +101,7 @@ pub fn measure(gpu: &Gpu, reps: usize) -> Result<Peak> {
     let src = gpu.storage("peak src", n_copy as u64 * 16)?;
     let dst = gpu.storage("peak dst", n_copy as u64 * 16)?;
     let copy = record_copy(gpu, n_copy, &src, &dst)?;
-    let time = |st: &Step| -> Result<f64> {
-        let steps = std::slice::from_ref(st);
-        let mut v = Vec::new();
-        for i in 0..=reps {
-            let t = gpu.time_run(steps)?;
-            if i > 0 {
-                v.push(t); // the first run compiles the pipeline
-            }
-        }
-        v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-        Ok(v[v.len() / 2])
-    };
+    let time = |st: &Step| gpu.median_run(std::slice::from_ref(st), reps);
     let tf = time(&fma)?;
     let tc = time(&copy)?;
     Ok(Peak {

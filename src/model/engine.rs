@@ -13,7 +13,7 @@ use super::plan::{DeviceWeights, MemoryPlan, Plan};
 use super::weights::{self, ModelSpec, SafetensorsFile, StateDict, WeightSource};
 use crate::error::{GpuError, ModelError};
 use crate::gpu::Gpu;
-use crate::kernels::{conv2d, conv3d, costconv, deconv3d, Step};
+use crate::kernels::{conv2d, conv3d, costconv, deconv3d};
 
 /// One stereo frame: planar RGB in [0, 1] (`[3][h][w]`), and sparse disparity maps in pixels
 /// (`[h][w]`, 0 = invalid) for the LiDAR variants.
@@ -82,6 +82,11 @@ impl Storage {
             Err(_) => Ok(Storage::F32),
         }
     }
+}
+
+/// `CCVNORM_TUNE` is set to anything but empty or `0`: tune on the first frame ([`Engine::tune`]).
+pub fn tune_from_env() -> bool {
+    std::env::var("CCVNORM_TUNE").is_ok_and(|v| !v.is_empty() && v != "0")
 }
 
 impl std::str::FromStr for Storage {
@@ -301,34 +306,25 @@ impl Engine {
         let mut seen: Vec<(TuneKey, usize)> = Vec::new();
         let mut rows: Vec<TuneRow> = Vec::new();
         for op in &plan.graph.ops {
-            let (tk, label) = match op {
-                Op::Conv3d {
-                    s, w, input, out, ..
-                } => (
-                    conv3d::tune_key(
-                        s,
-                        self.weights.conv3d[(*w - 19) as usize].ocb,
-                        Io::of(&buf(*input), &buf(*out)),
-                    ),
-                    format!("l{w}"),
-                ),
-                Op::Deconv3d {
-                    s, w, input, out, ..
-                } => (
-                    deconv3d::tune_key(
-                        s,
-                        self.weights.conv3d[(*w - 19) as usize].ocb,
-                        Io::of(&buf(*input), &buf(*out)),
-                    ),
-                    format!("l{w}"),
-                ),
+            let (l, input, out) = match op {
+                Op::Conv3d { w, input, out, .. } | Op::Deconv3d { w, input, out, .. } => {
+                    (*w, *input, *out)
+                }
                 _ => continue,
             };
+            let ocb = self.weights.conv3d[(l - 19) as usize].ocb;
+            let io = Io::of(&buf(input), &buf(out));
+            let tk = match op {
+                Op::Conv3d { s, .. } => conv3d::tune_key(s, ocb, io),
+                Op::Deconv3d { s, .. } => deconv3d::tune_key(s, ocb, io),
+                _ => unreachable!("matched above"),
+            };
+            let label = format!("l{l}");
             if let Some(&(_, i)) = seen.iter().find(|(k, _)| *k == tk) {
                 rows[i].layers.push_str(&format!("+{label}"));
                 continue;
             }
-            let default_xb = default_row_block(op, &self.weights);
+            let default_xb = tk.default_row_block();
             // hill climb from the default over the candidates (each compiles a pipeline, and the
             // small row blocks of the big layers take seconds): step to a neighbour while it is faster
             let cands = tk.candidates();
@@ -339,7 +335,7 @@ impl Engine {
                 }
                 gpu.set_row_block(tk, Some(xb));
                 let steps = super::plan::record_op(&gpu, op, &buf, &self.weights)?;
-                let t = time_steps(&gpu, &steps, 2)?;
+                let t = gpu.median_run(&steps, 2)? * 1e3;
                 tried.push((xb, t));
                 Ok(t)
             };
@@ -753,37 +749,4 @@ impl Engine {
         self.plans.remove(&(f.height, f.width));
         Ok((disp, dumps))
     }
-}
-
-/// The row block a 3D conv op takes without tuning.
-fn default_row_block(op: &Op, w: &DeviceWeights) -> u32 {
-    match op {
-        Op::Conv3d { s, .. } => conv3d::row_block(s.stride, s.out_dims().2),
-        Op::Deconv3d { s, w: l, .. } => {
-            let ocb = w.conv3d[(*l - 19) as usize].ocb;
-            if ocb == 1 {
-                if s.win >= 2 * deconv3d::XB_C1 {
-                    deconv3d::XB_C1
-                } else {
-                    1
-                }
-            } else {
-                deconv3d::row_block(ocb, s.win)
-            }
-        }
-        _ => 1,
-    }
-}
-
-/// Median time of `reps` runs of `steps` after one warm-up run (which compiles the pipelines), in
-/// ms: GPU timestamps where the device has them, else the wall clock around submit + wait.
-fn time_steps(gpu: &Gpu, steps: &[Step], reps: usize) -> Result<f64, GpuError> {
-    gpu.run(steps)?;
-    gpu.wait()?;
-    let mut ts = Vec::new();
-    for _ in 0..reps {
-        ts.push(gpu.time_run(steps)? * 1e3);
-    }
-    ts.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    Ok(ts[ts.len() / 2])
 }
