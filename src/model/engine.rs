@@ -26,11 +26,16 @@ pub struct Frame<'a> {
     pub right_sd: Option<&'a [f32]>,
 }
 
-/// A submitted frame; pass it to [`Engine::collect`].
+/// A submitted frame; pass it to [`Engine::collect`]. It owns what collecting needs (the staging
+/// buffer its disparity is copied into, and its submission), so nothing the engine does to its plans
+/// in the meantime (tuning, a storage switch, a debug run) can take it away.
 #[must_use]
 pub struct Ticket {
-    key: (u32, u32),
-    slot: usize,
+    plan: PlanKey,
+    height: u32,
+    width: u32,
+    staging: wgpu::Buffer,
+    submission: wgpu::SubmissionIndex,
 }
 
 /// An intermediate tensor from a debug run, in PyTorch NCDHW order.
@@ -40,15 +45,22 @@ pub struct Dump {
     pub data: Vec<f32>,
 }
 
-struct Slot {
-    staging: wgpu::Buffer,
-    busy: bool,
-    submission: Option<wgpu::SubmissionIndex>,
-}
+/// Plans are per frame size and activation storage.
+type PlanKey = (u32, u32, Storage);
+
+/// Frames of one plan in flight at a time: they share the plan's activation buffers (the queue runs
+/// them in order), each with its own staging buffer.
+const MAX_IN_FLIGHT: usize = 2;
 
 struct Prepared {
     plan: Plan,
-    slots: Vec<Slot>,
+    /// Tickets of this plan not yet collected. A plan is only dropped while this is 0.
+    in_flight: usize,
+    /// To be dropped once idle (it was recorded before tuning, or for another storage); frames
+    /// submitted meanwhile still run on it (tuning changes the time, not the numbers).
+    stale: bool,
+    /// Staging buffers returned by collected tickets, for the next frames.
+    spare: Vec<wgpu::Buffer>,
 }
 
 /// The smallest input side the network accepts.
@@ -105,7 +117,7 @@ pub struct Engine {
     gpu: Arc<Gpu>,
     pub spec: ModelSpec,
     weights: DeviceWeights,
-    plans: HashMap<(u32, u32), Prepared>,
+    plans: HashMap<PlanKey, Prepared>,
     storage: Storage,
     /// Tune the row blocks on the first frame of each size ([`Engine::tune`]).
     auto_tune: bool,
@@ -300,8 +312,7 @@ impl Engine {
         self.tuned.insert(key, Vec::new()); // no recursion through the frame below
         self.infer(f)?;
         let gpu = self.gpu.clone();
-        let prep = &self.plans[&(f.height, f.width)];
-        let plan = &prep.plan;
+        let plan = &self.plans[&key].plan;
         let buf = |t: usize| plan.tensor(t);
         let mut seen: Vec<(TuneKey, usize)> = Vec::new();
         let mut rows: Vec<TuneRow> = Vec::new();
@@ -362,7 +373,7 @@ impl Engine {
             if let Err(e) = climb(&mut tried) {
                 // leave this layer on its default, and the plans to be recorded again
                 gpu.set_row_block(tk, None);
-                self.plans.clear();
+                self.retire(|_| true);
                 return Err(e);
             }
             tried.sort_by_key(|t| t.0);
@@ -392,13 +403,14 @@ impl Engine {
                 tried,
             });
         }
-        // later frames re-record with the tuned blocks
-        self.plans.clear();
+        // later frames re-record with the tuned blocks (plans with a frame in flight once it is collected)
+        self.retire(|_| true);
         self.tuned.insert(key, rows.clone());
         Ok(rows)
     }
 
-    /// Selects the activation storage of the frames that follow (recorded plans are dropped). f16
+    /// Selects the activation storage of the frames that follow (the other storage's plans are dropped
+    /// once idle). f16
     /// needs the adapter's SHADER_F16; without it this is an error naming the adapter.
     pub fn set_storage(&mut self, storage: Storage) -> Result<(), GpuError> {
         if storage == Storage::F16 && !self.gpu.shader_f16 {
@@ -409,8 +421,8 @@ impl Engine {
             });
         }
         if storage != self.storage {
-            self.plans.clear();
             self.storage = storage;
+            self.retire(|k| k.2 != storage);
         }
         Ok(())
     }
@@ -422,7 +434,7 @@ impl Engine {
     /// Dispatches recorded for frames of `h x w` (after the first such frame), and the ops they came from.
     pub fn recorded(&self, h: u32, w: u32) -> Option<(usize, usize)> {
         self.plans
-            .get(&(h, w))
+            .get(&(h, w, self.storage))
             .map(|p| (p.plan.steps.len(), p.plan.graph.ops.len()))
     }
 
@@ -494,170 +506,134 @@ impl Engine {
         Ok(())
     }
 
-    fn prepare(&mut self, h: u32, w: u32, reuse: bool) -> Result<&mut Prepared, GpuError> {
-        let key = (h, w);
-        if !reuse {
+    /// Drops the idle plans `which` selects; the ones with a frame in flight are marked stale and
+    /// dropped when their last ticket is collected.
+    fn retire(&mut self, which: impl Fn(&PlanKey) -> bool) {
+        self.plans.retain(|k, p| {
+            if which(k) {
+                p.stale = true;
+            }
+            !p.stale || p.in_flight > 0
+        });
+    }
+
+    /// The production plan for `h x w` frames at the current storage, recorded if there is none (or
+    /// only a stale idle one).
+    fn prepare(&mut self, h: u32, w: u32) -> Result<PlanKey, GpuError> {
+        let key = (h, w, self.storage);
+        if self
+            .plans
+            .get(&key)
+            .is_some_and(|p| p.stale && p.in_flight == 0)
+        {
             self.plans.remove(&key);
         }
         if !self.plans.contains_key(&key) {
-            // the debug plan keeps every output (l36 not in place, l37 not fused) to dump it
-            let cap = self.gpu.limits.max_buffer_size;
-            let half = self.storage == Storage::F16;
-            let (graph, memory) = if reuse {
-                super::plan::production(&self.spec, h, w, cap, half)
-            } else {
-                let g = Graph::build(&self.spec, h, w, false, false, half);
-                let m = MemoryPlan::new(&g, false, cap);
-                (g, m)
+            let plan = self.record(h, w, true)?;
+            let prep = Prepared {
+                plan,
+                in_flight: 0,
+                stale: false,
+                spare: Vec::new(),
             };
-            // refuse before allocating anything when the plan cannot fit
-            let need = memory.peak_bytes();
-            if let Some(avail) = self.gpu.memory_budget {
-                if need > avail {
-                    return Err(GpuError::TooLarge {
-                        what: format!("a {w}x{h} frame"),
-                        needed_mib: need as f64 / 1048576.0,
-                        available_mib: avail as f64 / 1048576.0,
-                        detail: format!(
-                            "planned activation memory of the {} model; try a smaller crop",
-                            self.spec.variant.name()
-                        ),
-                    });
-                }
-            }
-            let plan = Plan::new(&self.gpu, graph, memory, &self.weights)?;
-            let slots = (0..2)
-                .map(|i| {
-                    let staging = self.gpu.scoped("staging", || {
-                        self.gpu.device.create_buffer(&wgpu::BufferDescriptor {
-                            label: Some(&format!("disparity staging {i}")),
-                            size: (h as u64 * w as u64 * 4).div_ceil(16) * 16,
-                            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                            mapped_at_creation: false,
-                        })
-                    })?;
-                    Ok(Slot {
-                        staging,
-                        busy: false,
-                        submission: None,
-                    })
-                })
-                .collect::<Result<Vec<_>, GpuError>>()?;
-            self.plans.insert(key, Prepared { plan, slots });
+            self.plans.insert(key, prep);
         }
-        Ok(self.plans.get_mut(&key).unwrap())
+        Ok(key)
+    }
+
+    /// Records a plan for `h x w` frames: the production plan (memory reused, l36 in place, l37
+    /// fused with the soft-argmin) or the debug plan that keeps every output to dump it.
+    fn record(&self, h: u32, w: u32, production: bool) -> Result<Plan, GpuError> {
+        let cap = self.gpu.limits.max_buffer_size;
+        let half = self.storage == Storage::F16;
+        let (graph, memory) = if production {
+            super::plan::production(&self.spec, h, w, cap, half)
+        } else {
+            let g = Graph::build(&self.spec, h, w, false, false, half);
+            let m = MemoryPlan::new(&g, false, cap);
+            (g, m)
+        };
+        // refuse before allocating anything when the plan cannot fit
+        let need = memory.peak_bytes();
+        if let Some(avail) = self.gpu.memory_budget {
+            if need > avail {
+                return Err(GpuError::TooLarge {
+                    what: format!("a {w}x{h} frame"),
+                    needed_mib: need as f64 / 1048576.0,
+                    available_mib: avail as f64 / 1048576.0,
+                    detail: format!(
+                        "planned activation memory of the {} model; try a smaller crop",
+                        self.spec.variant.name()
+                    ),
+                });
+            }
+        }
+        Plan::new(&self.gpu, graph, memory, &self.weights)
     }
 
     /// Pads and uploads a frame: RGB replicated at the bottom/right edges, LiDAR padded with 0 (invalid).
     fn upload(&self, p: &Plan, f: &Frame) -> Result<(), GpuError> {
-        let g = &p.graph;
-        let (hp, wp, h, w) = (
-            g.hp as usize,
-            g.wp as usize,
-            f.height as usize,
-            f.width as usize,
-        );
-        let cin = self.spec.cin;
-        let mut img = vec![0f32; 2 * cin * hp * wp];
-        for (v, (rgb, sd)) in [(f.left_rgb, f.left_sd), (f.right_rgb, f.right_sd)]
-            .into_iter()
-            .enumerate()
-        {
-            for c in 0..cin {
-                let plane = &mut img[(v * cin + c) * hp * wp..][..hp * wp];
-                for y in 0..hp {
-                    for x in 0..wp {
-                        plane[y * wp + x] = if c < 3 {
-                            rgb[(c * h + y.min(h - 1)) * w + x.min(w - 1)]
-                        } else if y < h && x < w {
-                            sd.map_or(0.0, |s| s[y * w + x])
-                        } else {
-                            0.0
-                        };
-                    }
-                }
-            }
-        }
-        self.gpu.write(
-            p.tensor(g.img).buf,
-            p.tensor(g.img).base,
-            bytemuck::cast_slice(&img),
-        )?;
-        if self.spec.variant.uses_lidar() {
-            let sd = &img[3 * hp * wp..4 * hp * wp];
-            self.gpu.write(
-                p.tensor(g.sd).buf,
-                p.tensor(g.sd).base,
-                bytemuck::cast_slice(sd),
-            )?;
-        }
-        Ok(())
+        upload(&self.gpu, &self.spec, p, f)
     }
 
     /// Uploads a frame and submits all its work in one submission; returns at once.
     pub fn submit(&mut self, f: &Frame) -> Result<Ticket, ModelError> {
         self.check_frame(f)?;
-        let key = (f.height, f.width);
-        if self.auto_tune && !self.tuned.contains_key(&(f.height, f.width, self.storage)) {
+        let (h, w) = (f.height, f.width);
+        if self.auto_tune && !self.tuned.contains_key(&(h, w, self.storage)) {
             let idle = self
                 .plans
-                .get(&key)
-                .is_none_or(|p| p.slots.iter().all(|s| !s.busy));
+                .get(&(h, w, self.storage))
+                .is_none_or(|p| p.in_flight == 0);
             if idle {
                 self.tune(f)?;
             }
         }
-        self.prepare(f.height, f.width, true)?;
-        let prep = &self.plans[&key];
-        let slot = prep.slots.iter().position(|s| !s.busy).ok_or_else(|| {
-            ModelError::Input(
+        let key = self.prepare(h, w)?;
+        let prep = self.plans.get_mut(&key).expect("prepared above");
+        if prep.in_flight >= MAX_IN_FLIGHT {
+            return Err(ModelError::Input(
                 "two frames of this size are already in flight: collect one first".into(),
-            )
-        })?;
-        self.upload(&prep.plan, f)?;
-        let gpu = &self.gpu;
-        let out = prep.plan.tensor(prep.plan.graph.disparity);
-        let bytes = f.height as u64 * f.width as u64 * 4;
-        let idx = gpu.scoped("frame", || {
-            let mut enc = gpu
-                .device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("frame"),
-                });
-            {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("ccvnorm"),
-                    timestamp_writes: None,
-                });
-                for s in &prep.plan.steps {
-                    s.encode(&mut pass);
-                }
+            ));
+        }
+        let staging = match prep.spare.pop() {
+            Some(b) => b,
+            None => staging(&self.gpu, h, w)?,
+        };
+        match run_frame(&self.gpu, &self.spec, &prep.plan, f, &staging) {
+            Ok(submission) => {
+                prep.in_flight += 1;
+                Ok(Ticket {
+                    plan: key,
+                    height: h,
+                    width: w,
+                    staging,
+                    submission,
+                })
             }
-            enc.copy_buffer_to_buffer(
-                out.buf,
-                out.base,
-                &prep.slots[slot].staging,
-                0,
-                bytes.div_ceil(4) * 4,
-            );
-            gpu.queue.submit([enc.finish()])
-        })?;
-        let s = &mut self.plans.get_mut(&key).unwrap().slots[slot];
-        s.busy = true;
-        s.submission = Some(idx);
-        Ok(Ticket { key, slot })
+            Err(e) => {
+                prep.spare.push(staging);
+                Err(e.into())
+            }
+        }
     }
 
     /// Waits for a submitted frame and returns its disparity (`[h][w]`, pixels).
     pub fn collect(&mut self, t: Ticket) -> Result<Vec<f32>, ModelError> {
-        let prep = self.plans.get_mut(&t.key).expect("ticket of a known plan");
-        let n = t.key.0 as usize * t.key.1 as usize;
-        let slot = &mut prep.slots[t.slot];
-        slot.busy = false;
+        let n = t.height as usize * t.width as usize;
         let bytes = self
             .gpu
-            .map_read_after(&slot.staging, n * 4, slot.submission.take())?;
-        Ok(bytemuck::pod_collect_to_vec(&bytes))
+            .map_read_after(&t.staging, n * 4, Some(t.submission));
+        // the ticket's plan is never dropped while the ticket is out; it is idle after its last one
+        if let Some(p) = self.plans.get_mut(&t.plan) {
+            p.in_flight = p.in_flight.saturating_sub(1);
+            if p.stale && p.in_flight == 0 {
+                self.plans.remove(&t.plan);
+            } else if bytes.is_ok() {
+                p.spare.push(t.staging);
+            }
+        }
+        Ok(bytemuck::pod_collect_to_vec(&bytes?))
     }
 
     /// Runs one frame to completion.
@@ -670,8 +646,7 @@ impl Engine {
     /// bytes of the op's output). Wall-clock timing: for per-kernel benches and profiles.
     pub fn profile(&mut self, f: &Frame) -> Result<Vec<(String, f64, u64, u64)>, ModelError> {
         let _ = self.infer(f)?; // compiles every pipeline and plans the size
-        let prep = &self.plans[&(f.height, f.width)];
-        let p = &prep.plan;
+        let p = &self.plans[&(f.height, f.width, self.storage)].plan;
         self.upload(p, f)?;
         self.gpu.wait()?;
         let mut out = Vec::new();
@@ -691,16 +666,23 @@ impl Engine {
         Ok(out)
     }
 
-    /// Runs a frame with a plan that keeps every tensor, and returns the disparity and every
-    /// intermediate in PyTorch's NCDHW order (feature maps split into `feat_left` and `feat_right`).
+    /// Runs a frame with a plan of its own that keeps every tensor, and returns the disparity and
+    /// every intermediate in PyTorch's NCDHW order (feature maps split into `feat_left` and
+    /// `feat_right`). Tuning is suspended here (it would re-record plans): a debug run never tunes,
+    /// and the frame after it tunes as usual.
     pub fn debug_run(&mut self, f: &Frame) -> Result<(Vec<f32>, Vec<Dump>), ModelError> {
         self.check_frame(f)?;
-        let disp = {
-            self.prepare(f.height, f.width, false)?;
-            self.infer(f)?
-        };
-        let prep = &self.plans[&(f.height, f.width)];
-        let p = &prep.plan;
+        let (h, w) = (f.height, f.width);
+        // the production plan of this size goes (once idle), so the two do not hold memory together;
+        // the next frame records it again
+        self.retire(|k| k.0 == h && k.1 == w);
+        let p = &self.record(h, w, false)?;
+        let staging = staging(&self.gpu, h, w)?;
+        let idx = run_frame(&self.gpu, &self.spec, p, f, &staging)?;
+        let bytes = self
+            .gpu
+            .map_read_after(&staging, h as usize * w as usize * 4, Some(idx))?;
+        let disp = bytemuck::pod_collect_to_vec(&bytes);
         let mut dumps = Vec::new();
         for (t, info) in p.graph.tensors.iter().enumerate() {
             let data = if info.elem == 2 {
@@ -745,8 +727,96 @@ impl Engine {
                 Layout::Raw => {}
             }
         }
-        // the next normal frame gets a reusing plan again
-        self.plans.remove(&(f.height, f.width));
         Ok((disp, dumps))
     }
+}
+
+/// Pads and uploads a frame: RGB replicated at the bottom/right edges, LiDAR padded with 0 (invalid).
+fn upload(gpu: &Gpu, spec: &ModelSpec, p: &Plan, f: &Frame) -> Result<(), GpuError> {
+    let g = &p.graph;
+    let (hp, wp, h, w) = (
+        g.hp as usize,
+        g.wp as usize,
+        f.height as usize,
+        f.width as usize,
+    );
+    let cin = spec.cin;
+    let mut img = vec![0f32; 2 * cin * hp * wp];
+    for (v, (rgb, sd)) in [(f.left_rgb, f.left_sd), (f.right_rgb, f.right_sd)]
+        .into_iter()
+        .enumerate()
+    {
+        for c in 0..cin {
+            let plane = &mut img[(v * cin + c) * hp * wp..][..hp * wp];
+            for y in 0..hp {
+                for x in 0..wp {
+                    plane[y * wp + x] = if c < 3 {
+                        rgb[(c * h + y.min(h - 1)) * w + x.min(w - 1)]
+                    } else if y < h && x < w {
+                        sd.map_or(0.0, |s| s[y * w + x])
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        }
+    }
+    gpu.write(
+        p.tensor(g.img).buf,
+        p.tensor(g.img).base,
+        bytemuck::cast_slice(&img),
+    )?;
+    if spec.variant.uses_lidar() {
+        let sd = &img[3 * hp * wp..4 * hp * wp];
+        gpu.write(
+            p.tensor(g.sd).buf,
+            p.tensor(g.sd).base,
+            bytemuck::cast_slice(sd),
+        )?;
+    }
+    Ok(())
+}
+
+/// A mappable buffer for one frame's disparity.
+fn staging(gpu: &Gpu, h: u32, w: u32) -> Result<wgpu::Buffer, GpuError> {
+    gpu.scoped("staging", || {
+        gpu.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("disparity staging"),
+            size: (h as u64 * w as u64 * 4).div_ceil(16) * 16,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    })
+}
+
+/// Uploads a frame and submits all of `plan`'s work and the copy of its disparity into `staging` in
+/// one submission.
+fn run_frame(
+    gpu: &Gpu,
+    spec: &ModelSpec,
+    plan: &Plan,
+    f: &Frame,
+    staging: &wgpu::Buffer,
+) -> Result<wgpu::SubmissionIndex, GpuError> {
+    upload(gpu, spec, plan, f)?;
+    let out = plan.tensor(plan.graph.disparity);
+    let bytes = f.height as u64 * f.width as u64 * 4;
+    gpu.scoped("frame", || {
+        let mut enc = gpu
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("frame"),
+            });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("ccvnorm"),
+                timestamp_writes: None,
+            });
+            for s in &plan.steps {
+                s.encode(&mut pass);
+            }
+        }
+        enc.copy_buffer_to_buffer(out.buf, out.base, staging, 0, bytes.div_ceil(4) * 4);
+        gpu.queue.submit([enc.finish()])
+    })
 }
