@@ -118,21 +118,69 @@ fn image_claiming_a_huge_size_is_refused_before_decoding() {
 }
 
 #[test]
-fn image_decoder_panic_is_a_corrupt_image_error() {
+fn corrupt_jpeg_found_by_fuzzing_is_a_corrupt_image_error() {
     // found by fuzzing: a corrupt JPEG on which zune-jpeg 0.5.15 overflows an i32 (a panic when overflow
-    // checks are on, as in tests and debug builds); the reader catches it
+    // checks are on, as in debug builds). The reader's JPEG decoder wraps instead and reports the fault,
+    // in every build, without catching a panic.
     let p = root().join("fuzz/regressions/rgb_image/zune_jpeg_i32_mul_overflow.jpg");
-    match read_rgb(&p) {
-        Err(e) => {
-            assert!(matches!(e, IoError::CorruptImage { .. }), "{e}");
-            assert_names(&e, &p);
-        }
-        // without overflow checks the decoder wraps and may produce an image
-        Ok(img) => {
-            if cfg!(debug_assertions) {
-                panic!("decoded {}x{} despite the overflow", img.width, img.height);
-            }
-        }
+    let e = read_rgb(&p).unwrap_err();
+    assert!(matches!(e, IoError::CorruptImage { .. }), "{e}");
+    assert_names(&e, &p);
+}
+
+/// The shipped KITTI left image re-encoded as a JPEG (quality 90).
+fn kitti_jpeg() -> Vec<u8> {
+    let img = image::open(data("kitti/left.png")).unwrap().to_rgb8();
+    let mut out = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90)
+        .encode_image(&img)
+        .unwrap();
+    out
+}
+
+#[test]
+fn truncated_jpeg_is_a_corrupt_image_error() {
+    // the decoder itself fills a cut scan with grey and reports success: the reader must not
+    let tmp = tempfile::tempdir().unwrap();
+    let bytes = kitti_jpeg();
+    let whole = write(tmp.path(), "left.jpg", &bytes);
+    let img = read_rgb(&whole).unwrap();
+    assert_eq!((img.width, img.height), (1242, 375));
+    let n = bytes.len();
+    for cut in [3, 20, 200, 30_000, n / 2, n - 100, n - 2, n - 1] {
+        let p = write(tmp.path(), &format!("left_cut{cut}.jpg"), &bytes[..cut]);
+        let e = read_rgb(&p).unwrap_err();
+        assert!(matches!(e, IoError::CorruptImage { .. }), "cut {cut}: {e}");
+        assert_names(&e, &p);
+        assert!(e.to_string().contains("truncated"), "cut {cut}: {e}");
+    }
+    // data after the end-of-image marker (some cameras append it) is fine
+    let mut t = bytes.clone();
+    t.extend_from_slice(b"trailing metadata");
+    let p = write(tmp.path(), "trailer.jpg", &t);
+    assert_eq!(read_rgb(&p).unwrap(), img);
+    // a corrupt frame header (zero height)
+    let sof = bytes.windows(2).position(|w| w == [0xFF, 0xC0]).unwrap();
+    let mut c = bytes.clone();
+    c[sof + 5] = 0;
+    c[sof + 6] = 0;
+    let p = write(tmp.path(), "zero_height.jpg", &c);
+    let e = read_rgb(&p).unwrap_err();
+    assert!(matches!(e, IoError::CorruptImage { .. }), "{e}");
+    assert_names(&e, &p);
+}
+
+#[test]
+fn png_cut_after_its_pixel_data_is_a_corrupt_image_error() {
+    // without IEND (the last 12 bytes) the pixels are all there, but the file is not whole
+    let tmp = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(data("kitti/left.png")).unwrap();
+    for cut in [bytes.len() - 12, bytes.len() - 1] {
+        let p = write(tmp.path(), &format!("left_cut{cut}.png"), &bytes[..cut]);
+        let e = read_rgb(&p).unwrap_err();
+        assert!(matches!(e, IoError::CorruptImage { .. }), "cut {cut}: {e}");
+        assert!(e.to_string().contains("truncated"), "cut {cut}: {e}");
+        assert_names(&e, &p);
     }
 }
 
@@ -617,4 +665,36 @@ fn absurd_or_zero_widths_in_weights_are_a_variant_error() {
     let f = SafetensorsFile::open(&gcnet_weights()).unwrap();
     let e = weights::load(&f, usize::MAX - 31).err().unwrap();
     assert!(matches!(e, ModelError::Variant { .. }), "{e}");
+}
+
+/// The weights are read into memory when opened: a file truncated (or rewritten) afterwards, while an
+/// engine may still be loading from it, changes nothing for the reader (a memory map of it ended the
+/// process with SIGBUS on the first touch of a page past the new end).
+#[test]
+fn weights_file_truncated_after_open_does_not_crash_the_reader() {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = root().join("tests/fixtures/categorical/weights.safetensors");
+    let p = tmp.path().join("w.safetensors");
+    std::fs::copy(&src, &p).unwrap();
+    let f = SafetensorsFile::open(&p).unwrap();
+    let want = std::fs::read(&src).unwrap();
+    std::fs::File::options()
+        .write(true)
+        .open(&p)
+        .unwrap()
+        .set_len(0)
+        .unwrap();
+    let mut names = f.names();
+    names.sort();
+    assert!(names.len() > 50, "{} tensors", names.len());
+    for n in &names {
+        let (_, _, b) = f.get(n).unwrap();
+        // the bytes are the ones the file held when opened
+        let at = want
+            .windows(b.len().min(64))
+            .position(|w| w == &b[..b.len().min(64)]);
+        assert!(at.is_some() || b.is_empty(), "{n}: bytes changed");
+    }
+    // and the whole model still loads from the opened source
+    weights::load(&f, 192).unwrap();
 }

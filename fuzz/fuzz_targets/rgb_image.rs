@@ -1,10 +1,7 @@
-//! libFuzzer target: see `ccvnorm_fuzz::harness::check_rgb_image` for what counts as a crash. Panics inside the
-//! image decoder crates are caught by the reader (and so tolerated here); any other panic is a crash.
+//! libFuzzer target: see `ccvnorm_fuzz::harness::check_rgb_image` for what counts as a crash. Any panic is one:
+//! the readers catch none (no decoder path depends on unwinding).
 #![no_main]
 
-libfuzzer_sys::fuzz_target!(
-    init: ccvnorm_fuzz::harness::tolerate_caught_decoder_panics(),
-    |data: &[u8]| {
-        ccvnorm_fuzz::harness::check_rgb_image(data);
-    }
-);
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    ccvnorm_fuzz::harness::check_rgb_image(data);
+});

@@ -44,42 +44,6 @@ pub fn check(name: &str, data: &[u8]) {
     }
 }
 
-/// Third-party decoder crates whose panics `io::decode_rgb` / `io::decode_kitti_png` catch and report as
-/// `IoError::CorruptImage` (see `guard_decoder` in src/io/image.rs).
-const GUARDED_DECODERS: [&str; 6] = [
-    "/zune-jpeg-",
-    "/zune-core-",
-    "/png-",
-    "/fdeflate-",
-    "/miniz_oxide-",
-    "/image-0.",
-];
-
-/// For the image fuzz targets: libfuzzer-sys installs a panic hook that aborts on *every* panic, even one
-/// that is caught. This hook lets a panic raised inside an image decoder crate unwind to the reader's
-/// `catch_unwind` (printing its location once); any other panic still aborts. A decoder panic that the reader
-/// failed to catch still aborts too, through libfuzzer-sys' own `catch_unwind` around each input.
-pub fn tolerate_caught_decoder_panics() {
-    use std::collections::HashSet;
-    use std::sync::Mutex;
-    static SEEN: Mutex<Option<HashSet<String>>> = Mutex::new(None);
-    let abort_hook = std::panic::take_hook();
-    std::panic::set_hook(Box::new(move |info| {
-        let loc = info
-            .location()
-            .map(|l| format!("{}:{}:{}", l.file(), l.line(), l.column()))
-            .unwrap_or_default();
-        if GUARDED_DECODERS.iter().any(|d| loc.contains(d)) {
-            let mut seen = SEEN.lock().unwrap_or_else(|e| e.into_inner());
-            if seen.get_or_insert_with(HashSet::new).insert(loc.clone()) {
-                eprintln!("note: decoder panic at {loc} (caught by the reader): {info}");
-            }
-            return;
-        }
-        abort_hook(info);
-    }));
-}
-
 /// Asserts that an I/O error names `path`, both in `path()` and in its message.
 #[track_caller]
 pub fn assert_io_names(e: &IoError, path: &Path) {

@@ -5,8 +5,9 @@
 
 use std::path::Path;
 
+use super::decode::decode_any;
 use super::error::{read_bytes, IoError, IoResult};
-use super::image::{crop_plane, decode_any, CropRect};
+use super::image::{crop_plane, CropRect};
 
 /// A row-major float32 map, `data[y * width + x]`; 0 = invalid (no value).
 #[derive(Debug, Clone, PartialEq)]

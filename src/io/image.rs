@@ -1,9 +1,10 @@
 //! RGB input images (spec §9): 8-bit (or 16-bit) RGB PNG/JPEG → planar CHW float32 in [0, 1], and the crops of
 //! spec §11.2.
 
-use std::io::Cursor;
 use std::path::Path;
 
+use super::decode::decode_any;
+pub use super::decode::MAX_IMAGE_PIXELS;
 use super::error::{read_bytes, IoError, IoResult};
 
 /// A planar (CHW) RGB image, float32, values in [0, 1].
@@ -243,76 +244,6 @@ fn fill_planar<T: Copy + Into<f32>>(out: &mut [f32], src: &[T], stride: usize, n
         }
     }
 }
-
-/// Decodes PNG or JPEG bytes (format from the magic bytes), with the error naming `path`.
-pub(crate) fn decode_any(bytes: &[u8], path: &Path) -> IoResult<::image::DynamicImage> {
-    let reader = ::image::ImageReader::new(Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| IoError::CorruptImage {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })?;
-    let format = match reader.format() {
-        Some(f @ (::image::ImageFormat::Png | ::image::ImageFormat::Jpeg)) => f,
-        Some(f) => {
-            return Err(IoError::CorruptImage {
-                path: path.to_path_buf(),
-                reason: format!("{f:?} images are not supported (only PNG and JPEG)"),
-            })
-        }
-        None => {
-            return Err(IoError::CorruptImage {
-                path: path.to_path_buf(),
-                reason: "not a PNG or JPEG file (unrecognised signature)".into(),
-            })
-        }
-    };
-    guard_decoder(path, || {
-        // The header's size is checked before decoding: a JPEG of a few hundred bytes can claim 2563x63000
-        // pixels, which the decoder would fill (0.5 GB) and the planar float conversion quadruple (2 GB).
-        let (w, h) = ::image::ImageReader::with_format(Cursor::new(bytes), format)
-            .into_dimensions()
-            .map_err(|e| IoError::CorruptImage {
-                path: path.to_path_buf(),
-                reason: e.to_string(),
-            })?;
-        if w as u64 * h as u64 > MAX_IMAGE_PIXELS {
-            return Err(IoError::Invalid {
-                path: path.to_path_buf(),
-                reason: format!(
-                    "image is {w}x{h} pixels, more than the {} megapixels this reader accepts",
-                    MAX_IMAGE_PIXELS >> 20
-                ),
-            });
-        }
-        reader.decode().map_err(|e| IoError::CorruptImage {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })
-    })
-}
-
-/// Runs the third-party decoder, turning a panic inside it into [`IoError::CorruptImage`]: a decoder bug on a
-/// corrupt file must not take the program down (fuzzing found zune-jpeg 0.5.15 overflowing an `i32` on a
-/// corrupt JPEG, a panic whenever overflow checks are on). The decoder's state is dropped with the panic.
-fn guard_decoder<T>(path: &Path, decode: impl FnOnce() -> IoResult<T>) -> IoResult<T> {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode)).unwrap_or_else(|payload| {
-        let what = payload
-            .downcast_ref::<&str>()
-            .map(|s| s.to_string())
-            .or_else(|| payload.downcast_ref::<String>().cloned())
-            .unwrap_or_else(|| "unknown panic".into());
-        Err(IoError::CorruptImage {
-            path: path.to_path_buf(),
-            reason: format!("the image decoder failed on this file ({what})"),
-        })
-    })
-}
-
-/// The largest image (width · height) the readers decode: 64 Mi pixels, far above any stereo frame the engine
-/// can run (KITTI is 0.47 Mpx, Middlebury full size about 6 Mpx), and small enough that a tiny file claiming a
-/// huge size cannot make the reader allocate gigabytes.
-pub const MAX_IMAGE_PIXELS: u64 = 1 << 26;
 
 /// Encodes an [`RgbImage`] as an 8-bit RGB PNG (`round(v · 255)`).
 pub fn encode_rgb_png(img: &RgbImage, path: &Path) -> IoResult<Vec<u8>> {

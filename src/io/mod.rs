@@ -10,6 +10,7 @@
 //! Every fallible function returns [`IoError`], which names the file and the fault.
 
 pub mod calib;
+mod decode;
 pub mod disparity;
 pub mod error;
 pub mod image;

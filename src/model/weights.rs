@@ -1,4 +1,4 @@
-//! Weights: a small source trait over safetensors (memory-mapped) or memory, variant detection from
+//! Weights: a small source trait over safetensors (read into memory) or memory, variant detection from
 //! the names, widths from the shapes, and a check of every name, shape and dtype (spec §13).
 
 use std::collections::HashMap;
@@ -17,22 +17,18 @@ pub trait WeightSource {
     fn get(&self, name: &str) -> Option<(Dtype, Vec<usize>, &[u8])>;
 }
 
-/// A memory-mapped safetensors file.
+/// A safetensors file, read into memory when opened. Not memory-mapped: a map of a file that is
+/// truncated or rewritten while it is read ends the process with SIGBUS; a copy cannot change under
+/// the reader. (The weights are uploaded to the device once, so the copy costs one read of the file.)
 pub struct SafetensorsFile {
     path: PathBuf,
-    map: memmap2::Mmap,
+    bytes: Vec<u8>,
     index: HashMap<String, (Dtype, Vec<usize>, std::ops::Range<usize>)>,
 }
 
 impl SafetensorsFile {
     pub fn open(path: &Path) -> Result<Self, ModelError> {
-        let file = std::fs::File::open(path).map_err(|e| ModelError::Read {
-            path: path.into(),
-            message: e.to_string(),
-        })?;
-        // SAFETY: the file is opened read-only and the map is not exposed mutably; a concurrent writer
-        // could still change it, which at worst yields wrong numbers, as for any reader.
-        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| ModelError::Read {
+        let map = std::fs::read(path).map_err(|e| ModelError::Read {
             path: path.into(),
             message: e.to_string(),
         })?;
@@ -54,7 +50,7 @@ impl SafetensorsFile {
             .collect();
         Ok(SafetensorsFile {
             path: path.into(),
-            map,
+            bytes: map,
             index,
         })
     }
@@ -70,7 +66,7 @@ impl WeightSource for SafetensorsFile {
     fn get(&self, name: &str) -> Option<(Dtype, Vec<usize>, &[u8])> {
         self.index
             .get(name)
-            .map(|(d, s, r)| (*d, s.clone(), &self.map[r.clone()]))
+            .map(|(d, s, r)| (*d, s.clone(), &self.bytes[r.clone()]))
     }
 }
 
