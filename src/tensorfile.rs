@@ -1,5 +1,5 @@
 //! Raw tensors in safetensors files: reading named f32 tensors with their shapes checked, and writing
-//! f32 tensors atomically (temporary file in the same folder, then rename).
+//! f32 tensors atomically ([`crate::io::write_atomic`]).
 
 use std::path::Path;
 
@@ -74,19 +74,5 @@ pub fn write_f32(path: &Path, tensors: &[(String, Vec<usize>, &[f32])]) -> Resul
         })
         .collect::<Result<Vec<_>, _>>()?;
     let bytes = safetensors::tensor::serialize(views, None).map_err(|e| err(e.to_string()))?;
-    atomic_write(path, &bytes).map_err(|e| err(format!("cannot write: {e}")))
-}
-
-/// Writes bytes to a temporary file beside `path`, then renames it over `path`.
-pub fn atomic_write(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    use std::io::Write;
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let mut tmp = tempfile::NamedTempFile::new_in(dir)?;
-    tmp.write_all(bytes)?;
-    tmp.as_file().sync_all()?;
-    tmp.persist(path).map_err(|e| e.error)?;
-    Ok(())
+    crate::io::write_atomic(path, &bytes).map_err(|e| err(format!("cannot write: {e}")))
 }

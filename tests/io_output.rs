@@ -288,7 +288,7 @@ fn point_cloud_from_disparity_follows_the_pinhole_model() {
     assert!(matches!(err, IoError::SizeMismatch { .. }), "{err}");
     // Without an image: gray.
     let pts = disparity_to_points(&disp, None, &cam, Path::new("d")).unwrap();
-    assert_eq!(pts[0].rgb, ccvnorm::io::output::PLY_DEFAULT_GRAY);
+    assert_eq!(pts[0].rgb, ccvnorm::io::ply::PLY_DEFAULT_GRAY);
 }
 
 #[test]
@@ -308,7 +308,7 @@ fn kitti_sample_point_cloud() {
 
 #[test]
 fn scale_labels_fit_in_six_characters() {
-    use ccvnorm::io::output::format_scale_label;
+    use ccvnorm::io::colormap::format_scale_label;
     assert_eq!(format_scale_label(4.84), "4.84");
     assert_eq!(format_scale_label(163.09), "163.09");
     assert_eq!(format_scale_label(1234.5), "1234.5");

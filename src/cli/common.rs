@@ -113,9 +113,7 @@ impl DeviceArgs {
             row_blocks: gpu.tuned_row_blocks(),
         };
         let text = serde_json::to_string_pretty(&c)?;
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, text)
-            .and_then(|_| std::fs::rename(&tmp, path))
+        ccvnorm::io::write_atomic(path, text.as_bytes())
             .with_context(|| format!("{}: writing the tune cache", path.display()))?;
         eprintln!("tuning: saved to {}", path.display());
         Ok(())
@@ -627,10 +625,10 @@ pub fn write_outputs(
     ));
     let p = path("disparity_color.png");
     let opts = ColorizeOptions::default();
-    let range = io::output::color_range(disp, &opts);
+    let range = io::colormap::color_range(disp, &opts);
     files.push((
         p.clone(),
-        io::output::encode_disparity_color_png(disp, &opts, &p)?,
+        io::colormap::encode_disparity_color_png(disp, &opts, &p)?,
         format!(
             "disparity colour map (turbo, {:.1}..{:.1} px) with scale bar",
             range.0, range.1

@@ -343,7 +343,7 @@ fn error_map_png(pred: &DispMap, gt: &DispMap, max: f32, path: &Path) -> Result<
         range: Some((0.0, max.max(1e-3))),
         scale_bar: true,
     };
-    Ok(io::output::encode_disparity_color_png(&err, &opts, path)?)
+    Ok(io::colormap::encode_disparity_color_png(&err, &opts, path)?)
 }
 
 fn pct(v: Option<f64>) -> String {

@@ -4,7 +4,8 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use super::error::{read_bytes, IoError, IoResult};
+use super::error::{IoError, IoResult};
+use super::fs::read_bytes;
 
 /// What the engine needs from a KITTI calibration: the rectified projections of the two colour cameras
 /// (P2 = left / image_2, P3 = right / image_3), the rectifying rotation and the Velodyne → camera-0 transform.

@@ -6,8 +6,10 @@
 use std::path::Path;
 
 use super::decode::decode_any;
-use super::error::{read_bytes, IoError, IoResult};
+use super::error::{IoError, IoResult};
+use super::fs::{read_bytes, write_atomic};
 use super::image::{crop_plane, CropRect};
+use super::png::encode_png_gray16;
 
 /// A row-major float32 map, `data[y * width + x]`; 0 = invalid (no value).
 #[derive(Debug, Clone, PartialEq)]
@@ -267,26 +269,14 @@ fn decode_kitti_png_u16(bytes: &[u8], path: &Path) -> IoResult<(u32, u32, Vec<u1
 pub fn encode_kitti_png(map: &DispMap, path: &Path) -> IoResult<Vec<u8>> {
     check_len(map, path)?;
     let raw: Vec<u16> = map.data.iter().map(|&v| encode_kitti_u16(v)).collect();
-    let buf =
-        ::image::ImageBuffer::<::image::Luma<u16>, Vec<u16>>::from_raw(map.width, map.height, raw)
-            .ok_or_else(|| IoError::Invalid {
-                path: path.to_path_buf(),
-                reason: "map size does not match its data".into(),
-            })?;
-    let mut out = Vec::new();
-    buf.write_with_encoder(::image::codecs::png::PngEncoder::new(&mut out))
-        .map_err(|e| IoError::Invalid {
-            path: path.to_path_buf(),
-            reason: format!("PNG encoding failed: {e}"),
-        })?;
-    Ok(out)
+    encode_png_gray16(map.width, map.height, raw, path)
 }
 
 /// Writes a map as a KITTI 16-bit PNG, atomically (see [`crate::io::write_atomic`]).
 pub fn write_kitti_png(path: impl AsRef<Path>, map: &DispMap) -> IoResult<()> {
     let path = path.as_ref();
     let bytes = encode_kitti_png(map, path)?;
-    super::output::write_atomic(path, &bytes)
+    write_atomic(path, &bytes)
 }
 
 /// [`write_kitti_png`] for a depth map (metres).
@@ -536,7 +526,7 @@ pub fn encode_pfm(map: &DispMap, path: &Path) -> IoResult<Vec<u8>> {
 pub fn write_pfm(path: impl AsRef<Path>, map: &DispMap) -> IoResult<()> {
     let path = path.as_ref();
     let bytes = encode_pfm(map, path)?;
-    super::output::write_atomic(path, &bytes)
+    write_atomic(path, &bytes)
 }
 
 /// Reads a disparity map by extension: `.pfm` → [`read_pfm`], anything else → [`read_kitti_png`].

@@ -159,11 +159,3 @@ impl IoError {
 
 /// Shorthand for results of this module.
 pub type IoResult<T> = Result<T, IoError>;
-
-/// Reads a whole file, naming it in the error.
-pub(crate) fn read_bytes(path: &std::path::Path) -> IoResult<Vec<u8>> {
-    std::fs::read(path).map_err(|source| IoError::Read {
-        path: path.to_path_buf(),
-        source,
-    })
-}

@@ -5,7 +5,9 @@ use std::path::Path;
 
 use super::decode::decode_any;
 pub use super::decode::MAX_IMAGE_PIXELS;
-use super::error::{read_bytes, IoError, IoResult};
+use super::error::{IoError, IoResult};
+use super::fs::{read_bytes, write_atomic};
+use super::png::encode_png_rgb8;
 
 /// A planar (CHW) RGB image, float32, values in [0, 1].
 ///
@@ -255,23 +257,5 @@ pub fn encode_rgb_png(img: &RgbImage, path: &Path) -> IoResult<Vec<u8>> {
 pub fn write_rgb_png(path: impl AsRef<Path>, img: &RgbImage) -> IoResult<()> {
     let path = path.as_ref();
     let bytes = encode_rgb_png(img, path)?;
-    super::output::write_atomic(path, &bytes)
-}
-
-/// PNG-encodes interleaved RGB8 data.
-pub(crate) fn encode_png_rgb8(
-    width: u32,
-    height: u32,
-    rgb: &[u8],
-    path: &Path,
-) -> IoResult<Vec<u8>> {
-    use ::image::ImageEncoder;
-    let mut out = Vec::new();
-    ::image::codecs::png::PngEncoder::new(&mut out)
-        .write_image(rgb, width, height, ::image::ExtendedColorType::Rgb8)
-        .map_err(|e| IoError::Invalid {
-            path: path.to_path_buf(),
-            reason: format!("PNG encoding failed: {e}"),
-        })?;
-    Ok(out)
+    write_atomic(path, &bytes)
 }

@@ -3,7 +3,8 @@
 
 use std::path::Path;
 
-use super::error::{read_bytes, IoError, IoResult};
+use super::error::{IoError, IoResult};
+use super::fs::read_bytes;
 
 /// One Velodyne return.
 #[derive(Debug, Clone, Copy, PartialEq)]
