@@ -193,9 +193,34 @@ fn smoke_safetensors() {
 
 #[test]
 fn every_target_has_a_smoke_test_and_seeds() {
+    // each parser the harness knows has seeds, a `smoke("<target>", ..)` test above, a fuzz target file
+    // that calls its check, and a [[bin]] in the fuzz crate (and nothing else is registered there)
     let root = seeds::repo_root(env!("CARGO_MANIFEST_DIR"));
+    let this = include_str!("fuzz_smoke.rs");
+    let manifest = std::fs::read_to_string(root.join("fuzz/Cargo.toml")).unwrap();
+    let bins: Vec<&str> = manifest
+        .lines()
+        .filter_map(|l| l.strip_prefix("name = \""))
+        .filter_map(|l| l.strip_suffix('"'))
+        .filter(|n| *n != "ccvnorm-fuzz")
+        .collect();
+    let mut sorted: Vec<&str> = harness::TARGETS.to_vec();
+    sorted.sort();
+    let mut bins_sorted = bins.clone();
+    bins_sorted.sort();
+    assert_eq!(
+        bins_sorted, sorted,
+        "fuzz/Cargo.toml [[bin]]s vs harness::TARGETS"
+    );
     for t in harness::TARGETS {
-        assert!(!seeds::seeds(t, &root).is_empty(), "{t}");
+        assert!(!seeds::seeds(t, &root).is_empty(), "{t}: no seeds");
+        let call = format!("smoke(\"{t}\", ");
+        assert_eq!(this.matches(&call).count(), 1, "{t}: no smoke test");
+        let target = std::fs::read_to_string(root.join(format!("fuzz/fuzz_targets/{t}.rs")))
+            .unwrap_or_else(|e| panic!("{t}: fuzz target file: {e}"));
+        assert!(
+            target.contains(&format!("harness::check_{t}(data)")),
+            "fuzz/fuzz_targets/{t}.rs does not run check_{t}"
+        );
     }
-    assert_eq!(harness::TARGETS.len(), 8);
 }

@@ -829,8 +829,9 @@ fn check_ccv_t(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused:
         r::Condition::Categorical(&cells)
     };
     let want = r::ccvnorm(&x, c, dc, h, w, &t, &condr, Some(&skip), true);
-    let parts: Vec<&[f32]> = tabs.iter().map(|v| v.as_slice()).collect();
-    let tb = g.upload("tables", &ccv::pack_tables(&parts)).unwrap();
+    // tabs are in the kernel's order
+    let part = |n: &str| tabs[mode.table_names().iter().position(|m| *m == n).unwrap()].as_slice();
+    let tb = g.upload("tables", &ccv::pack_tables(mode, part)).unwrap();
     let xb = upload_t(g, "x", &x, half);
     let sb = upload_t(g, "skip", &skip, half);
     let mut steps =
@@ -851,7 +852,7 @@ fn check_ccv_t(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused:
     let tbh = if mode == ccv::Mode::Hierarchical {
         g.upload(
             "tables.hoisted",
-            &ccv::hoist_hier_tables(&ccv::pack_tables(&parts)),
+            &ccv::hoist_hier_tables(&ccv::pack_tables(mode, part)),
         )
         .unwrap()
     } else {

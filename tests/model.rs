@@ -6,7 +6,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use ccvnorm::error::ModelError;
+use ccvnorm::error::{GpuError, ModelError};
 use ccvnorm::model::weights::{self, MemorySource, SafetensorsFile, WeightSource};
 use ccvnorm::model::{Engine, Frame, Storage, Variant};
 use ccvnorm::tensorfile::read_f32;
@@ -212,14 +212,25 @@ fn tiled_model_matches_untiled() {
     // every conv gives the same bits in slabs; the soft-argmin's running max is rescaled between slabs,
     // which reorders its f32 sums (differences of ~1e-6 relative)
     assert_close("tiled vs untiled", &db, &da, 5e-4, 0.0, 1e-6);
-    let (sa, ops) = a.recorded(64, 128).unwrap();
-    let (sb, _) = b.recorded(64, 128).unwrap();
-    // untiled: one dispatch per op, except the two cost-volume convs (three map dispatches + one)
-    // and the seventeen 3x3 2D convs (one dispatch per view)
-    assert!(
-        sa == ops + 6 + 17 && sb > sa + 20,
-        "tiling: {sa} and {sb} steps for {ops} ops"
+    // every op that touches a tensor larger than one binding is split into more dispatches, and no op
+    // gets fewer
+    let (ra, rb) = (
+        a.recorded_ops(64, 128).unwrap(),
+        b.recorded_ops(64, 128).unwrap(),
     );
+    assert_eq!(ra.len(), rb.len(), "same ops");
+    let mut split = 0;
+    for ((label, na, bytes), (_, nb, _)) in ra.iter().zip(&rb) {
+        assert!(nb >= na, "{label}: {nb} tiled dispatches < {na} untiled");
+        if *bytes > 1 << 20 {
+            assert!(
+                nb > na,
+                "{label} ({bytes} B): not split under 1 MiB bindings"
+            );
+            split += 1;
+        }
+    }
+    assert!(split >= 10, "only {split} ops touch tensors over 1 MiB");
 }
 
 /// The fixture's state_dict in memory, to corrupt.
@@ -376,8 +387,10 @@ fn a_lost_device_gives_an_error_not_a_hang_or_panic() {
         .infer(&inp.frame())
         .expect_err("a destroyed device must fail");
     assert!(t.elapsed().as_secs() < 60, "took {:?}", t.elapsed());
-    let msg = err.to_string();
-    assert!(msg.contains("lost") || msg.contains("GPU"), "{msg}");
+    assert!(
+        matches!(err, ModelError::Gpu(GpuError::DeviceLost(_))),
+        "expected a lost-device error, got {err}"
+    );
 }
 
 /// f16 activation storage against the f32 PyTorch fixtures: every 3D intermediate within f16's
@@ -469,9 +482,22 @@ fn tuning_keeps_the_output() {
     let rows = e.tune(&inp.frame()).unwrap();
     assert!(rows.len() >= 8, "{} layer shapes tuned", rows.len());
     for r in &rows {
-        assert!(r.best_ms <= r.default_ms, "{r:?}");
-        assert!(r.tried.iter().any(|(x, _)| *x == r.best_xb), "{r:?}");
+        // the choice follows the rule: the default unless another row block is >3% faster, and no
+        // row block tried beats the chosen one by more than that margin
+        let t = |xb: u32| r.tried.iter().find(|(x, _)| *x == xb).map(|t| t.1);
+        assert_eq!(t(r.default_xb), Some(r.default_ms), "{r:?}");
+        assert_eq!(t(r.best_xb), Some(r.best_ms), "{r:?}");
+        if r.best_xb != r.default_xb {
+            assert!(r.best_ms < 0.97 * r.default_ms, "{r:?}");
+        }
+        assert!(
+            r.tried.iter().all(|&(_, ms)| ms >= 0.97 * r.best_ms),
+            "{r:?}"
+        );
     }
+    // the device's table holds exactly the non-default choices
+    let changed = rows.iter().filter(|r| r.best_xb != r.default_xb).count();
+    assert_eq!(g.tuned_row_blocks().len(), changed, "{rows:?}");
     // the wide layers have several candidates, and the climb tries more than the default there
     assert!(
         rows.iter().filter(|r| r.tried.len() >= 2).count() >= 4,

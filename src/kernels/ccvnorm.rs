@@ -60,13 +60,40 @@ impl<'a> Fused<'a> {
     }
 }
 
-/// Packs the tables of a layer in the order the kernel reads them (see shaders/ccvnorm.wgsl).
-/// `parts` are the state_dict tensors in kernel order, already flattened:
-/// categorical: weight, bias; hierarchical: catcbn_weight_weight, catcbn_weight_bias, catcbn_bias_weight,
-/// catcbn_bias_bias, catcbn_weight, catcbn_bias, invalid_weight, invalid_bias; continuous:
-/// gamma_conv.weight, gamma_conv.bias, beta_conv.weight, beta_conv.bias.
-pub fn pack_tables(parts: &[&[f32]]) -> Vec<f32> {
-    parts.iter().flat_map(|p| p.iter().copied()).collect()
+impl Mode {
+    /// The tensors of a CCVNorm layer's `bn_layer` in the authors' state_dict, in the order the kernel
+    /// reads them (see shaders/ccv_epilogue.wgsl). The continuous mode's `weight` and `bias` are dead
+    /// in the authors' code (spec §8.4) and not read.
+    pub fn table_names(self) -> &'static [&'static str] {
+        match self {
+            Mode::Categorical => &["weight", "bias"],
+            Mode::Hierarchical => &[
+                "catcbn_weight_weight",
+                "catcbn_weight_bias",
+                "catcbn_bias_weight",
+                "catcbn_bias_bias",
+                "catcbn_weight",
+                "catcbn_bias",
+                "invalid_weight",
+                "invalid_bias",
+            ],
+            Mode::Continuous => &[
+                "gamma_conv.weight",
+                "gamma_conv.bias",
+                "beta_conv.weight",
+                "beta_conv.bias",
+            ],
+        }
+    }
+}
+
+/// Packs the tables of a layer for the kernel: `part(name)` is each tensor of
+/// [`Mode::table_names`], flattened; they are concatenated in that order.
+pub fn pack_tables<'a>(mode: Mode, part: impl Fn(&str) -> &'a [f32]) -> Vec<f32> {
+    mode.table_names()
+        .iter()
+        .flat_map(|n| part(n).iter().copied())
+        .collect()
 }
 
 #[repr(C)]

@@ -3,7 +3,10 @@
 //!
 //! Binding convention for every kernel: `@binding(0)` is the uniform of shapes and offsets, then the
 //! read-only storage buffers, then the read-write ones. Work is spread over a 2D grid of workgroups of
-//! [`WG`] invocations (see `linear_id` in the shaders) to stay under 65,535 workgroups per dimension.
+//! [`WG`] invocations to stay under 65,535 workgroups per dimension: the element-wise shaders compute
+//! their index as `gid = (wid.y * nwg.x + wid.x) * WG + lid` (`workgroup_id`, `num_workgroups`,
+//! `local_invocation_index`) and guard it with the uniform's element count; the conv kernels put the
+//! positions along x of the grid and the depth slice and channel block along y and z.
 
 pub mod ccvnorm;
 pub mod conv2d;
@@ -158,7 +161,6 @@ struct KernelDef {
     /// buffer, and wgpu tracks usage per buffer, so one dispatch may not mix read-only and
     /// read-write bindings of the same buffer.
     access: String,
-    constants: Vec<(&'static str, f64)>,
     /// Text substitutions applied to the source (for array sizes that must be compile-time).
     defines: Vec<(&'static str, String)>,
 }
@@ -201,7 +203,6 @@ impl KernelKey {
             source,
             entry,
             access: access.to_string(),
-            constants: vec![],
             defines: vec![],
         };
         match self {
@@ -286,7 +287,6 @@ impl KernelKey {
 
 /// A compiled pipeline with its explicit bind-group layout.
 pub struct Kernel {
-    pub key: KernelKey,
     pub pipeline: wgpu::ComputePipeline,
     pub layout: wgpu::BindGroupLayout,
     /// Storage bindings after the uniform.
@@ -519,13 +519,12 @@ impl Gpu {
                     module: &module,
                     entry_point: Some(def.entry),
                     compilation_options: wgpu::PipelineCompilationOptions {
-                        constants: &def.constants,
+                        constants: &[],
                         zero_initialize_workgroup_memory: false,
                     },
                     cache: None,
                 });
             Arc::new(Kernel {
-                key,
                 pipeline,
                 layout,
                 bindings: def.access.len() as u32,

@@ -438,6 +438,22 @@ impl Engine {
             .map(|p| (p.plan.steps.len(), p.plan.graph.ops.len()))
     }
 
+    /// Per op of the plan for `h x w` frames (after the first such frame): its label, the dispatches
+    /// recorded for it and the bytes of the largest tensor it reads or writes.
+    pub fn recorded_ops(&self, h: u32, w: u32) -> Option<Vec<(String, usize, u64)>> {
+        let p = &self.plans.get(&(h, w, self.storage))?.plan;
+        let ops = p.graph.ops.iter().zip(&p.op_steps);
+        Some(
+            ops.map(|(op, r)| {
+                let label = p.steps[r.start].label.split('[').next().unwrap_or("");
+                let tensors = op.reads().into_iter().chain(op.writes());
+                let largest = tensors.map(|t| p.graph.tensors[t].bytes).max();
+                (label.to_string(), r.len(), largest.unwrap_or(0))
+            })
+            .collect(),
+        )
+    }
+
     pub fn gpu(&self) -> &Arc<Gpu> {
         &self.gpu
     }

@@ -3,7 +3,7 @@
 //! CCVNorm tables packed in kernel order.
 
 use super::weights::{ModelSpec, StateDict, Variant, CCV_LAYERS};
-use crate::kernels::ccvnorm::Mode;
+use crate::kernels::ccvnorm::{pack_tables, Mode};
 
 /// A conv's weights (PyTorch layout) and bias after folding.
 #[derive(Clone, Debug)]
@@ -86,12 +86,7 @@ fn bn_affine(sd: &StateDict, p: &str, eps: f64, affine: bool) -> (Vec<f64>, Vec<
 
 impl HostModel {
     pub fn ccv_mode(&self) -> Option<Mode> {
-        match self.spec.variant {
-            Variant::GcNet => None,
-            Variant::CategoricalHier => Some(Mode::Hierarchical),
-            Variant::Categorical => Some(Mode::Categorical),
-            Variant::Continuous => Some(Mode::Continuous),
-        }
+        ccv_mode(self.spec.variant)
     }
 
     pub fn from_state_dict(sd: &StateDict) -> HostModel {
@@ -135,9 +130,9 @@ impl HostModel {
                 });
                 continue;
             }
-            let level = CCV_LAYERS.iter().find(|(n, _)| *n == l).map(|&(_, lv)| lv);
-            match level {
-                Some(level) if spec.variant != Variant::GcNet => {
+            let conditioned = CCV_LAYERS.iter().any(|(n, _)| *n == l);
+            match ccv_mode(spec.variant).filter(|_| conditioned) {
+                Some(mode) => {
                     let b = format!("{p}.bn_layer");
                     let (s, t) = bn_affine(sd, &b, CCV_EPS, false);
                     l3d.push(fold(
@@ -148,35 +143,10 @@ impl HostModel {
                         co,
                         deconv,
                     ));
-                    let _ = level;
-                    let names: &[&str] = match spec.variant {
-                        Variant::CategoricalHier => &[
-                            "catcbn_weight_weight",
-                            "catcbn_weight_bias",
-                            "catcbn_bias_weight",
-                            "catcbn_bias_bias",
-                            "catcbn_weight",
-                            "catcbn_bias",
-                            "invalid_weight",
-                            "invalid_bias",
-                        ],
-                        Variant::Categorical => &["weight", "bias"],
-                        // weight and bias are dead in the authors' code (spec §8.4)
-                        Variant::Continuous => &[
-                            "gamma_conv.weight",
-                            "gamma_conv.bias",
-                            "beta_conv.weight",
-                            "beta_conv.bias",
-                        ],
-                        Variant::GcNet => unreachable!(),
-                    };
-                    let packed = names
-                        .iter()
-                        .flat_map(|n| sd.get(&format!("{b}.{n}")).iter().copied())
-                        .collect();
+                    let packed = pack_tables(mode, |n| sd.get(&format!("{b}.{n}")));
                     ccv.push((l, packed));
                 }
-                _ => {
+                None => {
                     let (s, t) = bn_affine(sd, &format!("{p}.1"), BN_EPS, true);
                     l3d.push(fold(
                         sd.get(&format!("{p}.0.weight")),
@@ -247,5 +217,15 @@ mod tests {
         assert_eq!(f.bias, vec![2.5, 5.0]);
         let f = fold(&w, &[1.0, 2.0], &[2.0, 3.0], &[0.5, -1.0], 2, true);
         assert_eq!((f.weight[1], f.weight[28]), (2.0, 84.0));
+    }
+}
+
+/// The CCVNorm mode of a variant's conditioned layers (`None`: plain GC-Net).
+pub fn ccv_mode(v: Variant) -> Option<Mode> {
+    match v {
+        Variant::GcNet => None,
+        Variant::CategoricalHier => Some(Mode::Hierarchical),
+        Variant::Categorical => Some(Mode::Categorical),
+        Variant::Continuous => Some(Mode::Continuous),
     }
 }

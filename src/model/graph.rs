@@ -473,7 +473,6 @@ impl Graph {
                     }
                     _ => None,
                 };
-                let (k_skip, k_relu) = (skip, relu);
                 if deconv {
                     let (dd, hh, ww) = dims(lv_in);
                     let s = Deconv3dShape {
@@ -487,9 +486,9 @@ impl Graph {
                         s,
                         w: l,
                         input,
-                        skip: k_skip,
+                        skip,
                         out,
-                        relu: k_relu,
+                        relu,
                         ccv,
                     });
                 } else {
@@ -519,7 +518,7 @@ impl Graph {
                             feat: input,
                             maps,
                             out,
-                            relu: k_relu,
+                            relu,
                             ccv,
                         });
                     } else {
@@ -527,9 +526,9 @@ impl Graph {
                             s,
                             w: l,
                             input,
-                            skip: k_skip,
+                            skip,
                             out,
-                            relu: k_relu,
+                            relu,
                             ccv,
                         });
                     }
