@@ -2,7 +2,6 @@
 //! cargo run --release --example fuzz_seeds -- DIR
 
 #[path = "../fuzz/src/harness.rs"]
-#[allow(dead_code)]
 mod harness;
 #[path = "../fuzz/src/seeds.rs"]
 mod seeds;

@@ -30,7 +30,7 @@ fn synth(h: usize, w: usize, shift: usize, seed: usize) -> (Vec<f32>, Vec<f32>, 
     }
     let sd = (0..h * w)
         .map(|i| {
-            if (i / w) % 4 == 0 && i % 7 == 0 {
+            if (i / w).is_multiple_of(4) && i % 7 == 0 {
                 shift as f32
             } else {
                 0.0

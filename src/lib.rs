@@ -2,6 +2,8 @@
 //!
 //! Layers: [`gpu`] (device, buffers, errors), [`kernels`] (WGSL kernel library), [`reference`] (plain CPU
 //! references of every kernel), [`io`] (file formats, LiDAR projection), [`metrics`].
+//!
+//! "spec §N" in comments is section N of `docs/MODEL.md`, the model description the code follows.
 
 pub mod error;
 pub mod gpu;

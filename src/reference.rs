@@ -202,7 +202,7 @@ pub fn lidar_categorical(
             let s = sd[y * w + x];
             for k in 0..nb {
                 let kf = k as f32;
-                vol[(k * h + y) * w + x] = if !(s > 0.0) {
+                vol[(k * h + y) * w + x] = if s.is_nan() || s <= 0.0 {
                     -1.0
                 } else if 2.0 * kf - 1.0 < s && s < 2.0 * kf + 1.0 {
                     1.0

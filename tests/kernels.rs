@@ -741,7 +741,7 @@ fn lidar_maps_match_cascaded_maxpool() {
             );
         }
         // continuous
-        let cc = poisoned(&g, "cont", (hc * wc) as usize);
+        let cc = poisoned(&g, "cont", hc * wc);
         let step = lidar::record(&g, "lidar_cont", &s, true, (&sdb).into(), (&cc).into()).unwrap();
         g.run(&[step]).unwrap();
         let got = g.read_f32(&cc, 0, hc * wc).unwrap();
@@ -982,6 +982,7 @@ fn ccvnorm_tiled_under_small_binding_limit() {
     );
 }
 
+#[allow(clippy::too_many_arguments)]
 fn check_soft_argmin(
     g: &Gpu,
     seed: u64,

@@ -60,7 +60,7 @@ impl Gpu {
             return Ok(());
         }
         self.scoped(&format!("write {:?}", buf), || {
-            if bytes.len() % 4 == 0 {
+            if bytes.len().is_multiple_of(4) {
                 self.queue.write_buffer(buf, offset, bytes);
             } else {
                 let mut v = bytes.to_vec();

@@ -897,7 +897,7 @@ impl PackedConv {
         bias: &[f32],
         ocb: u32,
     ) -> Result<Self> {
-        assert!(ocb % 4 == 0 && ocb > 0, "{label}: ocb {ocb}");
+        assert!(ocb.is_multiple_of(4) && ocb > 0, "{label}: ocb {ocb}");
         let w = pack_weights(
             weight,
             cout as usize,
@@ -933,6 +933,42 @@ pub fn pad_bias(b: &[f32], ocb: usize) -> Vec<f32> {
     let mut v = b.to_vec();
     v.resize(b.len().div_ceil(ocb) * ocb, 0.0);
     v
+}
+
+/// Splits `n` output slices into equal slabs (the last may be shorter) so that `fits(z0, nz)` holds
+/// for every slab; `None` if even single slices do not fit.
+pub fn slabs(n: u32, fits: impl Fn(u32, u32) -> bool) -> Option<Vec<(u32, u32)>> {
+    for parts in 1..=n.max(1) {
+        let nz = n.div_ceil(parts);
+        let v: Vec<(u32, u32)> = (0..n)
+            .step_by(nz as usize)
+            .map(|z0| (z0, nz.min(n - z0)))
+            .collect();
+        if v.iter().all(|&(z0, k)| fits(z0, k)) {
+            return Some(v);
+        }
+        if nz == 1 {
+            break;
+        }
+    }
+    None
+}
+
+/// The error for an op whose single slice does not fit one binding.
+pub(crate) fn binding_error(gpu: &Gpu, label: &str, need: u64) -> crate::error::GpuError {
+    crate::error::GpuError::TooLarge {
+        what: format!("{label}: one slice"),
+        needed_mib: need as f64 / 1048576.0,
+        available_mib: gpu.max_binding as f64 / 1048576.0,
+        detail: "max storage binding".into(),
+    }
+}
+
+/// Bytes of a window of elements `[lo, hi)` of `elem` bytes each, including the slack of aligning its
+/// start down.
+pub(crate) fn window_bytes(gpu: &Gpu, lo: u64, hi: u64, elem: u64) -> u64 {
+    let align = gpu.limits.min_storage_buffer_offset_alignment as u64;
+    (hi - lo) * elem + align
 }
 
 #[cfg(test)]
@@ -1007,40 +1043,4 @@ mod tests {
         assert_eq!(p[5], 5.0);
         assert_eq!(p[3], 0.0);
     }
-}
-
-/// Splits `n` output slices into equal slabs (the last may be shorter) so that `fits(z0, nz)` holds
-/// for every slab; `None` if even single slices do not fit.
-pub fn slabs(n: u32, fits: impl Fn(u32, u32) -> bool) -> Option<Vec<(u32, u32)>> {
-    for parts in 1..=n.max(1) {
-        let nz = n.div_ceil(parts);
-        let v: Vec<(u32, u32)> = (0..n)
-            .step_by(nz as usize)
-            .map(|z0| (z0, nz.min(n - z0)))
-            .collect();
-        if v.iter().all(|&(z0, k)| fits(z0, k)) {
-            return Some(v);
-        }
-        if nz == 1 {
-            break;
-        }
-    }
-    None
-}
-
-/// The error for an op whose single slice does not fit one binding.
-pub(crate) fn binding_error(gpu: &Gpu, label: &str, need: u64) -> crate::error::GpuError {
-    crate::error::GpuError::TooLarge {
-        what: format!("{label}: one slice"),
-        needed_mib: need as f64 / 1048576.0,
-        available_mib: gpu.max_binding as f64 / 1048576.0,
-        detail: "max storage binding".into(),
-    }
-}
-
-/// Bytes of a window of elements `[lo, hi)` of `elem` bytes each, including the slack of aligning its
-/// start down.
-pub(crate) fn window_bytes(gpu: &Gpu, lo: u64, hi: u64, elem: u64) -> u64 {
-    let align = gpu.limits.min_storage_buffer_offset_alignment as u64;
-    (hi - lo) * elem + align
 }

@@ -37,17 +37,17 @@ fn fold(w: &[f32], b: &[f32], scale: &[f64], shift: &[f64], cout: usize, deconv:
         let taps = 27;
         let cin = w.len() / (cout * taps);
         for i in 0..cin {
-            for o in 0..cout {
+            for (o, &s) in scale.iter().enumerate().take(cout) {
                 for t in 0..taps {
                     let k = (i * cout + o) * taps + t;
-                    weight[k] = (w[k] as f64 * scale[o]) as f32;
+                    weight[k] = (w[k] as f64 * s) as f32;
                 }
             }
         }
     } else {
-        for o in 0..cout {
+        for (o, &s) in scale.iter().enumerate().take(cout) {
             for k in o * per..(o + 1) * per {
-                weight[k] = (w[k] as f64 * scale[o]) as f32;
+                weight[k] = (w[k] as f64 * s) as f32;
             }
         }
     }
@@ -170,6 +170,16 @@ impl HostModel {
     }
 }
 
+/// The CCVNorm mode of a variant's conditioned layers (`None`: plain GC-Net).
+pub fn ccv_mode(v: Variant) -> Option<Mode> {
+    match v {
+        Variant::GcNet => None,
+        Variant::CategoricalHier => Some(Mode::Hierarchical),
+        Variant::Categorical => Some(Mode::Categorical),
+        Variant::Continuous => Some(Mode::Continuous),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -217,15 +227,5 @@ mod tests {
         assert_eq!(f.bias, vec![2.5, 5.0]);
         let f = fold(&w, &[1.0, 2.0], &[2.0, 3.0], &[0.5, -1.0], 2, true);
         assert_eq!((f.weight[1], f.weight[28]), (2.0, 84.0));
-    }
-}
-
-/// The CCVNorm mode of a variant's conditioned layers (`None`: plain GC-Net).
-pub fn ccv_mode(v: Variant) -> Option<Mode> {
-    match v {
-        Variant::GcNet => None,
-        Variant::CategoricalHier => Some(Mode::Hierarchical),
-        Variant::Categorical => Some(Mode::Categorical),
-        Variant::Continuous => Some(Mode::Continuous),
     }
 }
