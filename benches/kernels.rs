@@ -65,12 +65,14 @@ fn main() {
         args.first().copied().unwrap_or(64),
         args.get(1).copied().unwrap_or(128),
     );
-    let g = Gpu::new(&GpuOptions {
-        choice: DeviceChoice::from_env().unwrap(),
-        max_binding_override: None,
-        ..Default::default()
-    })
-    .unwrap();
+    let g = ccvnorm::kernels::Kernels::new(
+        Gpu::new(&GpuOptions {
+            choice: DeviceChoice::from_env().unwrap(),
+            max_binding_override: None,
+            ..Default::default()
+        })
+        .unwrap(),
+    );
     println!("device: {}\nlayer sizes of a {h}x{w} frame", g.describe());
     let peak = ccvnorm::kernels::peak::measure(&g, 5).unwrap();
     println!(

@@ -3,7 +3,7 @@
 
 mod common;
 
-use ccvnorm::gpu::Gpu;
+use ccvnorm::kernels::Kernels;
 use ccvnorm::kernels::{
     ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, peak, soft_argmin,
 };
@@ -11,7 +11,7 @@ use ccvnorm::reference as r;
 use common::*;
 use rand::Rng;
 
-fn check_conv2d(g: &Gpu, seed: u64, s: conv2d::Conv2dShape, ep: conv2d::Epilogue) {
+fn check_conv2d(g: &Kernels, seed: u64, s: conv2d::Conv2dShape, ep: conv2d::Epilogue) {
     let mut rg = rng(seed);
     let x = randn(&mut rg, (s.n * s.cin * s.hin * s.win) as usize, 1.0);
     let w = randn(&mut rg, (s.cout * s.cin * s.k * s.k) as usize, 0.3);
@@ -148,14 +148,14 @@ fn conv2d_3x3_residual_block_tail() {
     check_conv2d(&g, 3, s, conv2d::Epilogue::default());
 }
 
-fn check_conv3d(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool, with_skip: bool) {
+fn check_conv3d(g: &Kernels, seed: u64, s: conv3d::Conv3dShape, relu: bool, with_skip: bool) {
     check_conv3d_t(g, seed, s, relu, with_skip, false);
 }
 
 /// `half`: the 3D input, skip and output are stored as f16 (the gathered cost-volume input, the 2D
 /// features, stays f32).
 fn check_conv3d_t(
-    g: &Gpu,
+    g: &Kernels,
     seed: u64,
     s: conv3d::Conv3dShape,
     relu: bool,
@@ -342,12 +342,12 @@ fn conv3d_tiled_under_small_binding_limit() {
 
 /// The factored cost-volume conv (l19 / l21 form) against the dense reference conv over the explicit
 /// cost volume of spec §4.
-fn check_costconv(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool) {
+fn check_costconv(g: &Kernels, seed: u64, s: conv3d::Conv3dShape, relu: bool) {
     check_costconv_t(g, seed, s, relu, false);
 }
 
 /// `half`: the output volume is stored as f16 (the features and maps stay f32).
-fn check_costconv_t(g: &Gpu, seed: u64, s: conv3d::Conv3dShape, relu: bool, half: bool) {
+fn check_costconv_t(g: &Kernels, seed: u64, s: conv3d::Conv3dShape, relu: bool, half: bool) {
     let f = s.cost.unwrap();
     let mut rg = rng(seed);
     let x = randn(&mut rg, s.in_len() as usize, 1.0);
@@ -467,13 +467,13 @@ fn costconv_tiled_under_small_binding_limit() {
     check_costconv(&g, 35, conv3d::Conv3dShape { stride: 2, ..s }, true);
 }
 
-fn check_deconv(g: &Gpu, seed: u64, s: deconv3d::Deconv3dShape, relu: bool, with_skip: bool) {
+fn check_deconv(g: &Kernels, seed: u64, s: deconv3d::Deconv3dShape, relu: bool, with_skip: bool) {
     check_deconv_t(g, seed, s, relu, with_skip, false);
 }
 
 /// `half`: input, skip and output stored as f16.
 fn check_deconv_t(
-    g: &Gpu,
+    g: &Kernels,
     seed: u64,
     s: deconv3d::Deconv3dShape,
     relu: bool,
@@ -759,12 +759,20 @@ fn lidar_maps_match_cascaded_maxpool() {
 /// CCVNorm + ReLU + skip against the reference: as its own pass (`fused = false`) or fused into the
 /// epilogue of a conv3d whose weights are the identity (center tap 1 from channel o to o, so the conv
 /// output is exactly x).
-fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: bool) {
+fn check_ccv(g: &Kernels, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: bool) {
     check_ccv_t(g, seed, mode, c, level, fused, false);
 }
 
 /// `half`: the volume, skip and output stored as f16.
-fn check_ccv_t(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32, fused: bool, half: bool) {
+fn check_ccv_t(
+    g: &Kernels,
+    seed: u64,
+    mode: ccv::Mode,
+    c: usize,
+    level: u32,
+    fused: bool,
+    half: bool,
+) {
     let mut rg = rng(seed);
     let (hf, wf, nlevel) = (64usize, 96usize, 192usize);
     let sd = lidar_map(seed, hf, wf);
@@ -984,7 +992,7 @@ fn ccvnorm_tiled_under_small_binding_limit() {
 
 #[allow(clippy::too_many_arguments)]
 fn check_soft_argmin(
-    g: &Gpu,
+    g: &Kernels,
     seed: u64,
     d: usize,
     h: usize,
@@ -999,7 +1007,7 @@ fn check_soft_argmin(
 /// `half`: the cost volume is stored as f16 (the reference reads the same rounded values).
 #[allow(clippy::too_many_arguments)]
 fn check_soft_argmin_t(
-    g: &Gpu,
+    g: &Kernels,
     seed: u64,
     d: usize,
     h: usize,
@@ -1056,12 +1064,12 @@ fn soft_argmin_stable_and_cropped() {
     check_soft_argmin(&g, 52, 192, 7, 13, 7, 12, 3.0);
 }
 
-fn check_fused(g: &Gpu, seed: u64, s: soft_argmin::FusedShape) {
+fn check_fused(g: &Kernels, seed: u64, s: soft_argmin::FusedShape) {
     check_fused_t(g, seed, s, false);
 }
 
 /// `half`: l36's output (the input) stored as f16.
-fn check_fused_t(g: &Gpu, seed: u64, s: soft_argmin::FusedShape, half: bool) {
+fn check_fused_t(g: &Kernels, seed: u64, s: soft_argmin::FusedShape, half: bool) {
     let mut rg = rng(seed);
     let (ci, d, h, w) = (
         s.cin as usize,

@@ -13,6 +13,7 @@ use ccvnorm::io::{
     is_valid, read_rgb, ColorizeOptions, CropRect, DepthMap, DepthToDisparity, DispMap, IoError,
     LidarFormat, OutputGuard, PinholeStereo, PlyFormat, RgbImage, StereoCalib,
 };
+use ccvnorm::kernels::Kernels;
 use ccvnorm::metrics::MAX_EVAL_DEPTH_M;
 use ccvnorm::model::weights::{self, SafetensorsFile};
 use ccvnorm::model::{Engine, Frame, ModelSpec, Storage};
@@ -66,7 +67,7 @@ fn cache_identity(gpu: &Gpu) -> (String, String) {
 
 impl DeviceArgs {
     /// Loads `--tune-cache` into the device when it matches it; true if it did (no tuning needed).
-    fn load_tune_cache(&self, gpu: &Gpu) -> Result<bool> {
+    fn load_tune_cache(&self, gpu: &Kernels) -> Result<bool> {
         let Some(path) = &self.tune_cache else {
             return Ok(false);
         };
@@ -105,7 +106,7 @@ impl DeviceArgs {
         let Some(path) = &self.tune_cache else {
             return Ok(());
         };
-        let gpu = engine.gpu();
+        let gpu = engine.kernels();
         let (device, ccvnorm) = cache_identity(gpu);
         let c = TuneCache {
             device,
@@ -131,7 +132,7 @@ impl DeviceArgs {
     pub fn engine(&self, gpu: Arc<Gpu>, weights: &Path) -> Result<Engine> {
         let mut engine = Engine::from_file(gpu, weights)?;
         engine.set_storage(self.storage()?)?;
-        let cached = self.load_tune_cache(engine.gpu())?;
+        let cached = self.load_tune_cache(engine.kernels())?;
         engine.set_auto_tune(
             !cached && (self.tune || self.tune_cache.is_some() || ccvnorm::model::tune_from_env()),
         );

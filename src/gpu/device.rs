@@ -67,9 +67,6 @@ pub struct Gpu {
     /// The device has WGSL `f16` (SHADER_F16: 16-bit storage and arithmetic), which f16 activation
     /// storage needs.
     pub shader_f16: bool,
-    pub(crate) kernels: crate::kernels::KernelCache,
-    /// Row blocks tuned on this device ([`crate::kernels::TuneKey`]).
-    pub(crate) tuning: crate::kernels::Tuning,
     lost: Arc<Mutex<Option<String>>>,
     uncaptured: Arc<Mutex<Vec<String>>>,
 }
@@ -223,8 +220,6 @@ impl Gpu {
             max_binding: (cap / 256).max(1) * 256,
             timestamps,
             shader_f16,
-            kernels: Default::default(),
-            tuning: Default::default(),
             lost,
             uncaptured,
         }))

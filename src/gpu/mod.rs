@@ -1,7 +1,9 @@
-//! The GPU runtime: device selection, buffers, error capture.
+//! The GPU runtime: device selection, buffers, error capture, generic dispatch and timing.
 
 mod buffer;
 mod device;
+mod dispatch;
 
 pub use buffer::BufRange;
 pub use device::{list_adapters, DeviceChoice, Gpu, GpuOptions};
+pub use dispatch::{Kernel, Step};

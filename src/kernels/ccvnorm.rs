@@ -1,9 +1,9 @@
 //! CCVNorm lookup-and-affine (spec §8) fused with the following ReLU and skip add, applied in place to
 //! the output of the conv before it (which already carries the running-statistics normalisation).
 
-use super::{binding_error, slabs, window_bytes, KernelKey, Step, TRef};
+use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
-use crate::gpu::{BufRange, Gpu};
+use crate::gpu::BufRange;
 
 /// The CCVNorm variant (the pipeline constant `MODE`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -116,7 +116,7 @@ struct Params {
 /// Records `x = relu?(x * gamma + beta) (+ skip)` in place.
 #[allow(clippy::too_many_arguments)]
 pub fn record(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     mode: Mode,
     s: &CcvShape,
@@ -200,7 +200,7 @@ struct HierParams {
 /// into `sums` ([`hier_sums_bytes`]), for the fused epilogue.
 #[allow(clippy::too_many_arguments)]
 pub fn record_hier_prep(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     c: u32,
     dc: u32,

@@ -1,9 +1,9 @@
 //! Conv2d (3x3 pad 1 or 5x5 pad 2, stride 1 or 2) with bias, folded batch norm, and fused ReLU /
 //! residual add / ReLU-after-add, over a batch of images (both views at once).
 
-use super::{KernelKey, Step, TRef};
+use super::{KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
-use crate::gpu::{BufRange, Gpu};
+use crate::gpu::BufRange;
 
 /// Input `[n][cin][hin][win]` → output `[n][cout][hout][wout]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -52,7 +52,7 @@ pub fn via_conv3d(s: &Conv2dShape) -> bool {
 /// Uploads PyTorch Conv2d weights `[cout][cin][k][k]` (batch norm folded) and bias; 3x3 stride-1 convs
 /// are packed as conv3d weights with the 2D taps in the middle tap row (see [`via_conv3d`]).
 pub fn upload(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &Conv2dShape,
     weight: &[f32],
@@ -104,7 +104,7 @@ struct Params {
 /// Weights from [`upload`].
 #[allow(clippy::too_many_arguments)]
 pub fn record(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &Conv2dShape,
     w: &Conv2dWeights,

@@ -2,9 +2,9 @@
 //! input from the left/right feature pair as the cost volume of spec §4. Tiled along D so that every
 //! binding stays under the device's storage-binding limit.
 
-use super::{binding_error, slabs, window_bytes, KernelKey, Step, TRef};
+use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
-use crate::gpu::{BufRange, Gpu};
+use crate::gpu::BufRange;
 
 /// Shape of one conv3d. Input `[din][cin][hin][win]`, output `[dout][cout][hout][wout]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -111,7 +111,7 @@ struct Params {
 /// Records the dispatches of one conv3d: `out = relu?(ccv?(conv(input) + bias)) (+ skip)`.
 #[allow(clippy::too_many_arguments)]
 pub fn record(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &Conv3dShape,
     w: &Conv3dWeights,
@@ -128,7 +128,7 @@ pub fn record(
 /// tail of the 2D feature extractor, which runs on this kernel).
 #[allow(clippy::too_many_arguments)]
 pub fn record_with(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &Conv3dShape,
     w: &Conv3dWeights,

@@ -10,9 +10,9 @@
 //! D x 27 x 2F to ~27 x 2F multiply-adds per output pixel and channel.
 
 use super::conv3d::Conv3dShape;
-use super::{ocb_for, pad_bias, window_bytes, KernelKey, Step, TRef};
+use super::{ocb_for, pad_bias, window_bytes, KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
-use crate::gpu::{BufRange, Gpu};
+use crate::gpu::BufRange;
 
 /// Maps per tap row: A (left view), B (right view) and Bp (right view, tap kx = 2 only).
 pub const NSUB: u32 = 3;
@@ -84,7 +84,7 @@ pub fn pack(cout: u32, feat: u32, weight: &[f32]) -> (Vec<f32>, u32) {
 
 impl CostWeights {
     pub fn upload(
-        gpu: &Gpu,
+        gpu: &Kernels,
         label: &str,
         cout: u32,
         feat: u32,
@@ -136,7 +136,7 @@ struct CombineParams {
 
 /// Whether the factored form can run under the device's binding limit: the features and one tap
 /// row's maps must each fit one binding, and so must one output slice next to them.
-pub fn fits(gpu: &Gpu, s: &Conv3dShape) -> bool {
+pub fn fits(gpu: &Kernels, s: &Conv3dShape) -> bool {
     let (_, h, w) = s.out_dims();
     let per = maps_per_kd(s);
     // maps and features are f32; the output slice is sized as f32 too (an f16 output only needs less)
@@ -149,7 +149,7 @@ pub fn fits(gpu: &Gpu, s: &Conv3dShape) -> bool {
 /// [`maps_len`] elements) as scratch. The caller checks [`fits`] first.
 #[allow(clippy::too_many_arguments)]
 pub fn record(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &Conv3dShape,
     w: &CostWeights,

@@ -1,9 +1,9 @@
 //! ConvTranspose3d (k 3, stride 2, pad 1, output_padding 1) in gather form, with bias and fused ReLU /
 //! skip add. Tiled along the output D so that every binding fits the storage-binding limit.
 
-use super::{binding_error, slabs, window_bytes, KernelKey, Step, TRef};
+use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
-use crate::gpu::{BufRange, Gpu};
+use crate::gpu::BufRange;
 
 /// Input `[din][cin][hin][win]` → output `[2 din][cout][2 hin][2 win]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -41,7 +41,7 @@ pub type DeconvWeights = super::PackedConv;
 
 /// Uploads PyTorch ConvTranspose3d weights `[cin][cout][3][3][3]` and bias `[cout]`.
 pub fn upload(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &Deconv3dShape,
     weight: &[f32],
@@ -139,7 +139,7 @@ struct Params {
 /// Records `out = relu?(deconv(input) + bias) (+ skip)`.
 #[allow(clippy::too_many_arguments)]
 pub fn record(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &Deconv3dShape,
     w: &DeconvWeights,
@@ -155,7 +155,7 @@ pub fn record(
 /// `ccv` fuses a CCVNorm epilogue: `out = relu?(ccv?(deconv(input) + bias)) (+ skip)`.
 #[allow(clippy::too_many_arguments)]
 pub fn record_with(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &Deconv3dShape,
     w: &DeconvWeights,
@@ -249,7 +249,7 @@ struct Slabs {
 
 /// `elems`: bytes per element of the input and of the output.
 fn slab_plan(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &Deconv3dShape,
     cout: u32,
@@ -291,7 +291,7 @@ pub const XB_C1: u32 = 8;
 
 /// The one-output-channel transposed conv (`shaders/deconv3d_c1.wgsl`).
 fn record_c1(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &Deconv3dShape,
     w: &DeconvWeights,

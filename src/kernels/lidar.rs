@@ -1,9 +1,8 @@
 //! LiDAR conditioning maps (spec §7): per level, the multi-hot bin mask with invalid flag (categorical
 //! variants) or the max-pooled raw disparity (continuous), computed in closed form on the device.
 
-use super::{KernelKey, Step, TRef};
+use super::{KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
-use crate::gpu::Gpu;
 
 /// One level of conditioning: full-resolution `h x w`, block factor `f`, `nlevel` full-res bins.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -55,7 +54,7 @@ struct Params {
 /// Records the map of one level. `sd` is `[h][w]` f32; `cond` receives the categorical words
 /// (`categorical_words()`) or, for `continuous`, one f32 per cell.
 pub fn record(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &LevelShape,
     continuous: bool,

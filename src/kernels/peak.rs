@@ -1,9 +1,8 @@
 //! The device's measured peak: a multiply-add throughput kernel and a copy kernel
 //! (`shaders/peak.wgsl`), for the benches' fraction-of-peak columns.
 
-use super::{KernelKey, Step};
+use super::{KernelKey, Kernels, Step};
 use crate::error::Result;
-use crate::gpu::Gpu;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -23,7 +22,7 @@ pub const FMA_C: f32 = 0.001;
 
 /// `n` invocations of `iters` rounds of 8 vec4 multiply-adds into `out` (`n` vec4s): 64 * n * iters
 /// flops.
-pub fn record_fma(gpu: &Gpu, n: u32, iters: u32, out: &wgpu::Buffer) -> Result<Step> {
+pub fn record_fma(gpu: &Kernels, n: u32, iters: u32, out: &wgpu::Buffer) -> Result<Step> {
     let p = Params {
         iters,
         n,
@@ -44,7 +43,7 @@ pub fn record_fma(gpu: &Gpu, n: u32, iters: u32, out: &wgpu::Buffer) -> Result<S
 }
 
 /// Copies `n` vec4s from `src` to `dst`.
-pub fn record_copy(gpu: &Gpu, n: u32, src: &wgpu::Buffer, dst: &wgpu::Buffer) -> Result<Step> {
+pub fn record_copy(gpu: &Kernels, n: u32, src: &wgpu::Buffer, dst: &wgpu::Buffer) -> Result<Step> {
     let p = Params {
         iters: 0,
         n,
@@ -92,7 +91,7 @@ pub struct Peak {
 }
 
 /// Runs both microbenchmarks (median of `reps` runs each).
-pub fn measure(gpu: &Gpu, reps: usize) -> Result<Peak> {
+pub fn measure(gpu: &Kernels, reps: usize) -> Result<Peak> {
     let n_fma = 64 * 512;
     let iters = 2048;
     let out = gpu.storage("peak out", n_fma as u64 * 16)?;

@@ -1,9 +1,9 @@
 //! Soft-argmin over the disparity axis (spec §6) as an online softmax over slabs of the cost volume,
 //! writing the disparity cropped to the output size.
 
-use super::{binding_error, slabs, window_bytes, KernelKey, Step, TRef};
+use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
-use crate::gpu::{BufRange, Gpu};
+use crate::gpu::BufRange;
 
 /// Cost `[d][1][h][w]`, output `[ho][wo]` (ho <= h, wo <= w).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -38,7 +38,7 @@ pub fn state_bytes(s: &SoftArgminShape) -> u64 {
 
 /// Records the reduction. `state` holds [`state_bytes`]; `out` receives `ho * wo` f32.
 pub fn record(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &SoftArgminShape,
     cost: TRef<'_>,
@@ -124,7 +124,7 @@ struct FusedParams {
 /// `bias` `[1]`; `state` holds [`FusedShape::state_bytes`].
 #[allow(clippy::too_many_arguments)]
 pub fn record_fused(
-    gpu: &Gpu,
+    gpu: &Kernels,
     label: &str,
     s: &FusedShape,
     input: TRef<'_>,

@@ -14,6 +14,7 @@ use super::weights::{self, ModelSpec, SafetensorsFile, StateDict, WeightSource};
 use crate::error::{GpuError, ModelError};
 use crate::gpu::Gpu;
 use crate::kernels::{conv2d, conv3d, costconv, deconv3d};
+use crate::kernels::{IntoKernels, Kernels};
 
 /// One stereo frame: planar RGB in [0, 1] (`[3][h][w]`), and sparse disparity maps in pixels
 /// (`[h][w]`, 0 = invalid) for the LiDAR variants.
@@ -114,7 +115,8 @@ impl std::str::FromStr for Storage {
 
 /// A loaded model on a device.
 pub struct Engine {
-    gpu: Arc<Gpu>,
+    /// The kernel library (pipelines, tuned row blocks) of the device; derefs to the device.
+    gpu: Arc<Kernels>,
     pub spec: ModelSpec,
     weights: DeviceWeights,
     plans: HashMap<PlanKey, Prepared>,
@@ -141,17 +143,23 @@ pub struct TuneRow {
 
 impl Engine {
     /// Loads, validates and uploads a safetensors file of the authors' state_dict names.
-    pub fn from_file(gpu: Arc<Gpu>, path: &Path) -> Result<Engine, ModelError> {
+    pub fn from_file(gpu: impl IntoKernels, path: &Path) -> Result<Engine, ModelError> {
         let src = SafetensorsFile::open(path)?;
         Self::from_source(gpu, &src)
     }
 
-    pub fn from_source(gpu: Arc<Gpu>, src: &dyn WeightSource) -> Result<Engine, ModelError> {
+    pub fn from_source(
+        gpu: impl IntoKernels,
+        src: &dyn WeightSource,
+    ) -> Result<Engine, ModelError> {
         let sd = weights::load(src, 192)?;
         Ok(Self::new(gpu, &sd)?)
     }
 
-    pub fn new(gpu: Arc<Gpu>, sd: &StateDict) -> Result<Engine, GpuError> {
+    /// An engine on a device (`Arc<Gpu>`: with a kernel library of its own) or on a kernel library
+    /// shared with other engines (`Arc<Kernels>`: pipelines compiled once, tuning shared).
+    pub fn new(gpu: impl IntoKernels, sd: &StateDict) -> Result<Engine, GpuError> {
+        let gpu = gpu.into_kernels();
         let host = HostModel::from_state_dict(sd);
         let spec = host.spec;
         let f = spec.f as u32;
@@ -303,8 +311,8 @@ impl Engine {
     /// conv3d / transposed-conv layer shape of the frame's plan (on the frame's own activations) with
     /// the row blocks its kernel supports (a hill climb from the default: neighbours are tried while
     /// they are faster), keeps the fastest where it beats the default heuristic by more than 3%
-    /// (noise), and records the choice on the device ([`Gpu::set_row_block`]), so every later
-    /// plan of any engine on this device uses it. The outputs are the same either way (each output's
+    /// (noise), and records the choice in the kernel library ([`Kernels::set_row_block`]), so every
+    /// later plan of any engine sharing the library uses it. The outputs are the same either way (each output's
     /// sum runs in the same order); only the time changes.
     pub fn tune(&mut self, f: &Frame) -> Result<Vec<TuneRow>, ModelError> {
         use crate::kernels::{Io, TuneKey};
@@ -455,6 +463,11 @@ impl Engine {
     }
 
     pub fn gpu(&self) -> &Arc<Gpu> {
+        self.gpu.gpu()
+    }
+
+    /// The kernel library: compiled pipelines and the row blocks tuned on this device.
+    pub fn kernels(&self) -> &Arc<Kernels> {
         &self.gpu
     }
 

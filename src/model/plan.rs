@@ -6,7 +6,7 @@
 
 use super::graph::{Graph, Op};
 use crate::error::{GpuError, Result};
-use crate::gpu::Gpu;
+use crate::kernels::Kernels;
 use crate::kernels::{ccvnorm, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef};
 
 /// Offsets are aligned to this (a multiple of every adapter's storage offset alignment).
@@ -145,7 +145,7 @@ impl Plan {
     }
 
     /// Allocates `memory` (from [`MemoryPlan::new`] over `graph`) and records every op.
-    pub fn new(gpu: &Gpu, graph: Graph, memory: MemoryPlan, w: &DeviceWeights) -> Result<Plan> {
+    pub fn new(gpu: &Kernels, graph: Graph, memory: MemoryPlan, w: &DeviceWeights) -> Result<Plan> {
         for (i, &b) in memory.buffers.iter().enumerate() {
             if b > gpu.limits.max_buffer_size {
                 let name = graph.tensors[memory.assign.iter().position(|&(a, _)| a == i).unwrap()]
@@ -192,7 +192,7 @@ impl Plan {
 
 /// Records one op's dispatches over the tensors `buf` places (a plan's, or any others of the same sizes).
 pub(crate) fn record_op<'b>(
-    gpu: &Gpu,
+    gpu: &Kernels,
     op: &Op,
     buf: &dyn Fn(usize) -> TRef<'b>,
     w: &'b DeviceWeights,

@@ -4,24 +4,27 @@
 use std::sync::Arc;
 
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
+use ccvnorm::kernels::Kernels;
 use rand::{Rng, SeedableRng};
 
-/// The test device: `CCVNORM_DEVICE` (default auto). Fails loudly when no adapter exists.
-pub fn gpu() -> Arc<Gpu> {
+/// The test device (`CCVNORM_DEVICE`, default auto) with a fresh kernel library. Fails loudly when no
+/// adapter exists.
+pub fn gpu() -> Arc<Kernels> {
     gpu_with(None)
 }
 
 /// A device whose storage bindings are capped at `max_binding` bytes, to force tiling.
-pub fn gpu_with(max_binding: Option<u64>) -> Arc<Gpu> {
+pub fn gpu_with(max_binding: Option<u64>) -> Arc<Kernels> {
     let choice = DeviceChoice::from_env().expect("CCVNORM_DEVICE");
-    Gpu::new(&GpuOptions {
+    let gpu = Gpu::new(&GpuOptions {
         choice,
         max_binding_override: max_binding,
         ..Default::default()
     })
     .unwrap_or_else(|e| {
         panic!("no GPU adapter for the tests (set VK_DRIVER_FILES for lavapipe): {e}")
-    })
+    });
+    Kernels::new(gpu)
 }
 
 pub fn rng(seed: u64) -> rand::rngs::StdRng {

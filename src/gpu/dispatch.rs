@@ -1,0 +1,285 @@
+//! Generic dispatch: compiled pipelines with explicit bind-group layouts, one recorded dispatch
+//! ([`Step`]), submission of a list of steps as one compute pass, and timing it (timestamp queries
+//! where the device has them, else the wall clock). Nothing here knows which kernels exist; the
+//! kernel library (`crate::kernels::Kernels`) builds on it.
+
+use std::sync::Arc;
+
+use super::{BufRange, Gpu};
+use crate::error::Result;
+
+/// A compiled pipeline with its explicit bind-group layout.
+pub struct Kernel {
+    pub pipeline: wgpu::ComputePipeline,
+    pub layout: wgpu::BindGroupLayout,
+    /// Storage bindings after the uniform.
+    bindings: u32,
+}
+
+impl Gpu {
+    /// Compiles `source` (WGSL) into a pipeline with entry point `entry` and an explicit layout:
+    /// binding 0 is a uniform, then one storage buffer per character of `access` (`r` read-only,
+    /// `w` read-write).
+    pub fn compile(
+        &self,
+        label: &str,
+        source: String,
+        entry: &str,
+        access: &str,
+    ) -> Result<Arc<Kernel>> {
+        self.scoped(&format!("compile {label}"), || {
+            let module = self
+                .device
+                .create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(label),
+                    source: wgpu::ShaderSource::Wgsl(source.into()),
+                });
+            let mut entries = vec![wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            }];
+            for i in 0..access.len() as u32 {
+                entries.push(wgpu::BindGroupLayoutEntry {
+                    binding: 1 + i,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Storage {
+                            read_only: access.as_bytes()[i as usize] == b'r',
+                        },
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                });
+            }
+            let layout = self
+                .device
+                .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                    label: Some(label),
+                    entries: &entries,
+                });
+            let pl = self
+                .device
+                .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some(label),
+                    bind_group_layouts: &[Some(&layout)],
+                    immediate_size: 0,
+                });
+            let pipeline = self
+                .device
+                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(label),
+                    layout: Some(&pl),
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: wgpu::PipelineCompilationOptions {
+                        constants: &[],
+                        zero_initialize_workgroup_memory: false,
+                    },
+                    cache: None,
+                });
+            Arc::new(Kernel {
+                pipeline,
+                layout,
+                bindings: access.len() as u32,
+            })
+        })
+    }
+
+    /// The grid of workgroups of `wg` invocations that covers `invocations`, spread over x and y to
+    /// stay under the per-dimension limit.
+    pub fn grid(&self, invocations: u64, wg: u32) -> [u32; 3] {
+        let groups = invocations.div_ceil(wg as u64).max(1);
+        let gx = groups.min(self.limits.max_compute_workgroups_per_dimension as u64);
+        let gy = groups.div_ceil(gx);
+        [gx as u32, gy as u32, 1]
+    }
+
+    /// Binds one dispatch of kernel `k` over an explicit grid of workgroups: the uniform `params`
+    /// (padded to 16 bytes) and its storage buffers in binding order (`inputs`, then `outputs`).
+    pub fn bind(
+        &self,
+        k: &Arc<Kernel>,
+        label: &str,
+        params: &[u8],
+        inputs: &[BufRange],
+        outputs: &[BufRange],
+        groups: [u32; 3],
+    ) -> Result<Step> {
+        assert_eq!(
+            (inputs.len() + outputs.len()) as u32,
+            k.bindings,
+            "{label}: storage buffer count"
+        );
+        let max = self.limits.max_compute_workgroups_per_dimension;
+        assert!(
+            groups.iter().all(|&g| g <= max),
+            "{label}: grid {groups:?} exceeds {max} per dimension"
+        );
+        self.scoped(&format!("bind {label}"), || {
+            let mut p = params.to_vec();
+            p.resize(params.len().div_ceil(16).max(1) * 16, 0);
+            let uniform = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: p.len() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: true,
+            });
+            uniform
+                .slice(..)
+                .get_mapped_range_mut()
+                .expect("fresh mapped buffer")
+                .copy_from_slice(&p);
+            uniform.unmap();
+            let mut entries = vec![wgpu::BindGroupEntry {
+                binding: 0,
+                resource: uniform.as_entire_binding(),
+            }];
+            for (i, r) in inputs.iter().chain(outputs).enumerate() {
+                entries.push(wgpu::BindGroupEntry {
+                    binding: 1 + i as u32,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: r.buffer,
+                        offset: r.offset,
+                        size: std::num::NonZeroU64::new(r.size),
+                    }),
+                });
+            }
+            let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(label),
+                layout: &k.layout,
+                entries: &entries,
+            });
+            Step {
+                label: label.to_string(),
+                kernel: k.clone(),
+                bind,
+                groups,
+                _uniform: uniform,
+            }
+        })
+    }
+
+    /// Encodes steps into one compute pass and submits them as one command buffer.
+    pub fn run(&self, steps: &[Step]) -> Result<wgpu::SubmissionIndex> {
+        self.scoped("submit", || self.submit_pass(steps, None))
+    }
+
+    /// One compute pass over `steps` (with timestamp writes where given), submitted; with
+    /// `timestamps` the query is resolved into its buffer and copied out after the pass.
+    fn submit_pass(
+        &self,
+        steps: &[Step],
+        timestamps: Option<(&wgpu::QuerySet, &wgpu::Buffer, &wgpu::Buffer)>,
+    ) -> wgpu::SubmissionIndex {
+        let mut enc = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("ccvnorm frame"),
+            });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("ccvnorm"),
+                timestamp_writes: timestamps.map(|(qs, _, _)| wgpu::ComputePassTimestampWrites {
+                    query_set: qs,
+                    beginning_of_pass_write_index: Some(0),
+                    end_of_pass_write_index: Some(1),
+                }),
+            });
+            for s in steps {
+                s.encode(&mut pass);
+            }
+        }
+        if let Some((qs, resolve, read)) = timestamps {
+            enc.resolve_query_set(qs, 0..2, resolve, 0);
+            enc.copy_buffer_to_buffer(resolve, 0, read, 0, 16);
+        }
+        self.queue.submit([enc.finish()])
+    }
+}
+
+impl Gpu {
+    /// One timed run of `steps`, in seconds: [`Gpu::time_steps`] where the device has timestamp
+    /// queries, else the wall clock around submit + wait.
+    pub fn time_run(&self, steps: &[Step]) -> Result<f64> {
+        if let Some(t) = self.time_steps(steps)? {
+            return Ok(t);
+        }
+        let t0 = std::time::Instant::now();
+        self.run(steps)?;
+        self.wait()?;
+        Ok(t0.elapsed().as_secs_f64())
+    }
+
+    /// The median of `reps` timed runs of `steps` ([`Gpu::time_run`]), in seconds, after one untimed
+    /// run (the first dispatch of a pipeline compiles it).
+    pub fn median_run(&self, steps: &[Step], reps: usize) -> Result<f64> {
+        self.time_run(steps)?;
+        let mut v = (0..reps.max(1))
+            .map(|_| self.time_run(steps))
+            .collect::<Result<Vec<_>>>()?;
+        v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        Ok(v[v.len() / 2])
+    }
+
+    /// Runs `steps` in one compute pass and returns the device time between the pass's beginning and
+    /// end timestamps, in seconds; `None` where the device has no timestamp queries (then time it on
+    /// the wall clock around [`Gpu::run`] + [`Gpu::wait`]).
+    pub fn time_steps(&self, steps: &[Step]) -> Result<Option<f64>> {
+        if !self.timestamps {
+            return Ok(None);
+        }
+        let (qs, resolve, read) = self.scoped("timestamp query", || {
+            let qs = self.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("pass time"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2,
+            });
+            let resolve = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamps"),
+                size: 16,
+                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            });
+            let read = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamps read"),
+                size: 16,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            (qs, resolve, read)
+        })?;
+        self.scoped("timed submit", || {
+            self.submit_pass(steps, Some((&qs, &resolve, &read)))
+        })?;
+        let bytes = self.map_read_after(&read, 16, None)?;
+        let t: &[u64] = bytemuck::cast_slice(&bytes);
+        let ticks = t[1].saturating_sub(t[0]);
+        Ok(Some(
+            ticks as f64 * self.queue.get_timestamp_period() as f64 * 1e-9,
+        ))
+    }
+}
+
+/// One recorded dispatch.
+pub struct Step {
+    pub label: String,
+    pub kernel: Arc<Kernel>,
+    pub bind: wgpu::BindGroup,
+    pub groups: [u32; 3],
+    _uniform: wgpu::Buffer,
+}
+
+impl Step {
+    pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
+        pass.set_pipeline(&self.kernel.pipeline);
+        pass.set_bind_group(0, &self.bind, &[]);
+        pass.dispatch_workgroups(self.groups[0], self.groups[1], self.groups[2]);
+    }
+}

@@ -1,0 +1,122 @@
+//! Conv weights packed for the register-blocked kernels: `[cin][taps][cout padded to ocb]` as vec4s.
+
+use crate::error::Result;
+use crate::gpu::Gpu;
+
+/// Output channels per invocation of the register-blocked conv kernels (a multiple of 4).
+pub const OCB: u32 = 16;
+
+/// Output-channel block for a layer width: 4 for tiny layers (l37), else [`OCB`].
+pub fn ocb_for(cout: u32) -> u32 {
+    if cout <= 4 {
+        4
+    } else {
+        OCB
+    }
+}
+
+/// Conv weights on the device, packed for the register-blocked kernels: `[cin][taps][cout padded to
+/// ocb]` as vec4s, and the bias padded the same way. Shared by conv2d, conv3d and the transposed conv.
+pub struct PackedConv {
+    pub weight: wgpu::Buffer,
+    pub bias: wgpu::Buffer,
+    pub ocb: u32,
+}
+
+/// A conv shape's (output channels, input channels, kernel taps).
+pub trait ConvShape {
+    fn conv_dims(&self) -> (u32, u32, u32);
+}
+
+impl PackedConv {
+    /// `weight` in PyTorch conv layout `[cout][cin][kernel...]` (batch norm already folded in),
+    /// `bias` `[cout]`.
+    pub fn upload(
+        gpu: &Gpu,
+        label: &str,
+        s: &impl ConvShape,
+        weight: &[f32],
+        bias: &[f32],
+    ) -> Result<Self> {
+        let (cout, cin, taps) = s.conv_dims();
+        Self::pack(gpu, label, cout, cin, taps, weight, bias)
+    }
+
+    /// `weight` in PyTorch conv layout `[cout][cin][taps]`, `bias` `[cout]`.
+    pub fn pack(
+        gpu: &Gpu,
+        label: &str,
+        cout: u32,
+        cin: u32,
+        taps: u32,
+        weight: &[f32],
+        bias: &[f32],
+    ) -> Result<Self> {
+        Self::pack_with(gpu, label, cout, cin, taps, weight, bias, ocb_for(cout))
+    }
+
+    /// As [`PackedConv::pack`] with an explicit output-channel block (a multiple of 4).
+    #[allow(clippy::too_many_arguments)]
+    pub fn pack_with(
+        gpu: &Gpu,
+        label: &str,
+        cout: u32,
+        cin: u32,
+        taps: u32,
+        weight: &[f32],
+        bias: &[f32],
+        ocb: u32,
+    ) -> Result<Self> {
+        assert!(ocb.is_multiple_of(4) && ocb > 0, "{label}: ocb {ocb}");
+        let w = pack_weights(
+            weight,
+            cout as usize,
+            cin as usize,
+            taps as usize,
+            ocb as usize,
+        );
+        Ok(PackedConv {
+            weight: gpu.upload(&format!("{label}.weight"), &w)?,
+            bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
+            ocb,
+        })
+    }
+}
+
+/// Repacks conv weights `[Cout][Cin][taps]` into `[Cin][taps][Cout padded to ocb]` for vec4 loads.
+pub fn pack_weights(w: &[f32], cout: usize, cin: usize, taps: usize, ocb: usize) -> Vec<f32> {
+    assert_eq!(w.len(), cout * cin * taps, "weight size");
+    let cp = cout.div_ceil(ocb) * ocb;
+    let mut out = vec![0.0f32; cin * taps * cp];
+    for o in 0..cout {
+        for i in 0..cin {
+            for t in 0..taps {
+                out[(i * taps + t) * cp + o] = w[(o * cin + i) * taps + t];
+            }
+        }
+    }
+    out
+}
+
+/// Pads a bias vector to a multiple of `ocb` entries.
+pub fn pad_bias(b: &[f32], ocb: usize) -> Vec<f32> {
+    let mut v = b.to_vec();
+    v.resize(b.len().div_ceil(ocb) * ocb, 0.0);
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pack_weights_layout() {
+        // cout 3, cin 2, taps 2 -> padded to 4 outputs
+        let w: Vec<f32> = (0..12).map(|x| x as f32).collect();
+        let p = pack_weights(&w, 3, 2, 2, 4);
+        assert_eq!(p.len(), 2 * 2 * 4);
+        // w[o=1][i=0][t=1] = 1*4 + 0*2 + 1 = 5 -> p[(0*2+1)*4 + 1]
+        assert_eq!(p[5], 5.0);
+        assert_eq!(p[3], 0.0);
+    }
+}

@@ -1,0 +1,331 @@
+//! The registry of kernels: every WGSL source, the key of each pipeline variant ([`KernelKey`]) and
+//! what it compiles to (source, entry point, binding access, text substitutions).
+
+use super::preprocess::preprocess;
+use super::tensor::TRef;
+use super::{ccvnorm, OCB};
+
+/// WGSL sources, one per kernel family.
+pub mod source {
+    pub const CONV2D: &str = include_str!("../../shaders/conv2d.wgsl");
+    pub const CONV3D: &str = include_str!("../../shaders/conv3d.wgsl");
+    pub const DECONV3D: &str = include_str!("../../shaders/deconv3d.wgsl");
+    pub const LIDAR: &str = include_str!("../../shaders/lidar.wgsl");
+    pub const CCVNORM: &str = include_str!("../../shaders/ccvnorm.wgsl");
+    pub const SOFT_ARGMIN: &str = include_str!("../../shaders/soft_argmin.wgsl");
+    pub const DECONV_SOFT_ARGMIN: &str = include_str!("../../shaders/deconv_soft_argmin.wgsl");
+    pub const DECONV3D_C1: &str = include_str!("../../shaders/deconv3d_c1.wgsl");
+    pub const CCV_EPILOGUE: &str = include_str!("../../shaders/ccv_epilogue.wgsl");
+    pub const CCV_HIER_EPILOGUE: &str = include_str!("../../shaders/ccv_hier_epilogue.wgsl");
+    pub const CCV_HIER_PREP: &str = include_str!("../../shaders/ccv_hier_prep.wgsl");
+    pub const PEAK: &str = include_str!("../../shaders/peak.wgsl");
+    pub const COST_PREP: &str = include_str!("../../shaders/cost_prep.wgsl");
+    pub const COST_COMBINE: &str = include_str!("../../shaders/cost_combine.wgsl");
+    /// Every source with its file name, for validation.
+    pub const ALL: &[(&str, &str)] = &[
+        ("conv2d.wgsl", CONV2D),
+        ("conv3d.wgsl", CONV3D),
+        ("deconv3d.wgsl", DECONV3D),
+        ("lidar.wgsl", LIDAR),
+        ("ccvnorm.wgsl", CCVNORM),
+        ("soft_argmin.wgsl", SOFT_ARGMIN),
+        ("deconv_soft_argmin.wgsl", DECONV_SOFT_ARGMIN),
+        ("deconv3d_c1.wgsl", DECONV3D_C1),
+        ("ccv_hier_prep.wgsl", CCV_HIER_PREP),
+        ("peak.wgsl", PEAK),
+        ("cost_prep.wgsl", COST_PREP),
+        ("cost_combine.wgsl", COST_COMBINE),
+    ];
+}
+
+/// A kernel and variant: the cache key of one pipeline.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum KernelKey {
+    Conv2d,
+    /// `cost`: the input is the pair of feature maps, gathered into the cost volume on the fly.
+    /// `xb` x positions per invocation, `stride` 1 or 2 (compile-time for the unrolled row loads).
+    /// `ccv`: 0, or 1 + the [`ccvnorm::Mode`] of a fused CCVNorm epilogue (two more bindings).
+    Conv3d {
+        cost: bool,
+        ocb: u32,
+        xb: u32,
+        stride: u32,
+        ccv: u32,
+        io: Io,
+    },
+    Deconv3d {
+        ocb: u32,
+        xb: u32,
+        ccv: u32,
+        io: Io,
+    },
+    /// Transposed conv to one output channel (l37), vec4s over input channels.
+    Deconv3dC1 {
+        xb: u32,
+        io: Io,
+    },
+    /// The 2D per-view maps of the factored cost-volume conv (l19, l21).
+    CostPrep {
+        ocb: u32,
+        xb: u32,
+        stride: u32,
+    },
+    /// Per-(cell, channel) bin sums of a hierarchical CCVNorm layer.
+    CcvHierPrep,
+    /// Peak microbenchmarks (benches).
+    PeakFma,
+    PeakCopy,
+    /// Sums the maps into the cost-volume conv's output.
+    CostCombine {
+        ccv: u32,
+        io: Io,
+    },
+    LidarCategorical,
+    LidarContinuous,
+    CcvNorm(ccvnorm::Mode, Io),
+    SoftArgmin(Io),
+    /// The last transposed conv (to one channel) fused with the soft-argmin.
+    DeconvSoftArgmin(Io),
+}
+
+/// Storage types of a kernel's activation bindings: its input (`TI` in the shader) and its output
+/// and skip (`TO`), f32 or f16 (f16 storage: loaded into f32, computed in f32, rounded on store).
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
+pub struct Io {
+    pub in_f16: bool,
+    pub out_f16: bool,
+}
+
+impl Io {
+    /// The storage types of tensors `input` and `out`.
+    pub fn of(input: &TRef<'_>, out: &TRef<'_>) -> Io {
+        Io {
+            in_f16: input.elem == 2,
+            out_f16: out.elem == 2,
+        }
+    }
+    fn defines(self, k: &mut KernelDef) {
+        let t = |h: bool| if h { "f16" } else { "f32" }.to_string();
+        k.defines.push(("ENABLE", self.prelude()));
+        k.defines.push(("TI", t(self.in_f16)));
+        k.defines.push(("TO", t(self.out_f16)));
+    }
+    /// The shader's first lines: `enable f16;` where a binding is f16, and `to_out`, the conversion
+    /// of a computed value to the output's storage (f16: saturated to ±65504, f16's largest finite
+    /// value, so that an overflow stays finite instead of becoming inf and then NaN downstream).
+    pub fn prelude(self) -> String {
+        let mut s = String::new();
+        if self.in_f16 || self.out_f16 {
+            s.push_str("enable f16;\n");
+        }
+        s.push_str(if self.out_f16 {
+            "fn to_out(v: f32) -> f16 { return f16(clamp(v, -65504.0, 65504.0)); }"
+        } else {
+            "fn to_out(v: f32) -> f32 { return v; }"
+        });
+        s
+    }
+}
+
+pub(crate) struct KernelDef {
+    pub(crate) source: &'static str,
+    pub(crate) entry: &'static str,
+    /// Access of each storage binding in order: `r` read-only (weights), `w` read-write. Activations
+    /// are bound read-write even when only read: the memory plan packs several tensors into one
+    /// buffer, and wgpu tracks usage per buffer, so one dispatch may not mix read-only and
+    /// read-write bindings of the same buffer.
+    pub(crate) access: String,
+    /// Text substitutions applied to the source (for array sizes that must be compile-time).
+    pub(crate) defines: Vec<(&'static str, String)>,
+}
+
+/// The epilogue of kernels without CCVNorm (the functions of `ccv_epilogue.wgsl`, as the identity).
+const CCV_IDENTITY: &str = "fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }
+fn ccv_q(c: u32, cell: u32, nc: u32, nw: u32) -> vec4<f32> { return vec4<f32>(0.0); }
+fn ccv_qx(x: f32, q: vec4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }";
+
+impl KernelDef {
+    /// Pastes the CCVNorm epilogue function (`ccv != 0`: mode `ccv - 1`, its two bindings numbered
+    /// from `binding`) or the identity into `{{CCV}}`. `hoisted`: the hierarchical mode reads the
+    /// per-cell sums of `ccv_hier_prep.wgsl` instead of the conditioning map (fused conv epilogues).
+    fn epilogue(&mut self, ccv: u32, binding: u32, hoisted: bool) {
+        if ccv == 0 {
+            self.defines.insert(0, ("CCV", CCV_IDENTITY.to_string()));
+            self.defines.push(("CCVON", "0".into()));
+            return;
+        }
+        // the snippet first, so that its own placeholders are substituted after it
+        let hier = ccv == 1 + ccvnorm::Mode::Hierarchical as u32;
+        let src = if hoisted && hier {
+            source::CCV_HIER_EPILOGUE
+        } else {
+            source::CCV_EPILOGUE
+        };
+        self.defines.insert(0, ("CCV", src.to_string()));
+        let on = if hoisted && hier { "2" } else { "1" };
+        self.defines.push(("CCVON", on.into()));
+        self.defines.push(("CCVMODE", (ccv - 1).to_string()));
+        self.defines.push(("CCVB0", binding.to_string()));
+        self.defines.push(("CCVB1", (binding + 1).to_string()));
+        self.access.push_str("wr");
+    }
+}
+
+impl KernelKey {
+    /// The WGSL text of this variant, substitutions applied.
+    pub fn wgsl(self) -> String {
+        let d = self.def();
+        preprocess(d.source, &d.defines)
+    }
+
+    pub(crate) fn def(self) -> KernelDef {
+        let d = |source, entry, access: &str| KernelDef {
+            source,
+            entry,
+            access: access.to_string(),
+            defines: vec![],
+        };
+        match self {
+            KernelKey::Conv2d => {
+                let mut k = d(source::CONV2D, "main", "wrrww");
+                k.defines.push(("OCB4", (OCB / 4).to_string()));
+                k
+            }
+            KernelKey::Conv3d {
+                cost,
+                ocb,
+                xb,
+                stride,
+                ccv,
+                io,
+            } => {
+                let mut k = d(source::CONV3D, "main", "wrrww");
+                k.epilogue(ccv, 6, true);
+                io.defines(&mut k);
+                k.defines.push(("COST", (cost as u32).to_string()));
+                k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k.defines.push(("XB", xb.to_string()));
+                k.defines.push(("S", stride.to_string()));
+                k.defines.push(("NL", ((xb - 1) * stride + 3).to_string()));
+                k
+            }
+            KernelKey::Deconv3d { ocb, xb, ccv, io } => {
+                let mut k = d(source::DECONV3D, "main", "wrrww");
+                k.epilogue(ccv, 6, true);
+                io.defines(&mut k);
+                k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k.defines.push(("XB", xb.to_string()));
+                k.defines.push(("NL", (xb + 1).to_string()));
+                k
+            }
+            KernelKey::Deconv3dC1 { xb, io } => {
+                let mut k = d(source::DECONV3D_C1, "main", "wrrw");
+                io.defines(&mut k);
+                k.defines.push(("XB", xb.to_string()));
+                k.defines.push(("NL", (xb + 1).to_string()));
+                k
+            }
+            KernelKey::CostPrep { ocb, xb, stride } => {
+                let mut k = d(source::COST_PREP, "main", "wrw");
+                k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k.defines.push(("XB", xb.to_string()));
+                k.defines.push(("S", stride.to_string()));
+                k.defines.push(("NL", ((xb - 1) * stride + 3).to_string()));
+                k
+            }
+            KernelKey::CostCombine { ccv, io } => {
+                let mut k = d(source::COST_COMBINE, "main", "wwwrw");
+                k.epilogue(ccv, 6, true);
+                io.defines(&mut k);
+                k
+            }
+            KernelKey::CcvHierPrep => d(source::CCV_HIER_PREP, "main", "wrw"),
+            KernelKey::PeakFma => d(source::PEAK, "fma", "ww"),
+            KernelKey::PeakCopy => d(source::PEAK, "copy", "ww"),
+            KernelKey::LidarCategorical => d(source::LIDAR, "categorical", "ww"),
+            KernelKey::LidarContinuous => d(source::LIDAR, "continuous", "ww"),
+            KernelKey::CcvNorm(mode, io) => {
+                let mut k = d(source::CCVNORM, "main", "");
+                k.epilogue(1 + mode as u32, 1, false);
+                k.access.push_str("ww");
+                io.defines(&mut k);
+                k
+            }
+            KernelKey::SoftArgmin(io) => {
+                let mut k = d(source::SOFT_ARGMIN, "main", "www");
+                io.defines(&mut k);
+                k
+            }
+            KernelKey::DeconvSoftArgmin(io) => {
+                let mut k = d(source::DECONV_SOFT_ARGMIN, "main", "wrrww");
+                io.defines(&mut k);
+                k
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every shader parses and validates with naga (with each variant's substitutions).
+    #[test]
+    fn shaders_validate() {
+        use wgpu::naga;
+        let id = CCV_IDENTITY;
+        for (name, src) in source::ALL {
+            // the identity epilogue and the CCVNorm one in each mode (ccvnorm.wgsl: always CCVNorm)
+            let b0 = if *name == "ccvnorm.wgsl" { 1 } else { 6 };
+            let epis: Vec<(String, u32)> = (0..3)
+                .map(|m| (source::CCV_EPILOGUE.to_string(), m))
+                .chain((b0 == 6).then(|| (id.to_string(), 0)))
+                .chain((b0 == 6).then(|| (source::CCV_HIER_EPILOGUE.to_string(), 1)))
+                .collect();
+            for (((ocb4, xb, st), (epi, mode)), (ti, to)) in
+                [(1, 1, 1), (2, 4, 2), (4, 4, 1), (2, 3, 1)]
+                    .into_iter()
+                    .flat_map(|t| epis.iter().cloned().map(move |e| (t, e)))
+                    .flat_map(|t| {
+                        [("f32", "f32"), ("f16", "f16"), ("f32", "f16")].map(|io| (t.clone(), io))
+                    })
+            {
+                let epi_is_ccv = epi != id;
+                let hoisted = epi.contains("hoisted");
+                let defs = [
+                    ("CCV", epi),
+                    ("CCVMODE", format!("{mode}")),
+                    ("CCVON", format!("{}", epi_is_ccv as u32 + hoisted as u32)),
+                    ("CCVB0", format!("{b0}")),
+                    ("CCVB1", format!("{}", b0 + 1)),
+                    ("OCB4", format!("{ocb4}")),
+                    ("XB", format!("{xb}")),
+                    ("S", format!("{st}")),
+                    ("NL", format!("{}", (xb - 1) * st + 3)),
+                    ("COST", format!("{}", xb % 2)),
+                    (
+                        "ENABLE",
+                        Io {
+                            in_f16: ti == "f16",
+                            out_f16: to == "f16",
+                        }
+                        .prelude(),
+                    ),
+                    ("TI", ti.into()),
+                    ("TO", to.into()),
+                ];
+                let s = preprocess(src, &defs);
+                let module = naga::front::wgsl::parse_str(&s)
+                    .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(&s)));
+                naga::valid::Validator::new(
+                    naga::valid::ValidationFlags::all(),
+                    naga::valid::Capabilities::SHADER_FLOAT16,
+                )
+                .validate(&module)
+                .unwrap_or_else(|e| panic!("{name}: {e:?}"));
+            }
+        }
+    }
+}

@@ -1,0 +1,96 @@
+//! Tuning of the register-blocked convs' row blocks: the key of a tunable layer ([`TuneKey`]), its
+//! candidates and default, and the per-device table of choices held by [`Kernels`].
+
+use super::registry::Io;
+use super::{conv3d, deconv3d, Kernels};
+
+/// A register-blocked conv layer as the row-block tuner knows it: the kernel, its shape, its weight
+/// blocking and its storage types. The row block (x positions per invocation) is a pipeline variant;
+/// its best value depends on the device (registers, SIMD width, caches), so it is chosen per device by
+/// measuring ([`crate::model::Engine::tune`]), with a heuristic measured on lavapipe as the default.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub enum TuneKey {
+    Conv3d {
+        cin: u32,
+        cout: u32,
+        din: u32,
+        hin: u32,
+        win: u32,
+        stride: u32,
+        cost: bool,
+        ocb: u32,
+        io: Io,
+    },
+    Deconv3d {
+        cin: u32,
+        cout: u32,
+        din: u32,
+        hin: u32,
+        win: u32,
+        ocb: u32,
+        io: Io,
+    },
+}
+
+impl TuneKey {
+    /// The row width the row block divides: the output width of a conv3d, the input width of a
+    /// transposed conv (whose row block counts outputs per parity class).
+    fn width(&self) -> u32 {
+        match *self {
+            TuneKey::Conv3d { win, stride, .. } => (win + 2 - 3) / stride + 1,
+            TuneKey::Deconv3d { win, .. } => win,
+        }
+    }
+    /// The row blocks worth trying for this layer (output positions per invocation along x).
+    pub fn candidates(&self) -> Vec<u32> {
+        let width = self.width();
+        [1, 2, 4, 8]
+            .into_iter()
+            .filter(|&xb| xb == 1 || width >= 2 * xb)
+            .collect()
+    }
+    /// The row block the layer takes untuned: the heuristic measured on lavapipe.
+    pub fn default_row_block(&self) -> u32 {
+        match *self {
+            TuneKey::Conv3d { stride, .. } => conv3d::row_block(stride, self.width()),
+            TuneKey::Deconv3d { ocb, .. } => deconv3d::row_block(ocb, self.width()),
+        }
+    }
+}
+
+impl Kernels {
+    /// The row block tuned for `key` on this device, or its default.
+    pub fn row_block(&self, key: &TuneKey) -> u32 {
+        self.tuning
+            .lock()
+            .unwrap()
+            .get(key)
+            .copied()
+            .unwrap_or_else(|| key.default_row_block())
+    }
+    /// Every tuned row block of this device.
+    pub fn tuned_row_blocks(&self) -> Vec<(TuneKey, u32)> {
+        let mut v: Vec<_> = self
+            .tuning
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|(k, x)| (*k, *x))
+            .collect();
+        v.sort_by_key(|(k, _)| format!("{k:?}"));
+        v
+    }
+    /// Sets (or with `None` clears) the row block of `key` on this device.
+    pub fn set_row_block(&self, key: TuneKey, xb: Option<u32>) {
+        let mut t = self.tuning.lock().unwrap();
+        match xb {
+            Some(x) => {
+                assert!(key.candidates().contains(&x), "row block {x} for {key:?}");
+                t.insert(key, x);
+            }
+            None => {
+                t.remove(&key);
+            }
+        }
+    }
+}
