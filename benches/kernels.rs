@@ -11,6 +11,8 @@ use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
 use ccvnorm::kernels::{
     ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef,
 };
+use ccvnorm::model::topology::{self, Shape};
+use ccvnorm::model::{ModelSpec, Variant};
 
 fn wanted(name: &str) -> bool {
     std::env::var("BENCH_FILTER").map_or(true, |f| name.contains(&f))
@@ -160,81 +162,34 @@ fn main() {
     );
     // 3D
     let feat = buf((2 * 32 * (h / 2) * (w / 2)) as u64);
-    let cases = [
-        (
-            "l19 conv3d cost-gather 64->32",
-            conv3d::Conv3dShape {
-                cin: 64,
-                cout: 32,
-                din: 96,
-                hin: h / 2,
-                win: w / 2,
-                stride: 1,
-                cost: Some(32),
-            },
-        ),
-        (
-            "l20 conv3d 32->32",
-            conv3d::Conv3dShape {
-                cin: 32,
-                cout: 32,
-                din: 96,
-                hin: h / 2,
-                win: w / 2,
-                stride: 1,
-                cost: None,
-            },
-        ),
-        (
-            "l21 conv3d s2 cost-gather 64->64",
-            conv3d::Conv3dShape {
-                cin: 64,
-                cout: 64,
-                din: 96,
-                hin: h / 2,
-                win: w / 2,
-                stride: 2,
-                cost: Some(32),
-            },
-        ),
-        (
-            "l22 conv3d 64->64",
-            conv3d::Conv3dShape {
-                cin: 64,
-                cout: 64,
-                din: 48,
-                hin: h / 4,
-                win: w / 4,
-                stride: 1,
-                cost: None,
-            },
-        ),
-        (
-            "l24 conv3d s2 64->64",
-            conv3d::Conv3dShape {
-                cin: 64,
-                cout: 64,
-                din: 48,
-                hin: h / 4,
-                win: w / 4,
-                stride: 2,
-                cost: None,
-            },
-        ),
-        (
-            "l31 conv3d 128->128",
-            conv3d::Conv3dShape {
-                cin: 128,
-                cout: 128,
-                din: 6,
-                hin: h / 32,
-                win: w / 32,
-                stride: 1,
-                cost: None,
-            },
-        ),
-    ];
+    // the layers' shapes from the model's table, at the authors' widths
+    let spec = ModelSpec {
+        variant: Variant::CategoricalHier,
+        cin: 4,
+        f: 32,
+        c1: 32,
+        c2: 64,
+        c3: 128,
+        maxdisp: 192,
+    };
+    let label = |l: u32| {
+        let (ci, co) = spec.io(l);
+        match topology::layer(l).shape(&spec, h, w) {
+            Shape::Conv(s) => {
+                let s2 = if s.stride == 2 { " s2" } else { "" };
+                let cost = if s.cost.is_some() { " cost-gather" } else { "" };
+                format!("l{l} conv3d{s2}{cost} {ci}->{co}")
+            }
+            Shape::Deconv(_) => format!("l{l} deconv3d {ci}->{co}"),
+        }
+    };
+    let conv = |l: u32| match topology::layer(l).shape(&spec, h, w) {
+        Shape::Conv(s) => (label(l), s),
+        Shape::Deconv(_) => unreachable!("l{l} is a conv"),
+    };
+    let cases = [19, 20, 21, 22, 24, 31].map(conv);
     for (name, s) in cases {
+        let name = name.as_str();
         if !wanted(name) {
             continue;
         }
@@ -309,39 +264,13 @@ fn main() {
             );
         }
     }
-    let dcases = [
-        (
-            "l35 deconv3d 64->64",
-            deconv3d::Deconv3dShape {
-                cin: 64,
-                cout: 64,
-                din: 24,
-                hin: h / 8,
-                win: w / 8,
-            },
-        ),
-        (
-            "l36 deconv3d 64->32",
-            deconv3d::Deconv3dShape {
-                cin: 64,
-                cout: 32,
-                din: 48,
-                hin: h / 4,
-                win: w / 4,
-            },
-        ),
-        (
-            "l37 deconv3d 32->1",
-            deconv3d::Deconv3dShape {
-                cin: 32,
-                cout: 1,
-                din: 96,
-                hin: h / 2,
-                win: w / 2,
-            },
-        ),
-    ];
+    let deconv = |l: u32| match topology::layer(l).shape(&spec, h, w) {
+        Shape::Deconv(s) => (label(l), s),
+        Shape::Conv(_) => unreachable!("l{l} is a transposed conv"),
+    };
+    let dcases = [35, 36, 37].map(deconv);
     for (name, s) in dcases {
+        let name = name.as_str();
         if !wanted(name) {
             continue;
         }

@@ -1,6 +1,6 @@
 //! Prints MACs and planned peak memory of the models at a few sizes: the production plan (liveness-based
 //! reuse, l36 in place) in f32 and with f16 storage, and, for comparison, every tensor in its own bytes.
-use ccvnorm::model::graph::Graph;
+use ccvnorm::model::graph::{Graph, GraphOptions};
 use ccvnorm::model::plan::MemoryPlan;
 use ccvnorm::model::{Engine, ModelSpec, Storage, Variant};
 fn main() {
@@ -18,7 +18,7 @@ fn main() {
             for (h, w) in [(64, 128), (128, 256), (256, 1216), (352, 1216)] {
                 let mib = |b: u64| b as f64 / 1048576.0;
                 let all = MemoryPlan::new(
-                    &Graph::build(&spec, h, w, false, false, false),
+                    &Graph::build(&spec, h, w, GraphOptions::debug(false)),
                     false,
                     2147483647,
                 );

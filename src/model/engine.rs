@@ -8,8 +8,9 @@ use std::sync::Arc;
 
 use super::fold::HostModel;
 use super::graph::Op;
-use super::graph::{Graph, Layout};
+use super::graph::{Graph, GraphOptions, Layout};
 use super::plan::{DeviceWeights, MemoryPlan, Plan};
+use super::topology::{self, Shape};
 use super::weights::{self, ModelSpec, SafetensorsFile, StateDict, WeightSource};
 use crate::error::{GpuError, ModelError};
 use crate::gpu::Gpu;
@@ -212,33 +213,15 @@ impl Engine {
             &host.conv2.bias,
         )?);
         let mut c3d = Vec::new();
-        for l in 19..=37u32 {
-            let (ci, co) = spec.io(l);
-            let fw = &host.l3d[(l - 19) as usize];
-            let label = format!("l{l}");
-            if ModelSpec::is_deconv(l) {
-                let s = deconv3d::Deconv3dShape {
-                    cin: ci as u32,
-                    cout: co as u32,
-                    din: 1,
-                    hin: 1,
-                    win: 1,
-                };
-                c3d.push(deconv3d::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?);
-            } else {
-                let s = conv3d::Conv3dShape {
-                    cin: ci as u32,
-                    cout: co as u32,
-                    din: 1,
-                    hin: 1,
-                    win: 1,
-                    stride: 1,
-                    cost: None,
-                };
-                c3d.push(conv3d::Conv3dWeights::upload(
-                    &gpu, &label, &s, &fw.weight, &fw.bias,
-                )?);
-            }
+        for (y, fw) in topology::LAYERS.iter().zip(&host.l3d) {
+            // the packing depends on the channels only: the shape of a 32x32 frame
+            let label = format!("l{}", y.l);
+            c3d.push(match y.shape(&spec, 32, 32) {
+                Shape::Deconv(s) => deconv3d::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?,
+                Shape::Conv(s) => {
+                    conv3d::Conv3dWeights::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?
+                }
+            });
         }
         let tables = host
             .ccv
@@ -256,23 +239,21 @@ impl Engine {
         } else {
             vec![]
         };
-        let cost = [19u32, 21].map(|l| {
-            let fw = &host.l3d[(l - 19) as usize];
-            costconv::CostWeights::upload(
-                &gpu,
-                &format!("l{l}"),
-                spec.io(l).1 as u32,
-                f,
-                &fw.weight,
-                &fw.bias,
-            )
-        });
-        let [c19, c21] = cost;
-        let cost = [c19?, c21?];
-        let l37 = &host.l3d[37 - 19];
+        // the cost-volume layers again, packed per view for the factored kernel
+        let cost = topology::cost_layers()
+            .map(|y| {
+                let fw = &host.l3d[topology::index(y.l)];
+                let co = spec.io(y.l).1 as u32;
+                let label = format!("l{}", y.l);
+                costconv::CostWeights::upload(&gpu, &label, co, f, &fw.weight, &fw.bias)
+            })
+            .collect::<Result<Vec<_>, GpuError>>()?;
+        // the last layer again, for the kernel fused with the soft-argmin
+        let last = topology::LAST;
+        let fw = &host.l3d[topology::index(last)];
         let l37 = (
-            gpu.upload("l37.weight", &l37.weight)?,
-            gpu.upload("l37.bias", &l37.bias)?,
+            gpu.upload(&format!("l{last}.weight"), &fw.weight)?,
+            gpu.upload(&format!("l{last}.bias"), &fw.bias)?,
         );
         Ok(Engine {
             gpu,
@@ -331,7 +312,7 @@ impl Engine {
                 }
                 _ => continue,
             };
-            let ocb = self.weights.conv3d[(l - 19) as usize].ocb;
+            let ocb = self.weights.conv3d[topology::index(l)].ocb;
             let io = Io::of(&buf(input), &buf(out));
             let tk = match op {
                 Op::Conv3d { s, .. } => conv3d::tune_key(s, ocb, io),
@@ -578,7 +559,7 @@ impl Engine {
         let (graph, memory) = if production {
             super::plan::production(&self.spec, h, w, cap, half)
         } else {
-            let g = Graph::build(&self.spec, h, w, false, false, half);
+            let g = Graph::build(&self.spec, h, w, GraphOptions::debug(half));
             let m = MemoryPlan::new(&g, false, cap);
             (g, m)
         };

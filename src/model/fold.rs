@@ -2,7 +2,8 @@
 //! (eps 1e-5), the running-statistics part of CCVNorm folded into the conv before it (eps 2e-5), and the
 //! CCVNorm tables packed in kernel order.
 
-use super::weights::{ModelSpec, StateDict, Variant, CCV_LAYERS};
+use super::topology::LAYERS;
+use super::weights::{ModelSpec, StateDict, Variant};
 use crate::kernels::ccvnorm::{pack_tables, Mode};
 
 /// A conv's weights (PyTorch layout) and bias after folding.
@@ -19,7 +20,7 @@ pub struct HostModel {
     /// (conv1 + bn1, conv2 + bn2) of each residual block.
     pub blocks: Vec<(Folded, Folded)>,
     pub conv2: Folded,
-    /// Layers 19..=37, index l - 19.
+    /// The 3D layers in [`LAYERS`] order.
     pub l3d: Vec<Folded>,
     /// Packed CCVNorm tables of the conditional layers, by layer number.
     pub ccv: Vec<(u32, Vec<f32>)>,
@@ -119,19 +120,19 @@ impl HostModel {
         };
         let mut l3d = Vec::new();
         let mut ccv = Vec::new();
-        for l in 19..=37u32 {
+        for y in &LAYERS {
+            let l = y.l;
             let (_, co) = spec.io(l);
-            let deconv = ModelSpec::is_deconv(l);
+            let deconv = y.is_deconv();
             let p = format!("layer3d.l{l}");
-            if l == 37 {
+            if !y.has_norm() {
                 l3d.push(Folded {
-                    weight: sd.get("layer3d.l37.weight").to_vec(),
-                    bias: sd.get("layer3d.l37.bias").to_vec(),
+                    weight: sd.get(&format!("{p}.weight")).to_vec(),
+                    bias: sd.get(&format!("{p}.bias")).to_vec(),
                 });
                 continue;
             }
-            let conditioned = CCV_LAYERS.iter().any(|(n, _)| *n == l);
-            match ccv_mode(spec.variant).filter(|_| conditioned) {
+            match ccv_mode(spec.variant).filter(|_| y.ccv) {
                 Some(mode) => {
                     let b = format!("{p}.bn_layer");
                     let (s, t) = bn_affine(sd, &b, CCV_EPS, false);

@@ -1,6 +1,9 @@
 //! The model as a flat graph of ops over named tensors, built once per padded input size.
 
-use super::weights::{ModelSpec, Variant, CCV_LAYERS};
+use std::collections::{BTreeMap, HashMap};
+
+use super::topology::{layer, Input, Layer3d, Shape, LAST, LAYERS};
+use super::weights::ModelSpec;
 use crate::kernels::ccvnorm::Mode;
 use crate::kernels::conv2d::{Conv2dShape, Epilogue};
 use crate::kernels::conv3d::Conv3dShape;
@@ -178,6 +181,39 @@ impl Op {
     }
 }
 
+/// What a graph is built for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GraphOptions {
+    /// Layers marked in place in the table (l36) add onto their skip tensor instead of writing one
+    /// of their own (production); without it every layer's output is kept (debug dumps).
+    pub in_place: bool,
+    /// The last layer and the soft-argmin run as one kernel (its costs are not stored); without it
+    /// the costs are a tensor.
+    pub fused_tail: bool,
+    /// The 3D tensors (every activation of the cost-volume network, l19 to l37) are stored as f16;
+    /// the 2D features, the LiDAR maps and the disparity stay f32.
+    pub half: bool,
+}
+
+impl GraphOptions {
+    /// Every tensor kept, for dumping intermediates.
+    pub fn debug(half: bool) -> GraphOptions {
+        GraphOptions {
+            in_place: false,
+            fused_tail: false,
+            half,
+        }
+    }
+    /// Memory reused where the table allows, the tail fused or not.
+    pub fn production(fused_tail: bool, half: bool) -> GraphOptions {
+        GraphOptions {
+            in_place: true,
+            fused_tail,
+            half,
+        }
+    }
+}
+
 /// Ops in execution order over tensors.
 pub struct Graph {
     pub tensors: Vec<TensorInfo>,
@@ -231,19 +267,14 @@ impl Graph {
         self.tensors.len() - 1
     }
 
-    /// The whole network for an `ho x wo` input, run at the padded size. `production` lets l36 add onto
-    /// x20 in place (the debug plan keeps every layer's output); `fused_tail` runs l37 and the
-    /// soft-argmin as one kernel (the cost volume is not stored); without it l37's output is a tensor
-    /// (debug dumps). `half`: the 3D tensors (every activation of the cost-volume network, l19 to
-    /// l37) are stored as f16; the 2D features, the LiDAR maps and the disparity stay f32.
-    pub fn build(
-        spec: &ModelSpec,
-        ho: u32,
-        wo: u32,
-        production: bool,
-        fused_tail: bool,
-        half: bool,
-    ) -> Graph {
+    /// The whole network for an `ho x wo` input, run at the padded size, with the options of the
+    /// plan it is for ([`GraphOptions`]).
+    pub fn build(spec: &ModelSpec, ho: u32, wo: u32, opts: GraphOptions) -> Graph {
+        let GraphOptions {
+            in_place,
+            fused_tail,
+            half,
+        } = opts;
         let (hp, wp) = (pad32(ho), pad32(wo));
         let mut g = Graph {
             tensors: vec![],
@@ -280,7 +311,70 @@ impl Graph {
             true,
         );
 
-        // 2D feature extractor on both views at once (spec §3)
+        let feat = g.features(spec);
+        let mode = super::fold::ccv_mode(spec.variant);
+        let cond = g.conditioning(spec, mode);
+        // 3D regularisation (spec §5), layer by layer from the table
+        let d = (spec.maxdisp / 2) as u32;
+        let mut outs: HashMap<u32, T> = HashMap::new();
+        for y in LAYERS.iter().filter(|y| !(fused_tail && y.l == LAST)) {
+            let input = match y.input {
+                Input::CostVolume => feat,
+                Input::Layer(src) => outs[&src],
+            };
+            let skip = y.skip.map(|s| outs[&s]);
+            let out = g.layer3d(spec, y, mode, &cond, input, skip, in_place);
+            outs.insert(y.l, out);
+        }
+        let tail_in = match layer(LAST).input {
+            Input::Layer(src) => outs[&src],
+            Input::CostVolume => unreachable!("l{LAST} reads a layer"),
+        };
+        // soft-argmin (spec §6), cropped back to the input size
+        if fused_tail {
+            let (din, hin, win) = spec.dims(layer(LAST).input_level(), hp, wp);
+            let s = FusedShape {
+                cin: spec.io(LAST).0 as u32,
+                din,
+                hin,
+                win,
+                ho,
+                wo,
+            };
+            let state = g.raw("softargmin.state", s.state_bytes());
+            g.ops.push(Op::DeconvSoftArgmin {
+                s,
+                input: tail_in,
+                state,
+                out: g.disparity,
+            });
+        } else {
+            let cost = outs[&LAST];
+            let s = SoftArgminShape {
+                d: 2 * d,
+                h: hp,
+                w: wp,
+                ho,
+                wo,
+            };
+            let state = g.raw(
+                "softargmin.state",
+                crate::kernels::soft_argmin::state_bytes(&s),
+            );
+            g.ops.push(Op::SoftArgmin {
+                s,
+                cost,
+                state,
+                out: g.disparity,
+            });
+        }
+        g
+    }
+
+    /// The 2D feature extractor on both views at once (spec §3); returns the feature maps.
+    fn features(&mut self, spec: &ModelSpec) -> T {
+        let g = self;
+        let (hp, wp) = (g.hp, g.wp);
         let f = spec.f as u32;
         let (h2, w2) = (hp / 2, wp / 2);
         let nchw = |c: u32| Layout::Nchw {
@@ -359,14 +453,14 @@ impl Graph {
             ep: Epilogue::default(),
         });
 
-        // conditioning maps (spec §7), one per level used
-        let mode = match spec.variant {
-            Variant::GcNet => None,
-            Variant::CategoricalHier => Some(Mode::Hierarchical),
-            Variant::Categorical => Some(Mode::Categorical),
-            Variant::Continuous => Some(Mode::Continuous),
-        };
-        let mut cond = std::collections::BTreeMap::new();
+        feat
+    }
+
+    /// The conditioning maps of the CCVNorm layers (spec §7), one per level used.
+    fn conditioning(&mut self, spec: &ModelSpec, mode: Option<Mode>) -> BTreeMap<u32, (T, u32)> {
+        let g = self;
+        let (hp, wp) = (g.hp, g.wp);
+        let mut cond = BTreeMap::new();
         if let Some(m) = mode {
             for level in 2..=5u32 {
                 let s = LevelShape {
@@ -393,204 +487,114 @@ impl Graph {
             }
         }
 
-        // 3D regularisation (spec §5)
-        let d = (spec.maxdisp / 2) as u32;
-        // level 0 = full resolution (l37 output), 1 = half (cost volume), ... 5 = 1/32
-        let dims = |lv: u32| {
-            if lv == 0 {
-                (2 * d, hp, wp)
-            } else {
-                (d >> (lv - 1), hp >> lv, wp >> lv)
-            }
-        };
-        let out3 = |g: &mut Graph, l: u32, lv: u32| {
-            let (dd, hh, ww) = dims(lv);
-            let c = spec.io(l).1;
-            g.tensor(
-                &format!("l{l}"),
-                Layout::Dchw {
+        cond
+    }
+
+    /// Adds one 3D layer (spec §5.2): its conv or transposed conv, then CCVNorm (the conditional
+    /// layers of the LiDAR variants) or folded BN, the ReLU and the skip, all in one op; returns its
+    /// output tensor.
+    #[allow(clippy::too_many_arguments)]
+    fn layer3d(
+        &mut self,
+        spec: &ModelSpec,
+        y: &Layer3d,
+        mode: Option<Mode>,
+        cond: &BTreeMap<u32, (T, u32)>,
+        input: T,
+        skip: Option<T>,
+        in_place: bool,
+    ) -> T {
+        let (hp, wp) = (self.hp, self.wp);
+        let l = y.l;
+        let co = spec.io(l).1;
+        let conditional = y.ccv_level().filter(|_| mode.is_some());
+        // production plan: the layer adds its result onto its skip in place (nothing reads the skip
+        // after), which keeps two 1.25 GiB tensors out of the peak at KITTI size
+        let out = match skip {
+            Some(sk) if in_place && y.in_place && conditional.is_none() => sk,
+            _ => {
+                let (dd, hh, ww) = spec.dims(y.level, hp, wp);
+                let layout = Layout::Dchw {
                     d: dd as usize,
-                    c,
+                    c: co,
                     h: hh as usize,
                     w: ww as usize,
-                },
-                false,
-            )
+                };
+                self.tensor(&format!("l{l}"), layout, false)
+            }
         };
-        let ccv_level = |l: u32| CCV_LAYERS.iter().find(|(n, _)| *n == l).map(|&(_, lv)| lv);
-        // a conv or deconv layer, then CCVNorm (conditional layers of LiDAR variants) or folded BN
-        let layer =
-            |g: &mut Graph, l: u32, input: T, lv_in: u32, stride: u32, skip: Option<T>| -> T {
-                let (ci, co) = spec.io(l);
-                let deconv = ModelSpec::is_deconv(l);
-                let lv_out = if deconv {
-                    lv_in - 1
-                } else if stride == 2 {
-                    lv_in + 1
-                } else {
-                    lv_in
-                };
-                let conditional = ccv_level(l).filter(|_| mode.is_some());
-                // production plan: l36 adds its result onto x20 in place (x20 is not needed after),
-                // which keeps two 1.25 GiB tensors out of the peak at KITTI size
-                let out = match skip {
-                    Some(sk) if production && l == 36 && conditional.is_none() => sk,
-                    _ => out3(g, l, lv_out),
-                };
-                let relu = l != 37;
-                // CCVNorm (with the ReLU and skip after it) runs in the conv's epilogue
-                let ccv = match (conditional, mode) {
-                    (Some(level), Some(m)) => {
-                        assert_eq!(level, lv_out, "l{l}: conditioning level");
-                        let (map, mut nw) = cond[&level];
-                        let mut cond = map;
-                        if m == Mode::Hierarchical {
-                            // the sums over the cell's bins do not depend on the level: once per layer
-                            let (dd, hh, ww) = dims(lv_out);
-                            let cells = hh * ww;
-                            let c = co as u32;
-                            cond = g.raw(
-                                &format!("l{l}.binsums"),
-                                crate::kernels::ccvnorm::hier_sums_bytes(c, cells as u64),
-                            );
-                            g.ops.push(Op::CcvHierPrep {
-                                layer: l,
-                                c,
-                                dc: dd,
-                                cells,
-                                nw,
-                                cond: map,
-                                out: cond,
-                            });
-                            nw = cells; // what the hoisted epilogue indexes with
-                        }
-                        Some(CcvFuse {
-                            mode: m,
-                            layer: l,
-                            cond,
-                            nw,
-                        })
-                    }
-                    _ => None,
-                };
-                if deconv {
-                    let (dd, hh, ww) = dims(lv_in);
-                    let s = Deconv3dShape {
-                        cin: ci as u32,
-                        cout: co as u32,
-                        din: dd,
-                        hin: hh,
-                        win: ww,
-                    };
-                    g.ops.push(Op::Deconv3d {
-                        s,
-                        w: l,
-                        input,
-                        skip,
-                        out,
-                        relu,
-                        ccv,
+        let relu = y.relu;
+        // CCVNorm (with the ReLU and skip after it) runs in the conv's epilogue
+        let ccv = match (conditional, mode) {
+            (Some(level), Some(m)) => {
+                let (map, mut nw) = cond[&level];
+                let mut cond = map;
+                if m == Mode::Hierarchical {
+                    // the sums over the cell's bins do not depend on the level: once per layer
+                    let (dd, hh, ww) = spec.dims(level, hp, wp);
+                    let cells = hh * ww;
+                    let c = co as u32;
+                    cond = self.raw(
+                        &format!("l{l}.binsums"),
+                        crate::kernels::ccvnorm::hier_sums_bytes(c, cells as u64),
+                    );
+                    self.ops.push(Op::CcvHierPrep {
+                        layer: l,
+                        c,
+                        dc: dd,
+                        cells,
+                        nw,
+                        cond: map,
+                        out: cond,
                     });
-                } else {
-                    let cost = (l == 19 || l == 21).then_some(f);
-                    let (dd, hh, ww) = if cost.is_some() {
-                        (d, h2, w2)
-                    } else {
-                        dims(lv_in)
-                    };
-                    let s = Conv3dShape {
-                        cin: ci as u32,
-                        cout: co as u32,
-                        din: dd,
-                        hin: hh,
-                        win: ww,
-                        stride,
-                        cost,
-                    };
-                    if cost.is_some() {
-                        let maps = g.raw(
-                            &format!("l{l}.maps"),
-                            crate::kernels::costconv::maps_len(&s) * 4,
-                        );
-                        g.ops.push(Op::CostConv {
-                            s,
-                            w: l,
-                            feat: input,
-                            maps,
-                            out,
-                            relu,
-                            ccv,
-                        });
-                    } else {
-                        g.ops.push(Op::Conv3d {
-                            s,
-                            w: l,
-                            input,
-                            skip,
-                            out,
-                            relu,
-                            ccv,
-                        });
-                    }
+                    nw = cells; // what the hoisted epilogue indexes with
                 }
-                out
-            };
-        let l19 = layer(&mut g, 19, feat, 1, 1, None);
-        let x20 = layer(&mut g, 20, l19, 1, 1, None);
-        let x21 = layer(&mut g, 21, feat, 1, 2, None);
-        let l22 = layer(&mut g, 22, x21, 2, 1, None);
-        let x23 = layer(&mut g, 23, l22, 2, 1, None);
-        let x24 = layer(&mut g, 24, x21, 2, 2, None);
-        let l25 = layer(&mut g, 25, x24, 3, 1, None);
-        let x26 = layer(&mut g, 26, l25, 3, 1, None);
-        let x27 = layer(&mut g, 27, x24, 3, 2, None);
-        let l28 = layer(&mut g, 28, x27, 4, 1, None);
-        let x29 = layer(&mut g, 29, l28, 4, 1, None);
-        let l30 = layer(&mut g, 30, x27, 4, 2, None);
-        let l31 = layer(&mut g, 31, l30, 5, 1, None);
-        let x32 = layer(&mut g, 32, l31, 5, 1, None);
-        let x33 = layer(&mut g, 33, x32, 5, 1, Some(x29));
-        let x34 = layer(&mut g, 34, x33, 4, 1, Some(x26));
-        let x35 = layer(&mut g, 35, x34, 3, 1, Some(x23));
-        let x36 = layer(&mut g, 36, x35, 2, 1, Some(x20));
-        // soft-argmin (spec §6), cropped back to the input size
-        if fused_tail {
-            let s = FusedShape {
-                cin: spec.c1 as u32,
-                din: d,
-                hin: h2,
-                win: w2,
-                ho,
-                wo,
-            };
-            let state = g.raw("softargmin.state", s.state_bytes());
-            g.ops.push(Op::DeconvSoftArgmin {
+                Some(CcvFuse {
+                    mode: m,
+                    layer: l,
+                    cond,
+                    nw,
+                })
+            }
+            _ => None,
+        };
+        let op = match y.shape(spec, hp, wp) {
+            Shape::Deconv(s) => Op::Deconv3d {
                 s,
-                input: x36,
-                state,
-                out: g.disparity,
-            });
-        } else {
-            let cost = layer(&mut g, 37, x36, 1, 1, None);
-            let s = SoftArgminShape {
-                d: 2 * d,
-                h: hp,
-                w: wp,
-                ho,
-                wo,
-            };
-            let state = g.raw(
-                "softargmin.state",
-                crate::kernels::soft_argmin::state_bytes(&s),
-            );
-            g.ops.push(Op::SoftArgmin {
+                w: l,
+                input,
+                skip,
+                out,
+                relu,
+                ccv,
+            },
+            Shape::Conv(s) if s.cost.is_some() => {
+                let maps = self.raw(
+                    &format!("l{l}.maps"),
+                    crate::kernels::costconv::maps_len(&s) * 4,
+                );
+                Op::CostConv {
+                    s,
+                    w: l,
+                    feat: input,
+                    maps,
+                    out,
+                    relu,
+                    ccv,
+                }
+            }
+            Shape::Conv(s) => Op::Conv3d {
                 s,
-                cost,
-                state,
-                out: g.disparity,
-            });
-        }
-        g
+                w: l,
+                input,
+                skip,
+                out,
+                relu,
+                ccv,
+            },
+        };
+        self.ops.push(op);
+        out
     }
 
     pub fn macs(&self) -> u64 {

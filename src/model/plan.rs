@@ -4,7 +4,8 @@
 //! arenas capped at the device's largest buffer. Then every op becomes dispatches, recorded once and
 //! replayed every frame in one submission.
 
-use super::graph::{Graph, Op};
+use super::graph::{Graph, GraphOptions, Op};
+use super::topology;
 use crate::error::{GpuError, Result};
 use crate::kernels::Kernels;
 use crate::kernels::{ccvnorm, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef};
@@ -97,9 +98,9 @@ pub fn production(
     cap: u64,
     half: bool,
 ) -> (Graph, MemoryPlan) {
-    let plain = Graph::build(spec, h, w, true, false, half);
+    let plain = Graph::build(spec, h, w, GraphOptions::production(false, half));
     let pm = MemoryPlan::new(&plain, true, cap);
-    let fused = Graph::build(spec, h, w, true, true, half);
+    let fused = Graph::build(spec, h, w, GraphOptions::production(true, half));
     let fm = MemoryPlan::new(&fused, true, cap);
     if fm.peak_bytes() < pm.peak_bytes() {
         (fused, fm)
@@ -111,10 +112,10 @@ pub fn production(
 /// Device-resident weights of a model.
 pub struct DeviceWeights {
     pub conv2d: Vec<conv2d::Conv2dWeights>,
-    /// Indexed by layer - 19.
+    /// In [`topology::LAYERS`] order.
     pub conv3d: Vec<conv3d::Conv3dWeights>,
     /// l19 and l21 packed for the factored cost-volume conv.
-    pub cost: [costconv::CostWeights; 2],
+    pub cost: Vec<costconv::CostWeights>,
     pub tables: Vec<(u32, wgpu::Buffer)>,
     /// Hierarchical layers' tables re-laid out for the hoisted fused epilogue.
     pub hoisted: Vec<(u32, wgpu::Buffer)>,
@@ -256,7 +257,7 @@ pub(crate) fn record_op<'b>(
                 gpu,
                 &label,
                 s,
-                &w.conv3d[(*l - 19) as usize],
+                &w.conv3d[topology::index(*l)],
                 buf(*input),
                 skip.map(buf),
                 buf(*out),
@@ -282,7 +283,7 @@ pub(crate) fn record_op<'b>(
                     gpu,
                     &label,
                     s,
-                    &w.cost[(*l == 21) as usize],
+                    &w.cost[topology::cost_index(*l)],
                     buf(*feat),
                     buf(*maps),
                     buf(*out),
@@ -294,7 +295,7 @@ pub(crate) fn record_op<'b>(
                     gpu,
                     &label,
                     s,
-                    &w.conv3d[(*l - 19) as usize],
+                    &w.conv3d[topology::index(*l)],
                     buf(*feat),
                     None,
                     buf(*out),
@@ -319,7 +320,7 @@ pub(crate) fn record_op<'b>(
                 gpu,
                 &label,
                 s,
-                &w.conv3d[(*l - 19) as usize],
+                &w.conv3d[topology::index(*l)],
                 buf(*input),
                 skip.filter(|_| !in_place).map(buf),
                 buf(*out),
@@ -430,7 +431,16 @@ mod tests {
                 (64, 128, u64::MAX, true, true),
                 (50, 90, 1 << 22, false, true),
             ] {
-                let g = Graph::build(&spec, h, w, fused, fused, half);
+                let g = Graph::build(
+                    &spec,
+                    h,
+                    w,
+                    GraphOptions {
+                        in_place: fused,
+                        fused_tail: fused,
+                        half,
+                    },
+                );
                 let m = MemoryPlan::new(&g, true, cap);
                 let n = g.tensors.len();
                 let (mut first, mut last) = (vec![usize::MAX; n], vec![0; n]);

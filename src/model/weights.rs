@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use safetensors::Dtype;
 
+use super::topology::{self, Width};
 use crate::error::ModelError;
 
 /// A read-only source of named tensors.
@@ -152,37 +153,31 @@ pub struct ModelSpec {
     pub maxdisp: usize,
 }
 
-/// The seven conditional layers, with their level (downsample factor 2^level).
-pub const CCV_LAYERS: [(u32, u32); 7] = [
-    (21, 2),
-    (24, 3),
-    (27, 4),
-    (30, 5),
-    (33, 4),
-    (34, 3),
-    (35, 2),
-];
-
 impl ModelSpec {
-    /// (input channels, output channels) of 3D layer `l`.
-    pub fn io(&self, l: u32) -> (usize, usize) {
-        let (f2, c1, c2, c3) = (2 * self.f, self.c1, self.c2, self.c3);
-        match l {
-            19 => (f2, c1),
-            20 => (c1, c1),
-            21 => (f2, c2),
-            22..=29 => (c2, c2),
-            30 => (c2, c3),
-            31 | 32 => (c3, c3),
-            33 => (c3, c2),
-            34 | 35 => (c2, c2),
-            36 => (c2, c1),
-            37 => (c1, 1),
-            _ => unreachable!("layer {l}"),
+    /// The channel count `w` stands for in this model.
+    pub fn width(&self, w: Width) -> usize {
+        match w {
+            Width::Cost => 2 * self.f,
+            Width::C1 => self.c1,
+            Width::C2 => self.c2,
+            Width::C3 => self.c3,
+            Width::One => 1,
         }
     }
-    pub fn is_deconv(l: u32) -> bool {
-        (33..=37).contains(&l)
+    /// (input channels, output channels) of 3D layer `l`.
+    pub fn io(&self, l: u32) -> (usize, usize) {
+        let y = topology::layer(l);
+        (self.width(y.cin), self.width(y.cout))
+    }
+    /// (disparity levels, height, width) of the 3D tensors at resolution `level` of a padded
+    /// `hp × wp` frame: level 0 is l37's full-resolution costs, 1 the cost volume's half resolution.
+    pub fn dims(&self, level: u32, hp: u32, wp: u32) -> (u32, u32, u32) {
+        let d = (self.maxdisp / 2) as u32;
+        if level == 0 {
+            (2 * d, hp, wp)
+        } else {
+            (d >> (level - 1), hp >> level, wp >> level)
+        }
     }
     /// Disparity levels (= LiDAR bins) of the CCVNorm at `level`.
     pub fn dc(&self, level: u32) -> usize {
@@ -216,20 +211,20 @@ impl ModelSpec {
         }
         v2.push(("layer2d.conv2.weight".into(), vec![f, f, 3, 3], false));
         v2.push(("layer2d.conv2.bias".into(), vec![f], false));
-        for l in 19..=37u32 {
+        for y in &topology::LAYERS {
+            let l = y.l;
             let (ci, co) = self.io(l);
-            let wshape = if Self::is_deconv(l) {
+            let wshape = if y.is_deconv() {
                 vec![ci, co, 3, 3, 3]
             } else {
                 vec![co, ci, 3, 3, 3]
             };
-            if l == 37 {
-                v2.push(("layer3d.l37.weight".into(), wshape, false));
-                v2.push(("layer3d.l37.bias".into(), vec![1], false));
+            if !y.has_norm() {
+                v2.push((format!("layer3d.l{l}.weight"), wshape, false));
+                v2.push((format!("layer3d.l{l}.bias"), vec![co], false));
                 continue;
             }
-            let ccv = CCV_LAYERS.iter().find(|(n, _)| *n == l).map(|&(_, lv)| lv);
-            match (ccv, self.variant) {
+            match (y.ccv_level(), self.variant) {
                 (Some(level), var) if var != Variant::GcNet => {
                     let p = format!("layer3d.l{l}");
                     v2.push((format!("{p}.conv3d.weight"), wshape, false));
