@@ -174,7 +174,7 @@ fn main() {
     };
     let label = |l: u32| {
         let (ci, co) = spec.io(l);
-        match topology::layer(l).shape(&spec, h, w) {
+        match spec.shape(topology::layer(l), h, w) {
             Shape::Conv(s) => {
                 let s2 = if s.stride == 2 { " s2" } else { "" };
                 let cost = if s.cost.is_some() { " cost-gather" } else { "" };
@@ -183,7 +183,7 @@ fn main() {
             Shape::Deconv(_) => format!("l{l} deconv3d {ci}->{co}"),
         }
     };
-    let conv = |l: u32| match topology::layer(l).shape(&spec, h, w) {
+    let conv = |l: u32| match spec.shape(topology::layer(l), h, w) {
         Shape::Conv(s) => (label(l), s),
         Shape::Deconv(_) => unreachable!("l{l} is a conv"),
     };
@@ -264,7 +264,7 @@ fn main() {
             );
         }
     }
-    let deconv = |l: u32| match topology::layer(l).shape(&spec, h, w) {
+    let deconv = |l: u32| match spec.shape(topology::layer(l), h, w) {
         Shape::Deconv(s) => (label(l), s),
         Shape::Conv(_) => unreachable!("l{l} is a transposed conv"),
     };

@@ -16,10 +16,10 @@ struct Params {
 // [c][cells] vec4<f32>
 @group(0) @binding(3) var<storage, read_write> gh: array<vec4<f32>>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) lid: u32) {
-    let gid = (wid.y * nwg.x + wid.x) * 64u + lid;
+    let gid = (wid.y * nwg.x + wid.x) * {{WG}}u + lid;
     if (gid >= p.cells * p.c) { return; }
     let cell = gid % p.cells;
     let c = gid / p.cells;

@@ -17,10 +17,10 @@ struct Params {
 // [dc][c][h][w] f32, window from x_off; overwritten with the result
 @group(0) @binding(4) var<storage, read_write> x: array<{{TO}}>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) lid: u32) {
-    let gid = (wid.y * nwg.x + wid.x) * 64u + lid;
+    let gid = (wid.y * nwg.x + wid.x) * {{WG}}u + lid;
     if (gid >= p.total) { return; }
     let plane = p.h * p.w;
     let cell = gid % plane;

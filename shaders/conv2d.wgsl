@@ -27,9 +27,9 @@ struct Params {
 
 // Grid: x = chunks of 64 output positions, y = output-channel block, z = image (weights uniform over
 // a workgroup).
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let pos = wid.x * 64u + lid;
+    let pos = wid.x * {{WG}}u + lid;
     if (pos >= p.hout * p.wout) { return; }
     let x = pos % p.wout;
     let y = pos / p.wout;

@@ -57,12 +57,12 @@ fn store(o: u32, idx: u32, a: f32, cell: u32, z: u32) {
     outp[idx - p.out_off] = to_out(v);
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let nxb = (p.wout + XB - 1u) / XB;
     let nblk = p.hout * nxb;
-    let blk = min(wid.x * 64u + lid, nblk - 1u);
-    let live = wid.x * 64u + lid < nblk;
+    let blk = min(wid.x * {{WG}}u + lid, nblk - 1u);
+    let live = wid.x * {{WG}}u + lid < nblk;
     let x0 = (blk % nxb) * XB;
     let y = blk / nxb;
     let z = p.z0 + wid.y;

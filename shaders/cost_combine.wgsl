@@ -28,10 +28,10 @@ struct Params {
 // CCVNorm epilogue (bindings 6, 7) or the identity
 {{CCV}}
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) lid: u32) {
-    let gid = (wid.y * nwg.x + wid.x) * 64u + lid;
+    let gid = (wid.y * nwg.x + wid.x) * {{WG}}u + lid;
     if (gid >= p.total) { return; }
     let x = gid % p.wout;
     var r = gid / p.wout;

@@ -40,12 +40,12 @@ fn store(m: u32, o: u32, y: u32, j: u32, v: f32) {
     }
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let nxb = (p.wm + XB - 1u) / XB;
     let nblk = p.hm * nxb;
-    let blk = min(wid.x * 64u + lid, nblk - 1u);
-    let live = wid.x * 64u + lid < nblk;
+    let blk = min(wid.x * {{WG}}u + lid, nblk - 1u);
+    let live = wid.x * {{WG}}u + lid < nblk;
     let x0 = (blk % nxb) * XB;
     let y = blk / nxb;
     let m = wid.y;

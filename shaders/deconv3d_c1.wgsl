@@ -14,7 +14,7 @@ struct Params {
     cin: u32, cout: u32, din: u32, hin: u32,
     win: u32, dout: u32, hout: u32, wout: u32,
     z0: u32, nz: u32, flags: u32, in_off: u32,      // flags: bit0 ReLU
-    out_off: u32, skip_off: u32, cout4: u32, _p0: u32,
+    out_off: u32, skip_off: u32, cout4: u32, nw: u32,  // nw: unused (no CCVNorm here), the Params of deconv3d.rs
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -27,12 +27,12 @@ struct Params {
 // [Dout][1][Hout][Wout] f32, window from out_off
 @group(0) @binding(4) var<storage, read_write> outp: array<{{TO}}>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let nxb = (p.win + XB - 1u) / XB;
     let nblk = p.hin * nxb;
-    let live = wid.x * 64u + lid < nblk;
-    let blk = min(wid.x * 64u + lid, nblk - 1u);
+    let live = wid.x * {{WG}}u + lid < nblk;
+    let blk = min(wid.x * {{WG}}u + lid, nblk - 1u);
     let ty = blk / nxb;
     let tx0 = (blk % nxb) * XB;
     let z = p.z0 + wid.y;

@@ -25,11 +25,11 @@ struct Params {
 // [ho][wo] f32 disparity
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let n = p.hin * p.win;
-    let live = wid.x * 64u + lid < n;
-    let t = min(wid.x * 64u + lid, n - 1u);
+    let live = wid.x * {{WG}}u + lid < n;
+    let t = min(wid.x * {{WG}}u + lid, n - 1u);
     let ty = t / p.win;
     let tx = t % p.win;
     let py = wid.z / 2u;

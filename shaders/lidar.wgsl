@@ -32,10 +32,10 @@ fn bin_of(s: f32) -> u32 {
     return p.nlevel;
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn categorical(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                @builtin(local_invocation_index) lid: u32) {
-    let gid = (wid.y * nwg.x + wid.x) * 64u + lid;
+    let gid = (wid.y * nwg.x + wid.x) * {{WG}}u + lid;
     if (gid >= p.total) { return; }
     let cx = gid % p.wc;
     let cy = gid / p.wc;
@@ -59,10 +59,10 @@ fn categorical(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     for (var i = 0u; i < p.nw; i++) { cond[base + 1u + i] = bits[i]; }
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn continuous(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
               @builtin(local_invocation_index) lid: u32) {
-    let gid = (wid.y * nwg.x + wid.x) * 64u + lid;
+    let gid = (wid.y * nwg.x + wid.x) * {{WG}}u + lid;
     if (gid >= p.total) { return; }
     let cx = gid % p.wc;
     let cy = gid / p.wc;

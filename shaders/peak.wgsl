@@ -11,10 +11,10 @@ struct Params {
 @group(0) @binding(1) var<storage, read_write> a: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read_write> b: array<vec4<f32>>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn fma(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
        @builtin(local_invocation_index) lid: u32) {
-    let gid = (wid.y * nwg.x + wid.x) * 64u + lid;
+    let gid = (wid.y * nwg.x + wid.x) * {{WG}}u + lid;
     if (gid >= p.n) { return; }
     let s = f32(gid % 1024u) * 0.001;
     //@unroll 8
@@ -26,10 +26,10 @@ fn fma(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     b[gid] = a0 + a1 + a2 + a3 + a4 + a5 + a6 + a7;
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn copy(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) lid: u32) {
-    let gid = (wid.y * nwg.x + wid.x) * 64u + lid;
+    let gid = (wid.y * nwg.x + wid.x) * {{WG}}u + lid;
     if (gid >= p.n) { return; }
     b[gid] = a[gid];
 }

@@ -18,10 +18,10 @@ struct Params {
 // [ho][wo] f32 disparity
 @group(0) @binding(3) var<storage, read_write> outp: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size({{WG}})
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) lid: u32) {
-    let gid = (wid.y * nwg.x + wid.x) * 64u + lid;
+    let gid = (wid.y * nwg.x + wid.x) * {{WG}}u + lid;
     if (gid >= p.total) { return; }
     let plane = p.h * p.w;
     var m = -3.4028235e38;

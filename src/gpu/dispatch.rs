@@ -1,7 +1,7 @@
 //! Generic dispatch: compiled pipelines with explicit bind-group layouts, one recorded dispatch
 //! ([`Step`]), submission of a list of steps as one compute pass, and timing it (timestamp queries
 //! where the device has them, else the wall clock). Nothing here knows which kernels exist; the
-//! kernel library (`crate::kernels::Kernels`) builds on it.
+//! kernel library (`kernels/`) builds on it.
 
 use std::sync::Arc;
 

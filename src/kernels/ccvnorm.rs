@@ -224,3 +224,35 @@ pub fn record_hier_prep(
         cells as u64 * c as u64,
     )
 }
+
+#[cfg(test)]
+mod uniform_tests {
+    use super::*;
+
+    #[test]
+    fn uniforms_match_the_shaders() {
+        use crate::kernels::registry::check_uniform;
+        use crate::kernels::{Io, KernelKey};
+        let p = crate::uniform_layout!(Params {
+            c,
+            dc,
+            h,
+            w,
+            z0,
+            nz,
+            flags,
+            nw,
+            x_off,
+            skip_off,
+            total,
+            _p
+        });
+        for m in [Mode::Categorical, Mode::Hierarchical, Mode::Continuous] {
+            check_uniform(KernelKey::CcvNorm(m, Io::default()), p.clone());
+        }
+        check_uniform(
+            KernelKey::CcvHierPrep,
+            crate::uniform_layout!(HierParams { c, dc, cells, nw }),
+        );
+    }
+}

@@ -193,3 +193,30 @@ pub fn record(
         [(hout * wout).div_ceil(super::WG), cout4 / (w.ocb / 4), s.n],
     )?])
 }
+
+#[cfg(test)]
+mod uniform_tests {
+    use super::*;
+
+    #[test]
+    fn uniforms_match_the_shaders() {
+        use crate::kernels::registry::check_uniform;
+        let p = crate::uniform_layout!(Params {
+            cin,
+            cout,
+            hin,
+            win,
+            hout,
+            wout,
+            k,
+            stride,
+            pad,
+            n,
+            flags,
+            _p3,
+            cout4,
+            _p
+        });
+        check_uniform(crate::kernels::KernelKey::Conv2d, p);
+    }
+}

@@ -41,24 +41,7 @@ impl Conv3dShape {
     }
 }
 
-/// Consecutive x positions per invocation (register blocking along the row).
-pub const XB: u32 = 4;
-
-/// x positions per invocation of stride-1 convs over planes at least 32 wide: with 16 output channels
-/// that is 128 accumulators per invocation, which measured fastest on llvmpipe (l22 at 64x128, one
-/// thread: 8.4 GFLOP/s with 4, 12.3 with 8, 4.3 with 16 positions; 8 channels x 8 positions 11.9).
-pub const XB_WIDE: u32 = 8;
-
-/// The row blocking a conv3d of output width `wout` runs with.
-pub fn row_block(stride: u32, wout: u32) -> u32 {
-    if stride == 1 && wout >= 4 * XB_WIDE {
-        XB_WIDE
-    } else if wout >= 4 * XB {
-        XB
-    } else {
-        1
-    }
-}
+pub use super::tune::{conv3d_row_block as row_block, XB, XB_WIDE};
 
 /// The tuner's key of a conv3d with weights blocked by `ocb` output channels.
 pub fn tune_key(s: &Conv3dShape, ocb: u32, io: super::Io) -> super::TuneKey {
@@ -233,4 +216,47 @@ pub fn record_with(
         )?);
     }
     Ok(steps)
+}
+
+#[cfg(test)]
+mod uniform_tests {
+    use super::*;
+
+    #[test]
+    fn uniforms_match_the_shaders() {
+        use crate::kernels::registry::check_uniform;
+        use crate::kernels::{Io, KernelKey};
+        let p = crate::uniform_layout!(Params {
+            cin,
+            cout,
+            din,
+            hin,
+            win,
+            dout,
+            hout,
+            wout,
+            stride,
+            z0,
+            nz,
+            flags,
+            in_off,
+            out_off,
+            skip_off,
+            feat,
+            cout4,
+            nw,
+            _p
+        });
+        for cost in [false, true] {
+            let key = KernelKey::Conv3d {
+                cost,
+                ocb: 16,
+                xb: 2,
+                stride: 1,
+                ccv: 0,
+                io: Io::default(),
+            };
+            check_uniform(key, p.clone());
+        }
+    }
 }

@@ -130,7 +130,9 @@ struct CombineParams {
     flags: u32,
     out_off: u32,
     total: u32,
-    m_off: [u32; 3],
+    m0_off: u32,
+    m1_off: u32,
+    m2_off: u32,
     nw: u32,
 }
 
@@ -209,6 +211,8 @@ pub fn record(
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let ow = out.window(gpu, z0 as u64 * plane, (z0 + nz) as u64 * plane);
         let total = plane;
+        let m_off =
+            [0u64, 1, 2].map(|kd| mwin[kd as usize].elem_off.wrapping_sub((kd * per) as u32));
         let p = CombineParams {
             cout: s.cout,
             dsrc: s.din,
@@ -222,8 +226,9 @@ pub fn record(
             flags: relu as u32,
             out_off: ow.elem_off,
             total: total as u32,
-            m_off: [0u64, 1, 2]
-                .map(|kd| mwin[kd as usize].elem_off.wrapping_sub((kd * per) as u32)),
+            m0_off: m_off[0],
+            m1_off: m_off[1],
+            m2_off: m_off[2],
             nw: super::ccvnorm::Fused::words(ccv),
         };
         steps.push(gpu.step(
@@ -244,4 +249,60 @@ pub fn record(
         )?);
     }
     Ok(steps)
+}
+
+#[cfg(test)]
+mod uniform_tests {
+    use super::*;
+
+    #[test]
+    fn uniforms_match_the_shaders() {
+        use crate::kernels::registry::check_uniform;
+        use crate::kernels::{Io, KernelKey};
+        let prep = crate::uniform_layout!(PrepParams {
+            feat,
+            cout,
+            hin,
+            win,
+            hm,
+            wm,
+            kd,
+            cout4,
+            out_off,
+            _p
+        });
+        check_uniform(
+            KernelKey::CostPrep {
+                ocb: 16,
+                xb: 2,
+                stride: 1,
+            },
+            prep,
+        );
+        let comb = crate::uniform_layout!(CombineParams {
+            cout,
+            dsrc,
+            win,
+            hout,
+            wout,
+            wm,
+            z0,
+            nz,
+            stride,
+            flags,
+            out_off,
+            total,
+            m0_off,
+            m1_off,
+            m2_off,
+            nw
+        });
+        check_uniform(
+            KernelKey::CostCombine {
+                ccv: 0,
+                io: Io::default(),
+            },
+            comb,
+        );
+    }
 }

@@ -97,23 +97,7 @@ pub fn tune_key(s: &Deconv3dShape, ocb: u32, io: super::Io) -> super::TuneKey {
     }
 }
 
-/// The row blocking (x outputs per parity class per invocation) of a transposed conv with input width
-/// `win` and weights blocked by `ocb` output channels (1: the one-channel kernel, [`XB_C1`] columns).
-pub fn row_block(ocb: u32, win: u32) -> u32 {
-    if ocb == 1 {
-        if win >= 2 * XB_C1 {
-            XB_C1
-        } else {
-            1
-        }
-    } else if ocb == 8 && win >= 32 {
-        8
-    } else if win >= 16 {
-        4
-    } else {
-        1
-    }
-}
+pub use super::tune::{deconv3d_row_block as row_block, XB_C1};
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -286,9 +270,6 @@ fn slab_plan(
     })
 }
 
-/// Input columns per invocation of the one-output-channel kernel (each gives four outputs per row pair).
-pub const XB_C1: u32 = 8;
-
 /// The one-output-channel transposed conv (`shaders/deconv3d_c1.wgsl`).
 fn record_c1(
     gpu: &Kernels,
@@ -344,4 +325,44 @@ fn record_c1(
         )?);
     }
     Ok(steps)
+}
+
+#[cfg(test)]
+mod uniform_tests {
+    use super::*;
+
+    #[test]
+    fn uniforms_match_the_shaders() {
+        use crate::kernels::registry::check_uniform;
+        use crate::kernels::{Io, KernelKey};
+        let p = crate::uniform_layout!(Params {
+            cin,
+            cout,
+            din,
+            hin,
+            win,
+            dout,
+            hout,
+            wout,
+            z0,
+            nz,
+            flags,
+            in_off,
+            out_off,
+            skip_off,
+            cout4,
+            nw
+        });
+        let io = Io::default();
+        check_uniform(
+            KernelKey::Deconv3d {
+                ocb: 16,
+                xb: 2,
+                ccv: 0,
+                io,
+            },
+            p.clone(),
+        );
+        check_uniform(KernelKey::Deconv3dC1 { xb: 2, io }, p);
+    }
 }

@@ -1,5 +1,5 @@
 //! The kernel library of one device: the pipeline of every kernel variant compiled once and cached,
-//! and the row blocks tuned on the device. The engine holds one ([`crate::model::Engine::kernels`]);
+//! and the row blocks tuned on the device. The engine holds one (`Engine::kernels`);
 //! every kernel's `record` takes it. It derefs to the [`Gpu`] it was made for, which knows nothing of
 //! kernels (`gpu/` is below `kernels/`).
 

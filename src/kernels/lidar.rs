@@ -93,3 +93,28 @@ pub fn record(
         (hc * wc) as u64,
     )
 }
+
+#[cfg(test)]
+mod uniform_tests {
+    use super::*;
+
+    #[test]
+    fn uniforms_match_the_shaders() {
+        use crate::kernels::registry::check_uniform;
+        use crate::kernels::KernelKey;
+        let p = crate::uniform_layout!(Params {
+            h,
+            w,
+            f,
+            dc,
+            nw,
+            nlevel,
+            hc,
+            wc,
+            total,
+            _p
+        });
+        check_uniform(KernelKey::LidarCategorical, p.clone());
+        check_uniform(KernelKey::LidarContinuous, p);
+    }
+}

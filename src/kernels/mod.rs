@@ -39,5 +39,23 @@ pub(crate) use tensor::{binding_error, window_bytes};
 pub use tensor::{slabs, TRef, Window};
 pub use tune::TuneKey;
 
+/// The layout of a `#[repr(C)]` struct for [`registry::check_uniform`]: `uniform_layout!(Params {
+/// a, b, _pad })` gives its size and each listed field's name and offset; leaving a field out does not
+/// compile.
+#[cfg(test)]
+#[macro_export]
+macro_rules! uniform_layout {
+    ($t:ident { $($f:ident),* $(,)? }) => {{
+        #[allow(dead_code)]
+        fn every_field_listed(p: $t) {
+            let $t { $($f: _),* } = p;
+        }
+        (
+            std::mem::size_of::<$t>(),
+            vec![$((stringify!($f), std::mem::offset_of!($t, $f))),*],
+        )
+    }};
+}
+
 /// Invocations per workgroup, for every kernel.
 pub const WG: u32 = 64;

@@ -109,3 +109,24 @@ pub fn measure(gpu: &Kernels, reps: usize) -> Result<Peak> {
         timestamps: gpu.timestamps,
     })
 }
+
+#[cfg(test)]
+mod uniform_tests {
+    use super::*;
+
+    #[test]
+    fn uniforms_match_the_shaders() {
+        use crate::kernels::registry::check_uniform;
+        use crate::kernels::KernelKey;
+        let p = crate::uniform_layout!(Params {
+            iters,
+            n,
+            _p,
+            m,
+            c,
+            _q
+        });
+        check_uniform(KernelKey::PeakFma, p.clone());
+        check_uniform(KernelKey::PeakCopy, p);
+    }
+}

@@ -181,11 +181,12 @@ impl KernelKey {
     }
 
     pub(crate) fn def(self) -> KernelDef {
+        // every shader's workgroup size and index arithmetic take WG from here
         let d = |source, entry, access: &str| KernelDef {
             source,
             entry,
             access: access.to_string(),
-            defines: vec![],
+            defines: vec![("WG", super::WG.to_string())],
         };
         match self {
             KernelKey::Conv2d => {
@@ -267,6 +268,55 @@ impl KernelKey {
     }
 }
 
+/// The layout of a `#[repr(C)]` uniform struct: its size and its fields' names and byte offsets.
+/// [`uniform_layout!`](crate::uniform_layout) builds it and fails to compile when a field is left out.
+#[cfg(test)]
+pub(crate) type RustLayout = (usize, Vec<(&'static str, usize)>);
+
+/// Checks the Rust side of the Rust↔WGSL uniform contract: lays out the struct of `key`'s shader at
+/// `@group(0) @binding(0)` with naga's layouter and compares its size and its members (name and
+/// offset, in order; members whose name starts with `_` are padding) with `rust`.
+#[cfg(test)]
+#[track_caller]
+pub(crate) fn check_uniform(key: KernelKey, rust: RustLayout) {
+    use wgpu::naga;
+    let src = key.wgsl();
+    let module = naga::front::wgsl::parse_str(&src)
+        .unwrap_or_else(|e| panic!("{key:?}: {}", e.emit_to_string(&src)));
+    let (_, var) = module
+        .global_variables
+        .iter()
+        .find(|(_, v)| {
+            v.space == naga::AddressSpace::Uniform
+                && v.binding
+                    .as_ref()
+                    .is_some_and(|b| (b.group, b.binding) == (0, 0))
+        })
+        .unwrap_or_else(|| panic!("{key:?}: no uniform at @group(0) @binding(0)"));
+    let mut layouter = naga::proc::Layouter::default();
+    layouter.update(module.to_ctx()).expect("layout");
+    let size = layouter[var.ty].size as usize;
+    let naga::TypeInner::Struct { members, .. } = &module.types[var.ty].inner else {
+        panic!("{key:?}: the uniform is not a struct");
+    };
+    let wgsl: Vec<(String, usize)> = members
+        .iter()
+        .map(|m| (m.name.clone().unwrap_or_default(), m.offset as usize))
+        .filter(|(n, _)| !n.starts_with('_'))
+        .collect();
+    let (rsize, rfields) = rust;
+    let rust: Vec<(String, usize)> = rfields
+        .into_iter()
+        .filter(|(n, _)| !n.starts_with('_'))
+        .map(|(n, o)| (n.to_string(), o))
+        .collect();
+    assert_eq!(
+        rsize, size,
+        "{key:?}: Rust params are {rsize} bytes, WGSL {size}"
+    );
+    assert_eq!(rust, wgsl, "{key:?}: members (name, offset)");
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -295,6 +345,7 @@ mod tests {
                 let epi_is_ccv = epi != id;
                 let hoisted = epi.contains("hoisted");
                 let defs = [
+                    ("WG", super::super::WG.to_string()),
                     ("CCV", epi),
                     ("CCVMODE", format!("{mode}")),
                     ("CCVON", format!("{}", epi_is_ccv as u32 + hoisted as u32)),
@@ -319,6 +370,15 @@ mod tests {
                 let s = preprocess(src, &defs);
                 let module = naga::front::wgsl::parse_str(&s)
                     .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(&s)));
+                // the workgroup size is the one the dispatch grid assumes
+                for e in &module.entry_points {
+                    assert_eq!(
+                        e.workgroup_size,
+                        [super::super::WG, 1, 1],
+                        "{name}: {}",
+                        e.name
+                    );
+                }
                 naga::valid::Validator::new(
                     naga::valid::ValidationFlags::all(),
                     naga::valid::Capabilities::SHADER_FLOAT16,

@@ -179,3 +179,43 @@ pub fn record_fused(
     }
     Ok(steps)
 }
+
+#[cfg(test)]
+mod uniform_tests {
+    use super::*;
+
+    #[test]
+    fn uniforms_match_the_shaders() {
+        use crate::kernels::registry::check_uniform;
+        use crate::kernels::{Io, KernelKey};
+        let p = crate::uniform_layout!(Params {
+            h,
+            w,
+            d0,
+            nd,
+            first,
+            last,
+            in_off,
+            ho,
+            wo,
+            total,
+            _p
+        });
+        check_uniform(KernelKey::SoftArgmin(Io::default()), p);
+        let f = crate::uniform_layout!(FusedParams {
+            cin,
+            din,
+            hin,
+            win,
+            d0,
+            nd,
+            first,
+            last,
+            in_off,
+            ho,
+            wo,
+            _p
+        });
+        check_uniform(KernelKey::DeconvSoftArgmin(Io::default()), f);
+    }
+}

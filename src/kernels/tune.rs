@@ -2,12 +2,54 @@
 //! candidates and default, and the per-device table of choices held by [`Kernels`].
 
 use super::registry::Io;
-use super::{conv3d, deconv3d, Kernels};
+use super::Kernels;
+
+// The defaults: heuristics measured on lavapipe.
+
+/// Consecutive x positions per invocation (register blocking along the row).
+pub const XB: u32 = 4;
+
+/// x positions per invocation of stride-1 convs over planes at least 32 wide: with 16 output channels
+/// that is 128 accumulators per invocation, which measured fastest on llvmpipe (l22 at 64x128, one
+/// thread: 8.4 GFLOP/s with 4, 12.3 with 8, 4.3 with 16 positions; 8 channels x 8 positions 11.9).
+pub const XB_WIDE: u32 = 8;
+
+/// The row blocking a conv3d of output width `wout` runs with.
+pub fn conv3d_row_block(stride: u32, wout: u32) -> u32 {
+    if stride == 1 && wout >= 4 * XB_WIDE {
+        XB_WIDE
+    } else if wout >= 4 * XB {
+        XB
+    } else {
+        1
+    }
+}
+
+/// Input columns per invocation of the one-output-channel kernel (each gives four outputs per row pair).
+pub const XB_C1: u32 = 8;
+
+/// The row blocking (x outputs per parity class per invocation) of a transposed conv with input width
+/// `win` and weights blocked by `ocb` output channels (1: the one-channel kernel, [`XB_C1`] columns).
+pub fn deconv3d_row_block(ocb: u32, win: u32) -> u32 {
+    if ocb == 1 {
+        if win >= 2 * XB_C1 {
+            XB_C1
+        } else {
+            1
+        }
+    } else if ocb == 8 && win >= 32 {
+        8
+    } else if win >= 16 {
+        4
+    } else {
+        1
+    }
+}
 
 /// A register-blocked conv layer as the row-block tuner knows it: the kernel, its shape, its weight
 /// blocking and its storage types. The row block (x positions per invocation) is a pipeline variant;
 /// its best value depends on the device (registers, SIMD width, caches), so it is chosen per device by
-/// measuring ([`crate::model::Engine::tune`]), with a heuristic measured on lavapipe as the default.
+/// measuring (the engine's `tune`), with a heuristic measured on lavapipe as the default.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum TuneKey {
     Conv3d {
@@ -52,8 +94,8 @@ impl TuneKey {
     /// The row block the layer takes untuned: the heuristic measured on lavapipe.
     pub fn default_row_block(&self) -> u32 {
         match *self {
-            TuneKey::Conv3d { stride, .. } => conv3d::row_block(stride, self.width()),
-            TuneKey::Deconv3d { ocb, .. } => deconv3d::row_block(ocb, self.width()),
+            TuneKey::Conv3d { stride, .. } => conv3d_row_block(stride, self.width()),
+            TuneKey::Deconv3d { ocb, .. } => deconv3d_row_block(ocb, self.width()),
         }
     }
 }

@@ -216,7 +216,7 @@ impl Engine {
         for (y, fw) in topology::LAYERS.iter().zip(&host.l3d) {
             // the packing depends on the channels only: the shape of a 32x32 frame
             let label = format!("l{}", y.l);
-            c3d.push(match y.shape(&spec, 32, 32) {
+            c3d.push(match spec.shape(y, 32, 32) {
                 Shape::Deconv(s) => deconv3d::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?,
                 Shape::Conv(s) => {
                     conv3d::Conv3dWeights::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?

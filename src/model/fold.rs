@@ -3,7 +3,7 @@
 //! CCVNorm tables packed in kernel order.
 
 use super::topology::LAYERS;
-use super::weights::{ModelSpec, StateDict, Variant};
+use super::weights::{ModelSpec, StateDict};
 use crate::kernels::ccvnorm::{pack_tables, Mode};
 
 /// A conv's weights (PyTorch layout) and bias after folding.
@@ -87,7 +87,7 @@ fn bn_affine(sd: &StateDict, p: &str, eps: f64, affine: bool) -> (Vec<f64>, Vec<
 
 impl HostModel {
     pub fn ccv_mode(&self) -> Option<Mode> {
-        ccv_mode(self.spec.variant)
+        self.spec.variant.ccv_mode()
     }
 
     pub fn from_state_dict(sd: &StateDict) -> HostModel {
@@ -132,7 +132,7 @@ impl HostModel {
                 });
                 continue;
             }
-            match ccv_mode(spec.variant).filter(|_| y.ccv) {
+            match spec.variant.ccv_mode().filter(|_| y.ccv) {
                 Some(mode) => {
                     let b = format!("{p}.bn_layer");
                     let (s, t) = bn_affine(sd, &b, CCV_EPS, false);
@@ -171,19 +171,10 @@ impl HostModel {
     }
 }
 
-/// The CCVNorm mode of a variant's conditioned layers (`None`: plain GC-Net).
-pub fn ccv_mode(v: Variant) -> Option<Mode> {
-    match v {
-        Variant::GcNet => None,
-        Variant::CategoricalHier => Some(Mode::Hierarchical),
-        Variant::Categorical => Some(Mode::Categorical),
-        Variant::Continuous => Some(Mode::Continuous),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::weights::Variant;
     use std::collections::HashMap;
 
     fn sd_with(p: &str, mean: f32, var: f32, w: f32, b: f32) -> StateDict {

@@ -312,7 +312,7 @@ impl Graph {
         );
 
         let feat = g.features(spec);
-        let mode = super::fold::ccv_mode(spec.variant);
+        let mode = spec.variant.ccv_mode();
         let cond = g.conditioning(spec, mode);
         // 3D regularisation (spec §5), layer by layer from the table
         let d = (spec.maxdisp / 2) as u32;
@@ -558,7 +558,7 @@ impl Graph {
             }
             _ => None,
         };
-        let op = match y.shape(spec, hp, wp) {
+        let op = match spec.shape(y, hp, wp) {
             Shape::Deconv(s) => Op::Deconv3d {
                 s,
                 w: l,

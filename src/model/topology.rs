@@ -1,7 +1,7 @@
 //! The 3D cost regularisation as data (spec §5.2): one row per layer, l19 to l37, that the graph
 //! builder, the weight names and folding, the engine's weight upload and the kernel bench all read.
+//! It depends on nothing else in the model; the widths come from `ModelSpec` (weights.rs).
 
-use super::weights::ModelSpec;
 use crate::kernels::conv3d::Conv3dShape;
 use crate::kernels::deconv3d::Deconv3dShape;
 
@@ -149,7 +149,7 @@ pub fn cost_index(l: u32) -> usize {
         .unwrap_or_else(|| panic!("l{l} does not read the cost volume"))
 }
 
-/// The kernel shape of a layer for a padded `hp × wp` frame.
+/// The kernel shape of a layer for a padded `hp × wp` frame (`ModelSpec::shape`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Shape {
     Conv(Conv3dShape),
@@ -186,30 +186,6 @@ impl Layer3d {
             Kind::Down => self.level - 1,
             Kind::Up => self.level + 1,
         }
-    }
-    /// The kernel shape for a padded `hp × wp` frame of a model of `spec`'s widths.
-    pub fn shape(&self, spec: &ModelSpec, hp: u32, wp: u32) -> Shape {
-        let (ci, co) = spec.io(self.l);
-        let (din, hin, win) = spec.dims(self.input_level(), hp, wp);
-        let (cin, cout) = (ci as u32, co as u32);
-        if self.is_deconv() {
-            return Shape::Deconv(Deconv3dShape {
-                cin,
-                cout,
-                din,
-                hin,
-                win,
-            });
-        }
-        Shape::Conv(Conv3dShape {
-            cin,
-            cout,
-            din,
-            hin,
-            win,
-            stride: self.stride(),
-            cost: self.reads_cost_volume().then_some(spec.f as u32),
-        })
     }
 }
 

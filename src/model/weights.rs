@@ -6,8 +6,11 @@ use std::path::{Path, PathBuf};
 
 use safetensors::Dtype;
 
-use super::topology::{self, Width};
+use super::topology::{self, Layer3d, Shape, Width};
 use crate::error::ModelError;
+use crate::kernels::ccvnorm::Mode;
+use crate::kernels::conv3d::Conv3dShape;
+use crate::kernels::deconv3d::Deconv3dShape;
 
 /// A read-only source of named tensors.
 pub trait WeightSource {
@@ -135,6 +138,15 @@ impl Variant {
     pub fn uses_lidar(self) -> bool {
         self != Variant::GcNet
     }
+    /// The CCVNorm mode of the variant's conditioned layers (`None`: plain GC-Net).
+    pub fn ccv_mode(self) -> Option<Mode> {
+        match self {
+            Variant::GcNet => None,
+            Variant::CategoricalHier => Some(Mode::Hierarchical),
+            Variant::Categorical => Some(Mode::Categorical),
+            Variant::Continuous => Some(Mode::Continuous),
+        }
+    }
 }
 
 /// Variant, channel widths and maximum disparity, read from the weights.
@@ -178,6 +190,30 @@ impl ModelSpec {
         } else {
             (d >> (level - 1), hp >> level, wp >> level)
         }
+    }
+    /// The kernel shape of layer `y` for a padded `hp × wp` frame at this model's widths.
+    pub fn shape(&self, y: &Layer3d, hp: u32, wp: u32) -> Shape {
+        let (ci, co) = self.io(y.l);
+        let (din, hin, win) = self.dims(y.input_level(), hp, wp);
+        let (cin, cout) = (ci as u32, co as u32);
+        if y.is_deconv() {
+            return Shape::Deconv(Deconv3dShape {
+                cin,
+                cout,
+                din,
+                hin,
+                win,
+            });
+        }
+        Shape::Conv(Conv3dShape {
+            cin,
+            cout,
+            din,
+            hin,
+            win,
+            stride: y.stride(),
+            cost: y.reads_cost_volume().then_some(self.f as u32),
+        })
     }
     /// Disparity levels (= LiDAR bins) of the CCVNorm at `level`.
     pub fn dc(&self, level: u32) -> usize {
