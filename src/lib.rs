@@ -5,6 +5,7 @@
 
 pub mod error;
 pub mod gpu;
+pub mod holdout;
 pub mod io;
 pub mod kernels;
 pub mod metrics;

@@ -12,6 +12,7 @@
 //! - `d1`: the KITTI 2015 devkit's D1 outlier rate: |e| **>** 3 **and** |e| / target **>** 0.05 (strict,
 //!   computed in float64 like the devkit's MATLAB). It differs from `err_3px` only on pixels exactly at a
 //!   boundary (|e| = 3 or |e| = 5% of the target).
+//! - `bad_Npx` (N = 1, 2, 3): the plain outlier rate, fraction with |e| **>** N px (no relative term).
 //! - `rmse_px`, `mae_px`.
 //!
 //! Depth (KITTI Depth Completion):
@@ -66,6 +67,10 @@ pub struct DisparityMetrics {
     pub d1: f64,
     pub rmse_px: f64,
     pub mae_px: f64,
+    /// Plain outlier rates: fraction with |e| > 1, 2, 3 px.
+    pub bad_1px: f64,
+    pub bad_2px: f64,
+    pub bad_3px: f64,
 }
 
 /// Per-image depth metrics.
@@ -137,7 +142,7 @@ pub fn disparity_metrics(
 ) -> Result<DisparityMetrics, MetricsError> {
     let pairs = valid_pairs(pred, target)?;
     let n = pairs.len() as f64;
-    let (mut bad, mut d1, mut se, mut ae) = ([0u64; 3], 0u64, 0f64, 0f64);
+    let (mut bad, mut plain, mut d1, mut se, mut ae) = ([0u64; 3], [0u64; 3], 0u64, 0f64, 0f64);
     for &(p, t) in &pairs {
         // float32, as torch: correct = e < N or e < 0.05·t.
         let e = (p - t).abs();
@@ -145,6 +150,9 @@ pub fn disparity_metrics(
         for (k, thr) in [1f32, 2.0, 3.0].iter().enumerate() {
             if e >= *thr && e >= rel {
                 bad[k] += 1;
+            }
+            if e > *thr {
+                plain[k] += 1;
             }
         }
         // float64, as the KITTI devkit: outlier = e > 3 and e / |t| > 0.05.
@@ -163,6 +171,9 @@ pub fn disparity_metrics(
         d1: d1 as f64 / n,
         rmse_px: (se / n).sqrt(),
         mae_px: ae / n,
+        bad_1px: plain[0] as f64 / n,
+        bad_2px: plain[1] as f64 / n,
+        bad_3px: plain[2] as f64 / n,
     })
 }
 
@@ -226,15 +237,30 @@ pub struct FrameMetrics {
     pub d1: Option<f64>,
     pub rmse_px: Option<f64>,
     pub mae_px: Option<f64>,
+    pub bad_1px: Option<f64>,
+    pub bad_2px: Option<f64>,
+    pub bad_3px: Option<f64>,
     pub depth_valid_px: Option<u64>,
     pub rmse_mm: Option<f64>,
     pub mae_mm: Option<f64>,
     pub irmse_1km: Option<f64>,
     pub imae_1km: Option<f64>,
     pub mre: Option<f64>,
+    /// Agreement of the prediction with its own input LiDAR ([`input_agreement`]): the number of input
+    /// points (a total in the mean row), the fraction of them with |e| > 3 px, and the mean |e| in px.
+    pub input_px: Option<u64>,
+    pub input_bad_3px: Option<f64>,
+    pub input_mae_px: Option<f64>,
 }
 
 impl FrameMetrics {
+    /// Sets the input-agreement columns.
+    pub fn set_input_agreement(&mut self, a: Option<(u64, f64, f64)>) {
+        self.input_px = a.map(|a| a.0);
+        self.input_bad_3px = a.map(|a| a.1);
+        self.input_mae_px = a.map(|a| a.2);
+    }
+
     /// A row from the metric groups a frame has.
     pub fn new(
         frame: impl Into<String>,
@@ -251,12 +277,18 @@ impl FrameMetrics {
             d1: disparity.map(|m| m.d1),
             rmse_px: disparity.map(|m| m.rmse_px),
             mae_px: disparity.map(|m| m.mae_px),
+            bad_1px: disparity.map(|m| m.bad_1px),
+            bad_2px: disparity.map(|m| m.bad_2px),
+            bad_3px: disparity.map(|m| m.bad_3px),
             depth_valid_px: depth.map(|m| m.valid_px),
             rmse_mm: depth.map(|m| m.rmse_mm),
             mae_mm: depth.map(|m| m.mae_mm),
             irmse_1km: depth.map(|m| m.irmse_1km),
             imae_1km: depth.map(|m| m.imae_1km),
             mre: depth.map(|m| m.mre),
+            input_px: None,
+            input_bad_3px: None,
+            input_mae_px: None,
         }
     }
 
@@ -270,6 +302,9 @@ impl FrameMetrics {
             d1: self.d1?,
             rmse_px: self.rmse_px?,
             mae_px: self.mae_px?,
+            bad_1px: self.bad_1px?,
+            bad_2px: self.bad_2px?,
+            bad_3px: self.bad_3px?,
         })
     }
 
@@ -337,11 +372,37 @@ pub fn mean_over_frames(frames: &[FrameMetrics]) -> FrameMetrics {
         d1: m!(d1),
         rmse_px: m!(rmse_px),
         mae_px: m!(mae_px),
+        bad_1px: m!(bad_1px),
+        bad_2px: m!(bad_2px),
+        bad_3px: m!(bad_3px),
         depth_valid_px: total(frames.iter().map(|r| r.depth_valid_px)),
         rmse_mm: m!(rmse_mm),
         mae_mm: m!(mae_mm),
         irmse_1km: m!(irmse_1km),
         imae_1km: m!(imae_1km),
         mre: m!(mre),
+        input_px: total(frames.iter().map(|r| r.input_px)),
+        input_bad_3px: m!(input_bad_3px),
+        input_mae_px: m!(input_mae_px),
     }
+}
+
+/// How far a prediction is from the model's own input LiDAR: (input points, fraction with |e| > 3 px,
+/// mean |e| px) over the valid pixels of `input`; `None` when it has none. A fused model that ignores its
+/// LiDAR shows a large value here.
+pub fn input_agreement(pred: &DispMap, input: &DispMap) -> Option<(u64, f64, f64)> {
+    if (pred.width, pred.height) != (input.width, input.height) {
+        return None;
+    }
+    let (mut n, mut bad, mut ae) = (0u64, 0u64, 0f64);
+    for (&p, &t) in pred.data.iter().zip(&input.data) {
+        if !(t > 0.0 && t.is_finite() && p.is_finite()) {
+            continue;
+        }
+        let e = (p as f64 - t as f64).abs();
+        n += 1;
+        bad += (e > 3.0) as u64;
+        ae += e;
+    }
+    (n > 0).then(|| (n, bad as f64 / n as f64, ae / n as f64))
 }

@@ -629,6 +629,7 @@ fn eval_kitti_layouts() {
         "kitti2015".as_ref(),
         "--crop".as_ref(),
         "64x64".as_ref(),
+        "--score-input-pixels".as_ref(),
         "--weights".as_ref(),
         fixture("categorical").as_os_str(),
         "--out".as_ref(),
@@ -674,6 +675,7 @@ fn eval_kitti_layouts() {
         "64x64".as_ref(),
         "--limit".as_ref(),
         "1".as_ref(),
+        "--score-input-pixels".as_ref(),
         "--weights".as_ref(),
         fixture("categorical").as_os_str(),
         "--out".as_ref(),
@@ -702,10 +704,159 @@ fn eval_kitti_layouts() {
     assert!(out.join("error_maps/drive_a_sync_0000000005.png").exists());
 }
 
+fn eval_json(args: &[&std::ffi::OsStr], out: &Path) -> serde_json::Value {
+    let mut a: Vec<&std::ffi::OsStr> = args.to_vec();
+    a.push("--out".as_ref());
+    a.push(out.as_os_str());
+    assert_ok(&run(&a));
+    serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap()
+}
+
+/// The honest comparison: the LiDAR-only fill, another method's disparity files and a model are scored on
+/// exactly the same pixels (the held-out area, never an input point), on the KITTI frame with its sweep split
+/// by area.
+#[test]
+fn eval_baselines_and_model_score_the_same_held_out_pixels() {
+    let tmp = tempfile::tempdir().unwrap();
+    let common: Vec<&std::ffi::OsStr> = vec![
+        "eval".as_ref(),
+        "--dataset".as_ref(),
+        data("kitti").into_os_string().leak(),
+        "--layout".as_ref(),
+        "kitti-velodyne".as_ref(),
+        "--crop".as_ref(),
+        "160x96".as_ref(),
+        "--holdout".as_ref(),
+        "tiles:32:1".as_ref(),
+    ];
+    fn with<'a>(
+        common: &[&'a std::ffi::OsStr],
+        extra: &[&'a std::ffi::OsStr],
+    ) -> Vec<&'a std::ffi::OsStr> {
+        common
+            .iter()
+            .copied()
+            .chain(extra.iter().copied())
+            .collect()
+    }
+    let near = eval_json(
+        &with(&common, &["--method".as_ref(), "lidar-nearest".as_ref()]),
+        &tmp.path().join("near"),
+    );
+    // a constant 12 px disparity map at the frame's full size
+    let files = tmp.path().join("files");
+    std::fs::create_dir_all(&files).unwrap();
+    let mut c = ccvnorm::io::DispMap::zeros(1242, 375);
+    c.data.iter_mut().for_each(|v| *v = 12.0);
+    write_kitti_png(files.join("kitti.png"), &c).unwrap();
+    let fil = eval_json(
+        &with(
+            &common,
+            &[
+                "--method".as_ref(),
+                "files".as_ref(),
+                "--disparity-dir".as_ref(),
+                files.as_os_str(),
+            ],
+        ),
+        &tmp.path().join("fil"),
+    );
+    let model = eval_json(
+        &with(
+            &common,
+            &["--weights".as_ref(), fixture("categorical").as_os_str()],
+        ),
+        &tmp.path().join("model"),
+    );
+    let px = near["mean"]["disp_valid_px"].as_u64().unwrap();
+    assert!(px > 100, "scored pixels: {px}");
+    assert_eq!(fil["mean"]["disp_valid_px"].as_u64(), Some(px));
+    assert_eq!(model["mean"]["disp_valid_px"].as_u64(), Some(px));
+    for j in [&near, &fil, &model] {
+        assert_eq!(j["holdout"], "tiles:32:1");
+        assert_eq!(j["score_input_pixels"], false);
+    }
+    assert_eq!(near["method"], "lidar-nearest");
+    assert_eq!(fil["method"], "files");
+    assert_eq!(model["method"], "model");
+    // the nearest fill reproduces every input point exactly; held-out points are not all that close
+    assert_eq!(near["mean"]["input_bad_3px"].as_f64(), Some(0.0));
+    assert_eq!(near["mean"]["input_mae_px"].as_f64(), Some(0.0));
+    assert!(near["mean"]["mae_px"].as_f64().unwrap() > 0.0);
+    // the constant map: its MAE is the mean |12 - gt| over the scored pixels, so it differs from the fill's
+    let (m_near, m_fil) = (
+        near["mean"]["mae_px"].as_f64().unwrap(),
+        fil["mean"]["mae_px"].as_f64().unwrap(),
+    );
+    assert!((m_near - m_fil).abs() > 1e-6, "{m_near} vs {m_fil}");
+    // plain bad-N beside the authors' err_Npx
+    for k in ["bad_1px", "bad_2px", "bad_3px", "err_3px", "input_bad_3px"] {
+        let v = model["mean"][k].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&v), "{k} = {v}");
+    }
+    // complementary phases score disjoint points: together, more than either
+    let other = eval_json(
+        &[
+            common[..8].to_vec(),
+            vec![
+                "tiles:32:0".as_ref(),
+                "--method".as_ref(),
+                "lidar-nearest".as_ref(),
+            ],
+        ]
+        .concat(),
+        &tmp.path().join("near0"),
+    );
+    assert_ne!(other["mean"]["disp_valid_px"].as_u64(), Some(px));
+}
+
+#[test]
+fn eval_method_and_holdout_errors_are_clear() {
+    let tmp = tempfile::tempdir().unwrap();
+    let kitti = data("kitti");
+    let base = |extra: &[&str]| -> Output {
+        let mut a: Vec<std::ffi::OsString> = vec![
+            "eval".into(),
+            "--dataset".into(),
+            kitti.clone().into(),
+            "--layout".into(),
+            "kitti-velodyne".into(),
+            "--crop".into(),
+            "64x64".into(),
+            "--out".into(),
+            tmp.path().join("o").into(),
+        ];
+        a.extend(extra.iter().map(|s| s.into()));
+        run(&a)
+    };
+    assert_fails(&base(&["--holdout", "tiles:2"]), &["tiles:2", "tiles:N"]);
+    assert_fails(
+        &base(&["--holdout", "none", "--method", "lidar-nearest"]),
+        &["--holdout must be"],
+    );
+    assert_fails(&base(&["--method", "files"]), &["--disparity-dir"]);
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let e = empty.display().to_string();
+    assert_fails(
+        &base(&["--method", "files", "--disparity-dir", &e]),
+        &["kitti.png", "1 of 1 frames failed"],
+    );
+    assert_fails(
+        &base(&["--method", "lidar-nearest", "--disparity-dir", &e]),
+        &["only used with --method files"],
+    );
+}
+
 #[test]
 fn eval_refuses_a_missing_or_foreign_dataset() {
     let tmp = tempfile::tempdir().unwrap();
-    for layout in ["kitti2015", "kitti-depth-completion", "middlebury"] {
+    for layout in [
+        "kitti2015",
+        "kitti-depth-completion",
+        "middlebury",
+        "kitti-velodyne",
+    ] {
         let o = run(&[
             "eval".as_ref(),
             "--dataset".as_ref(),

@@ -40,6 +40,10 @@ fn disparity_metrics_match_hand_computation() {
     close(m.err_2px, 4.0 / 6.0);
     close(m.err_3px, 3.0 / 6.0);
     close(m.d1, 1.0 / 6.0);
+    // plain bad-N (|e| > N, no 5% rule): |e| = 2, 1.5, 4, 3, 4, 9
+    close(m.bad_1px, 6.0 / 6.0);
+    close(m.bad_2px, 4.0 / 6.0);
+    close(m.bad_3px, 3.0 / 6.0);
     close(m.mae_px, (2.0 + 1.5 + 4.0 + 3.0 + 4.0 + 9.0) / 6.0);
     close(
         m.rmse_px,
@@ -58,6 +62,11 @@ fn strict_and_non_strict_boundaries() {
             assert_eq!(*e, expected, "e = {n}, N = {}", k + 1);
         }
     }
+    // plain bad-N is strict: |e| exactly N is not an outlier, and there is no 5% rule
+    let m = disparity_metrics(&map(&[13.0]), &map(&[10.0])).unwrap();
+    assert_eq!((m.bad_2px, m.bad_3px), (1.0, 0.0));
+    let m = disparity_metrics(&map(&[209.0]), &map(&[200.0])).unwrap();
+    assert_eq!((m.err_3px, m.bad_3px), (0.0, 1.0));
     // Just under N is correct.
     let m = disparity_metrics(&map(&[12.999]), &map(&[10.0])).unwrap();
     assert_eq!((m.err_2px, m.err_3px, m.d1), (1.0, 0.0, 0.0));
@@ -82,7 +91,10 @@ fn perfect_prediction_scores_zero() {
             err_3px: 0.0,
             d1: 0.0,
             rmse_px: 0.0,
-            mae_px: 0.0
+            mae_px: 0.0,
+            bad_1px: 0.0,
+            bad_2px: 0.0,
+            bad_3px: 0.0,
         }
     );
 }
@@ -161,7 +173,8 @@ fn frame_metrics_serialise_to_json_and_csv() {
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines.len(), 4);
     assert!(lines[0].starts_with(
-        "frame,frames,disp_valid_px,err_1px,err_2px,err_3px,d1,rmse_px,mae_px,depth_valid_px"
+        "frame,frames,disp_valid_px,err_1px,err_2px,err_3px,d1,rmse_px,mae_px,bad_1px,bad_2px,bad_3px,\
+         depth_valid_px"
     ));
     assert!(lines[2].ends_with(",,,,,,"), "{}", lines[2]);
 }

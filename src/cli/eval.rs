@@ -1,14 +1,19 @@
-//! `ccvnorm eval`: every frame of a data set through the model; per-frame and mean metrics (spec §11.4 and
-//! KITTI D1), error maps, a table.
+//! `ccvnorm eval`: every frame of a data set through the model (or a baseline: the LiDAR-only nearest
+//! fill, or disparity maps from files such as OpenCV SGBM's); per-frame and mean metrics (spec §11.4, KITTI
+//! D1 and plain bad-N), error maps, a table.
+//!
+//! Every method is scored on the same pixels: ground truth inside the held-out area (`--holdout`) and never
+//! at a pixel that has an input LiDAR point (unless `--score-input-pixels`).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
+use ccvnorm::holdout::{nearest_fill, HoldOut};
 use ccvnorm::io::{
     self, is_valid, write_atomic, ColorMap, ColorizeOptions, DispMap, LidarFormat, OutputGuard,
 };
-use ccvnorm::metrics::{evaluate_frame, mean_over_frames, FrameMetrics};
+use ccvnorm::metrics::{evaluate_frame, input_agreement, mean_over_frames, FrameMetrics};
 use ccvnorm::model::Engine;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -58,6 +63,52 @@ pub struct EvalArgs {
     /// Also write each frame's predicted disparity (KITTI 16-bit PNG) to OUT/disparity/.
     #[arg(long)]
     pub save_disparity: bool,
+    /// What makes the disparity: the model (default); lidar-nearest, the LiDAR-only baseline (each pixel
+    /// takes the nearest input LiDAR point; no images, no weights); files, disparity maps read from
+    /// --disparity-dir (e.g. another stereo method's output).
+    #[arg(long, value_enum, default_value_t = Method::Model)]
+    pub method: Method,
+    /// With --method files: a folder of <frame>.png (KITTI 16-bit disparity, the frame's full size, as
+    /// --save-disparity names them; cropped like the images).
+    #[arg(long)]
+    pub disparity_dir: Option<PathBuf>,
+    /// LiDAR held out of the input by area and scored: none, tiles:N[:PHASE] (checkerboard of NxN px
+    /// tiles, PHASE 0/1 picks the colour held out) or bands:N[:PHASE] (alternate bands of N image rows).
+    /// Default: tiles:64:0 for kitti-velodyne, none elsewhere.
+    #[arg(long)]
+    pub holdout: Option<HoldOut>,
+    /// Also score ground-truth pixels that have an input LiDAR point (the authors' protocol). By default a
+    /// scored pixel is never in the input.
+    #[arg(long)]
+    pub score_input_pixels: bool,
+}
+
+/// `--method`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// The network in --weights.
+    Model,
+    /// Each pixel takes the disparity of the nearest input LiDAR point.
+    LidarNearest,
+    /// Disparity maps read from --disparity-dir.
+    Files,
+}
+
+impl Method {
+    fn name(self) -> &'static str {
+        match self {
+            Method::Model => "model",
+            Method::LidarNearest => "lidar-nearest",
+            Method::Files => "files",
+        }
+    }
+}
+
+/// What makes each frame's disparity.
+enum Predictor {
+    Engine(Box<Engine>),
+    Nearest,
+    Files(PathBuf),
 }
 
 /// A frame that could not be evaluated.
@@ -69,10 +120,50 @@ struct Failure {
 
 /// `ccvnorm eval`.
 pub fn run(a: &EvalArgs) -> Result<()> {
-    let weights = resolve_weights(a.weights.as_deref())?;
-    let spec = peek_spec(&weights)?;
-    println!("model: {} from {}", describe_spec(&spec), weights.display());
-    let uses_lidar = spec.variant.uses_lidar();
+    let holdout = a.holdout.unwrap_or(a.layout.default_holdout());
+    let model = match a.method {
+        Method::Model => {
+            let weights = resolve_weights(a.weights.as_deref())?;
+            let spec = peek_spec(&weights)?;
+            println!("model: {} from {}", describe_spec(&spec), weights.display());
+            Some((weights, spec))
+        }
+        Method::LidarNearest => {
+            println!(
+                "method: lidar-nearest (each pixel takes its nearest input LiDAR point; no images)"
+            );
+            None
+        }
+        Method::Files => {
+            let Some(d) = &a.disparity_dir else {
+                bail!("--method files needs --disparity-dir DIR");
+            };
+            if !d.is_dir() {
+                bail!("{}: disparity folder not found", d.display());
+            }
+            println!("method: disparity files from {}", d.display());
+            None
+        }
+    };
+    if a.method != Method::Files && a.disparity_dir.is_some() {
+        bail!("--disparity-dir is only used with --method files");
+    }
+    let uses_lidar = match &model {
+        Some((_, spec)) => spec.variant.uses_lidar(),
+        None => a.method == Method::LidarNearest,
+    } || holdout != HoldOut::None;
+    println!(
+        "scored: ground truth {}{}",
+        match holdout {
+            HoldOut::None => "everywhere".to_string(),
+            h => format!("in the held-out area {h} (its LiDAR removed from the input)"),
+        },
+        if a.score_input_pixels {
+            ", input LiDAR pixels included"
+        } else {
+            ", never at an input LiDAR pixel"
+        }
+    );
     let found = discover(a.layout, &a.dataset, a.calib.as_deref(), uses_lidar)?;
     for n in &found.notes {
         eprintln!("note: {n}");
@@ -103,10 +194,15 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             .map(LidarFormat::from)
             .unwrap_or(LidarFormat::Depth),
         focal: a.focal_convention,
+        holdout,
+        score_input_pixels: a.score_input_pixels,
     };
 
     // outputs: never over an input
-    let mut guard = OutputGuard::new([&weights]);
+    let mut guard = OutputGuard::new(model.iter().map(|m| &m.0));
+    if let Some(d) = &a.disparity_dir {
+        guard.protect(d);
+    }
     if let Some(c) = &a.calib {
         guard.protect(c);
     }
@@ -138,11 +234,25 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     }
 
     let t0 = Instant::now();
-    let gpu = a.dev.open()?;
-    let device = gpu.describe();
-    let mut engine = a.dev.engine(gpu, &weights)?;
+    let (mut predictor, device) = match (&model, a.method) {
+        (Some((weights, _)), _) => {
+            let gpu = a.dev.open()?;
+            let device = gpu.describe();
+            (
+                Predictor::Engine(Box::new(a.dev.engine(gpu, weights)?)),
+                device,
+            )
+        }
+        (None, Method::Files) => (
+            Predictor::Files(a.disparity_dir.clone().expect("checked above")),
+            "none".into(),
+        ),
+        (None, _) => (Predictor::Nearest, "none".into()),
+    };
     let load_s = t0.elapsed().as_secs_f64();
-    println!("timing: load {load_s:.2} s (device + weights)");
+    if model.is_some() {
+        println!("timing: load {load_s:.2} s (device + weights)");
+    }
 
     let pb = ProgressBar::new(frames.len() as u64);
     pb.set_style(
@@ -162,7 +272,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             f,
             &opts,
             crop,
-            &mut engine,
+            &mut predictor,
             a,
             &guard,
             &err_dir,
@@ -187,8 +297,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         pb.inc(1);
     }
     pb.finish_and_clear();
-    if engine.tuned_sizes() > 0 {
-        a.dev.save_tune_cache(&engine)?;
+    if let Predictor::Engine(engine) = &predictor {
+        if engine.tuned_sizes() > 0 {
+            a.dev.save_tune_cache(engine)?;
+        }
     }
 
     let mean = mean_over_frames(&rows);
@@ -202,8 +314,11 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let json = serde_json::json!({
         "dataset": a.dataset.display().to_string(),
         "layout": a.layout.name(),
-        "weights": weights.display().to_string(),
-        "model": spec.variant.name(),
+        "method": a.method.name(),
+        "weights": model.as_ref().map(|m| m.0.display().to_string()),
+        "model": model.as_ref().map(|m| m.1.variant.name()),
+        "holdout": holdout.to_string(),
+        "score_input_pixels": a.score_input_pixels,
         "crop": crop.to_string(),
         "device": device,
         "frames": rows,
@@ -266,7 +381,7 @@ fn eval_frame(
     f: &FrameFiles,
     opts: &LoadOptions,
     crop: CropArg,
-    engine: &mut Engine,
+    predictor: &mut Predictor,
     a: &EvalArgs,
     guard: &OutputGuard,
     err_dir: &Path,
@@ -290,7 +405,32 @@ fn eval_frame(
         Some(r) => input.crop(&r)?,
         None => input,
     };
-    let pred = input.run(engine)?;
+    let pred = match predictor {
+        Predictor::Engine(engine) => input.run(engine)?,
+        Predictor::Nearest => {
+            let Some(l) = &input.left_sd else {
+                bail!(
+                    "{}: lidar-nearest needs LiDAR and the frame has none",
+                    f.left.display()
+                );
+            };
+            nearest_fill(l).with_context(|| {
+                format!(
+                    "{}: lidar-nearest: no input LiDAR point in the evaluated window",
+                    f.left.display()
+                )
+            })?
+        }
+        Predictor::Files(dir) => {
+            let p = dir.join(file_name(&f.name));
+            let m = io::read_disparity(&p)?;
+            m.expect_size(w, h, "disparity file vs left image", &p)?;
+            match rect {
+                Some(r) => m.crop(&r, &p)?,
+                None => m,
+            }
+        }
+    };
     // Depth GT (KITTI depth completion): disparity metrics against it converted to disparity too.
     let conv = input.conv;
     let gt_disp = match (&input.gt_disp, &input.gt_depth, &conv) {
@@ -298,7 +438,7 @@ fn eval_frame(
         (None, Some(d), Some(c)) => Some(c.depth_map_to_disp(d)),
         _ => None,
     };
-    let row = evaluate_frame(
+    let mut row = evaluate_frame(
         f.name.clone(),
         &pred,
         gt_disp.as_ref(),
@@ -306,6 +446,9 @@ fn eval_frame(
         conv.map(|c| c.fb()),
     )
     .with_context(|| format!("{}: metrics", f.left.display()))?;
+    if let Some(l) = &input.left_sd {
+        row.set_input_agreement(input_agreement(&pred, l));
+    }
     if let Some(gt) = &gt_disp {
         let p = err_dir.join(file_name(&f.name));
         let bytes = error_map_png(&pred, gt, a.error_max, &p)?;
@@ -356,6 +499,7 @@ fn num(v: Option<f64>, prec: usize) -> String {
 
 fn print_table(rows: &[FrameMetrics], mean: &FrameMetrics) {
     let depth = rows.iter().any(|r| r.rmse_mm.is_some());
+    let agree = rows.iter().any(|r| r.input_px.is_some());
     let width = rows
         .iter()
         .map(|r| r.frame.len())
@@ -363,9 +507,23 @@ fn print_table(rows: &[FrameMetrics], mean: &FrameMetrics) {
         .unwrap_or(5)
         .max(5)
         .max(format!("mean ({})", mean.frames).len());
+    println!(
+        "bad-N: |e| > N px (plain); err_Npx: |e| >= N px and >= 5% of the ground truth (the authors'); \
+         D1: KITTI's |e| > 3 px and > 5%"
+    );
     let mut head = format!(
-        "{:<width$} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
-        "frame", ">1px %", ">2px %", ">3px %", "D1 %", "RMSE px", "MAE px"
+        "{:<width$} {:>9} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>7} {:>8} {:>8}",
+        "frame",
+        "scored px",
+        "bad-1 %",
+        "bad-2 %",
+        "bad-3 %",
+        "err_1px%",
+        "err_2px%",
+        "err_3px%",
+        "D1 %",
+        "RMSE px",
+        "MAE px"
     );
     if depth {
         head += &format!(
@@ -373,12 +531,22 @@ fn print_table(rows: &[FrameMetrics], mean: &FrameMetrics) {
             "RMSE mm", "MAE mm", "iRMSE", "iMAE", "MRE"
         );
     }
+    if agree {
+        head += &format!(
+            " {:>9} {:>11} {:>10}",
+            "input px", "in bad-3 %", "in MAE px"
+        );
+    }
     println!("{head}");
     println!("{}", "-".repeat(head.len()));
     let line = |r: &FrameMetrics| {
         let mut s = format!(
-            "{:<width$} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+            "{:<width$} {:>9} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>7} {:>8} {:>8}",
             r.frame,
+            r.disp_valid_px.map(|n| n.to_string()).unwrap_or("-".into()),
+            pct(r.bad_1px),
+            pct(r.bad_2px),
+            pct(r.bad_3px),
             pct(r.err_1px),
             pct(r.err_2px),
             pct(r.err_3px),
@@ -394,6 +562,14 @@ fn print_table(rows: &[FrameMetrics], mean: &FrameMetrics) {
                 num(r.irmse_1km, 3),
                 num(r.imae_1km, 3),
                 num(r.mre, 4)
+            );
+        }
+        if agree {
+            s += &format!(
+                " {:>9} {:>11} {:>10}",
+                r.input_px.map(|n| n.to_string()).unwrap_or("-".into()),
+                pct(r.input_bad_3px),
+                num(r.input_mae_px, 3)
             );
         }
         s

@@ -4,7 +4,10 @@
 //! - `kitti-depth-completion`: one drive folder of KITTI Depth Completion (or a folder of drive folders),
 //!   with the raw images merged in.
 //! - `middlebury`: Middlebury scenes (or the project's `data/middlebury-motorcycle` layout) with LiDAR
-//!   simulated from the ground truth.
+//!   simulated from the ground truth by a sensor beside the camera ([`ccvnorm::holdout::simulate_sensor`]).
+//! - `kitti-velodyne`: frames with a raw Velodyne sweep and no curated ground truth (the project's
+//!   `data/kitti`): the sweep is split by area (`--holdout`), one part is the input, the held-out points are
+//!   the ground truth.
 //!
 //! Finding the frames ([`discover`]) only lists paths; a missing or broken file fails its frame when it is
 //! loaded ([`load`]), so one bad frame does not stop an evaluation.
@@ -12,8 +15,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use ccvnorm::holdout::{exclude_input_pixels, simulate_sensor, HoldOut, SensorParams};
 use ccvnorm::io::{
-    self, load_calib, parse_raw_calib, read_raw_calib, DispMap, LidarFormat, StereoCalib,
+    self, load_calib, parse_raw_calib, read_raw_calib, Camera, DepthToDisparity, LidarFormat,
+    ProjectionOptions, StereoCalib,
 };
 
 use super::common::{conversion, read_lidar_map, read_pair, CropArg, FocalConvention, StereoInput};
@@ -27,6 +32,9 @@ pub enum Layout {
     KittiDepthCompletion,
     /// Middlebury scenes: <scene>/im0.png, im1.png, disp0GT.pfm (LiDAR simulated from the GT).
     Middlebury,
+    /// Frames of left.png, right.png, velodyne.bin, calib.txt (KITTI object format); the ground truth is
+    /// the held-out part of the sweep (--holdout).
+    KittiVelodyne,
 }
 
 impl Layout {
@@ -35,6 +43,16 @@ impl Layout {
             Layout::Kitti2015 => "kitti2015",
             Layout::KittiDepthCompletion => "kitti-depth-completion",
             Layout::Middlebury => "middlebury",
+            Layout::KittiVelodyne => "kitti-velodyne",
+        }
+    }
+
+    /// The default `--holdout`: area hold-out where the ground truth is the LiDAR itself, none elsewhere
+    /// (every ground-truth pixel without an input point is scored).
+    pub fn default_holdout(self) -> HoldOut {
+        match self {
+            Layout::KittiVelodyne => HoldOut::Tiles { size: 64, phase: 0 },
+            _ => HoldOut::None,
         }
     }
 
@@ -50,6 +68,7 @@ impl Layout {
                 height: io::KITTI_DEPTH_COMPLETION_CROP.1,
             },
             Layout::Middlebury => CropArg::Full,
+            Layout::KittiVelodyne => CropArg::Full,
         }
     }
 }
@@ -96,6 +115,8 @@ pub enum LidarFiles {
     Maps { left: PathBuf, right: PathBuf },
     /// Sampled from the left ground truth (Middlebury).
     FromGroundTruth,
+    /// A Velodyne sweep (KITTI .bin), projected with the frame's calibration.
+    Velodyne(PathBuf),
 }
 
 /// The files of one frame.
@@ -116,9 +137,13 @@ impl FrameFiles {
     /// Every file the frame reads (outputs must not overwrite any).
     pub fn inputs(&self) -> Vec<PathBuf> {
         let mut v = vec![self.left.clone(), self.right.clone()];
-        if let LidarFiles::Maps { left, right } = &self.lidar {
-            v.push(left.clone());
-            v.push(right.clone());
+        match &self.lidar {
+            LidarFiles::Maps { left, right } => {
+                v.push(left.clone());
+                v.push(right.clone());
+            }
+            LidarFiles::Velodyne(p) => v.push(p.clone()),
+            LidarFiles::FromGroundTruth => {}
         }
         v.extend(self.gt_disp.clone());
         v.extend(self.gt_depth.clone());
@@ -150,7 +175,67 @@ pub fn discover(
         Layout::Kitti2015 => kitti2015(dir, calib, uses_lidar),
         Layout::KittiDepthCompletion => depth_completion(dir, calib),
         Layout::Middlebury => middlebury(dir),
+        Layout::KittiVelodyne => kitti_velodyne(dir, calib),
     }
+}
+
+/// Whether `d` holds one kitti-velodyne frame.
+fn velodyne_frame(d: &Path) -> bool {
+    ["left.png", "right.png", "velodyne.bin"]
+        .iter()
+        .all(|f| d.join(f).is_file())
+}
+
+fn kitti_velodyne(dir: &Path, calib: Option<CalibFiles>) -> Result<Discovery> {
+    let mut found: Vec<(String, PathBuf)> = Vec::new();
+    if velodyne_frame(dir) {
+        let name = dir
+            .canonicalize()
+            .ok()
+            .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+            .unwrap_or_else(|| "frame".into());
+        found.push((name, dir.to_path_buf()));
+    } else {
+        let mut v: Vec<(String, PathBuf)> = std::fs::read_dir(dir)
+            .with_context(|| format!("{}: cannot list", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir() && velodyne_frame(p))
+            .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), p))
+            .collect();
+        v.sort();
+        found = v;
+    }
+    if found.is_empty() {
+        bail!(
+            "{}: no frame found; the kitti-velodyne layout expects left.png, right.png, velodyne.bin and \
+             calib.txt, in this folder or its sub-folders",
+            dir.display()
+        );
+    }
+    let frames = found
+        .into_iter()
+        .map(|(name, d)| FrameFiles {
+            name,
+            left: d.join("left.png"),
+            right: d.join("right.png"),
+            lidar: LidarFiles::Velodyne(d.join("velodyne.bin")),
+            gt_disp: None,
+            gt_depth: None,
+            calib: Some(
+                calib
+                    .clone()
+                    .unwrap_or_else(|| CalibFiles::Any(d.join("calib.txt"))),
+            ),
+        })
+        .collect();
+    Ok(Discovery {
+        frames,
+        notes: vec![
+            "kitti-velodyne: the ground truth is the held-out part of each sweep (single-sweep LiDAR, \
+             noisy; not KITTI's curated ground truth)"
+                .into(),
+        ],
+    })
 }
 
 /// Sorted `*.png` file names in `dir` (ending in `suffix`).
@@ -402,8 +487,8 @@ fn middlebury(dir: &Path) -> Result<Discovery> {
     Ok(Discovery {
         frames,
         notes: vec![
-            "middlebury: LiDAR is simulated from the ground truth (every 4th row, ~5% of pixels, \
-                     deterministic; right view by warping to x - d)"
+            "middlebury: LiDAR is simulated from the ground truth by a sensor beside the camera (beams, \
+             parallax, range noise, dropouts, outliers; ~5% of pixels, deterministic)"
                 .into(),
         ],
     })
@@ -416,6 +501,11 @@ pub struct LoadOptions {
     /// What the LiDAR maps hold (KITTI layouts; velodyne_raw is depth).
     pub lidar_format: LidarFormat,
     pub focal: FocalConvention,
+    /// The area held out of the LiDAR input and scored.
+    pub holdout: HoldOut,
+    /// Also score ground-truth pixels that have an input LiDAR point (the authors' protocol); by default
+    /// they are not scored.
+    pub score_input_pixels: bool,
 }
 
 /// Loads one frame at full size (no crop), with its LiDAR as disparity and its ground truth.
@@ -459,22 +549,74 @@ pub fn load(f: &FrameFiles, opts: &LoadOptions) -> Result<(StereoInput, Option<S
             f.left.display()
         );
     }
-    let (left_sd, right_sd) = if !opts.uses_lidar {
-        (None, None)
-    } else {
-        match &f.lidar {
-            LidarFiles::Maps { left: l, right: r } => (
-                Some(read_lidar_map(l, opts.lidar_format, conv.as_ref(), w, h)?),
-                Some(read_lidar_map(r, opts.lidar_format, conv.as_ref(), w, h)?),
-            ),
-            LidarFiles::FromGroundTruth => {
-                let gt = gt_disp
-                    .as_ref()
-                    .expect("middlebury frames have ground truth");
-                let (l, r) = simulate_lidar(gt);
-                (Some(l), Some(r))
+    let mut gt_disp = gt_disp;
+    let ho = opts.holdout;
+    // The LiDAR is read whenever the frame has it, so that every model (GC-Net too) and baseline is
+    // scored on the same pixels: inside the held-out area, never on an input point.
+    let lidar = match &f.lidar {
+        LidarFiles::Maps { left: l, right: r } if opts.uses_lidar || l.exists() || r.exists() => {
+            let lm = read_lidar_map(l, opts.lidar_format, conv.as_ref(), w, h)?;
+            let rm = read_lidar_map(r, opts.lidar_format, conv.as_ref(), w, h)?;
+            Some((ho.split_left(&lm).0, ho.filter_right(&rm)))
+        }
+        LidarFiles::Maps { .. } => None,
+        LidarFiles::FromGroundTruth => {
+            let gt = gt_disp
+                .as_ref()
+                .expect("middlebury frames have ground truth");
+            let (l, r) = simulate_sensor(gt, &SensorParams::default());
+            Some((ho.split_left(&l).0, ho.filter_right(&r)))
+        }
+        LidarFiles::Velodyne(bin) => {
+            let Some(cal) = calib.as_ref() else {
+                bail!(
+                    "{}: projecting a Velodyne sweep needs a calibration",
+                    bin.display()
+                );
+            };
+            if ho == HoldOut::None {
+                bail!(
+                    "{}: the kitti-velodyne layout scores held-out LiDAR points, so --holdout must be \
+                     tiles:N or bands:N, not none",
+                    bin.display()
+                );
+            }
+            let conv = conv.unwrap_or(DepthToDisparity::from_calib(cal));
+            let pts = io::read_velodyne(bin)?;
+            let (input, held) = split_sweep(&pts, cal, &ho, w, h);
+            let popts = ProjectionOptions::default();
+            gt_disp = Some(io::project_disparity(
+                &held,
+                cal,
+                Camera::Left,
+                w,
+                h,
+                &popts,
+                conv,
+            ));
+            Some(io::project_stereo_disparity(
+                &input, cal, w, h, &popts, conv,
+            ))
+        }
+    };
+    if let Some(g) = gt_disp.as_mut() {
+        *g = ho.restrict(g);
+        if !opts.score_input_pixels {
+            if let Some((l, _)) = &lidar {
+                let n = exclude_input_pixels(g, l);
+                if n > 0 && g.valid_count() == 0 {
+                    bail!(
+                        "{}: every ground-truth pixel ({n}) has an input LiDAR point, and such pixels are \
+                         not scored (--score-input-pixels scores them, as the authors' protocol does)",
+                        f.left.display()
+                    );
+                }
             }
         }
+    }
+    let (left_sd, right_sd) = match lidar {
+        Some((l, r)) => (Some(l), Some(r)),
+        None => (None, None),
     };
     let input = StereoInput {
         left,
@@ -491,71 +633,32 @@ pub fn load(f: &FrameFiles, opts: &LoadOptions) -> Result<(StereoInput, Option<S
     Ok((input, conv_what))
 }
 
-/// A deterministic hash of a pixel (splitmix64).
-fn pixel_hash(x: u32, y: u32) -> u64 {
-    let mut z = ((y as u64) << 32 | x as u64).wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// Simulated LiDAR from a dense left ground truth: a scan pattern of every 4th row, and on those rows one
-/// pixel in five (chosen by a fixed hash of the pixel), so ~5% of the pixels where the GT is valid. The right
-/// map holds the same samples warped to x_right = round(x − d), the nearest (largest d) winning a collision.
-pub fn simulate_lidar(gt: &DispMap) -> (DispMap, DispMap) {
-    let (w, h) = (gt.width, gt.height);
-    let mut left = DispMap::zeros(w, h);
-    let mut right = DispMap::zeros(w, h);
-    for y in (0..h).step_by(4) {
-        for x in 0..w {
-            if !pixel_hash(x, y).is_multiple_of(5) {
-                continue;
-            }
-            let d = gt.get(x, y);
-            if !io::is_valid(d) {
-                continue;
-            }
-            left.set(x, y, d);
-            let xr = (x as f64 - d as f64).round_ties_even();
-            if xr >= 0.0 && xr < w as f64 {
-                let xr = xr as u32;
-                if right.get(xr, y) < d {
-                    right.set(xr, y, d);
-                }
-            }
-        }
-    }
-    (left, right)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn simulated_lidar_is_sparse_deterministic_and_warped() {
-        let (w, h) = (200u32, 100u32);
-        let gt = DispMap {
-            width: w,
-            height: h,
-            data: (0..w * h).map(|i| 10.0 + (i % w) as f32 * 0.05).collect(),
+/// Splits a sweep by where its points land in the left image: (input: outside the held-out area or outside
+/// the image, held: inside the held-out area), with the projection of [`io::project_depth_f64`].
+pub fn split_sweep(
+    pts: &[io::VeloPoint],
+    calib: &StereoCalib,
+    ho: &HoldOut,
+    width: u32,
+    height: u32,
+) -> (Vec<io::VeloPoint>, Vec<io::VeloPoint>) {
+    let m = calib.velo_to_image(Camera::Left);
+    let (mut input, mut held) = (Vec::new(), Vec::new());
+    for p in pts {
+        let q = m * glam::DVec4::new(p.x as f64, p.y as f64, p.z as f64, 1.0);
+        let inside = q.z > 0.0 && {
+            let (u, v) = ((q.x / q.z).round_ties_even(), (q.y / q.z).round_ties_even());
+            u >= 0.0
+                && v >= 0.0
+                && u < width as f64
+                && v < height as f64
+                && ho.is_held(u as i64, v as i64)
         };
-        let (l, r) = simulate_lidar(&gt);
-        let (l2, _) = simulate_lidar(&gt);
-        assert_eq!(l, l2);
-        let dens = l.density();
-        assert!((0.03..0.07).contains(&dens), "density {dens}");
-        for y in 0..h {
-            for x in 0..w {
-                let d = l.get(x, y);
-                if d > 0.0 {
-                    assert_eq!(y % 4, 0);
-                    let xr = (x as f64 - d as f64).round_ties_even();
-                    if xr >= 0.0 {
-                        assert!(r.get(xr as u32, y) >= d, "no right sample at x {xr}, y {y}");
-                    }
-                }
-            }
+        if inside {
+            held.push(*p);
+        } else {
+            input.push(*p);
         }
     }
+    (input, held)
 }

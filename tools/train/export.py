@@ -39,7 +39,7 @@ def clean_state_dict(sd, variant, widths):
             v = v.to(torch.int64).reshape(())
         else:
             v = v.to(torch.float32)
-        out[k] = v.detach().clone().contiguous()
+        out[k] = v.detach().to("cpu").clone().contiguous()
     return out
 
 

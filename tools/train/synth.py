@@ -66,8 +66,56 @@ def _noise(rng, h, w, cell):
     return _bilinear(g, np.broadcast_to(xs, (h, w)), np.broadcast_to(ys, (h, w)))
 
 
+PHOTO_P = 0.5        # probability that a layer's texture is a real photograph (textures/photos.npz)
+_PHOTOS = None
+
+
+def _photos():
+    global _PHOTOS
+    if _PHOTOS is None:
+        import os
+        z = np.load(os.path.join(os.path.dirname(os.path.abspath(__file__)), "textures", "photos.npz"))
+        _PHOTOS = [z[k].astype(np.float32) for k in sorted(z.files)]
+    return _PHOTOS
+
+
+def _reflect(i, n):
+    """Mirror-repeat integer indices into 0..n-1."""
+    i = np.mod(i, 2 * n)
+    return np.where(i >= n, 2 * n - 1 - i, i)
+
+
+def _photo_texture(rng, h, w, weak=False):
+    """A real photograph (random image, 90-degree rotation, flip, scale 0.35-2.5 source px per output px,
+    mirror-tiled), colour-jittered; weak layers get a low-contrast version. [h, w, 3] in ~0..255."""
+    ph = _photos()
+    p = np.rot90(ph[rng.integers(len(ph))], int(rng.integers(4)))
+    if rng.uniform() < 0.5:
+        p = p[:, ::-1]
+    ph_, pw_ = p.shape[:2]
+    sc = float(np.exp(rng.uniform(np.log(0.35), np.log(2.5))))
+    ys = np.arange(h, dtype=np.float32) * sc + rng.uniform(0, ph_)
+    xs = np.arange(w, dtype=np.float32) * sc + rng.uniform(0, pw_)
+    y0, x0 = np.floor(ys).astype(np.int64), np.floor(xs).astype(np.int64)
+    fy, fx = (ys - y0)[:, None, None], (xs - x0)[None, :, None]
+    ya, yb = _reflect(y0, ph_), _reflect(y0 + 1, ph_)
+    xa, xb = _reflect(x0, pw_), _reflect(x0 + 1, pw_)
+    img = ((p[ya][:, xa] * (1 - fx) + p[ya][:, xb] * fx) * (1 - fy)
+           + (p[yb][:, xa] * (1 - fx) + p[yb][:, xb] * fx) * fy)
+    # colour: a random matrix near identity (hue / saturation change), gain, offset
+    m = np.eye(3) * rng.uniform(0.5, 1.0) + rng.uniform(0.0, 0.5) / 3 + rng.normal(0, 0.08, (3, 3))
+    img = img @ m.T.astype(np.float32)
+    mean = img.reshape(-1, 3).mean(0)
+    contrast = rng.uniform(0.1, 0.35) if weak else rng.uniform(0.6, 1.4)
+    img = mean + (img - mean) * contrast + rng.uniform(-40, 40)
+    img *= (1 + 0.15 * _noise(rng, h, w, 60))[..., None]
+    return np.clip(img, 0, 255).astype(np.float32)
+
+
 def _texture(rng, h, w, weak=False):
-    """Random RGB texture [h, w, 3] in ~0..255."""
+    """Random RGB texture [h, w, 3] in ~0..255: a real photograph with probability PHOTO_P, else procedural."""
+    if rng.uniform() < PHOTO_P:
+        return _photo_texture(rng, h, w, weak)
     t = np.zeros((h, w), np.float32)
     kind = rng.integers(0, 5)
     # multi-scale noise with a random spectrum slope
@@ -365,6 +413,12 @@ def make_frame(seed: int, H: int = 256, W: int = 512) -> dict:
     dR, iR, xR, yR = _render(layers, H, W, "right")
     left = _shade(layers, iL, xL, yL)
     right = _shade(layers, iR, xR, yR)
+    # scene tone, the same in both views: street scenes are far less saturated than random textures
+    sat = rng.uniform(0.15, 1.0)
+    cast = rng.uniform(0.9, 1.1, 3).astype(np.float32)
+    for img in (left, right):
+        gray = img.mean(2, keepdims=True)
+        img[...] = (gray + sat * (img - gray)) * cast
     # a little extra lighting difference: right view slightly blurred or sharpened
     left = _photometric(rng, left)
     right = _photometric(rng, right)

@@ -3,15 +3,23 @@
 
 Authors' settings (ARCHITECTURE.md §12) kept: batch 1, model.train() (batch statistics in BN and CCVNorm,
 running buffers updated with momentum 0.1), L1 loss averaged over valid GT pixels (gt > 0), RMSprop(lr=1e-3,
-alpha=0.9, other settings default), constant lr, no augmentation beyond the random crop, authors' net_init.
-Reduced for 1 CPU core: narrow widths (F, c1, c2, c3) and small crops; maxdisp stays 192.
+alpha=0.9, other settings default), constant lr, authors' net_init. Reduced for CPU by default: narrow widths
+(F, c1, c2, c3) and small crops; maxdisp stays 192. `--device cuda` with the authors' widths is the GPU run
+(tools/train/gpu_train.sh).
 
-Data stream is deterministic: frame k = synth.make_frame(seed + k, 256, 512); iteration i uses frame i // 2 and a
-random crop drawn from a generator seeded with (seed, i). Checkpoints (every --ckpt-min minutes) hold model,
-optimiser, global_step and accumulated training time; a restarted run resumes from the latest one.
+Data stream, deterministic: frame k = synth.make_frame(seed * 1000003 + data_offset + k, 256, 512), iteration i
+uses frame i // crops_per_frame and a random crop drawn from a generator seeded with (seed, i). Frames can be made
+by worker processes (--workers); the order, and so the stream, does not depend on their number.
 
-    nice -n 10 python tools/train/train.py --variant categorical_hier --run full --minutes 55 \\
-        --export weights/ccvnorm_full.safetensors
+One checkpoint file (default tools/train/checkpoints/<run>.ckpt), replaced atomically every --ckpt-min minutes
+and at the end: model, optimizer state, global step, accumulated training time. A restarted run resumes from it
+(or starts from --init weights). The log (<ckpt>.log.csv) holds the training loss; every --val-every iterations
+the model is scored in eval mode on the synthetic held-out set (tools/train/heldout/, never trained on) into
+<ckpt>.val.csv and exported to <ckpt>.history/step-N.safetensors; <ckpt>.history/best.safetensors is the one with
+the lowest held-out EPE so far (the stopping rule: train until the budget is spent, ship the best on held-out).
+
+    nice -n 10 python tools/train/train.py --variant categorical_hier --run full --minutes 600 \\
+        --init weights/ccvnorm_full.safetensors
 """
 
 from __future__ import annotations
@@ -20,8 +28,10 @@ import argparse
 import csv
 import glob
 import os
+import shutil
 import sys
 import time
+from collections import deque
 
 import numpy as np
 import torch
@@ -33,44 +43,74 @@ from synth import make_frame  # noqa: E402
 import export as E  # noqa: E402
 
 FRAME_H, FRAME_W = 256, 512
-CROPS_PER_FRAME = 2
 
 
 def get_args(argv=None):
     p = argparse.ArgumentParser()
     p.add_argument("--variant", default="categorical_hier", choices=["categorical_hier", "gcnet", "categorical",
                                                                     "continuous"])
-    p.add_argument("--run", required=True, help="run name: checkpoints in tools/train/ckpt/<run>/")
+    p.add_argument("--run", required=True, help="run name: checkpoint tools/train/checkpoints/<run>.ckpt")
     p.add_argument("--F", type=int, default=16)
     p.add_argument("--c1", type=int, default=16)
     p.add_argument("--c2", type=int, default=32)
     p.add_argument("--c3", type=int, default=32)
     p.add_argument("--maxdisp", type=int, default=192)
     p.add_argument("--crop", type=int, nargs=2, default=[64, 256], metavar=("H", "W"))
+    p.add_argument("--crops-per-frame", type=int, default=4)
+    p.add_argument("--data-offset", type=int, default=500_000,
+                   help="frame seeds start at seed*1000003 + this (500000: the photo-texture data of Dec 2026)")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--minutes", type=float, default=55.0, help="training-time budget (accumulated over resumes)")
     p.add_argument("--max-iters", type=int, default=10 ** 9)
     p.add_argument("--ckpt-min", type=float, default=5.0)
-    p.add_argument("--export", default=None, help="safetensors path written at --export-early-min and at the end")
-    p.add_argument("--export-early-min", type=float, default=10.0)
+    p.add_argument("--val-every", type=int, default=250, help="held-out evaluation every N iterations (0 = off)")
+    p.add_argument("--heldout", default=os.path.join(HERE, "heldout"))
+    p.add_argument("--export", default=None, help="also export the final weights to this safetensors path")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--workers", type=int, default=0, help="processes that synthesize frames (0 = inline)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--init", default=None, help="safetensors weights to start from when no checkpoint exists "
+                                                "(optimizer state starts fresh)")
+    p.add_argument("--ckpt", default=None, help="the one checkpoint file (overwritten; weights + optimizer "
+                                                "state); default tools/train/checkpoints/<run>.ckpt")
     return p.parse_args(argv)
 
 
-def latest_ckpt(d):
-    files = glob.glob(os.path.join(d, "giter-*.ckpt"))
-    if not files:
-        return None
-    return max(files, key=lambda f: int(os.path.basename(f)[6:-5]))
+class FrameStream:
+    """Frames k, k+1, ... in order; made inline or by a pool with a bounded number of frames in flight."""
+
+    def __init__(self, args, k0):
+        self.args, self.k = args, k0
+        self.pool, self.q = None, deque()
+        if args.workers > 0:
+            import multiprocessing as mp
+            self.pool = mp.get_context("spawn").Pool(args.workers)
+            for _ in range(2 * args.workers):
+                self._submit()
+
+    def _seed(self, k):
+        return self.args.seed * 1_000_003 + self.args.data_offset + k
+
+    def _submit(self):
+        k = self.k + len(self.q)
+        self.q.append(self.pool.apply_async(make_frame, (self._seed(k), FRAME_H, FRAME_W)))
+
+    def next(self):
+        if self.pool is None:
+            f = make_frame(self._seed(self.k), FRAME_H, FRAME_W)
+        else:
+            f = self.q.popleft().get()
+            self._submit()
+        self.k += 1
+        return f
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.terminate()
 
 
-def sample(args, step, cache):
-    k = step // CROPS_PER_FRAME
-    if cache.get("k") != k:
-        cache["k"] = k
-        cache["f"] = make_frame(args.seed * 1_000_003 + k, FRAME_H, FRAME_W)
-    f = cache["f"]
+def crop(args, step, f, device):
     rng = np.random.default_rng([args.seed, step])
     ch, cw = args.crop
     y0 = int(rng.integers(0, FRAME_H - ch + 1))
@@ -78,99 +118,203 @@ def sample(args, step, cache):
     sl = (slice(y0, y0 + ch), slice(x0, x0 + cw))
 
     def img(a):
-        return torch.from_numpy(np.ascontiguousarray(a[sl].transpose(2, 0, 1)) / 255.0).float()[None]
+        return torch.from_numpy(np.ascontiguousarray(a[sl].transpose(2, 0, 1)) / 255.0).float()[None].to(device)
 
     def one(a):
-        return torch.from_numpy(np.ascontiguousarray(a[sl])).float()[None, None]
+        return torch.from_numpy(np.ascontiguousarray(a[sl])).float()[None, None].to(device)
 
     return img(f["left"]), img(f["right"]), one(f["lidar_left"]), one(f["lidar_right"]), one(f["disp"])
 
 
-def save_ckpt(d, model, opt, step, train_s):
-    path = os.path.join(d, "giter-%d.ckpt" % step)
-    torch.save({"model": model.state_dict(), "optim": opt.state_dict(), "epoch": 0, "global_step": step,
-                "train_seconds": train_s}, path + ".tmp")
+def save_ckpt(path, model, opt, step, train_s):
+    """One checkpoint file, replaced atomically (write to .tmp, then rename)."""
+    st = {"model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+          "optim": opt.state_dict(), "epoch": 0, "global_step": step, "train_seconds": train_s}
+    torch.save(st, path + ".tmp")
     os.replace(path + ".tmp", path)
-    for old in glob.glob(os.path.join(d, "giter-*.ckpt")):
-        if old != path and os.path.basename(old) != os.path.basename(path):
-            if int(os.path.basename(old)[6:-5]) < step - 1:
-                keep_every = 1000
-                if int(os.path.basename(old)[6:-5]) % keep_every != 0:
-                    os.remove(old)
     return path
+
+
+def heldout_frames(root):
+    from pngio import read_png
+    out = []
+    for d in sorted(glob.glob(os.path.join(root, "*", ""))):
+        rd = lambda n: read_png(os.path.join(d, n))  # noqa: E731
+        out.append(dict(left=rd("left.png"), right=rd("right.png"), disp=rd("disp_gt.png") / 256.0,
+                        noc=rd("disp_noc.png") / 256.0, ll=rd("lidar_left.png") / 256.0,
+                        lr=rd("lidar_right.png") / 256.0))
+    return out
+
+
+def validate(model, frames, device):
+    """Per-image means over the held-out frames (eval mode): EPE / bad-3 / err_3px on all and non-occluded GT,
+    and the disagreement with the input LiDAR (bad-3 at the input points)."""
+    model.eval()
+    rows = []
+    with torch.no_grad():
+        for f in frames:
+            t = lambda x: torch.from_numpy(np.ascontiguousarray(x)).float().to(device)  # noqa: E731
+            pred = T.forward_train(model, t(f["left"].transpose(2, 0, 1) / 255.0)[None],
+                                   t(f["right"].transpose(2, 0, 1) / 255.0)[None], t(f["ll"])[None, None],
+                                   t(f["lr"])[None, None])[0, 0].float().cpu().numpy()
+            r = {}
+            for key in ("disp", "noc", "ll"):
+                g = f[key]
+                v = g > 0
+                e = np.abs(pred[v] - g[v])
+                r[key + "_epe"] = float(e.mean())
+                r[key + "_bad3"] = float((e > 3).mean() * 100)
+                r[key + "_err3"] = float(((e >= 3) & (e >= 0.05 * g[v])).mean() * 100)
+            rows.append(r)
+    model.train()
+    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+
+
+STOP = []
+
+
+def _sigterm(signum, frame):
+    # finish the iteration in progress, then save and stop (raising here could interrupt the frame pool)
+    STOP.append(signum)
 
 
 def main(argv=None):
     args = get_args(argv)
+    import signal
+    signal.signal(signal.SIGTERM, _sigterm)
     torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    if device.type == "cuda":
+        torch.backends.cuda.matmul.allow_tf32 = True
+        torch.backends.cudnn.allow_tf32 = True
+        torch.backends.cudnn.benchmark = True
     widths = dict(F=args.F, c1=args.c1, c2=args.c2, c3=args.c3, maxdisp=args.maxdisp)
-    ckdir = os.path.join(HERE, "ckpt", args.run)
-    os.makedirs(ckdir, exist_ok=True)
     model = T.build(args.variant, widths, seed=args.seed).train()
-    T.CL = True
+    T.CL = device.type == "cpu"
     for m in model.modules():
-        if isinstance(m, (torch.nn.Conv3d, torch.nn.ConvTranspose3d)):
+        if isinstance(m, (torch.nn.Conv3d, torch.nn.ConvTranspose3d)) and T.CL:
             m.to(memory_format=torch.channels_last_3d)
-    opt = torch.optim.RMSprop(model.parameters(), lr=args.lr, alpha=0.9)
     step, train_s = 0, 0.0
-    ck = latest_ckpt(ckdir)
-    if ck:
+    ck = args.ckpt or os.path.join(HERE, "checkpoints", args.run + ".ckpt")
+    os.makedirs(os.path.dirname(os.path.abspath(ck)), exist_ok=True)
+    base = os.path.splitext(ck)[0]
+    hist = base + ".history"
+    os.makedirs(hist, exist_ok=True)
+    st = None
+    if os.path.exists(ck):
         st = torch.load(ck, map_location="cpu", weights_only=True)
         model.load_state_dict(st["model"])
-        opt.load_state_dict(st["optim"])
         step, train_s = int(st["global_step"]), float(st["train_seconds"])
         print("resumed from %s (step %d, %.1f min)" % (ck, step, train_s / 60), flush=True)
-    log_path = os.path.join(ckdir, "log.csv")
-    new_log = not os.path.exists(log_path)
-    logf = open(log_path, "a", newline="")
-    log = csv.writer(logf)
-    if new_log:
-        log.writerow(["step", "train_min", "s_per_iter", "loss_l1", "bad3_pct", "lidar_density_pct"])
-    meta = dict(variant=args.variant, widths=widths, crop=args.crop, seed=args.seed, lr=args.lr)
-    exported_early = train_s >= args.export_early_min * 60
+    elif args.init:
+        from safetensors import safe_open
+        from safetensors.torch import load_file
+        model.load_state_dict(load_file(args.init), strict=True)
+        with safe_open(args.init, "pt") as f:
+            md = f.metadata() or {}
+        step = int(md.get("iterations", 0))
+        train_s = float(md.get("train_minutes", 0)) * 60
+        print("initialised from %s (its step %d, %.1f min)" % (args.init, step, train_s / 60), flush=True)
+    model.to(device)
+    opt = torch.optim.RMSprop(model.parameters(), lr=args.lr, alpha=0.9)
+    if st is not None:
+        opt.load_state_dict(st["optim"])
+    logs = {}
+    for name, head in (("log", ["step", "train_min", "s_per_iter", "loss_l1", "bad3_pct", "lidar_density_pct"]),
+                       ("val", ["step", "train_min", "disp_epe", "disp_bad3", "disp_err3", "noc_epe", "noc_bad3",
+                                "noc_err3", "ll_epe", "ll_bad3", "ll_err3"])):
+        path = "%s.%s.csv" % (base, name)
+        new = not os.path.exists(path)
+        fh = open(path, "a", newline="")
+        w = csv.writer(fh)
+        if new:
+            w.writerow(head)
+        logs[name] = (fh, w)
+    meta = dict(variant=args.variant, widths=widths, crop=args.crop, seed=args.seed, lr=args.lr,
+                crops_per_frame=args.crops_per_frame, data_offset=args.data_offset)
+    val_frames = heldout_frames(args.heldout) if args.val_every > 0 else []
+    best_path = os.path.join(hist, "best.safetensors")
+    best_epe = float("inf")
+    if os.path.exists(best_path):
+        from safetensors import safe_open
+        with safe_open(best_path, "pt") as f:
+            best_epe = float((f.metadata() or {}).get("heldout_epe", "inf"))
+
+    def export(path, stage, extra=None):
+        E.export_model(model, path, dict(meta, iterations=step, train_minutes=round(train_s / 60, 1), stage=stage,
+                                         **(extra or {})))
+
+    def val_and_snapshot():
+        nonlocal best_epe
+        v = validate(model, val_frames, device)
+        logs["val"][1].writerow([step, "%.2f" % (train_s / 60)] + ["%.4f" % v[k] for k in (
+            "disp_epe", "disp_bad3", "disp_err3", "noc_epe", "noc_bad3", "noc_err3", "ll_epe", "ll_bad3",
+            "ll_err3")])
+        logs["val"][0].flush()
+        snap = os.path.join(hist, "step-%d.safetensors" % step)
+        export(snap, "snapshot", dict(heldout_epe="%.4f" % v["disp_epe"]))
+        msg = "held-out at step %d: EPE %.3f bad3 %.2f%% (noc EPE %.3f), input-LiDAR bad3 %.2f%%" % (
+            step, v["disp_epe"], v["disp_bad3"], v["noc_epe"], v["ll_bad3"])
+        if v["disp_epe"] < best_epe:
+            best_epe = v["disp_epe"]
+            shutil.copyfile(snap, best_path + ".tmp")
+            os.replace(best_path + ".tmp", best_path)
+            msg += "  (best so far)"
+        print(msg, flush=True)
+
+    stream = FrameStream(args, step // args.crops_per_frame)
+    frame, frame_k = None, -1
     last_ck = time.time()
-    cache = {}
     avg = []
-    while train_s < args.minutes * 60 and step < args.max_iters:
-        t0 = time.time()
-        l, r, sl, sr, gt = sample(args, step, cache)
-        out = T.forward_train(model, l, r, sl, sr)
-        valid = gt > 0
-        err = (out - gt).abs()[valid]
-        loss = err.mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        step += 1
-        dt = time.time() - t0
-        train_s += dt
-        with torch.no_grad():
-            g = gt[valid]
-            bad3 = ((err >= 3) & (err >= 0.05 * g)).float().mean().item() * 100
-        avg.append((loss.item(), bad3, dt))
-        if step % 25 == 0:
-            a = np.mean(avg, 0)
-            log.writerow([step, "%.2f" % (train_s / 60), "%.3f" % a[2], "%.4f" % a[0], "%.2f" % a[1],
-                          "%.2f" % (100 * (sl > 0).float().mean().item())])
-            logf.flush()
-            print("step %d  %.1f min  %.2f s/it  L1 %.3f  bad3 %.1f%%" % (step, train_s / 60, a[2], a[0], a[1]),
-                  flush=True)
-            avg = []
-        if time.time() - last_ck > args.ckpt_min * 60:
-            save_ckpt(ckdir, model, opt, step, train_s)
-            last_ck = time.time()
-        if args.export and not exported_early and train_s >= args.export_early_min * 60:
-            E.export_model(model, args.export, dict(meta, iterations=step, train_minutes=round(train_s / 60, 1),
-                                                    stage="intermediate"))
-            exported_early = True
-            print("exported intermediate weights to %s" % args.export, flush=True)
-    path = save_ckpt(ckdir, model, opt, step, train_s)
-    print("final checkpoint %s" % path, flush=True)
+    if val_frames and step > 0 and not glob.glob(os.path.join(hist, "step-%d.safetensors" % step)):
+        val_and_snapshot()
+    try:
+        while train_s < args.minutes * 60 and step < args.max_iters and not STOP:
+            t0 = time.time()
+            k = step // args.crops_per_frame
+            while frame_k < k:
+                frame, frame_k = stream.next(), stream.k - 1
+            l, r, sl, sr, gt = crop(args, step, frame, device)
+            out = T.forward_train(model, l, r, sl, sr)
+            valid = gt > 0
+            err = (out - gt).abs()[valid]
+            loss = err.mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            dt = time.time() - t0
+            train_s += dt
+            with torch.no_grad():  # the log's bad3_pct: |e| >= 3 px and >= 5% (the authors' err_3px)
+                g = gt[valid]
+                bad3 = ((err >= 3) & (err >= 0.05 * g)).float().mean().item() * 100
+            avg.append((loss.item(), bad3, dt))
+            if step % 25 == 0:
+                a = np.mean(avg, 0)
+                logs["log"][1].writerow([step, "%.2f" % (train_s / 60), "%.3f" % a[2], "%.4f" % a[0],
+                                         "%.2f" % a[1], "%.2f" % (100 * (sl > 0).float().mean().item())])
+                logs["log"][0].flush()
+                print("step %d  %.1f min  %.2f s/it  L1 %.3f  bad3 %.1f%%" % (step, train_s / 60, a[2], a[0],
+                                                                            a[1]), flush=True)
+                avg = []
+            if val_frames and step % args.val_every == 0:
+                val_and_snapshot()
+            if time.time() - last_ck > args.ckpt_min * 60:
+                save_ckpt(ck, model, opt, step, train_s)
+                last_ck = time.time()
+    finally:
+        stream.close()
+        path = save_ckpt(ck, model, opt, step, train_s)
+        print("checkpoint %s (step %d)" % (path, step), flush=True)
+    if val_frames and step % args.val_every != 0:
+        val_and_snapshot()
     if args.export:
-        E.export_model(model, args.export, dict(meta, iterations=step, train_minutes=round(train_s / 60, 1),
-                                                stage="final"))
+        export(args.export, "final")
         print("exported %s" % args.export, flush=True)
-    logf.close()
+    for fh, _ in logs.values():
+        fh.close()
 
 
 if __name__ == "__main__":

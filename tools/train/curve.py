@@ -1,0 +1,138 @@
+#!/usr/bin/env python3
+"""Learning curve: synthetic held-out error and real-frame errors against training iterations.
+
+Reads each run's held-out log (tools/train/checkpoints/<run>.val.csv, written by train.py every --val-every
+iterations) and scores the snapshots train.py exported (<run>.history/step-N.safetensors) on the real frames with
+the project's own `ccvnorm eval` (the KITTI frame with its sweep held out by tiles:64:0, Motorcycle with no scored
+pixel in the input). Real-frame results are cached in weights/learning_curve.csv, so a later call only scores new
+snapshots (the snapshots themselves are not committed). The two baselines are drawn as lines from
+weights/real_eval.json (tools/real_eval.py).
+
+    python3 tools/train/curve.py [--runs full gcnet] [--every 1] [--bin target/release/ccvnorm]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import json
+import os
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(os.path.dirname(HERE))
+CK = os.path.join(HERE, "checkpoints")
+REAL = [("kitti", "data/kitti", "kitti-velodyne", "tiles:64:0"),
+        ("motorcycle", "data/middlebury-motorcycle", "middlebury", "none")]
+CURVE = os.path.join(ROOT, "weights", "learning_curve.csv")
+FIELDS = ["run", "step", "frame", "holdout", "bad_3px", "mae_px", "err_3px", "input_bad_3px"]
+
+
+def read_val(run):
+    path = os.path.join(CK, run + ".val.csv")
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [dict(r) for r in csv.DictReader(f)]
+
+
+def score(binary, weights, ds, layout, holdout, out):
+    cmd = [binary, "eval", "--dataset", ds, "--layout", layout, "--holdout", holdout, "--weights", weights,
+           "--out", out]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit("failed: %s\n%s%s" % (" ".join(cmd), p.stdout, p.stderr))
+    with open(os.path.join(ROOT, out, "metrics.json")) as f:
+        return json.load(f)["mean"]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", nargs="+", default=["full", "gcnet"])
+    ap.add_argument("--every", type=int, default=1, help="score every Nth snapshot on the real frames")
+    ap.add_argument("--bin", default="target/release/ccvnorm")
+    ap.add_argument("--out", default="out/curve")
+    ap.add_argument("--no-real", action="store_true", help="only redraw from what is cached")
+    a = ap.parse_args(argv)
+    cached = {}
+    if os.path.exists(CURVE):
+        with open(CURVE) as f:
+            for r in csv.DictReader(f):
+                cached[(r["run"], int(r["step"]), r["frame"])] = r
+    if not a.no_real:
+        for run in a.runs:
+            snaps = sorted(glob.glob(os.path.join(CK, run + ".history", "step-*.safetensors")),
+                           key=lambda p: int(os.path.basename(p)[5:-12]))
+            for i, s in enumerate(snaps):
+                step = int(os.path.basename(s)[5:-12])
+                if i % a.every and i != len(snaps) - 1:
+                    continue
+                for name, ds, layout, ho in REAL:
+                    if (run, step, name) in cached:
+                        continue
+                    m = score(a.bin, s, ds, layout, ho, os.path.join(a.out, "%s_%d_%s" % (run, step, name)))
+                    cached[(run, step, name)] = dict(run=run, step=step, frame=name, holdout=ho,
+                                                     **{k: m[k] for k in FIELDS[4:]})
+                    print(run, step, name, "bad-3 %.2f%% MAE %.3f" % (100 * m["bad_3px"], m["mae_px"]), flush=True)
+                    rows = sorted(cached.values(), key=lambda r: (r["run"], int(r["step"]), r["frame"]))
+                    with open(CURVE + ".tmp", "w", newline="") as f:
+                        w = csv.DictWriter(f, FIELDS)
+                        w.writeheader()
+                        w.writerows(rows)
+                    os.replace(CURVE + ".tmp", CURVE)
+    plot(a.runs, cached)
+
+
+def plot(runs, cached):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    base = {}
+    rj = os.path.join(ROOT, "weights", "real_eval.json")
+    if os.path.exists(rj):
+        with open(rj) as f:
+            base = json.load(f)
+    fig, ax = plt.subplots(1, 3, figsize=(16, 4.6))
+    colors = {"full": "tab:red", "gcnet": "tab:blue"}
+    for run in runs:
+        v = read_val(run)
+        if v:
+            st = [int(r["step"]) for r in v]
+            ax[0].plot(st, [float(r["disp_epe"]) for r in v], "-o", ms=3, color=colors.get(run),
+                       label="%s: EPE px" % run)
+            ax[0].plot(st, [float(r["disp_bad3"]) / 10 for r in v], "--", color=colors.get(run),
+                       label="%s: bad-3 %% / 10" % run)
+    ax[0].set_title("synthetic held-out (8 frames, 256x512)")
+    ax[0].set_xlabel("training iteration")
+    ax[0].legend(fontsize=8)
+    ax[0].grid(alpha=0.3)
+    for k, (name, title, col) in enumerate([("kitti", "KITTI frame, LiDAR held out by tiles:64:0",
+                                             "KITTI frame, hold-out tiles:64:0"),
+                                            ("motorcycle", "Motorcycle, no scored pixel in the input",
+                                             "Motorcycle, hold-out none")]):
+        axk = ax[k + 1]
+        for run in runs:
+            pts = sorted((int(r["step"]), float(r["bad_3px"]) * 100) for (rn, s, fr), r in cached.items()
+                         if rn == run and fr == name)
+            if pts:
+                axk.plot([p[0] for p in pts], [p[1] for p in pts], "-o", ms=3, color=colors.get(run),
+                         label="%s (ccvnorm eval)" % run)
+        for label, style in (("LiDAR only: nearest input point", "k--"), ("stereo only: OpenCV SGBM", "g:")):
+            r = base.get("%s | %s" % (label, col))
+            if r:
+                axk.axhline(100 * r["bad_3px"], linestyle=style[1:], color=style[0], label=label)
+        axk.set_title(title)
+        axk.set_xlabel("training iteration")
+        axk.set_ylabel("bad-3 % (|e| > 3 px)")
+        axk.legend(fontsize=8)
+        axk.grid(alpha=0.3)
+    fig.tight_layout()
+    out = os.path.join(ROOT, "weights", "learning_curve.png")
+    fig.savefig(out, dpi=90)
+    print("wrote", out, CURVE)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
