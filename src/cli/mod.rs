@@ -1,6 +1,7 @@
 //! The subcommands of the `ccvnorm` binary that work on files: `infer`, `eval` and `demo`.
 //!
-//! - [`common`]: device selection, crops, weights lookup, the per-frame input ([`common::StereoInput`]) and
+//! - [`device`]: device selection, activation storage, tuning and its cache.
+//! - [`common`]: crops, weights lookup, the per-frame input ([`common::StereoInput`]) and
 //!   running it through the engine.
 //! - [`infer`]: one stereo pair (+ LiDAR) → disparity/depth/colour/point-cloud files.
 //! - [`layout`]: the data-set layouts `eval` understands.
@@ -9,6 +10,7 @@
 
 pub mod common;
 pub mod demo;
+pub mod device;
 pub mod eval;
 pub mod infer;
 pub mod layout;

@@ -7,8 +7,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use super::fold::HostModel;
-use super::graph::Op;
-use super::graph::{Graph, GraphOptions, Layout};
+use super::graph::{Graph, GraphOptions};
 use super::plan::{DeviceWeights, MemoryPlan, Plan};
 use super::topology::{self, Shape};
 use super::weights::{self, ModelSpec, SafetensorsFile, StateDict, WeightSource};
@@ -17,16 +16,12 @@ use crate::gpu::Gpu;
 use crate::kernels::{conv2d, conv3d, costconv, deconv3d};
 use crate::kernels::{IntoKernels, Kernels};
 
-/// One stereo frame: planar RGB in [0, 1] (`[3][h][w]`), and sparse disparity maps in pixels
-/// (`[h][w]`, 0 = invalid) for the LiDAR variants.
-pub struct Frame<'a> {
-    pub width: u32,
-    pub height: u32,
-    pub left_rgb: &'a [f32],
-    pub right_rgb: &'a [f32],
-    pub left_sd: Option<&'a [f32]>,
-    pub right_sd: Option<&'a [f32]>,
-}
+mod frame;
+mod tune;
+
+use frame::dumps;
+pub use frame::{Dump, Frame, MIN_SIDE};
+pub use tune::{tune_from_env, TuneRow};
 
 /// A submitted frame; pass it to [`Engine::collect`]. It owns what collecting needs (the staging
 /// buffer its disparity is copied into, and its submission), so nothing the engine does to its plans
@@ -38,13 +33,6 @@ pub struct Ticket {
     width: u32,
     staging: wgpu::Buffer,
     submission: wgpu::SubmissionIndex,
-}
-
-/// An intermediate tensor from a debug run, in PyTorch NCDHW order.
-pub struct Dump {
-    pub name: String,
-    pub shape: Vec<usize>,
-    pub data: Vec<f32>,
 }
 
 /// Plans are per frame size and activation storage.
@@ -64,9 +52,6 @@ struct Prepared {
     /// Staging buffers returned by collected tickets, for the next frames.
     spare: Vec<wgpu::Buffer>,
 }
-
-/// The smallest input side the network accepts.
-pub const MIN_SIDE: u32 = 32;
 
 /// How the activations of the cost-volume network (l19 to l37, the 3D tensors that hold almost all
 /// of a frame's memory and traffic) are stored. Arithmetic is f32 either way; the 2D features, the
@@ -98,11 +83,6 @@ impl Storage {
     }
 }
 
-/// `CCVNORM_TUNE` is set to anything but empty or `0`: tune on the first frame ([`Engine::tune`]).
-pub fn tune_from_env() -> bool {
-    std::env::var("CCVNORM_TUNE").is_ok_and(|v| !v.is_empty() && v != "0")
-}
-
 impl std::str::FromStr for Storage {
     type Err = GpuError;
     fn from_str(s: &str) -> Result<Storage, GpuError> {
@@ -126,20 +106,6 @@ pub struct Engine {
     auto_tune: bool,
     /// Frame sizes (and storage) already tuned, with what tuning found.
     tuned: HashMap<(u32, u32, Storage), Vec<TuneRow>>,
-}
-
-/// What [`Engine::tune`] measured for one layer shape: the default row block's time and the best
-/// one's (device time where the device has timestamp queries, else wall clock; median of 3).
-#[derive(Clone, Debug)]
-pub struct TuneRow {
-    /// The ops with this shape (`l20`, `l23+l26`...).
-    pub layers: String,
-    pub default_xb: u32,
-    pub default_ms: f64,
-    pub best_xb: u32,
-    pub best_ms: f64,
-    /// Every row block tried, with its time.
-    pub tried: Vec<(u32, f64)>,
 }
 
 impl Engine {
@@ -273,131 +239,6 @@ impl Engine {
         })
     }
 
-    /// With `on`, the first frame of each size first runs [`Engine::tune`] on itself.
-    pub fn set_auto_tune(&mut self, on: bool) {
-        self.auto_tune = on;
-    }
-
-    /// Frame sizes (with storage) this engine has tuned.
-    pub fn tuned_sizes(&self) -> usize {
-        self.tuned.len()
-    }
-
-    /// What tuning measured for frames of `h x w` at the current storage, if they were tuned.
-    pub fn tune_report(&self, h: u32, w: u32) -> Option<&[TuneRow]> {
-        self.tuned.get(&(h, w, self.storage)).map(|v| v.as_slice())
-    }
-
-    /// Tunes the register blocking of the 3D convs for this device: runs `f` once, then times every
-    /// conv3d / transposed-conv layer shape of the frame's plan (on the frame's own activations) with
-    /// the row blocks its kernel supports (a hill climb from the default: neighbours are tried while
-    /// they are faster), keeps the fastest where it beats the default heuristic by more than 3%
-    /// (noise), and records the choice in the kernel library ([`Kernels::set_row_block`]), so every
-    /// later plan of any engine sharing the library uses it. The outputs are the same either way (each output's
-    /// sum runs in the same order); only the time changes.
-    pub fn tune(&mut self, f: &Frame) -> Result<Vec<TuneRow>, ModelError> {
-        use crate::kernels::{Io, TuneKey};
-        let key = (f.height, f.width, self.storage);
-        self.tuned.insert(key, Vec::new()); // no recursion through the frame below
-        self.infer(f)?;
-        let gpu = self.gpu.clone();
-        let plan = &self.plans[&key].plan;
-        let buf = |t: usize| plan.tensor(t);
-        let mut seen: Vec<(TuneKey, usize)> = Vec::new();
-        let mut rows: Vec<TuneRow> = Vec::new();
-        for op in &plan.graph.ops {
-            let (l, input, out) = match op {
-                Op::Conv3d { w, input, out, .. } | Op::Deconv3d { w, input, out, .. } => {
-                    (*w, *input, *out)
-                }
-                _ => continue,
-            };
-            let ocb = self.weights.conv3d[topology::index(l)].ocb;
-            let io = Io::of(&buf(input), &buf(out));
-            let tk = match op {
-                Op::Conv3d { s, .. } => conv3d::tune_key(s, ocb, io),
-                Op::Deconv3d { s, .. } => deconv3d::tune_key(s, ocb, io),
-                _ => unreachable!("matched above"),
-            };
-            let label = format!("l{l}");
-            if let Some(&(_, i)) = seen.iter().find(|(k, _)| *k == tk) {
-                rows[i].layers.push_str(&format!("+{label}"));
-                continue;
-            }
-            let default_xb = tk.default_row_block();
-            // hill climb from the default over the candidates (each compiles a pipeline, and the
-            // small row blocks of the big layers take seconds): step to a neighbour while it is faster
-            let cands = tk.candidates();
-            let mut tried: Vec<(u32, f64)> = Vec::new();
-            let time = |xb: u32, tried: &mut Vec<(u32, f64)>| -> Result<f64, ModelError> {
-                if let Some(&(_, t)) = tried.iter().find(|(x, _)| *x == xb) {
-                    return Ok(t);
-                }
-                gpu.set_row_block(tk, Some(xb));
-                let steps = super::plan::record_op(&gpu, op, &buf, &self.weights)?;
-                let t = gpu.median_run(&steps, 2)? * 1e3;
-                tried.push((xb, t));
-                Ok(t)
-            };
-            let climb = |tried: &mut Vec<(u32, f64)>| -> Result<(), ModelError> {
-                let mut at = cands.iter().position(|&x| x == default_xb).unwrap_or(0);
-                let mut t_at = time(cands[at], tried)?;
-                for dir in [-1i64, 1] {
-                    loop {
-                        let next = at as i64 + dir;
-                        if next < 0 || next >= cands.len() as i64 {
-                            break;
-                        }
-                        let t = time(cands[next as usize], tried)?;
-                        if t < t_at {
-                            at = next as usize;
-                            t_at = t;
-                        } else {
-                            break;
-                        }
-                    }
-                }
-                Ok(())
-            };
-            if let Err(e) = climb(&mut tried) {
-                // leave this layer on its default, and the plans to be recorded again
-                gpu.set_row_block(tk, None);
-                self.retire(|_| true);
-                return Err(e);
-            }
-            tried.sort_by_key(|t| t.0);
-            let default_ms = tried
-                .iter()
-                .find(|(x, _)| *x == default_xb)
-                .map_or(f64::INFINITY, |t| t.1);
-            let (best_xb, best_ms) =
-                tried
-                    .iter()
-                    .copied()
-                    .fold((default_xb, default_ms), |b, t| {
-                        if t.1 < 0.97 * b.1 {
-                            t
-                        } else {
-                            b
-                        }
-                    });
-            gpu.set_row_block(tk, (best_xb != default_xb).then_some(best_xb));
-            seen.push((tk, rows.len()));
-            rows.push(TuneRow {
-                layers: label,
-                default_xb,
-                default_ms,
-                best_xb,
-                best_ms,
-                tried,
-            });
-        }
-        // later frames re-record with the tuned blocks (plans with a frame in flight once it is collected)
-        self.retire(|_| true);
-        self.tuned.insert(key, rows.clone());
-        Ok(rows)
-    }
-
     /// Selects the activation storage of the frames that follow (the other storage's plans are dropped
     /// once idle). f16
     /// needs the adapter's SHADER_F16; without it this is an error naming the adapter.
@@ -467,55 +308,6 @@ impl Engine {
             .macs()
     }
 
-    fn check_frame(&self, f: &Frame) -> Result<(), ModelError> {
-        let bad = |m: String| Err(ModelError::Input(m));
-        if f.width < MIN_SIDE || f.height < MIN_SIDE {
-            return bad(format!(
-                "frame is {}x{}; the network needs at least {MIN_SIDE}x{MIN_SIDE}",
-                f.width, f.height
-            ));
-        }
-        let n = f.width as usize * f.height as usize;
-        for (name, v) in [("left_rgb", f.left_rgb), ("right_rgb", f.right_rgb)] {
-            if v.len() != 3 * n {
-                return bad(format!(
-                    "{name} holds {} values, expected 3x{}x{}",
-                    v.len(),
-                    f.height,
-                    f.width
-                ));
-            }
-            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-                return bad(format!("{name} has a non-finite value at index {i}"));
-            }
-        }
-        if self.spec.variant.uses_lidar() {
-            for (name, v) in [("left_sd", f.left_sd), ("right_sd", f.right_sd)] {
-                let Some(v) = v else {
-                    return bad(format!(
-                        "the {} model needs {name}",
-                        self.spec.variant.name()
-                    ));
-                };
-                if v.len() != n {
-                    return bad(format!(
-                        "{name} holds {} values, expected {}x{}",
-                        v.len(),
-                        f.height,
-                        f.width
-                    ));
-                }
-                if let Some(i) = v.iter().position(|x| !x.is_finite() || *x < 0.0) {
-                    return bad(format!(
-                        "{name} has an invalid disparity {} at pixel {i} (must be finite and >= 0)",
-                        v[i]
-                    ));
-                }
-            }
-        }
-        Ok(())
-    }
-
     /// Drops the idle plans `which` selects; the ones with a frame in flight are marked stale and
     /// dropped when their last ticket is collected.
     fn retire(&mut self, which: impl Fn(&PlanKey) -> bool) {
@@ -583,7 +375,11 @@ impl Engine {
 
     /// Pads and uploads a frame: RGB replicated at the bottom/right edges, LiDAR padded with 0 (invalid).
     fn upload(&self, p: &Plan, f: &Frame) -> Result<(), GpuError> {
-        upload(&self.gpu, &self.spec, p, f)
+        frame::upload(&self.gpu, &self.spec, p, f)
+    }
+
+    fn check_frame(&self, f: &Frame) -> Result<(), ModelError> {
+        frame::check(&self.spec, f)
     }
 
     /// Uploads a frame and submits all its work in one submission; returns at once.
@@ -608,9 +404,9 @@ impl Engine {
         }
         let staging = match prep.spare.pop() {
             Some(b) => b,
-            None => staging(&self.gpu, h, w)?,
+            None => frame::staging(&self.gpu, h, w)?,
         };
-        match run_frame(&self.gpu, &self.spec, &prep.plan, f, &staging) {
+        match frame::run(&self.gpu, &self.spec, &prep.plan, f, &staging) {
             Ok(submission) => {
                 prep.in_flight += 1;
                 Ok(Ticket {
@@ -687,146 +483,13 @@ impl Engine {
         // the next frame records it again
         self.retire(|k| k.0 == h && k.1 == w);
         let p = &self.record(h, w, false)?;
-        let staging = staging(&self.gpu, h, w)?;
-        let idx = run_frame(&self.gpu, &self.spec, p, f, &staging)?;
+        let staging = frame::staging(&self.gpu, h, w)?;
+        let idx = frame::run(&self.gpu, &self.spec, p, f, &staging)?;
         let bytes = self
             .gpu
             .map_read_after(&staging, h as usize * w as usize * 4, Some(idx))?;
         let disp = bytemuck::pod_collect_to_vec(&bytes);
-        let mut dumps = Vec::new();
-        for (t, info) in p.graph.tensors.iter().enumerate() {
-            let data = if info.elem == 2 {
-                self.gpu
-                    .read_f16(p.tensor(t).buf, p.tensor(t).base, (info.bytes / 2) as usize)?
-            } else {
-                self.gpu
-                    .read_f32(p.tensor(t).buf, p.tensor(t).base, (info.bytes / 4) as usize)?
-            };
-            match info.layout {
-                Layout::Nchw { n, c, h, w } => {
-                    if info.name == "feat" {
-                        for (v, side) in ["feat_left", "feat_right"].iter().enumerate() {
-                            dumps.push(Dump {
-                                name: side.to_string(),
-                                shape: vec![1, c, h, w],
-                                data: data[v * c * h * w..(v + 1) * c * h * w].to_vec(),
-                            });
-                        }
-                    } else {
-                        dumps.push(Dump {
-                            name: info.name.clone(),
-                            shape: vec![n, c, h, w],
-                            data,
-                        });
-                    }
-                }
-                Layout::Dchw { d, c, h, w } => {
-                    let mut o = vec![0f32; data.len()];
-                    for z in 0..d {
-                        for ch in 0..c {
-                            let src = &data[(z * c + ch) * h * w..][..h * w];
-                            o[(ch * d + z) * h * w..][..h * w].copy_from_slice(src);
-                        }
-                    }
-                    dumps.push(Dump {
-                        name: info.name.clone(),
-                        shape: vec![1, c, d, h, w],
-                        data: o,
-                    });
-                }
-                Layout::Raw => {}
-            }
-        }
+        let dumps = dumps(&self.gpu, p)?;
         Ok((disp, dumps))
     }
-}
-
-/// Pads and uploads a frame: RGB replicated at the bottom/right edges, LiDAR padded with 0 (invalid).
-fn upload(gpu: &Gpu, spec: &ModelSpec, p: &Plan, f: &Frame) -> Result<(), GpuError> {
-    let g = &p.graph;
-    let (hp, wp, h, w) = (
-        g.hp as usize,
-        g.wp as usize,
-        f.height as usize,
-        f.width as usize,
-    );
-    let cin = spec.cin;
-    let mut img = vec![0f32; 2 * cin * hp * wp];
-    for (v, (rgb, sd)) in [(f.left_rgb, f.left_sd), (f.right_rgb, f.right_sd)]
-        .into_iter()
-        .enumerate()
-    {
-        for c in 0..cin {
-            let plane = &mut img[(v * cin + c) * hp * wp..][..hp * wp];
-            for y in 0..hp {
-                for x in 0..wp {
-                    plane[y * wp + x] = if c < 3 {
-                        rgb[(c * h + y.min(h - 1)) * w + x.min(w - 1)]
-                    } else if y < h && x < w {
-                        sd.map_or(0.0, |s| s[y * w + x])
-                    } else {
-                        0.0
-                    };
-                }
-            }
-        }
-    }
-    gpu.write(
-        p.tensor(g.img).buf,
-        p.tensor(g.img).base,
-        bytemuck::cast_slice(&img),
-    )?;
-    if spec.variant.uses_lidar() {
-        let sd = &img[3 * hp * wp..4 * hp * wp];
-        gpu.write(
-            p.tensor(g.sd).buf,
-            p.tensor(g.sd).base,
-            bytemuck::cast_slice(sd),
-        )?;
-    }
-    Ok(())
-}
-
-/// A mappable buffer for one frame's disparity.
-fn staging(gpu: &Gpu, h: u32, w: u32) -> Result<wgpu::Buffer, GpuError> {
-    gpu.scoped("staging", || {
-        gpu.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("disparity staging"),
-            size: (h as u64 * w as u64 * 4).div_ceil(16) * 16,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        })
-    })
-}
-
-/// Uploads a frame and submits all of `plan`'s work and the copy of its disparity into `staging` in
-/// one submission.
-fn run_frame(
-    gpu: &Gpu,
-    spec: &ModelSpec,
-    plan: &Plan,
-    f: &Frame,
-    staging: &wgpu::Buffer,
-) -> Result<wgpu::SubmissionIndex, GpuError> {
-    upload(gpu, spec, plan, f)?;
-    let out = plan.tensor(plan.graph.disparity);
-    let bytes = f.height as u64 * f.width as u64 * 4;
-    gpu.scoped("frame", || {
-        let mut enc = gpu
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("frame"),
-            });
-        {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("ccvnorm"),
-                timestamp_writes: None,
-            });
-            for s in &plan.steps {
-                s.encode(&mut pass);
-            }
-        }
-        enc.copy_buffer_to_buffer(out.buf, out.base, staging, 0, bytes.div_ceil(4) * 4);
-        gpu.queue.submit([enc.finish()])
-    })
 }

@@ -191,22 +191,22 @@ impl Plan {
     }
 }
 
-/// Records one op's dispatches over the tensors `buf` places (a plan's, or any others of the same sizes).
-pub(crate) fn record_op<'b>(
-    gpu: &Kernels,
-    op: &Op,
-    buf: &dyn Fn(usize) -> TRef<'b>,
+/// The tables of CCVNorm layer `layer`.
+fn tables(w: &DeviceWeights, layer: u32) -> &wgpu::Buffer {
+    &w.tables
+        .iter()
+        .find(|(l, _)| *l == layer)
+        .expect("tables of a conditional layer")
+        .1
+}
+
+/// A fused CCVNorm epilogue's conditioning map and tables.
+fn fused<'b>(
     w: &'b DeviceWeights,
-) -> Result<Vec<Step>> {
-    // a fused CCVNorm's conditioning map and tables
-    let table = |layer: u32| {
-        &w.tables
-            .iter()
-            .find(|(l, _)| *l == layer)
-            .expect("tables of a conditional layer")
-            .1
-    };
-    let fused = |c: crate::model::graph::CcvFuse| ccvnorm::Fused {
+    buf: &dyn Fn(usize) -> TRef<'b>,
+    c: crate::model::graph::CcvFuse,
+) -> ccvnorm::Fused<'b> {
+    ccvnorm::Fused {
         mode: c.mode,
         nw: c.nw,
         cond: buf(c.cond),
@@ -217,11 +217,23 @@ pub(crate) fn record_op<'b>(
                 .expect("hoisted tables of a hierarchical layer")
                 .1
         } else {
-            table(c.layer)
+            tables(w, c.layer)
         },
-    };
+    }
+}
+
+/// Records one op's dispatches over the tensors `buf` places (a plan's, or any others of the same sizes).
+pub(crate) fn record_op<'b>(
+    gpu: &Kernels,
+    op: &Op,
+    buf: &dyn Fn(usize) -> TRef<'b>,
+    w: &'b DeviceWeights,
+) -> Result<Vec<Step>> {
     let mut steps = Vec::new();
     match op {
+        Op::Conv3d { .. } | Op::CostConv { .. } | Op::Deconv3d { .. } => {
+            steps.extend(record_3d(gpu, op, buf, w)?);
+        }
         Op::Conv2d {
             s,
             w: wi,
@@ -242,6 +254,88 @@ pub(crate) fn record_op<'b>(
                 *ep,
             )?);
         }
+        Op::CcvHierPrep {
+            layer,
+            c,
+            dc,
+            cells,
+            nw,
+            cond,
+            out,
+        } => {
+            steps.push(ccvnorm::record_hier_prep(
+                gpu,
+                &format!("l{layer}.binsums"),
+                *c,
+                *dc,
+                *cells,
+                *nw,
+                buf(*cond),
+                tables(w, *layer),
+                buf(*out),
+            )?);
+        }
+        Op::Lidar {
+            s,
+            continuous,
+            sd,
+            out,
+        } => {
+            steps.push(lidar::record(
+                gpu,
+                &format!("cond.f{}", s.f),
+                s,
+                *continuous,
+                buf(*sd),
+                buf(*out),
+            )?);
+        }
+        Op::DeconvSoftArgmin {
+            s,
+            input,
+            state,
+            out,
+        } => {
+            steps.extend(soft_argmin::record_fused(
+                gpu,
+                "l37+soft_argmin",
+                s,
+                buf(*input),
+                &w.l37.0,
+                &w.l37.1,
+                buf(*state),
+                buf(*out),
+            )?);
+        }
+        Op::SoftArgmin {
+            s,
+            cost,
+            state,
+            out,
+        } => {
+            steps.extend(soft_argmin::record(
+                gpu,
+                "soft_argmin",
+                s,
+                buf(*cost),
+                buf(*state),
+                buf(*out),
+            )?);
+        }
+    }
+    Ok(steps)
+}
+
+/// [`record_op`] for the 3D convs (conv, cost-volume conv, transposed conv).
+fn record_3d<'b>(
+    gpu: &Kernels,
+    op: &Op,
+    buf: &dyn Fn(usize) -> TRef<'b>,
+    w: &'b DeviceWeights,
+) -> Result<Vec<Step>> {
+    let fused = |c| fused(w, buf, c);
+    let mut steps = Vec::new();
+    match op {
         Op::Conv3d {
             s,
             w: l,
@@ -329,74 +423,7 @@ pub(crate) fn record_op<'b>(
                 ccv.as_ref(),
             )?);
         }
-        Op::CcvHierPrep {
-            layer,
-            c,
-            dc,
-            cells,
-            nw,
-            cond,
-            out,
-        } => {
-            steps.push(ccvnorm::record_hier_prep(
-                gpu,
-                &format!("l{layer}.binsums"),
-                *c,
-                *dc,
-                *cells,
-                *nw,
-                buf(*cond),
-                table(*layer),
-                buf(*out),
-            )?);
-        }
-        Op::Lidar {
-            s,
-            continuous,
-            sd,
-            out,
-        } => {
-            steps.push(lidar::record(
-                gpu,
-                &format!("cond.f{}", s.f),
-                s,
-                *continuous,
-                buf(*sd),
-                buf(*out),
-            )?);
-        }
-        Op::DeconvSoftArgmin {
-            s,
-            input,
-            state,
-            out,
-        } => {
-            steps.extend(soft_argmin::record_fused(
-                gpu,
-                "l37+soft_argmin",
-                s,
-                buf(*input),
-                &w.l37.0,
-                &w.l37.1,
-                buf(*state),
-                buf(*out),
-            )?);
-        }
-        Op::SoftArgmin {
-            s,
-            cost,
-            state,
-            out,
-        } => {
-            steps.extend(soft_argmin::record(
-                gpu,
-                "soft_argmin",
-                s,
-                buf(*cost),
-                buf(*state),
-                buf(*out),
-            )?);
-        }
+        _ => unreachable!("not a 3D conv"),
     }
     Ok(steps)
 }
