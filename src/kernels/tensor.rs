@@ -49,16 +49,7 @@ impl<'a> TRef<'a> {
     /// is then negative, as a wrapping u32 (the shaders subtract it with wrapping u32 arithmetic).
     pub fn window(&self, gpu: &Gpu, lo: u64, hi: u64) -> Window {
         let align = gpu.limits.min_storage_buffer_offset_alignment as u64;
-        let e = self.elem;
-        let start = (self.base + lo * e) / align * align;
-        let end = (self.base + hi * e)
-            .min(self.base + self.bytes)
-            .max(start + 4);
-        Window {
-            offset: start,
-            size: (end - start).div_ceil(4) * 4,
-            elem_off: ((start as i64 - self.base as i64) / e as i64) as i32 as u32,
-        }
+        window_in(self.base, self.bytes, self.elem, align, lo, hi)
     }
     /// Elements `[lo, lo + len)` as a tensor of their own. Its base need not be aligned, so bind it
     /// through [`TRef::window`] only (not `whole` / `first`).
@@ -126,10 +117,30 @@ pub(crate) fn binding_error(gpu: &Gpu, label: &str, need: u64) -> crate::error::
     }
 }
 
+/// [`TRef::window`] of a tensor of `bytes` bytes at `base`, `e` bytes per element, with binding
+/// offsets aligned to `align`.
+fn window_in(base: u64, bytes: u64, e: u64, align: u64, lo: u64, hi: u64) -> Window {
+    let start = (base + lo * e) / align * align;
+    let end = (base + hi * e).min(base + bytes).max(start + 4);
+    Window {
+        offset: start,
+        size: (end - start).div_ceil(4) * 4,
+        elem_off: ((start as i64 - base as i64) / e as i64) as i32 as u32,
+    }
+}
+
 /// Bytes of a window of elements `[lo, hi)` of `elem` bytes each, including the slack of aligning its
 /// start down.
 pub(crate) fn window_bytes(gpu: &Gpu, lo: u64, hi: u64, elem: u64) -> u64 {
-    let align = gpu.limits.min_storage_buffer_offset_alignment as u64;
+    window_bound(
+        gpu.limits.min_storage_buffer_offset_alignment as u64,
+        lo,
+        hi,
+        elem,
+    )
+}
+
+fn window_bound(align: u64, lo: u64, hi: u64, elem: u64) -> u64 {
     (hi - lo) * elem + align
 }
 
@@ -155,6 +166,37 @@ mod tests {
                 next = z0 + k;
             }
             prop_assert_eq!(next, n);
+        }
+
+        /// A window starts aligned, covers the elements asked for (element `i` of the tensor is at
+        /// index `i - elem_off` of the binding, in wrapping u32 arithmetic as the shaders compute it),
+        /// stays inside the buffer's tensor, and is never larger than the planner's bound.
+        #[test]
+        fn windows_cover_their_range_aligned(
+            align_log in 2u32..9,
+            base_units in 0u64..4096,
+            half in any::<bool>(),
+            len in 1u64..5000,
+            a in 0u64..5000,
+            b in 0u64..5000,
+        ) {
+            let (align, e) = (1u64 << align_log, if half { 2 } else { 4 });
+            // a plan places tensors aligned; a view may start at any element of one
+            let base = base_units * e;
+            let bytes = len * e;
+            let (lo, hi) = (a.min(b) % len, (a.max(b) % len) + 1);
+            prop_assume!(lo < hi);
+            let w = window_in(base, bytes, e, align, lo, hi);
+            prop_assert_eq!(w.offset % align, 0);
+            prop_assert_eq!(w.size % 4, 0);
+            prop_assert!(w.offset <= base + lo * e);
+            prop_assert!(w.offset + w.size >= base + hi * e);
+            prop_assert!(w.offset + w.size <= (base + bytes).div_ceil(4) * 4 + 4);
+            prop_assert!(w.size <= window_bound(align, lo, hi, e));
+            for i in [lo, hi - 1] {
+                let idx = (i as u32).wrapping_sub(w.elem_off) as u64;
+                prop_assert_eq!(w.offset + idx * e, base + i * e);
+            }
         }
 
         /// Nothing fits: no slabs.
