@@ -139,6 +139,32 @@ impl HoldOut {
     }
 }
 
+/// Keeps a deterministic fraction `keep` ∈ (0, 1] of a sparse (left, right) LiDAR pair, chosen per left-view
+/// pixel by a fixed hash (a right-view point follows the left pixel it came from, round(x_right + d)), so
+/// that a smaller fraction's points are a subset of a larger one's.
+pub fn thin(left: &DispMap, right: &DispMap, keep: f64) -> (DispMap, DispMap) {
+    let kept = |x: i64, y: i64| unit_hash(0x7A1C_0DE5, x, y, 21) < keep;
+    let mut l = DispMap::zeros(left.width, left.height);
+    for y in 0..left.height {
+        for x in 0..left.width {
+            let d = left.get(x, y);
+            if is_valid(d) && kept(x as i64, y as i64) {
+                l.set(x, y, d);
+            }
+        }
+    }
+    let mut r = DispMap::zeros(right.width, right.height);
+    for y in 0..right.height {
+        for x in 0..right.width {
+            let d = right.get(x, y);
+            if is_valid(d) && kept((x as f64 + d as f64).round_ties_even() as i64, y as i64) {
+                r.set(x, y, d);
+            }
+        }
+    }
+    (l, r)
+}
+
 /// Removes from `gt` every pixel where `input` has a point, so that no scored pixel is in the model's input.
 /// Returns how many ground-truth pixels were removed.
 pub fn exclude_input_pixels(gt: &mut DispMap, input: &DispMap) -> usize {
@@ -481,6 +507,48 @@ mod tests {
         let n = exclude_input_pixels(&mut g2, &sparse);
         assert_eq!(n, sparse.valid_count());
         assert_eq!(g2.valid_count(), gt.valid_count() - n);
+    }
+
+    #[test]
+    fn thinning_keeps_nested_fractions_and_pairs_views() {
+        let (w, h) = (120u32, 50u32);
+        let l = map(w, h, |x, y| {
+            if (x + 3 * y) % 4 == 0 {
+                10.0 + (x % 5) as f32
+            } else {
+                0.0
+            }
+        });
+        let r = map(w, h, |x, y| {
+            let xl = x + 10;
+            if xl < w && (xl + 3 * y) % 4 == 0 {
+                10.0
+            } else {
+                0.0
+            }
+        });
+        let (l1, r1) = thin(&l, &r, 1.0);
+        assert_eq!(
+            (l1.valid_count(), r1.valid_count()),
+            (l.valid_count(), r.valid_count())
+        );
+        let (l5, r5) = thin(&l, &r, 0.5);
+        let (l2, _) = thin(&l, &r, 0.2);
+        let f = l5.valid_count() as f64 / l.valid_count() as f64;
+        assert!((0.4..0.6).contains(&f), "kept {f}");
+        for i in 0..l.data.len() {
+            if l2.data[i] > 0.0 {
+                assert_eq!(l5.data[i], l.data[i], "0.2 is not a subset of 0.5 at {i}");
+            }
+        }
+        // a right point survives exactly when the left point it came from does
+        for y in 0..h {
+            for x in 0..w - 10 {
+                if r.get(x, y) > 0.0 {
+                    assert_eq!(r5.get(x, y) > 0.0, l5.get(x + 10, y) > 0.0, "({x}, {y})");
+                }
+            }
+        }
     }
 
     #[test]

@@ -794,6 +794,28 @@ fn eval_baselines_and_model_score_the_same_held_out_pixels() {
         let v = model["mean"][k].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&v), "{k} = {v}");
     }
+    // a thinner input is scored on the same pixels, with about half the input points
+    let half = eval_json(
+        &with(
+            &common,
+            &[
+                "--method".as_ref(),
+                "lidar-nearest".as_ref(),
+                "--input-fraction".as_ref(),
+                "0.5".as_ref(),
+            ],
+        ),
+        &tmp.path().join("half"),
+    );
+    assert_eq!(half["mean"]["disp_valid_px"].as_u64(), Some(px));
+    let (n1, n5) = (
+        near["mean"]["input_px"].as_f64().unwrap(),
+        half["mean"]["input_px"].as_f64().unwrap(),
+    );
+    assert!(
+        (0.35..0.65).contains(&(n5 / n1)),
+        "{n5} of {n1} input points kept"
+    );
     // complementary phases score disjoint points: together, more than either
     let other = eval_json(
         &[
@@ -835,6 +857,10 @@ fn eval_method_and_holdout_errors_are_clear() {
         &["--holdout must be"],
     );
     assert_fails(&base(&["--method", "files"]), &["--disparity-dir"]);
+    assert_fails(
+        &base(&["--method", "lidar-nearest", "--input-fraction", "0"]),
+        &["--input-fraction must be in (0, 1]"],
+    );
     let empty = tmp.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();
     let e = empty.display().to_string();

@@ -1,15 +1,15 @@
 #!/usr/bin/env python3
 """Error against LiDAR density on the shipped KITTI frame (the paper's Fig. 5), measured with ccvnorm itself.
 
-For each kept fraction of the input LiDAR (0.1 ... 1.0 of the even Velodyne points; the odd points, projected
-into the left view, are the held-out ground truth at every density) it builds the frame with
-`examples/kitti_split`, runs `ccvnorm eval --layout kitti2015 --lidar-format disparity` for every weights file,
-and writes a CSV and a PNG plot (bad-3 % and MAE px against the fraction). The `--baseline` (plain GC-Net) reads no
-LiDAR, so it is evaluated once and drawn as a horizontal line.
+The sweep is split by area (`--holdout`, default tiles:64:0: the held-out tiles are the ground truth and are
+scored, the rest is the input); for each kept fraction of the input points (`ccvnorm eval --input-fraction F`, a
+fixed per-pixel hash, smaller fractions are subsets of larger ones) every weights file and the LiDAR-only nearest
+fill are scored on the same held-out points. GC-Net reads no LiDAR and OpenCV SGBM none either: each is one
+number (SGBM from tools/real_eval.py's output, weights/real_eval.json). Writes density.csv and density.png.
 
-    tools/.venv/bin/python tools/density_sweep.py --out DIR [--weights W1 ...] [--baseline W] [--sgbm BAD3]
+    python3 tools/density_sweep.py --out DIR [--weights W1 ...] [--baseline W] [--fractions 0.25 0.5 1]
 
-Needs `cargo build --release --examples` and VK_DRIVER_FILES (lavapipe) or a GPU; matplotlib for the plot.
+Needs `cargo build --release` and VK_DRIVER_FILES (lavapipe) or a GPU; matplotlib for the plot.
 """
 import argparse
 import csv
@@ -33,36 +33,40 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--weights", nargs="+", default=["weights/ccvnorm_full.safetensors"])
     ap.add_argument("--baseline", default="weights/gcnet.safetensors")
-    ap.add_argument("--fractions", type=float, nargs="+", default=[0.1 * i for i in range(1, 11)])
-    ap.add_argument("--sgbm", type=float, default=23.27,
-                    help="SGBM bad-3 %% on this frame (../shared/data/README.md, against all sweep points)")
+    ap.add_argument("--holdout", default="tiles:64:0")
+    ap.add_argument("--fractions", type=float, nargs="+", default=[0.1, 0.25, 0.5, 0.75, 1.0])
+    ap.add_argument("--real-eval", default=os.path.join(ROOT, "weights", "real_eval.json"))
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
     exe = os.path.join(ROOT, "target/release/ccvnorm")
-    split = os.path.join(ROOT, "target/release/examples/kitti_split")
     rows = []
 
-    def evaluate(d, w, frac, npts):
-        o = os.path.join(d, "eval_" + os.path.basename(w).split(".")[0])
-        run([exe, "eval", "--dataset", d, "--layout", "kitti2015", "--lidar-format", "disparity",
-             "--weights", w, "--out", o])
+    def evaluate(label, extra, frac):
+        o = os.path.join(a.out, "eval_%s_%.2f" % (label, frac))
+        run([exe, "eval", "--dataset", "data/kitti", "--layout", "kitti-velodyne", "--holdout", a.holdout,
+             "--input-fraction", "%g" % frac, "--out", o] + extra)
         mean = json.load(open(os.path.join(o, "metrics.json")))["mean"]
-        r = dict(fraction=round(frac, 2), weights=os.path.basename(w),
-                 bad3=100 * mean["err_3px"], mae=mean["mae_px"], rmse=mean["rmse_px"], points=npts)
+        r = dict(fraction=frac, method=label, bad3=100 * mean["bad_3px"], err3=100 * mean["err_3px"],
+                 mae=mean["mae_px"], rmse=mean["rmse_px"], scored_px=mean["disp_valid_px"],
+                 input_px=mean["input_px"])
         print(r, flush=True)
         return r
 
     base = None
     for frac in a.fractions:
-        d = os.path.join(a.out, "frame_%.1f" % frac)
-        p = run([split, d, "%.3f" % frac])
-        npts = p.stdout.strip().splitlines()[-1] if p.stdout.strip() else ""
+        rows.append(evaluate("lidar-nearest", ["--method", "lidar-nearest"], frac))
         for w in a.weights:
-            rows.append(evaluate(d, w, frac, npts))
+            rows.append(evaluate(os.path.basename(w).split(".")[0], ["--weights", w], frac))
         if base is None and a.baseline:
-            base = evaluate(d, a.baseline, frac, npts)
+            base = evaluate(os.path.basename(a.baseline).split(".")[0], ["--weights", a.baseline], frac)
             base["fraction"] = "any (no LiDAR input)"
             rows.append(base)
+    if len({r["scored_px"] for r in rows}) != 1:
+        sys.exit("the runs were scored on different pixels: %s" % sorted({r["scored_px"] for r in rows}))
+    sgbm = None
+    if os.path.exists(a.real_eval):
+        rj = json.load(open(a.real_eval))
+        sgbm = rj.get("stereo only: OpenCV SGBM | KITTI frame, hold-out %s" % a.holdout)
     with open(os.path.join(a.out, "density.csv"), "w", newline="") as f:
         wr = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
         wr.writeheader()
@@ -71,25 +75,28 @@ def main():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    for w in a.weights:
-        rs = [r for r in rows if r["weights"] == os.path.basename(w)]
-        lab = os.path.basename(w).split(".")[0]
-        ax[0].plot([r["fraction"] for r in rs], [r["bad3"] for r in rs], "o-", label=lab)
-        ax[1].plot([r["fraction"] for r in rs], [r["mae"] for r in rs], "o-", label=lab)
+    for lab in ["lidar-nearest"] + [os.path.basename(w).split(".")[0] for w in a.weights]:
+        rs = [r for r in rows if r["method"] == lab]
+        style = "k.--" if lab == "lidar-nearest" else "o-"
+        name = "LiDAR only: nearest input point" if lab == "lidar-nearest" else lab
+        ax[0].plot([r["fraction"] for r in rs], [r["bad3"] for r in rs], style, label=name)
+        ax[1].plot([r["fraction"] for r in rs], [r["mae"] for r in rs], style, label=name)
     if base:
-        lab = base["weights"].split(".")[0] + " (RGB only)"
+        lab = base["method"] + " (RGB only)"
         ax[0].axhline(base["bad3"], color="C1", ls="-.", label=lab)
         ax[1].axhline(base["mae"], color="C1", ls="-.", label=lab)
-    ax[0].axhline(a.sgbm, color="gray", ls="--", label="OpenCV StereoSGBM (all points)")
-    ax[0].set_ylabel("bad-3 % (held-out LiDAR points)")
-    ax[1].set_ylabel("MAE px (held-out LiDAR points)")
+    if sgbm:
+        ax[0].axhline(100 * sgbm["bad_3px"], color="gray", ls=":", label="OpenCV StereoSGBM")
+        ax[1].axhline(sgbm["mae_px"], color="gray", ls=":", label="OpenCV StereoSGBM")
+    ax[0].set_ylabel("bad-3 % (|e| > 3 px), held-out points")
+    ax[1].set_ylabel("MAE px, held-out points")
     for x in ax:
         x.set_xlabel("fraction of the input LiDAR points kept")
         x.grid(alpha=0.3)
-        x.legend()
-    fig.suptitle("KITTI frame, 352x1216: error against LiDAR density (ccvnorm on lavapipe)")
+        x.legend(fontsize=8)
+    fig.suptitle("KITTI frame, LiDAR held out by %s: error against input density (ccvnorm eval)" % a.holdout)
     fig.tight_layout()
-    fig.savefig(os.path.join(a.out, "density.png"), dpi=110)
+    fig.savefig(os.path.join(a.out, "density.png"), dpi=100)
     print("wrote", os.path.join(a.out, "density.csv"), os.path.join(a.out, "density.png"))
 
 

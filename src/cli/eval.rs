@@ -81,6 +81,11 @@ pub struct EvalArgs {
     /// scored pixel is never in the input.
     #[arg(long)]
     pub score_input_pixels: bool,
+    /// Keep only this fraction (0 < F <= 1) of the input LiDAR points (a fixed hash per pixel; smaller
+    /// fractions are subsets of larger ones), for error-against-density curves. The scored pixels do not
+    /// change: points removed this way are not scored either.
+    #[arg(long, default_value_t = 1.0)]
+    pub input_fraction: f64,
 }
 
 /// `--method`.
@@ -145,6 +150,12 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             None
         }
     };
+    if !(a.input_fraction > 0.0 && a.input_fraction <= 1.0) {
+        bail!(
+            "--input-fraction must be in (0, 1], got {}",
+            a.input_fraction
+        );
+    }
     if a.method != Method::Files && a.disparity_dir.is_some() {
         bail!("--disparity-dir is only used with --method files");
     }
@@ -196,6 +207,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         focal: a.focal_convention,
         holdout,
         score_input_pixels: a.score_input_pixels,
+        input_fraction: a.input_fraction,
     };
 
     // outputs: never over an input
@@ -319,6 +331,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         "model": model.as_ref().map(|m| m.1.variant.name()),
         "holdout": holdout.to_string(),
         "score_input_pixels": a.score_input_pixels,
+        "input_fraction": a.input_fraction,
         "crop": crop.to_string(),
         "device": device,
         "frames": rows,

@@ -15,7 +15,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use ccvnorm::holdout::{exclude_input_pixels, simulate_sensor, HoldOut, SensorParams};
+use ccvnorm::holdout::{exclude_input_pixels, simulate_sensor, thin, HoldOut, SensorParams};
 use ccvnorm::io::{
     self, load_calib, parse_raw_calib, read_raw_calib, Camera, DepthToDisparity, LidarFormat,
     ProjectionOptions, StereoCalib,
@@ -506,6 +506,8 @@ pub struct LoadOptions {
     /// Also score ground-truth pixels that have an input LiDAR point (the authors' protocol); by default
     /// they are not scored.
     pub score_input_pixels: bool,
+    /// The fraction of the input LiDAR kept (1 = all; see [`ccvnorm::holdout::thin`]).
+    pub input_fraction: f64,
 }
 
 /// Loads one frame at full size (no crop), with its LiDAR as disparity and its ground truth.
@@ -614,6 +616,11 @@ pub fn load(f: &FrameFiles, opts: &LoadOptions) -> Result<(StereoInput, Option<S
             }
         }
     }
+    // thinned after the scored pixels are fixed, so that every fraction is scored on the same pixels
+    let lidar = match lidar {
+        Some((l, r)) if opts.input_fraction < 1.0 => Some(thin(&l, &r, opts.input_fraction)),
+        other => other,
+    };
     let (left_sd, right_sd) = match lidar {
         Some((l, r)) => (Some(l), Some(r)),
         None => (None, None),

@@ -58,8 +58,10 @@ for v in categorical_hier gcnet; do
   # the budget is this call's minutes on top of what the checkpoint already holds
   prev=$(python3 -c "import torch,os,sys; p=sys.argv[1]; print(torch.load(p,map_location='cpu',weights_only=True)['train_seconds']/60 if os.path.exists(p) else 0)" "$ck")
   budget=$(python3 -c "import sys; print(float(sys.argv[1]) + float(sys.argv[2]))" "$prev" "$MIN")
-  limit=$(python3 -c "import sys; print(int(float(sys.argv[1]) * 60 + 90))" "$MIN")
-  timeout -k 60 "$limit" python3 tools/train/train.py --run "gpu_$v" --variant "$v" --device "$DEV" \
+  # SIGTERM after MINUTES + 1 min (train.py then saves and stops after the iteration in progress), SIGKILL
+  # 20 s later: with the default 8 min the whole call stays under the device tool's 10-minute limit
+  limit=$(python3 -c "import sys; print(int(float(sys.argv[1]) * 60 + 60))" "$MIN")
+  timeout -k 20 "$limit" python3 tools/train/train.py --run "gpu_$v" --variant "$v" --device "$DEV" \
       --threads 2 --minutes "$budget" --ckpt "$ck" "${ARGS[@]}" > "$WORK/gpu_$v.stdout" 2>&1 &
   pids+=($!)
 done
