@@ -8,6 +8,7 @@
 //! cargo bench --bench kernels [-- H W]   (default 64x128 layer sizes: the input size of one frame)
 
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
+use ccvnorm::kernels::conv3d::Epilogue;
 use ccvnorm::kernels::{
     ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef,
 };
@@ -220,8 +221,7 @@ fn main() {
                 tensor(&i, elem),
                 None,
                 tensor(&o, elem),
-                true,
-                None,
+                Epilogue::new(true, None),
             )
             .unwrap();
             row(
@@ -252,8 +252,7 @@ fn main() {
                 (&i).into(),
                 (&maps).into(),
                 (&o).into(),
-                true,
-                None,
+                Epilogue::new(true, None),
             )
             .unwrap();
             row(
@@ -285,7 +284,8 @@ fn main() {
         let (i, o) = (buf(s.in_len()), buf(s.out_len()));
         for (elem, suffix) in storages(&g) {
             let (ti, to) = (tensor(&i, elem), tensor(&o, elem));
-            let st = deconv3d::record(&g, name, &s, &wts, ti, None, to, true).unwrap();
+            let st = deconv3d::record(&g, name, &s, &wts, ti, None, to, Epilogue::new(true, None))
+                .unwrap();
             row(
                 &format!("{name}{suffix}"),
                 median_ms(&g, &st, reps),
@@ -439,8 +439,7 @@ fn main() {
             (&i24).into(),
             None,
             (&o24).into(),
-            true,
-            fused.then_some(&f),
+            Epilogue::new(true, fused.then_some(&f)),
         )
         .unwrap();
         // the fused form includes the per-cell bin sums it reads

@@ -3,6 +3,7 @@
 
 mod common;
 
+use ccvnorm::kernels::conv3d::Epilogue;
 use ccvnorm::kernels::Kernels;
 use ccvnorm::kernels::{
     ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, peak, soft_argmin,
@@ -212,8 +213,7 @@ fn check_conv3d_t(
         tref(&xb, hin),
         with_skip.then_some(tref(&sb, half)),
         tref(&ob, half),
-        relu,
-        None,
+        Epilogue::new(relu, None),
     )
     .unwrap();
     g.run(&steps).unwrap();
@@ -387,8 +387,7 @@ fn check_costconv_t(g: &Kernels, seed: u64, s: conv3d::Conv3dShape, relu: bool, 
         (&xb).into(),
         (&maps).into(),
         tref(&ob, half),
-        relu,
-        None,
+        Epilogue::new(relu, None),
     )
     .unwrap();
     g.run(&steps).unwrap();
@@ -515,7 +514,7 @@ fn check_deconv_t(
         tref(&xb, half),
         with_skip.then_some(tref(&sb, half)),
         tref(&ob, half),
-        relu,
+        Epilogue::new(relu, None),
     )
     .unwrap();
     g.run(&steps).unwrap();
@@ -914,8 +913,7 @@ fn check_ccv_t(
                 tref(&xb, half),
                 Some(tref(&sb, half)),
                 tref(&ob, half),
-                true,
-                Some(&f),
+                Epilogue::new(true, Some(&f)),
             )
             .unwrap(),
         );
@@ -1178,7 +1176,7 @@ fn deconv3d_in_place_skip() {
         let xb = g.upload("x", &x).unwrap();
         let ob = g.upload("skip-and-out", &skip).unwrap();
         let wts = deconv3d::upload(&g, "d", &s, &w, &b).unwrap();
-        let steps = deconv3d::record_with(
+        let steps = deconv3d::record(
             &g,
             "deconv3d",
             &s,
@@ -1186,9 +1184,10 @@ fn deconv3d_in_place_skip() {
             (&xb).into(),
             None,
             (&ob).into(),
-            true,
-            true,
-            None,
+            Epilogue {
+                in_place_skip: true,
+                ..Epilogue::new(true, None)
+            },
         )
         .unwrap();
         g.run(&steps).unwrap();
@@ -1440,8 +1439,7 @@ fn f16_stores_saturate_instead_of_overflowing() {
             tref(&xb, half),
             None,
             tref(&ob, half),
-            false,
-            None,
+            Epilogue::new(false, None),
         )
         .unwrap();
         g.run(&steps).unwrap();

@@ -130,7 +130,12 @@ pub fn record(
         let (ni, no) = (s3.in_len(), s3.out_len());
         let mut steps = Vec::new();
         for b in 0..s.n as u64 {
-            steps.extend(super::conv3d::record_with(
+            let ep3 = super::conv3d::Epilogue {
+                relu: ep.relu || ep.relu_after,
+                relu_after: ep.relu_after,
+                ..Default::default()
+            };
+            steps.extend(super::conv3d::record(
                 gpu,
                 &format!("{label}[{b}]"),
                 &s3,
@@ -138,9 +143,7 @@ pub fn record(
                 input.view(b * ni, ni),
                 residual.map(|r| r.view(b * no, no)),
                 out.view(b * no, no),
-                ep.relu || ep.relu_after,
-                None,
-                ep.relu_after,
+                ep3,
             )?);
         }
         return Ok(steps);

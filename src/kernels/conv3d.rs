@@ -91,7 +91,31 @@ struct Params {
     _p: [u32; 2],
 }
 
-/// Records the dispatches of one conv3d: `out = relu?(ccv?(conv(input) + bias)) (+ skip)`.
+/// What a 3D conv does after its sum and bias, in this order: the CCVNorm of `ccv` (else the folded
+/// BN is already in the weights), the ReLU, the skip add; with `relu_after` the ReLU comes after the
+/// add instead (the residual block tail of the 2D feature extractor, which runs on the conv3d kernel).
+/// `in_place_skip` (transposed conv only) adds the output's own previous value.
+#[derive(Clone, Copy, Default)]
+pub struct Epilogue<'a> {
+    pub ccv: Option<&'a super::ccvnorm::Fused<'a>>,
+    pub relu: bool,
+    pub relu_after: bool,
+    pub in_place_skip: bool,
+}
+
+impl<'a> Epilogue<'a> {
+    /// The ReLU or not, and a fused CCVNorm or not.
+    pub fn new(relu: bool, ccv: Option<&'a super::ccvnorm::Fused<'a>>) -> Self {
+        Epilogue {
+            ccv,
+            relu,
+            ..Default::default()
+        }
+    }
+}
+
+/// Records the dispatches of one conv3d: `out = relu?(ccv?(conv(input) + bias)) (+ skip)`, the
+/// epilogue as `ep` says.
 #[allow(clippy::too_many_arguments)]
 pub fn record(
     gpu: &Kernels,
@@ -101,27 +125,15 @@ pub fn record(
     input: TRef<'_>,
     skip: Option<TRef<'_>>,
     out: TRef<'_>,
-    relu: bool,
-    ccv: Option<&super::ccvnorm::Fused<'_>>,
+    ep: Epilogue<'_>,
 ) -> Result<Vec<Step>> {
-    record_with(gpu, label, s, w, input, skip, out, relu, ccv, false)
-}
-
-/// [`record`] with the ReLU after the skip add instead of before it (`relu_after`: the residual block
-/// tail of the 2D feature extractor, which runs on this kernel).
-#[allow(clippy::too_many_arguments)]
-pub fn record_with(
-    gpu: &Kernels,
-    label: &str,
-    s: &Conv3dShape,
-    w: &Conv3dWeights,
-    input: TRef<'_>,
-    skip: Option<TRef<'_>>,
-    out: TRef<'_>,
-    relu: bool,
-    ccv: Option<&super::ccvnorm::Fused<'_>>,
-    relu_after: bool,
-) -> Result<Vec<Step>> {
+    assert!(!ep.in_place_skip, "{label}: conv3d has no in-place skip");
+    let Epilogue {
+        ccv,
+        relu,
+        relu_after,
+        ..
+    } = ep;
     let (dout, hout, wout) = s.out_dims();
     let out_plane = s.cout as u64 * hout as u64 * wout as u64;
     let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;

@@ -148,7 +148,8 @@ pub fn fits(gpu: &Kernels, s: &Conv3dShape) -> bool {
 }
 
 /// Records `out = relu?(ccv?(conv3d(cost volume of feat) + bias))` in the factored form, with `maps` (of
-/// [`maps_len`] elements) as scratch. The caller checks [`fits`] first.
+/// [`maps_len`] elements) as scratch, the epilogue's ReLU and CCVNorm as `ep` says (no skip). The
+/// caller checks [`fits`] first.
 #[allow(clippy::too_many_arguments)]
 pub fn record(
     gpu: &Kernels,
@@ -158,9 +159,10 @@ pub fn record(
     feat: TRef<'_>,
     maps: TRef<'_>,
     out: TRef<'_>,
-    relu: bool,
-    ccv: Option<&super::ccvnorm::Fused<'_>>,
+    ep: super::conv3d::Epilogue<'_>,
 ) -> Result<Vec<Step>> {
+    assert!(!ep.relu_after && !ep.in_place_skip, "{label}: no skip");
+    let (relu, ccv) = (ep.relu, ep.ccv);
     let f = s.cost.expect("cost-volume conv");
     assert_eq!(s.cin, 2 * f, "{label}: cin = 2 feat");
     let (dout, hout, wout) = s.out_dims();

@@ -1,6 +1,7 @@
 //! ConvTranspose3d (k 3, stride 2, pad 1, output_padding 1) in gather form, with bias and fused ReLU /
 //! skip add. Tiled along the output D so that every binding fits the storage-binding limit.
 
+use super::conv3d::Epilogue;
 use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
 use crate::gpu::BufRange;
@@ -120,7 +121,8 @@ struct Params {
     nw: u32,
 }
 
-/// Records `out = relu?(deconv(input) + bias) (+ skip)`.
+/// Records `out = relu?(ccv?(deconv(input) + bias)) (+ skip)`, the epilogue as `ep` says
+/// ([`Epilogue`]; `in_place_skip` adds `out`'s own value, the skip being `out` itself).
 #[allow(clippy::too_many_arguments)]
 pub fn record(
     gpu: &Kernels,
@@ -130,26 +132,18 @@ pub fn record(
     input: TRef<'_>,
     skip: Option<TRef<'_>>,
     out: TRef<'_>,
-    relu: bool,
+    ep: Epilogue<'_>,
 ) -> Result<Vec<Step>> {
-    record_with(gpu, label, s, w, input, skip, out, relu, false, None)
-}
-
-/// [`record`] with the options: `in_place_skip` adds `out`'s own value (the skip is `out` itself),
-/// `ccv` fuses a CCVNorm epilogue: `out = relu?(ccv?(deconv(input) + bias)) (+ skip)`.
-#[allow(clippy::too_many_arguments)]
-pub fn record_with(
-    gpu: &Kernels,
-    label: &str,
-    s: &Deconv3dShape,
-    w: &DeconvWeights,
-    input: TRef<'_>,
-    skip: Option<TRef<'_>>,
-    out: TRef<'_>,
-    relu: bool,
-    in_place_skip: bool,
-    ccv: Option<&super::ccvnorm::Fused<'_>>,
-) -> Result<Vec<Step>> {
+    assert!(
+        !ep.relu_after,
+        "{label}: the transposed conv has no ReLU after the add"
+    );
+    let Epilogue {
+        ccv,
+        relu,
+        in_place_skip,
+        ..
+    } = ep;
     assert!(!(in_place_skip && skip.is_some()), "{label}: two skips");
     if w.ocb == 1 {
         assert!(

@@ -7,6 +7,7 @@
 use super::graph::{Graph, GraphOptions, Op};
 use super::topology;
 use crate::error::{GpuError, Result};
+use crate::kernels::conv3d::Epilogue;
 use crate::kernels::Kernels;
 use crate::kernels::{ccvnorm, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef};
 
@@ -355,8 +356,7 @@ fn record_3d<'b>(
                 buf(*input),
                 skip.map(buf),
                 buf(*out),
-                *relu,
-                ccv.as_ref(),
+                Epilogue::new(*relu, ccv.as_ref()),
             )?);
         }
         Op::CostConv {
@@ -381,8 +381,7 @@ fn record_3d<'b>(
                     buf(*feat),
                     buf(*maps),
                     buf(*out),
-                    *relu,
-                    ccv.as_ref(),
+                    Epilogue::new(*relu, ccv.as_ref()),
                 )?);
             } else {
                 steps.extend(conv3d::record(
@@ -393,8 +392,7 @@ fn record_3d<'b>(
                     buf(*feat),
                     None,
                     buf(*out),
-                    *relu,
-                    ccv.as_ref(),
+                    Epilogue::new(*relu, ccv.as_ref()),
                 )?);
             }
         }
@@ -410,7 +408,7 @@ fn record_3d<'b>(
             let label = format!("l{l}");
             let ccv = ccv.map(fused);
             let in_place = *skip == Some(*out);
-            steps.extend(deconv3d::record_with(
+            steps.extend(deconv3d::record(
                 gpu,
                 &label,
                 s,
@@ -418,9 +416,10 @@ fn record_3d<'b>(
                 buf(*input),
                 skip.filter(|_| !in_place).map(buf),
                 buf(*out),
-                *relu,
-                in_place,
-                ccv.as_ref(),
+                Epilogue {
+                    in_place_skip: in_place,
+                    ..Epilogue::new(*relu, ccv.as_ref())
+                },
             )?);
         }
         _ => unreachable!("not a 3D conv"),
