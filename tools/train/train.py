@@ -70,6 +70,9 @@ def get_args(argv=None):
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--workers", type=int, default=0, help="processes that synthesize frames (0 = inline)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--amp", default="none", choices=["none", "bf16"],
+                   help="bf16 autocast for the training forward (convolutions in bf16, soft-argmin and loss in "
+                        "float32; held-out validation always float32)")
     p.add_argument("--init", default=None, help="safetensors weights to start from when no checkpoint exists "
                                                 "(optimizer state starts fresh)")
     p.add_argument("--ckpt", default=None, help="the one checkpoint file (overwritten; weights + optimizer "
@@ -231,7 +234,7 @@ def main(argv=None):
             w.writerow(head)
         logs[name] = (fh, w)
     meta = dict(variant=args.variant, widths=widths, crop=args.crop, seed=args.seed, lr=args.lr,
-                crops_per_frame=args.crops_per_frame, data_offset=args.data_offset)
+                crops_per_frame=args.crops_per_frame, data_offset=args.data_offset, amp=args.amp)
     val_frames = heldout_frames(args.heldout) if args.val_every > 0 else []
     best_path = os.path.join(hist, "best.safetensors")
     best_epe = float("inf")
@@ -275,7 +278,9 @@ def main(argv=None):
             while frame_k < k:
                 frame, frame_k = stream.next(), stream.k - 1
             l, r, sl, sr, gt = crop(args, step, frame, device)
-            out = T.forward_train(model, l, r, sl, sr)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.amp == "bf16"):
+                out = T.forward_train(model, l, r, sl, sr)
+            out = out.float()
             valid = gt > 0
             err = (out - gt).abs()[valid]
             loss = err.mean()

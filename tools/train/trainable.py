@@ -21,6 +21,18 @@ sys.path.insert(0, str(ROOT / "tools" / "reference"))
 import ccvnorm_ref as R  # noqa: E402
 
 MOMENTUM = 0.1
+
+_soft_argmin_ref = R.soft_argmin
+
+
+def _soft_argmin_fp32(cost37):
+    """The reference soft-argmin, always in float32: under bf16 autocast its sum over 192 levels would round the
+    disparity to 0.5-1 px. Value-identical in float32 runs."""
+    with torch.autocast(cost37.device.type, enabled=False):
+        return _soft_argmin_ref(cost37.float())
+
+
+R.soft_argmin = _soft_argmin_fp32
 CL = False  # channels_last_3d cost volume (faster mkldnn 3D convs on CPU)
 
 
