@@ -373,7 +373,11 @@ fn main() {
         wo: w,
     };
     let (i, wt, b) = (buf(96 * 32 * (h / 2 * w / 2) as u64), buf(32 * 27), buf(1));
-    let (stt, o) = (buf(fs.state_bytes() / 4), buf((h * w) as u64));
+    let (stt, o, cf) = (
+        buf(fs.state_bytes() / 4),
+        buf((h * w) as u64),
+        buf((h * w) as u64),
+    );
     let st = soft_argmin::record_fused(
         &g,
         "l37+soft-argmin fused",
@@ -383,6 +387,7 @@ fn main() {
         &b,
         (&stt).into(),
         (&o).into(),
+        (&cf).into(),
     )
     .unwrap();
     row(
@@ -532,12 +537,22 @@ fn main() {
         ho: h,
         wo: w,
     };
-    let (c, stt, o) = (
+    let (c, stt, o, cf) = (
         buf(192 * (h * w) as u64),
-        buf(3 * (h * w) as u64),
+        buf(soft_argmin::state_bytes(&ss) / 4),
+        buf((h * w) as u64),
         buf((h * w) as u64),
     );
-    let st = soft_argmin::record(&g, "sa", &ss, (&c).into(), (&stt).into(), (&o).into()).unwrap();
+    let st = soft_argmin::record(
+        &g,
+        "sa",
+        &ss,
+        (&c).into(),
+        (&stt).into(),
+        (&o).into(),
+        (&cf).into(),
+    )
+    .unwrap();
     row(
         "soft-argmin 192 levels",
         median_ms(&g, &st, reps),

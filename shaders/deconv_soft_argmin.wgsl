@@ -3,6 +3,8 @@
 // gather form of spec §5.3) computed level by level and fed straight into an online soft-argmin over
 // the disparity axis (spec §6), so the [2D][H][W] cost volume is never stored. A dispatch covers output
 // levels d0 .. d0+nd; the running (max, sum, weighted sum) per pixel lives in `state` between slabs.
+// The confidence comes from the same softmax, as in soft_argmin.wgsl: the mass within ±2 levels of the
+// mode, with the mode level, the window sum and the exps of the last two levels in the state too.
 //
 // Grid: x = chunks of 64 positions (ty, tx) of one parity class, z = parity class (py * 2 + px) of the
 // output pixel, so every tap choice is uniform over the workgroup.
@@ -20,10 +22,13 @@ struct Params {
 @group(0) @binding(2) var<storage, read> wt: array<f32>;
 // [1] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
-// [2 hin][2 win][3] f32 running state
+// [2 hin][2 win][7] f32 running state: max, sum, d-weighted sum, mode level, window sum, exp of levels
+// d-1, d-2
 @group(0) @binding(4) var<storage, read_write> state: array<f32>;
 // [ho][wo] f32 disparity
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
+// [ho][wo] f32 confidence (softmax mass within ±2 levels of the mode)
+@group(0) @binding(6) var<storage, read_write> conf: array<f32>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
@@ -54,10 +59,18 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     var m = -3.4028235e38;
     var s = 0.0;
     var ws = 0.0;
+    var a = 0.0;
+    var wn = 0.0;
+    var p1 = 0.0;
+    var p2 = 0.0;
     if (p.first == 0u) {
-        m = state[pix * 3u];
-        s = state[pix * 3u + 1u];
-        ws = state[pix * 3u + 2u];
+        m = state[pix * 7u];
+        s = state[pix * 7u + 1u];
+        ws = state[pix * 7u + 2u];
+        a = state[pix * 7u + 3u];
+        wn = state[pix * 7u + 4u];
+        p1 = state[pix * 7u + 5u];
+        p2 = state[pix * 7u + 6u];
     }
     for (var i = 0u; i < p.nd; i++) {
         let d = p.d0 + i;
@@ -90,14 +103,33 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         let ee = exp(e - mm);
         s = s * sc + ee;
         ws = ws * sc + f32(d) * ee;
+        // a new mode restarts the window from the two levels before it (rescaled to the new max);
+        // otherwise sc is exactly 1 and nothing needs rescaling
+        if (e > m) {
+            a = f32(d);
+            p1 *= sc;
+            p2 *= sc;
+            wn = p2 + p1 + ee;
+        } else if (f32(d) <= a + 2.0) {
+            wn += ee;
+        }
+        p2 = p1;
+        p1 = ee;
         m = mm;
     }
     if (!live) { return; }
     if (p.last != 0u) {
-        if (y < p.ho && x < p.wo) { outp[y * p.wo + x] = ws / s; }
+        if (y < p.ho && x < p.wo) {
+            outp[y * p.wo + x] = ws / s;
+            conf[y * p.wo + x] = wn / s;
+        }
     } else {
-        state[pix * 3u] = m;
-        state[pix * 3u + 1u] = s;
-        state[pix * 3u + 2u] = ws;
+        state[pix * 7u] = m;
+        state[pix * 7u + 1u] = s;
+        state[pix * 7u + 2u] = ws;
+        state[pix * 7u + 3u] = a;
+        state[pix * 7u + 4u] = wn;
+        state[pix * 7u + 5u] = p1;
+        state[pix * 7u + 6u] = p2;
     }
 }

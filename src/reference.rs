@@ -379,6 +379,42 @@ pub fn ccvnorm(
     out
 }
 
+/// Confidence of the soft-argmin of `[d][h][w]` costs, cropped to `ho x wo`: the softmax(-cost) mass
+/// of the levels within `radius` of the first argmax of -cost.
+pub fn soft_argmin_confidence(
+    cost: &[f32],
+    d: usize,
+    h: usize,
+    w: usize,
+    ho: usize,
+    wo: usize,
+    radius: usize,
+) -> Vec<f32> {
+    let mut out = vec![0f32; ho * wo];
+    for y in 0..ho {
+        for x in 0..wo {
+            let c = |k: usize| -(cost[(k * h + y) * w + x] as f64);
+            let mut a = 0;
+            for k in 1..d {
+                if c(k) > c(a) {
+                    a = k;
+                }
+            }
+            let m = c(a);
+            let (mut s, mut win) = (0f64, 0f64);
+            for k in 0..d {
+                let e = (c(k) - m).exp();
+                s += e;
+                if k.abs_diff(a) <= radius {
+                    win += e;
+                }
+            }
+            out[y * wo + x] = (win / s) as f32;
+        }
+    }
+    out
+}
+
 /// Soft-argmin of `[d][h][w]` costs: sum_d d * softmax(-cost), cropped to `ho x wo`.
 pub fn soft_argmin(cost: &[f32], d: usize, h: usize, w: usize, ho: usize, wo: usize) -> Vec<f32> {
     let mut out = vec![0f32; ho * wo];

@@ -1008,8 +1008,28 @@ fn check_soft_argmin_t(
     half: bool,
 ) {
     let mut rg = rng(seed);
-    let cost = f16_round(half, randn(&mut rg, d * h * w, scale));
+    let cost = randn(&mut rg, d * h * w, scale);
+    check_soft_argmin_cost(g, &format!("scale {scale}"), cost, d, h, w, ho, wo, half);
+}
+
+/// Disparity and confidence of the soft-argmin of `cost` (`[d][h][w]`) against the reference, with
+/// the state and both outputs poisoned.
+#[allow(clippy::too_many_arguments)]
+fn check_soft_argmin_cost(
+    g: &Gpu,
+    what: &str,
+    cost: Vec<f32>,
+    d: usize,
+    h: usize,
+    w: usize,
+    ho: usize,
+    wo: usize,
+    half: bool,
+) {
+    let cost = f16_round(half, cost);
     let want = r::soft_argmin(&cost, d, h, w, ho, wo);
+    let want_conf =
+        r::soft_argmin_confidence(&cost, d, h, w, ho, wo, soft_argmin::CONF_RADIUS);
     let s = soft_argmin::SoftArgminShape {
         d: d as u32,
         h: h as u32,
@@ -1020,6 +1040,7 @@ fn check_soft_argmin_t(
     let cb = upload_t(g, "cost", &cost, half);
     let st = poisoned(g, "state", (soft_argmin::state_bytes(&s) / 4) as usize);
     let ob = poisoned(g, "out", ho * wo);
+    let cfb = poisoned(g, "conf", ho * wo);
     let steps = soft_argmin::record(
         g,
         "softargmin",
@@ -1027,21 +1048,56 @@ fn check_soft_argmin_t(
         tref(&cb, half),
         (&st).into(),
         (&ob).into(),
+        (&cfb).into(),
     )
     .unwrap();
     g.run(&steps).unwrap();
     let got = g.read_f32(&ob, 0, ho * wo).unwrap();
     assert_close(
-        &format!(
-            "soft-argmin scale {scale} f16 {half} ({} slabs)",
-            steps.len()
-        ),
+        &format!("soft-argmin {what} f16 {half} ({} slabs)", steps.len()),
         &got,
         &want,
         2e-4,
         1e-5,
         1e-5,
     );
+    let got = g.read_f32(&cfb, 0, ho * wo).unwrap();
+    assert_close(
+        &format!("soft-argmin confidence {what} f16 {half} ({} slabs)", steps.len()),
+        &got,
+        &want_conf,
+        1e-5,
+        1e-4,
+        1e-5,
+    );
+}
+
+/// Costs with one peak per pixel at every level in turn (the edges 0, 1, d-2, d-1 included, and so
+/// the first levels of every slab), of varying width, plus noise: the confidence's window then holds
+/// most of the mass or little of it, and the mode moves across slab boundaries.
+fn peaked_costs(seed: u64, d: usize, h: usize, w: usize) -> Vec<f32> {
+    let mut rg = rng(seed);
+    let noise = randn(&mut rg, d * h * w, 0.3);
+    let mut cost = vec![0f32; d * h * w];
+    for p in 0..h * w {
+        let c = (p * 7) % d;
+        let width = 0.5 + (p % 5) as f32;
+        for k in 0..d {
+            let z = (k as f32 - c as f32) / width;
+            cost[k * h * w + p] = 4.0 * (1.0 - (-0.5 * z * z).exp()) + noise[k * h * w + p];
+        }
+    }
+    cost
+}
+
+#[test]
+fn soft_argmin_confidence_peaked() {
+    let (d, h, w) = (192, 5, 11);
+    for (g, f16) in [(gpu(), false), (gpu_with(Some(4096)), false), (gpu(), true)] {
+        assert!(!f16 || g.shader_f16, "the test adapter has no SHADER_F16");
+        let cost = peaked_costs(53, d, h, w);
+        check_soft_argmin_cost(&g, "peaked", cost, d, h, w, 4, 9, f16);
+    }
 }
 
 #[test]
@@ -1071,12 +1127,16 @@ fn check_fused_t(g: &Gpu, seed: u64, s: soft_argmin::FusedShape, half: bool) {
     let wt = randn(&mut rg, ci * 27, 1.0);
     let b = randn(&mut rg, 1, 1.0);
     let cost = r::deconv3d(&x, ci, d, h, w, &wt, &b, 1);
-    let want = r::soft_argmin(&cost, 2 * d, 2 * h, 2 * w, s.ho as usize, s.wo as usize);
+    let (ho, wo) = (s.ho as usize, s.wo as usize);
+    let want = r::soft_argmin(&cost, 2 * d, 2 * h, 2 * w, ho, wo);
+    let want_conf =
+        r::soft_argmin_confidence(&cost, 2 * d, 2 * h, 2 * w, ho, wo, soft_argmin::CONF_RADIUS);
     let xb = upload_t(g, "x", &x, half);
     let wb = g.upload("w", &wt).unwrap();
     let bb = g.upload("b", &b).unwrap();
     let st = poisoned(g, "state", (s.state_bytes() / 4) as usize);
     let ob = poisoned(g, "out", (s.ho * s.wo) as usize);
+    let cfb = poisoned(g, "conf", (s.ho * s.wo) as usize);
     let steps = soft_argmin::record_fused(
         g,
         "fused",
@@ -1086,6 +1146,7 @@ fn check_fused_t(g: &Gpu, seed: u64, s: soft_argmin::FusedShape, half: bool) {
         &bb,
         (&st).into(),
         (&ob).into(),
+        (&cfb).into(),
     )
     .unwrap();
     g.run(&steps).unwrap();
@@ -1099,6 +1160,18 @@ fn check_fused_t(g: &Gpu, seed: u64, s: soft_argmin::FusedShape, half: bool) {
         &want,
         2e-4,
         1e-5,
+        1e-5,
+    );
+    let got = g.read_f32(&cfb, 0, want.len()).unwrap();
+    assert_close(
+        &format!(
+            "deconv+soft-argmin confidence {s:?} f16 {half} ({} slabs)",
+            steps.len()
+        ),
+        &got,
+        &want_conf,
+        1e-5,
+        1e-4,
         1e-5,
     );
 }

@@ -271,12 +271,12 @@ impl KernelKey {
                 k
             }
             KernelKey::SoftArgmin(io) => {
-                let mut k = d(source::SOFT_ARGMIN, "main", "www");
+                let mut k = d(source::SOFT_ARGMIN, "main", "wwww");
                 io.defines(&mut k);
                 k
             }
             KernelKey::DeconvSoftArgmin(io) => {
-                let mut k = d(source::DECONV_SOFT_ARGMIN, "main", "wrrww");
+                let mut k = d(source::DECONV_SOFT_ARGMIN, "main", "wrrwww");
                 io.defines(&mut k);
                 k
             }

@@ -1,5 +1,12 @@
 //! Soft-argmin over the disparity axis (spec §6) as an online softmax over slabs of the cost volume,
-//! writing the disparity cropped to the output size.
+//! writing the disparity cropped to the output size, and its confidence from the same softmax: the
+//! probability mass within ±[`CONF_RADIUS`] levels of the distribution's mode (see `soft_argmin.wgsl`).
+
+/// Levels either side of the mode whose probability mass is the confidence.
+pub const CONF_RADIUS: usize = 2;
+
+/// f32 words of running state per pixel: max, sum, weighted sum, mode, window sum, two last exps.
+const STATE_WORDS: u64 = 7;
 
 use super::{binding_error, slabs, window_bytes, KernelKey, Step, TRef};
 use crate::error::Result;
@@ -33,10 +40,11 @@ struct Params {
 
 /// Bytes of the running state buffer.
 pub fn state_bytes(s: &SoftArgminShape) -> u64 {
-    s.h as u64 * s.w as u64 * 12
+    s.h as u64 * s.w as u64 * STATE_WORDS * 4
 }
 
-/// Records the reduction. `state` holds [`state_bytes`]; `out` receives `ho * wo` f32.
+/// Records the reduction. `state` holds [`state_bytes`]; `out` (disparity) and `conf` (confidence)
+/// each receive `ho * wo` f32.
 pub fn record(
     gpu: &Gpu,
     label: &str,
@@ -44,6 +52,7 @@ pub fn record(
     cost: TRef<'_>,
     state: TRef<'_>,
     out: TRef<'_>,
+    conf: TRef<'_>,
 ) -> Result<Vec<Step>> {
     let plane = s.h as u64 * s.w as u64;
     let fits = |z0: u32, nz: u32| {
@@ -73,7 +82,11 @@ pub fn record(
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &[cost.bind(cw)],
-            &[state.whole(), out.first(s.ho as u64 * s.wo as u64 * 4)],
+            &[
+                state.whole(),
+                out.first(s.ho as u64 * s.wo as u64 * 4),
+                conf.first(s.ho as u64 * s.wo as u64 * 4),
+            ],
             plane,
         )?);
     }
@@ -94,7 +107,7 @@ pub struct FusedShape {
 
 impl FusedShape {
     pub fn state_bytes(&self) -> u64 {
-        4 * self.hin as u64 * self.win as u64 * 12
+        4 * self.hin as u64 * self.win as u64 * STATE_WORDS * 4
     }
     /// Multiply-accumulates of the transposed conv.
     pub fn macs(&self) -> u64 {
@@ -121,7 +134,8 @@ struct FusedParams {
 }
 
 /// Records l37 + soft-argmin. `weight` is the ConvTranspose3d weight `[cin][1][3][3][3]` as `[cin][27]`,
-/// `bias` `[1]`; `state` holds [`FusedShape::state_bytes`].
+/// `bias` `[1]`; `state` holds [`FusedShape::state_bytes`]; `out` and `conf` receive the disparity and
+/// the confidence (`ho * wo` f32 each).
 #[allow(clippy::too_many_arguments)]
 pub fn record_fused(
     gpu: &Gpu,
@@ -132,6 +146,7 @@ pub fn record_fused(
     bias: &wgpu::Buffer,
     state: TRef<'_>,
     out: TRef<'_>,
+    conf: TRef<'_>,
 ) -> Result<Vec<Step>> {
     let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
     let in_range = |d0: u32, nd: u32| {
@@ -173,7 +188,11 @@ pub fn record_fused(
                 BufRange::whole(weight),
                 BufRange::whole(bias),
             ],
-            &[state.whole(), out.first(s.ho as u64 * s.wo as u64 * 4)],
+            &[
+                state.whole(),
+                out.first(s.ho as u64 * s.wo as u64 * 4),
+                conf.first(s.ho as u64 * s.wo as u64 * 4),
+            ],
             [(s.hin * s.win).div_ceil(super::WG), 1, 4],
         )?);
     }

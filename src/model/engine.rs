@@ -26,7 +26,17 @@ pub struct Frame<'a> {
     pub right_sd: Option<&'a [f32]>,
 }
 
-/// A submitted frame; pass it to [`Engine::collect`].
+/// A frame's result: the disparity and its confidence, both `[h][w]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Output {
+    /// Disparity in pixels (the soft-argmin, spec §6).
+    pub disparity: Vec<f32>,
+    /// Confidence in [0, 1]: the probability mass of the soft-argmin's own softmax within ±2 levels
+    /// (one level = one pixel of disparity) of its mode, computed in the same pass.
+    pub confidence: Vec<f32>,
+}
+
+/// A submitted frame; pass it to [`Engine::collect`] or [`Engine::collect_output`].
 #[must_use]
 pub struct Ticket {
     key: (u32, u32),
@@ -530,8 +540,8 @@ impl Engine {
                 .map(|i| {
                     let staging = self.gpu.scoped("staging", || {
                         self.gpu.device.create_buffer(&wgpu::BufferDescriptor {
-                            label: Some(&format!("disparity staging {i}")),
-                            size: (h as u64 * w as u64 * 4).div_ceil(16) * 16,
+                            label: Some(&format!("disparity+confidence staging {i}")),
+                            size: (2 * h as u64 * w as u64 * 4).div_ceil(16) * 16,
                             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
                             mapped_at_creation: false,
                         })
@@ -617,6 +627,7 @@ impl Engine {
         self.upload(&prep.plan, f)?;
         let gpu = &self.gpu;
         let out = prep.plan.tensor(prep.plan.graph.disparity);
+        let conf = prep.plan.tensor(prep.plan.graph.confidence);
         let bytes = f.height as u64 * f.width as u64 * 4;
         let idx = gpu.scoped("frame", || {
             let mut enc = gpu
@@ -633,13 +644,8 @@ impl Engine {
                     s.encode(&mut pass);
                 }
             }
-            enc.copy_buffer_to_buffer(
-                out.buf,
-                out.base,
-                &prep.slots[slot].staging,
-                0,
-                bytes.div_ceil(4) * 4,
-            );
+            enc.copy_buffer_to_buffer(out.buf, out.base, &prep.slots[slot].staging, 0, bytes);
+            enc.copy_buffer_to_buffer(conf.buf, conf.base, &prep.slots[slot].staging, bytes, bytes);
             gpu.queue.submit([enc.finish()])
         })?;
         let s = &mut self.plans.get_mut(&key).unwrap().slots[slot];
@@ -650,20 +656,35 @@ impl Engine {
 
     /// Waits for a submitted frame and returns its disparity (`[h][w]`, pixels).
     pub fn collect(&mut self, t: Ticket) -> Result<Vec<f32>, ModelError> {
+        Ok(self.collect_output(t)?.disparity)
+    }
+
+    /// Waits for a submitted frame and returns its disparity with its confidence.
+    pub fn collect_output(&mut self, t: Ticket) -> Result<Output, ModelError> {
         let prep = self.plans.get_mut(&t.key).expect("ticket of a known plan");
         let n = t.key.0 as usize * t.key.1 as usize;
         let slot = &mut prep.slots[t.slot];
         slot.busy = false;
         let bytes = self
             .gpu
-            .map_read_after(&slot.staging, n * 4, slot.submission.take())?;
-        Ok(bytemuck::pod_collect_to_vec(&bytes))
+            .map_read_after(&slot.staging, 2 * n * 4, slot.submission.take())?;
+        let all: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes);
+        Ok(Output {
+            disparity: all[..n].to_vec(),
+            confidence: all[n..2 * n].to_vec(),
+        })
     }
 
     /// Runs one frame to completion.
     pub fn infer(&mut self, f: &Frame) -> Result<Vec<f32>, ModelError> {
         let t = self.submit(f)?;
         self.collect(t)
+    }
+
+    /// Runs one frame to completion and returns the disparity with its confidence.
+    pub fn infer_output(&mut self, f: &Frame) -> Result<Output, ModelError> {
+        let t = self.submit(f)?;
+        self.collect_output(t)
     }
 
     /// Runs a frame op by op, waiting after each, and returns (op label, seconds, multiply-accumulates,

@@ -116,6 +116,7 @@ pub enum Op {
         cost: T,
         state: T,
         out: T,
+        conf: T,
     },
     /// l37 fused with the soft-argmin: the cost volume is never stored.
     DeconvSoftArgmin {
@@ -123,6 +124,7 @@ pub enum Op {
         input: T,
         state: T,
         out: T,
+        conf: T,
     },
 }
 
@@ -160,9 +162,12 @@ impl Op {
             }
             Op::CostConv { maps, out, .. } => vec![*maps, *out],
             Op::Lidar { out, .. } | Op::CcvHierPrep { out, .. } => vec![*out],
-            Op::SoftArgmin { state, out, .. } | Op::DeconvSoftArgmin { state, out, .. } => {
-                vec![*state, *out]
+            Op::SoftArgmin {
+                state, out, conf, ..
             }
+            | Op::DeconvSoftArgmin {
+                state, out, conf, ..
+            } => vec![*state, *out, *conf],
         }
     }
     /// Multiply-accumulates.
@@ -185,6 +190,8 @@ pub struct Graph {
     pub img: T,
     pub sd: T,
     pub disparity: T,
+    /// The disparity's confidence (`[ho][wo]`, softmax mass near the mode; kernels::soft_argmin).
+    pub confidence: T,
     /// Padded size the network runs at, and the output size.
     pub hp: u32,
     pub wp: u32,
@@ -251,6 +258,7 @@ impl Graph {
             img: 0,
             sd: 0,
             disparity: 0,
+            confidence: 0,
             hp,
             wp,
             ho,
@@ -271,6 +279,16 @@ impl Graph {
         g.sd = g.tensor("left_sd", Layout::Nchw { n: 1, c: 1, h, w }, true);
         g.disparity = g.tensor(
             "disparity",
+            Layout::Nchw {
+                n: 1,
+                c: 1,
+                h: ho as usize,
+                w: wo as usize,
+            },
+            true,
+        );
+        g.confidence = g.tensor(
+            "confidence",
             Layout::Nchw {
                 n: 1,
                 c: 1,
@@ -570,6 +588,7 @@ impl Graph {
                 input: x36,
                 state,
                 out: g.disparity,
+                conf: g.confidence,
             });
         } else {
             let cost = layer(&mut g, 37, x36, 1, 1, None);
@@ -589,6 +608,7 @@ impl Graph {
                 cost,
                 state,
                 out: g.disparity,
+                conf: g.confidence,
             });
         }
         g

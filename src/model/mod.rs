@@ -7,5 +7,5 @@ pub mod graph;
 pub mod plan;
 pub mod weights;
 
-pub use engine::{tune_from_env, Dump, Engine, Frame, Storage, Ticket, TuneRow};
+pub use engine::{tune_from_env, Dump, Engine, Frame, Output, Storage, Ticket, TuneRow};
 pub use weights::{ModelSpec, Variant};

@@ -369,6 +369,7 @@ pub(crate) fn record_op<'b>(
             input,
             state,
             out,
+            conf,
         } => {
             steps.extend(soft_argmin::record_fused(
                 gpu,
@@ -379,6 +380,7 @@ pub(crate) fn record_op<'b>(
                 &w.l37.1,
                 buf(*state),
                 buf(*out),
+                buf(*conf),
             )?);
         }
         Op::SoftArgmin {
@@ -386,6 +388,7 @@ pub(crate) fn record_op<'b>(
             cost,
             state,
             out,
+            conf,
         } => {
             steps.extend(soft_argmin::record(
                 gpu,
@@ -394,6 +397,7 @@ pub(crate) fn record_op<'b>(
                 buf(*cost),
                 buf(*state),
                 buf(*out),
+                buf(*conf),
             )?);
         }
     }
