@@ -3,8 +3,8 @@
 // gather form of spec §5.3) computed level by level and fed straight into an online soft-argmin over
 // the disparity axis (spec §6), so the [2D][H][W] cost volume is never stored. A dispatch covers output
 // levels d0 .. d0+nd; the running (max, sum, weighted sum) per pixel lives in `state` between slabs.
-// The confidence comes from the same softmax, as in soft_argmin.wgsl: the mass within ±2 levels of the
-// mode, with the mode level, the window sum and the exps of the last two levels in the state too.
+// The confidence comes from the same softmax, as in soft_argmin.wgsl: the mode and the first two moments
+// about it are in the state too.
 //
 // Grid: x = chunks of 64 positions (ty, tx) of one parity class, z = parity class (py * 2 + px) of the
 // output pixel, so every tap choice is uniform over the workgroup.
@@ -22,13 +22,29 @@ struct Params {
 @group(0) @binding(2) var<storage, read> wt: array<f32>;
 // [1] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
-// [2 hin][2 win][7] f32 running state: max, sum, d-weighted sum, mode level, window sum, exp of levels
-// d-1, d-2
+// [2 hin][2 win][6] f32 running state: max, sum, d-weighted sum, mode level, first and second moment
+// about it
 @group(0) @binding(4) var<storage, read_write> state: array<f32>;
 // [ho][wo] f32 disparity
 @group(0) @binding(5) var<storage, read_write> outp: array<f32>;
-// [ho][wo] f32 confidence (softmax mass within ±2 levels of the mode)
+// [ho][wo] f32 confidence in [0, 1]
 @group(0) @binding(6) var<storage, read_write> conf: array<f32>;
+
+// Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7), x >= 0
+fn erf_pos(x: f32) -> f32 {
+    let t = 1.0 / (1.0 + 0.3275911 * x);
+    let y = ((((1.061405429 * t - 1.453152027) * t + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t;
+    return 1.0 - y * exp(-x * x);
+}
+
+// The confidence from the moments about the mode a: s1 = sum (d - a) e, s2 = sum (d - a)^2 e, s = sum e.
+// sigma is the softmax's standard deviation in levels (px); the confidence is the mass a Gaussian of that
+// sigma holds within ±2 levels of its mean, erf(2 / (sigma sqrt 2)).
+fn confidence(s: f32, s1: f32, s2: f32) -> f32 {
+    let mu = s1 / s;
+    let sigma = sqrt(max(s2 / s - mu * mu, 0.0));
+    return erf_pos(1.4142135 / max(sigma, 1e-4));
+}
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
@@ -60,17 +76,15 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     var s = 0.0;
     var ws = 0.0;
     var a = 0.0;
-    var wn = 0.0;
-    var p1 = 0.0;
-    var p2 = 0.0;
+    var s1 = 0.0;
+    var s2 = 0.0;
     if (p.first == 0u) {
-        m = state[pix * 7u];
-        s = state[pix * 7u + 1u];
-        ws = state[pix * 7u + 2u];
-        a = state[pix * 7u + 3u];
-        wn = state[pix * 7u + 4u];
-        p1 = state[pix * 7u + 5u];
-        p2 = state[pix * 7u + 6u];
+        m = state[pix * 6u];
+        s = state[pix * 6u + 1u];
+        ws = state[pix * 6u + 2u];
+        a = state[pix * 6u + 3u];
+        s1 = state[pix * 6u + 4u];
+        s2 = state[pix * 6u + 5u];
     }
     for (var i = 0u; i < p.nd; i++) {
         let d = p.d0 + i;
@@ -101,35 +115,36 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         let mm = max(m, e);
         let sc = exp(m - mm);
         let ee = exp(e - mm);
+        if (e > m) {
+            // a new mode: rescale the moments to the new max and re-centre them on it (otherwise sc is
+            // exactly 1 and nothing needs rescaling)
+            let so = s * sc;
+            s1 *= sc;
+            s2 *= sc;
+            let h = a - f32(d);
+            s2 = s2 + h * (2.0 * s1 + h * so);
+            s1 = s1 + h * so;
+            a = f32(d);
+        }
         s = s * sc + ee;
         ws = ws * sc + f32(d) * ee;
-        // a new mode restarts the window from the two levels before it (rescaled to the new max);
-        // otherwise sc is exactly 1 and nothing needs rescaling
-        if (e > m) {
-            a = f32(d);
-            p1 *= sc;
-            p2 *= sc;
-            wn = p2 + p1 + ee;
-        } else if (f32(d) <= a + 2.0) {
-            wn += ee;
-        }
-        p2 = p1;
-        p1 = ee;
+        let dd = f32(d) - a;
+        s1 += dd * ee;
+        s2 += dd * dd * ee;
         m = mm;
     }
     if (!live) { return; }
     if (p.last != 0u) {
         if (y < p.ho && x < p.wo) {
             outp[y * p.wo + x] = ws / s;
-            conf[y * p.wo + x] = wn / s;
+            conf[y * p.wo + x] = confidence(s, s1, s2);
         }
     } else {
-        state[pix * 7u] = m;
-        state[pix * 7u + 1u] = s;
-        state[pix * 7u + 2u] = ws;
-        state[pix * 7u + 3u] = a;
-        state[pix * 7u + 4u] = wn;
-        state[pix * 7u + 5u] = p1;
-        state[pix * 7u + 6u] = p2;
+        state[pix * 6u] = m;
+        state[pix * 6u + 1u] = s;
+        state[pix * 6u + 2u] = ws;
+        state[pix * 6u + 3u] = a;
+        state[pix * 6u + 4u] = s1;
+        state[pix * 6u + 5u] = s2;
     }
 }

@@ -4,11 +4,11 @@
 // per pixel is (max of -cost, sum of exp, sum of d * exp); the last slab writes the disparity, cropped to
 // the output size.
 //
-// Confidence from the same softmax (no second read of the cost volume): the probability mass within ±2
-// levels of the distribution's mode (its first argmax). The state also carries the mode level a, the
-// window's running sum (levels a-2 ..= a+2 seen so far) and the exps of the last two levels, which
-// enter the window when a later level becomes the mode. All sums are relative to the running max, like
-// s and ws, so one rescale per slab keeps them consistent.
+// The confidence comes from the same softmax in the same pass: its variance, accumulated as the first two
+// moments about the running mode a (the first argmax of -cost so far), which keeps the f32 sums small.
+// When a later level becomes the mode, the moments are re-centred on it exactly
+// (s2' = s2 + h (2 s1 + h s), s1' = s1 + h s with h = a - a'). Like s and ws they are relative to the
+// running max, so one rescale per slab keeps them consistent.
 
 struct Params {
     h: u32, w: u32, d0: u32, nd: u32,        // padded size, first slice, slices in this slab
@@ -19,12 +19,28 @@ struct Params {
 @group(0) @binding(0) var<uniform> p: Params;
 // [D][1][h][w] f32 cost (l37 output), window from element in_off
 @group(0) @binding(1) var<storage, read_write> cost: array<{{TI}}>;
-// [h*w][7] f32 running state: max, sum, d-weighted sum, mode level, window sum, exp of levels d-1, d-2
+// [h*w][6] f32 running state: max, sum, d-weighted sum, mode level, first and second moment about it
 @group(0) @binding(2) var<storage, read_write> state: array<f32>;
 // [ho][wo] f32 disparity
 @group(0) @binding(3) var<storage, read_write> outp: array<f32>;
-// [ho][wo] f32 confidence (softmax mass within ±2 levels of the mode)
+// [ho][wo] f32 confidence in [0, 1]
 @group(0) @binding(4) var<storage, read_write> conf: array<f32>;
+
+// Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7), x >= 0
+fn erf_pos(x: f32) -> f32 {
+    let t = 1.0 / (1.0 + 0.3275911 * x);
+    let y = ((((1.061405429 * t - 1.453152027) * t + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t;
+    return 1.0 - y * exp(-x * x);
+}
+
+// The confidence from the moments about the mode a: s1 = sum (d - a) e, s2 = sum (d - a)^2 e, s = sum e.
+// sigma is the softmax's standard deviation in levels (px); the confidence is the mass a Gaussian of that
+// sigma holds within ±2 levels of its mean, erf(2 / (sigma sqrt 2)).
+fn confidence(s: f32, s1: f32, s2: f32) -> f32 {
+    let mu = s1 / s;
+    let sigma = sqrt(max(s2 / s - mu * mu, 0.0));
+    return erf_pos(1.4142135 / max(sigma, 1e-4));
+}
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -36,17 +52,15 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     var s = 0.0;
     var ws = 0.0;
     var a = 0.0;
-    var wn = 0.0;
-    var p1 = 0.0;
-    var p2 = 0.0;
+    var s1 = 0.0;
+    var s2 = 0.0;
     if (p.first == 0u) {
-        m = state[gid * 7u];
-        s = state[gid * 7u + 1u];
-        ws = state[gid * 7u + 2u];
-        a = state[gid * 7u + 3u];
-        wn = state[gid * 7u + 4u];
-        p1 = state[gid * 7u + 5u];
-        p2 = state[gid * 7u + 6u];
+        m = state[gid * 6u];
+        s = state[gid * 6u + 1u];
+        ws = state[gid * 6u + 2u];
+        a = state[gid * 6u + 3u];
+        s1 = state[gid * 6u + 4u];
+        s2 = state[gid * 6u + 5u];
     }
     // max of this slab first, then one rescale, then the sums: one exp per level
     var mm = m;
@@ -54,40 +68,40 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let scale = exp(m - mm);
     s = s * scale;
     ws = ws * scale;
-    wn = wn * scale;
-    p1 = p1 * scale;
-    p2 = p2 * scale;
+    s1 = s1 * scale;
+    s2 = s2 * scale;
     var best = m;
     for (var i = 0u; i < p.nd; i++) {
         let v = -f32(cost[(p.d0 + i) * plane + gid - p.in_off]);
         let e = exp(v - mm);
-        s += e;
-        ws += f32(p.d0 + i) * e;
         let d = f32(p.d0 + i);
         if (v > best) {
+            // a new mode: re-centre the moments on it (before this level is added)
             best = v;
+            let h = a - d;
+            s2 = s2 + h * (2.0 * s1 + h * s);
+            s1 = s1 + h * s;
             a = d;
-            wn = p2 + p1 + e;
-        } else if (d <= a + 2.0) {
-            wn += e;
         }
-        p2 = p1;
-        p1 = e;
+        s += e;
+        ws += f32(p.d0 + i) * e;
+        let dd = d - a;
+        s1 += dd * e;
+        s2 += dd * dd * e;
     }
     if (p.last != 0u) {
         let y = gid / p.w;
         let x = gid % p.w;
         if (y < p.ho && x < p.wo) {
             outp[y * p.wo + x] = ws / s;
-            conf[y * p.wo + x] = wn / s;
+            conf[y * p.wo + x] = confidence(s, s1, s2);
         }
     } else {
-        state[gid * 7u] = mm;
-        state[gid * 7u + 1u] = s;
-        state[gid * 7u + 2u] = ws;
-        state[gid * 7u + 3u] = a;
-        state[gid * 7u + 4u] = wn;
-        state[gid * 7u + 5u] = p1;
-        state[gid * 7u + 6u] = p2;
+        state[gid * 6u] = mm;
+        state[gid * 6u + 1u] = s;
+        state[gid * 6u + 2u] = ws;
+        state[gid * 6u + 3u] = a;
+        state[gid * 6u + 4u] = s1;
+        state[gid * 6u + 5u] = s2;
     }
 }

@@ -1,8 +1,10 @@
 //! ccvnorm: the CCVNorm LiDAR + stereo network (Wang et al., IROS 2019) as a wgpu compute-shader engine.
 //!
 //! Layers: [`gpu`] (device, buffers, errors), [`kernels`] (WGSL kernel library), [`reference`] (plain CPU
-//! references of every kernel), [`io`] (file formats, LiDAR projection), [`metrics`].
+//! references of every kernel), [`io`] (file formats, LiDAR projection), [`metrics`], [`confidence`]
+//! (the confidence map's encoding, mask and sparsification curve).
 
+pub mod confidence;
 pub mod error;
 pub mod gpu;
 pub mod io;

@@ -46,7 +46,8 @@ enum Cmd {
     /// List the adapters wgpu sees, with their limits and features.
     Devices,
     /// Run the model on raw tensors: IN holds left_rgb, right_rgb [1,3,H,W] in [0,1] and left_sd,
-    /// right_sd [1,1,H,W] (disparity px, 0 = invalid); OUT receives disparity [1,1,H,W].
+    /// right_sd [1,1,H,W] (disparity px, 0 = invalid); OUT receives disparity [1,1,H,W] and its
+    /// confidence [1,1,H,W] (softmax mass within ±2 px of the mode).
     RunTensors {
         #[arg(long)]
         weights: PathBuf,
@@ -129,23 +130,35 @@ fn run_tensors(
         right_sd: rs.as_ref().map(|t| t.data.as_slice()),
     };
     let t1 = Instant::now();
-    let disp = if let Some(dp) = dump {
+    let (disp, conf) = if let Some(dp) = dump {
         let (disp, dumps) = engine.debug_run(&frame)?;
         let ts: Vec<(String, Vec<usize>, &[f32])> = dumps
             .iter()
             .map(|d| (d.name.clone(), d.shape.clone(), d.data.as_slice()))
             .collect();
         tensorfile::write_f32(dp, &ts)?;
-        disp
+        let conf = dumps
+            .iter()
+            .find(|d| d.name == "confidence")
+            .map(|d| d.data.clone())
+            .context("the debug run returned no confidence tensor")?;
+        (disp, conf)
     } else {
-        engine.infer(&frame)?
+        let o = engine.infer_output(&frame)?;
+        (o.disparity, o.confidence)
     };
     eprintln!(
         "frame {w}x{h}: {:.2?} (first frame, includes pipeline compilation)",
         t1.elapsed()
     );
-    tensorfile::write_f32(out, &[("disparity".into(), vec![1, 1, h, w], &disp)])
-        .with_context(|| format!("writing {}", out.display()))?;
+    tensorfile::write_f32(
+        out,
+        &[
+            ("disparity".into(), vec![1, 1, h, w], &disp),
+            ("confidence".into(), vec![1, 1, h, w], &conf),
+        ],
+    )
+    .with_context(|| format!("writing {}", out.display()))?;
     println!("wrote {}", out.display());
     Ok(())
 }

@@ -379,8 +379,35 @@ pub fn ccvnorm(
     out
 }
 
-/// Confidence of the soft-argmin of `[d][h][w]` costs, cropped to `ho x wo`: the softmax(-cost) mass
-/// of the levels within `radius` of the first argmax of -cost.
+/// The error function in f64: its Taylor series below 3, the continued fraction of erfc above.
+pub fn erf(x: f64) -> f64 {
+    if x < 0.0 {
+        return -erf(-x);
+    }
+    if x < 3.0 {
+        // 2/sqrt(pi) * sum_n (-1)^n x^(2n+1) / (n! (2n+1))
+        let (mut term, mut sum) = (x, x);
+        for n in 1..200 {
+            term *= -x * x / n as f64;
+            let t = term / (2 * n + 1) as f64;
+            sum += t;
+            if t.abs() < 1e-17 * sum.abs() {
+                break;
+            }
+        }
+        sum * 2.0 / std::f64::consts::PI.sqrt()
+    } else {
+        // erfc(x) = exp(-x^2)/sqrt(pi) / (x + (1/2)/(x + 1/(x + (3/2)/(x + ...))))
+        let mut k = x;
+        for n in (1..=80).rev() {
+            k = x + (n as f64 / 2.0) / k;
+        }
+        1.0 - (-x * x).exp() / (std::f64::consts::PI.sqrt() * k)
+    }
+}
+
+/// Confidence of the soft-argmin of `[d][h][w]` costs, cropped to `ho x wo`: with sigma the standard
+/// deviation of softmax(-cost) over the levels, `erf(radius / (sigma sqrt 2))` (sigma floored at 1e-4).
 pub fn soft_argmin_confidence(
     cost: &[f32],
     d: usize,
@@ -394,22 +421,18 @@ pub fn soft_argmin_confidence(
     for y in 0..ho {
         for x in 0..wo {
             let c = |k: usize| -(cost[(k * h + y) * w + x] as f64);
-            let mut a = 0;
-            for k in 1..d {
-                if c(k) > c(a) {
-                    a = k;
-                }
-            }
-            let m = c(a);
-            let (mut s, mut win) = (0f64, 0f64);
-            for k in 0..d {
-                let e = (c(k) - m).exp();
-                s += e;
-                if k.abs_diff(a) <= radius {
-                    win += e;
-                }
-            }
-            out[y * wo + x] = (win / s) as f32;
+            let m = (0..d).map(c).fold(f64::NEG_INFINITY, f64::max);
+            let p: Vec<f64> = (0..d).map(|k| (c(k) - m).exp()).collect();
+            let s: f64 = p.iter().sum();
+            let mean = p.iter().enumerate().map(|(k, v)| k as f64 * v).sum::<f64>() / s;
+            let var = p
+                .iter()
+                .enumerate()
+                .map(|(k, v)| (k as f64 - mean).powi(2) * v)
+                .sum::<f64>()
+                / s;
+            let sigma = var.sqrt().max(1e-4);
+            out[y * wo + x] = erf(radius as f64 / (sigma * std::f64::consts::SQRT_2)) as f32;
         }
     }
     out

@@ -1091,6 +1091,21 @@ fn peaked_costs(seed: u64, d: usize, h: usize, w: usize) -> Vec<f32> {
 }
 
 #[test]
+fn reference_erf() {
+    for (x, want) in [
+        (0.0, 0.0),
+        (0.5, 0.520_499_877_813_046_5),
+        (1.0, 0.842_700_792_949_714_9),
+        (2.0, 0.995_322_265_018_952_7),
+        (2.9, 0.999_958_902_121_900_3),
+        (3.5, 0.999_999_256_901_627_7),
+        (-1.0, -0.842_700_792_949_714_9),
+    ] {
+        assert!((r::erf(x) - want).abs() < 1e-13, "erf({x}) = {}", r::erf(x));
+    }
+}
+
+#[test]
 fn soft_argmin_confidence_peaked() {
     let (d, h, w) = (192, 5, 11);
     for (g, f16) in [(gpu(), false), (gpu_with(Some(4096)), false), (gpu(), true)] {

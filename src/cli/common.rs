@@ -529,8 +529,9 @@ impl StereoInput {
         Some(cam)
     }
 
-    /// Runs the frame through the engine; returns the disparity (px) at the working size.
-    pub fn run(&self, engine: &mut Engine) -> Result<DispMap> {
+    /// Runs the frame through the engine; returns the disparity (px) and its confidence (in [0, 1]; see
+    /// [`ccvnorm::confidence`]) at the working size.
+    pub fn run_output(&self, engine: &mut Engine) -> Result<(DispMap, Vec<f32>)> {
         let lidar = engine.spec.variant.uses_lidar();
         if lidar && (self.left_sd.is_none() || self.right_sd.is_none()) {
             bail!(
@@ -554,12 +555,15 @@ impl StereoInput {
                 None
             },
         };
-        let disp = engine.infer(&frame)?;
-        Ok(DispMap {
-            width: self.width(),
-            height: self.height(),
-            data: disp,
-        })
+        let out = engine.infer_output(&frame)?;
+        Ok((
+            DispMap {
+                width: self.width(),
+                height: self.height(),
+                data: out.disparity,
+            },
+            out.confidence,
+        ))
     }
 }
 
@@ -577,10 +581,11 @@ pub fn describe_density(m: &DispMap) -> String {
 // ---------------------------------------------------------------------------------------------------------------
 
 /// The files `infer` writes, in order.
-pub const OUTPUT_NAMES: [&str; 5] = [
+pub const OUTPUT_NAMES: [&str; 6] = [
     "disparity.png",
     "disparity.pfm",
     "disparity_color.png",
+    "confidence.png",
     "depth.png",
     "points.ply",
 ];
@@ -603,11 +608,13 @@ pub fn check_outputs(dir: &Path, guard: &OutputGuard) -> Result<()> {
 pub type Written = (Vec<(PathBuf, String)>, Vec<String>);
 
 /// Encodes every output of a frame in memory, then writes each one atomically (checking the guard again).
-/// Returns (path, what) of each file written and notes about the ones skipped.
+/// `conf` (the confidence, when known) becomes `confidence.png`. Returns (path, what) of each file
+/// written and notes about the ones skipped.
 pub fn write_outputs(
     dir: &Path,
     input: &StereoInput,
     disp: &DispMap,
+    conf: Option<&[f32]>,
     guard: &OutputGuard,
 ) -> Result<Written> {
     let path = |n: &str| dir.join(n);
@@ -636,6 +643,14 @@ pub fn write_outputs(
             range.0, range.1
         ),
     ));
+    if let Some(c) = conf {
+        let p = path("confidence.png");
+        files.push((
+            p.clone(),
+            ccvnorm::confidence::encode_png(disp.width, disp.height, c, &p)?,
+            "confidence, 16-bit PNG (value/65535: softmax mass within ±2 px of the mode)".into(),
+        ));
+    }
     match &input.conv {
         Some(conv) => {
             let depth = conv.disp_map_to_depth(disp);

@@ -60,6 +60,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         crop,
         weights: args.weights.clone(),
         dev: args.dev.clone(),
+        min_confidence: None,
         out: args.out.clone(),
     })
 }

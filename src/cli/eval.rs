@@ -8,6 +8,7 @@ use anyhow::{bail, Context, Result};
 use ccvnorm::io::{
     self, is_valid, write_atomic, ColorMap, ColorizeOptions, DispMap, LidarFormat, OutputGuard,
 };
+use ccvnorm::confidence::{self, Sparsification};
 use ccvnorm::metrics::{evaluate_frame, mean_over_frames, FrameMetrics};
 use ccvnorm::model::Engine;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -154,6 +155,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let mut rows: Vec<FrameMetrics> = Vec::new();
     let mut seconds: Vec<(String, f64)> = Vec::new();
     let mut failed: Vec<Failure> = Vec::new();
+    let mut sparse: Vec<Sparsification> = Vec::new();
     let mut said_conv = false;
     for f in &frames {
         pb.set_message(f.name.clone());
@@ -171,9 +173,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             &pb,
         );
         match res {
-            Ok(row) => {
+            Ok((row, sp)) => {
                 seconds.push((f.name.clone(), t.elapsed().as_secs_f64()));
                 rows.push(row);
+                sparse.extend(sp);
             }
             Err(e) => {
                 let msg = format!("{e:#}");
@@ -209,6 +212,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         "frames": rows,
         "mean": mean,
         "failed": failed,
+        "sparsification": Sparsification::mean(&sparse),
         "seconds": {
             "load": load_s,
             "per_frame": seconds.iter().map(|(n, s)| serde_json::json!({"frame": n, "seconds": s})).collect::<Vec<_>>(),
@@ -219,6 +223,13 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     write_atomic(&json_path, &json_bytes)?;
 
     print_table(&rows, &mean);
+    if let Some(s) = Sparsification::mean(&sparse) {
+        println!(
+            "sparsification (MAE of the most confident fraction of the GT pixels, mean over {} frames):\n{}",
+            sparse.len(),
+            confidence::describe(&s)
+        );
+    }
     if let Some(first) = seconds.first() {
         let rest: Vec<f64> = seconds.iter().skip(1).map(|s| s.1).collect();
         if rest.is_empty() {
@@ -273,7 +284,7 @@ fn eval_frame(
     disp_dir: &Path,
     said_conv: &mut bool,
     pb: &ProgressBar,
-) -> Result<FrameMetrics> {
+) -> Result<(FrameMetrics, Option<Sparsification>)> {
     let (input, conv_what) = load(f, opts)?;
     let (w, h) = (input.width(), input.height());
     let rect = crop.rect(w, h, &f.left)?;
@@ -290,7 +301,7 @@ fn eval_frame(
         Some(r) => input.crop(&r)?,
         None => input,
     };
-    let pred = input.run(engine)?;
+    let (pred, conf) = input.run_output(engine)?;
     // Depth GT (KITTI depth completion): disparity metrics against it converted to disparity too.
     let conv = input.conv;
     let gt_disp = match (&input.gt_disp, &input.gt_depth, &conv) {
@@ -315,7 +326,10 @@ fn eval_frame(
         let p = disp_dir.join(file_name(&f.name));
         guard.write(&p, &io::encode_kitti_png(&pred, &p)?)?;
     }
-    Ok(row)
+    let sp = gt_disp
+        .as_ref()
+        .and_then(|gt| confidence::sparsification(&pred.data, &conf, &gt.data));
+    Ok((row, sp))
 }
 
 /// |pred − gt| colour-coded over 0..`max` px (turbo, with scale bar); black where the GT is invalid.

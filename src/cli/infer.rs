@@ -55,9 +55,20 @@ pub struct InferArgs {
     pub weights: Option<PathBuf>,
     #[command(flatten)]
     pub dev: DeviceArgs,
+    /// Invalidate (0 in disparity.png, depth.png; left out of points.ply) every pixel whose confidence
+    /// (softmax mass within ±2 px of the mode, in [0, 1]) is below C.
+    #[arg(long, value_name = "C", value_parser = parse_min_confidence)]
+    pub min_confidence: Option<f32>,
     /// Output folder (created if missing).
     #[arg(long)]
     pub out: PathBuf,
+}
+
+fn parse_min_confidence(s: &str) -> std::result::Result<f32, String> {
+    let v: f32 = s
+        .parse()
+        .map_err(|_| format!("--min-confidence {s}: not a number"))?;
+    ccvnorm::confidence::check_min(v)
 }
 
 /// Where the LiDAR comes from.
@@ -83,6 +94,7 @@ pub struct InferJob {
     pub crop: CropArg,
     pub weights: Option<PathBuf>,
     pub dev: DeviceArgs,
+    pub min_confidence: Option<f32>,
     pub out: PathBuf,
 }
 
@@ -106,6 +118,7 @@ impl InferArgs {
             crop: self.crop,
             weights: self.weights.clone(),
             dev: self.dev.clone(),
+            min_confidence: self.min_confidence,
             out: self.out.clone(),
         }
     }
@@ -162,8 +175,8 @@ pub fn run_job(job: &InferJob) -> Result<()> {
         eprintln!("note: running on a CPU adapter; a frame can take minutes (use --crop to run a smaller window)");
     }
     let t1 = Instant::now();
-    let disp = input
-        .run(&mut engine)
+    let (mut disp, conf) = input
+        .run_output(&mut engine)
         .with_context(|| format!("running the model on {}", job.left.display()))?;
     let first = t1.elapsed();
     let tuned = engine.tune_report(h, w);
@@ -178,8 +191,17 @@ pub fn run_job(job: &InferJob) -> Result<()> {
         if tuned.is_some() { " and tuning" } else { "" }
     );
     println!("disparity: {}", describe_range(&disp, "px"));
+    println!("confidence: {}", describe_confidence(&conf));
+    if let Some(min) = job.min_confidence {
+        let n = ccvnorm::confidence::mask_below(&mut disp, &conf, min);
+        println!(
+            "--min-confidence {min}: {n} of {} px ({:.1} %) invalidated",
+            conf.len(),
+            100.0 * n as f64 / conf.len() as f64
+        );
+    }
 
-    let (written, notes) = write_outputs(&job.out, &input, &disp, &guard)?;
+    let (written, notes) = write_outputs(&job.out, &input, &disp, Some(&conf), &guard)?;
     for n in notes {
         eprintln!("note: {n}");
     }
@@ -188,6 +210,23 @@ pub fn run_job(job: &InferJob) -> Result<()> {
         println!("  {}  ({what})", p.display());
     }
     Ok(())
+}
+
+/// Mean and quartiles of a confidence map.
+fn describe_confidence(conf: &[f32]) -> String {
+    let mut v: Vec<f32> = conf.iter().copied().filter(|c| c.is_finite()).collect();
+    if v.is_empty() {
+        return "no finite value".into();
+    }
+    v.sort_by(f32::total_cmp);
+    let q = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
+    format!(
+        "mean {:.3}, quartiles {:.3} / {:.3} / {:.3}",
+        v.iter().map(|&c| c as f64).sum::<f64>() / v.len() as f64,
+        q(0.25),
+        q(0.5),
+        q(0.75)
+    )
 }
 
 /// Reads the images, the calibration and the LiDAR of a job, and applies the crop.

@@ -1,12 +1,13 @@
 //! Soft-argmin over the disparity axis (spec §6) as an online softmax over slabs of the cost volume,
-//! writing the disparity cropped to the output size, and its confidence from the same softmax: the
-//! probability mass within ±[`CONF_RADIUS`] levels of the distribution's mode (see `soft_argmin.wgsl`).
+//! writing the disparity cropped to the output size, and its confidence from the same softmax:
+//! `erf(CONF_RADIUS / (sigma sqrt 2))`, the mass a Gaussian with the softmax's standard deviation `sigma`
+//! (in levels = px) holds within ±[`CONF_RADIUS`] px of its mean (see `soft_argmin.wgsl`).
 
-/// Levels either side of the mode whose probability mass is the confidence.
+/// Levels (px of disparity) either side of the estimate whose Gaussian-equivalent mass is the confidence.
 pub const CONF_RADIUS: usize = 2;
 
-/// f32 words of running state per pixel: max, sum, weighted sum, mode, window sum, two last exps.
-const STATE_WORDS: u64 = 7;
+/// f32 words of running state per pixel: max, sum, weighted sum, mode, first and second moment about it.
+const STATE_WORDS: u64 = 6;
 
 use super::{binding_error, slabs, window_bytes, KernelKey, Step, TRef};
 use crate::error::Result;
