@@ -863,3 +863,187 @@ fn infer_with_f16_storage() {
         "no output for a refused run"
     );
 }
+
+/// The shipped calibration as the KITTI raw pair (calib_cam_to_cam.txt, calib_velo_to_cam.txt).
+fn raw_calib_pair() -> (String, String) {
+    let text = std::fs::read_to_string(data("kitti/calib.txt")).unwrap();
+    let vals = |k: &str| -> Vec<String> {
+        text.lines()
+            .find(|l| l.starts_with(&format!("{k}:")))
+            .unwrap()
+            .split_once(':')
+            .unwrap()
+            .1
+            .split_whitespace()
+            .map(String::from)
+            .collect()
+    };
+    let cam = format!(
+        "R_rect_00: {}\nP_rect_02: {}\nP_rect_03: {}\n",
+        vals("R0_rect").join(" "),
+        vals("P2").join(" "),
+        vals("P3").join(" ")
+    );
+    let tr = vals("Tr_velo_to_cam");
+    let r = [0, 1, 2, 4, 5, 6, 8, 9, 10].map(|i| tr[i].clone()).join(" ");
+    let tv = [3, 7, 11].map(|i| tr[i].clone()).join(" ");
+    (cam, format!("R: {r}\nT: {tv}\n"))
+}
+
+/// `infer` writes confidence.png (16-bit, value/65535), and `--min-confidence C` invalidates exactly the
+/// less confident pixels of disparity.png and depth.png; a C outside [0, 1] is refused.
+#[test]
+fn infer_confidence_and_min_confidence() {
+    let tmp = tempfile::tempdir().unwrap();
+    let args = |out: &Path, extra: &[&str]| {
+        let mut a: Vec<std::ffi::OsString> = vec![
+            "infer".into(),
+            "--left".into(),
+            data("kitti/left.png").into(),
+            "--right".into(),
+            data("kitti/right.png").into(),
+            "--velodyne".into(),
+            data("kitti/velodyne.bin").into(),
+            "--calib".into(),
+            data("kitti/calib.txt").into(),
+            "--crop".into(),
+            "96x64".into(),
+            "--weights".into(),
+            fixture("categorical").into(),
+            "--out".into(),
+            out.into(),
+        ];
+        a.extend(extra.iter().map(|s| s.into()));
+        a
+    };
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let (stdout, _) = assert_ok(&run(&args(&a, &[])));
+    assert!(stdout.contains("confidence: mean"), "{stdout}");
+    assert!(stdout.contains(&a.join("confidence.png").display().to_string()));
+    let (w, h, conf) = ccvnorm::confidence::read_png(a.join("confidence.png")).unwrap();
+    assert_eq!((w, h), (96, 64));
+    assert!(conf.iter().all(|c| (0.0..=1.0).contains(c)));
+    let mut sorted = conf.clone();
+    sorted.sort_by(f32::total_cmp);
+    let min = sorted[sorted.len() / 2]; // the median: about half the pixels go
+    let (stdout, _) = assert_ok(&run(&args(&b, &["--min-confidence", &format!("{min}")])));
+    assert!(stdout.contains("invalidated"), "{stdout}");
+    let full = read_kitti_png(a.join("disparity.png")).unwrap();
+    let masked = read_kitti_png(b.join("disparity.png")).unwrap();
+    let depth = read_kitti_png(b.join("depth.png")).unwrap();
+    let q = 0.5 / 65535.0; // confidence.png's rounding
+    let (mut kept, mut dropped) = (0, 0);
+    for i in 0..conf.len() {
+        if conf[i] > min + q {
+            assert_eq!(masked.data[i], full.data[i], "pixel {i} kept");
+            kept += 1;
+        } else if conf[i] < min - q {
+            assert_eq!(masked.data[i], 0.0, "pixel {i} invalidated");
+            assert_eq!(depth.data[i], 0.0, "pixel {i} invalidated in depth.png");
+            dropped += 1;
+        }
+    }
+    assert!(kept > 1000 && dropped > 1000, "{kept} kept, {dropped} dropped");
+    assert_fails(
+        &run(&args(&tmp.path().join("c"), &["--min-confidence", "1.5"])),
+        &["--min-confidence 1.5", "[0, 1]"],
+    );
+}
+
+/// `infer --sequence` on a 21-frame KITTI raw drive made from the shipped frame (odd frames with half
+/// the LiDAR points, so neighbouring frames differ; frame 7's sweep truncated): 20 frames run through
+/// one engine with the latency summary, the bad one is reported and skipped (non-zero exit naming it),
+/// and each frame's outputs are what a single `infer` of that frame writes.
+#[test]
+fn infer_sequence_kitti_raw_drive() {
+    let tmp = tempfile::tempdir().unwrap();
+    let date = tmp.path().join("2011_09_26");
+    let drive = date.join("2011_09_26_drive_0001_sync");
+    for d in ["image_02/data", "image_03/data", "velodyne_points/data"] {
+        std::fs::create_dir_all(drive.join(d)).unwrap();
+    }
+    let (cam, velo) = raw_calib_pair();
+    std::fs::write(date.join("calib_cam_to_cam.txt"), cam).unwrap();
+    std::fs::write(date.join("calib_velo_to_cam.txt"), velo).unwrap();
+    let sweep = std::fs::read(data("kitti/velodyne.bin")).unwrap();
+    let half: Vec<u8> = sweep
+        .chunks_exact(16)
+        .step_by(2)
+        .flatten()
+        .copied()
+        .collect();
+    let half_path = tmp.path().join("half.bin");
+    std::fs::write(&half_path, &half).unwrap();
+    for i in 0..21 {
+        let n = format!("{i:010}");
+        std::fs::copy(data("kitti/left.png"), drive.join(format!("image_02/data/{n}.png"))).unwrap();
+        std::fs::copy(data("kitti/right.png"), drive.join(format!("image_03/data/{n}.png"))).unwrap();
+        let v: &[u8] = match i {
+            7 => &sweep[..sweep.len() - 5],
+            _ if i % 2 == 1 => &half,
+            _ => &sweep,
+        };
+        std::fs::write(drive.join(format!("velodyne_points/data/{n}.bin")), v).unwrap();
+    }
+    let out = tmp.path().join("out");
+    let common = |a: &mut Vec<std::ffi::OsString>| {
+        for s in ["--crop", "64x64", "--weights"] {
+            a.push(s.into());
+        }
+        a.push(fixture("categorical").into());
+    };
+    let mut a: Vec<std::ffi::OsString> = vec!["infer".into(), "--sequence".into(), drive.clone().into()];
+    common(&mut a);
+    a.extend(["--out".into(), out.clone().into()]);
+    let o = run(&a);
+    let err = assert_fails(&o, &["frame 0000000007: FAILED (skipped)", "1 of 21 frames failed"]);
+    assert!(err.contains("VelodyneLength") || err.contains("multiple of 16"), "{err}");
+    let (stdout, _) = text(&o);
+    assert!(stdout.contains("KITTI raw drive"), "{stdout}");
+    assert!(stdout.contains("20 of 21 frames in"), "{stdout}");
+    assert!(stdout.contains("frames/s"), "{stdout}");
+    for k in ["latency (submit to result)", "interval (between results)", "p50", "p90", "max"] {
+        assert!(stdout.contains(k), "{k}:\n{stdout}");
+    }
+    for sub in ["disparity", "confidence", "depth"] {
+        let files = files_in(&out.join(sub));
+        assert_eq!(files.len(), 20, "{sub}: {files:?}");
+        assert!(!files.contains(&"0000000007.png".to_string()));
+    }
+    // frames 0 (whole sweep) and 1 (half) against single-frame runs of the same inputs
+    for (i, v) in [(0, data("kitti/velodyne.bin")), (1, half_path.clone())] {
+        let single = tmp.path().join(format!("single{i}"));
+        let mut a: Vec<std::ffi::OsString> = vec![
+            "infer".into(),
+            "--left".into(),
+            data("kitti/left.png").into(),
+            "--right".into(),
+            data("kitti/right.png").into(),
+            "--velodyne".into(),
+            v.into(),
+            "--calib".into(),
+            date.clone().into(),
+        ];
+        common(&mut a);
+        a.extend(["--out".into(), single.clone().into()]);
+        assert_ok(&run(&a));
+        let n = format!("{i:010}.png");
+        for (seq, one) in [("disparity", "disparity.png"), ("confidence", "confidence.png"), ("depth", "depth.png")] {
+            assert_eq!(
+                std::fs::read(out.join(seq).join(&n)).unwrap(),
+                std::fs::read(single.join(one)).unwrap(),
+                "frame {i} {seq}"
+            );
+        }
+    }
+    assert_ne!(
+        std::fs::read(out.join("disparity/0000000000.png")).unwrap(),
+        std::fs::read(out.join("disparity/0000000001.png")).unwrap(),
+        "neighbouring frames differ"
+    );
+    // not a sequence folder
+    let mut a: Vec<std::ffi::OsString> = vec!["infer".into(), "--sequence".into(), tmp.path().into()];
+    common(&mut a);
+    a.extend(["--out".into(), out.into()]);
+    assert_fails(&run(&a), &["not a sequence folder"]);
+}

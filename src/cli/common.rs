@@ -532,6 +532,21 @@ impl StereoInput {
     /// Runs the frame through the engine; returns the disparity (px) and its confidence (in [0, 1]; see
     /// [`ccvnorm::confidence`]) at the working size.
     pub fn run_output(&self, engine: &mut Engine) -> Result<(DispMap, Vec<f32>)> {
+        let t = self.submit(engine)?;
+        let out = engine.collect_output(t)?;
+        Ok((
+            DispMap {
+                width: self.width(),
+                height: self.height(),
+                data: out.disparity,
+            },
+            out.confidence,
+        ))
+    }
+
+    /// Uploads the frame and queues its work ([`Engine::submit`]); collect it with
+    /// [`Engine::collect_output`].
+    pub fn submit(&self, engine: &mut Engine) -> Result<ccvnorm::model::Ticket> {
         let lidar = engine.spec.variant.uses_lidar();
         if lidar && (self.left_sd.is_none() || self.right_sd.is_none()) {
             bail!(
@@ -555,15 +570,7 @@ impl StereoInput {
                 None
             },
         };
-        let out = engine.infer_output(&frame)?;
-        Ok((
-            DispMap {
-                width: self.width(),
-                height: self.height(),
-                data: out.disparity,
-            },
-            out.confidence,
-        ))
+        Ok(engine.submit(&frame)?)
     }
 }
 

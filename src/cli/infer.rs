@@ -22,11 +22,17 @@ use super::common::{
 #[derive(clap::Args, Clone, Debug)]
 pub struct InferArgs {
     /// Left (reference) RGB image, PNG or JPEG.
-    #[arg(long)]
-    pub left: PathBuf,
+    #[arg(long, required_unless_present = "sequence")]
+    pub left: Option<PathBuf>,
     /// Right RGB image, same size as the left.
-    #[arg(long)]
-    pub right: PathBuf,
+    #[arg(long, required_unless_present = "sequence")]
+    pub right: Option<PathBuf>,
+    /// Stream a sequence through one engine instead of one pair: a KITTI raw drive (image_02/data,
+    /// image_03/data, velodyne_points/data; calibration in the date folder) or a folder of numbered
+    /// frames (left/, right/, velodyne/ with .bin sweeps, calib.txt). Writes OUT/disparity/,
+    /// OUT/confidence/, OUT/depth/ per frame; a bad frame is reported and skipped.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["left", "right", "lidar_left", "lidar_right", "velodyne"])]
+    pub sequence: Option<PathBuf>,
     /// Sparse LiDAR map of the left view: KITTI 16-bit PNG (value/256; 0 = none) or PFM.
     #[arg(long, requires = "lidar_right", conflicts_with = "velodyne")]
     pub lidar_left: Option<PathBuf>,
@@ -110,8 +116,8 @@ impl InferArgs {
             _ => LidarInput::None,
         };
         InferJob {
-            left: self.left.clone(),
-            right: self.right.clone(),
+            left: self.left.clone().expect("clap requires --left without --sequence"),
+            right: self.right.clone().expect("clap requires --right without --sequence"),
             lidar,
             calib: self.calib.clone(),
             focal: self.focal_convention,
@@ -126,6 +132,9 @@ impl InferArgs {
 
 /// `ccvnorm infer`.
 pub fn run(args: &InferArgs) -> Result<()> {
+    if let Some(dir) = &args.sequence {
+        return super::sequence::run(args, dir);
+    }
     run_job(&args.job())
 }
 

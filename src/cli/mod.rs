@@ -3,6 +3,7 @@
 //! - [`common`]: device selection, crops, weights lookup, the per-frame input ([`common::StereoInput`]) and
 //!   running it through the engine.
 //! - [`infer`]: one stereo pair (+ LiDAR) → disparity/depth/colour/point-cloud files.
+//! - [`sequence`]: `infer --sequence`, a drive streamed through one engine.
 //! - [`layout`]: the data-set layouts `eval` understands.
 //! - [`eval`]: a whole data set → per-frame and mean metrics, error maps.
 //! - [`demo`]: the shipped KITTI frame with the shipped weights.
@@ -12,3 +13,4 @@ pub mod demo;
 pub mod eval;
 pub mod infer;
 pub mod layout;
+pub mod sequence;
