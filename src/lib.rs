@@ -7,6 +7,7 @@
 pub mod confidence;
 pub mod error;
 pub mod gpu;
+pub mod holdout;
 pub mod io;
 pub mod kernels;
 pub mod metrics;
