@@ -241,11 +241,12 @@ mod tests {
         assert!(s.ause().abs() < 1e-12);
         assert!((s.half_ratio() - 0.6).abs() < 1e-12);
 
-        // the reverse ranking is worse than the oracle everywhere below 100 %
+        // the reverse ranking is worse than the oracle wherever a fraction leaves a pixel out (70 % is
+        // ceil(2.8) = 3 of 4 pixels; from 80 % on all 4 are in)
         let rev = [0.9, 0.1, 0.8, 0.2, 0.0];
         let r = sparsification(&pred, &rev, &gt).unwrap();
-        assert!(r.curve[..9].iter().zip(&r.oracle).all(|(c, o)| c > o));
-        assert_eq!(r.curve[9], r.oracle[9]);
+        assert!(r.curve[..7].iter().zip(&r.oracle).all(|(c, o)| c > o));
+        assert_eq!(r.curve[7..], r.oracle[7..]);
         assert!(r.ause() > 0.5);
     }
 
