@@ -15,7 +15,10 @@ use ccvnorm::model::{Engine, Frame};
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    let dir = std::path::PathBuf::from(args.get(1).context("usage: confidence_measures DIR [WxH] [WEIGHTS]")?);
+    let dir = std::path::PathBuf::from(
+        args.get(1)
+            .context("usage: confidence_measures DIR [WxH] [WEIGHTS]")?,
+    );
     let (cw, ch) = match args.get(2) {
         Some(s) => {
             let (a, b) = s.split_once('x').context("WxH")?;
@@ -23,9 +26,13 @@ fn main() -> Result<()> {
         }
         None => (1216, 352),
     };
-    let weights = args.get(3).map(std::path::PathBuf::from).unwrap_or_else(|| {
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/ccvnorm_full.safetensors")
-    });
+    let weights = args
+        .get(3)
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| {
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("weights/ccvnorm_full.safetensors")
+        });
     let name = "000000_10.png";
     let left = io::read_rgb(dir.join("image_2").join(name))?;
     let right = io::read_rgb(dir.join("image_3").join(name))?;
@@ -53,7 +60,11 @@ fn main() -> Result<()> {
         .iter()
         .find(|d| d.name == "l37")
         .context("no l37 tensor in the debug dump")?;
-    let conf_dbg = &dumps.iter().find(|d| d.name == "confidence").context("confidence")?.data;
+    let conf_dbg = &dumps
+        .iter()
+        .find(|d| d.name == "confidence")
+        .context("confidence")?
+        .data;
     let (d, hp, wp) = (cost.shape[2], cost.shape[3], cost.shape[4]);
     let (h, w) = (ch as usize, cw as usize);
     println!("cost volume {d}x{hp}x{wp}, output {w}x{h}");
@@ -113,7 +124,11 @@ fn main() -> Result<()> {
             m[5][i] = -((e2 - e * e).max(0.0).sqrt()) as f32;
             m[6][i] = -ent as f32;
             m[7][i] = win(e, 2.0) as f32;
-            m[8][i] = if (e - a as f64).abs() > 2.0 { 0.0 } else { mm2 as f32 };
+            m[8][i] = if (e - a as f64).abs() > 2.0 {
+                0.0
+            } else {
+                mm2 as f32
+            };
             let sd = (e2 - e * e).max(0.0).sqrt().max(1e-4);
             m[9][i] = ccvnorm::reference::erf(2.0 / (sd * std::f64::consts::SQRT_2)) as f32;
         }
@@ -133,7 +148,9 @@ fn main() -> Result<()> {
         .zip(conf_dbg)
         .map(|(a, b)| (a - b).abs())
         .fold(0f32, f32::max);
-    println!("engine confidence (debug plan) vs host erf(2/(std sqrt2)): max |diff| {max_diff:.2e}");
+    println!(
+        "engine confidence (debug plan) vs host erf(2/(std sqrt2)): max |diff| {max_diff:.2e}"
+    );
     let max_diff = prod
         .confidence
         .iter()
@@ -141,7 +158,9 @@ fn main() -> Result<()> {
         .map(|(a, b)| (a - b).abs())
         .fold(0f32, f32::max);
     println!("engine confidence, production (fused) vs debug plan: max |diff| {max_diff:.2e}");
-    println!("scored: |disparity - held-out LiDAR disparity| at the held-out points inside the crop");
+    println!(
+        "scored: |disparity - held-out LiDAR disparity| at the held-out points inside the crop"
+    );
     show(
         "engine (production plan)",
         &sparsification(&prod.disparity, &prod.confidence, &gt.data).context("no GT")?,
@@ -151,6 +170,11 @@ fn main() -> Result<()> {
     }
     let s = sparsification(&disp, &m[9], &gt.data).unwrap();
     let o: Vec<String> = s.oracle.iter().map(|v| format!("{v:.3}")).collect();
-    println!("{:32} AUC {:.3}  curve {}", "oracle", s.oracle_auc, o.join(" "));
+    println!(
+        "{:32} AUC {:.3}  curve {}",
+        "oracle",
+        s.oracle_auc,
+        o.join(" ")
+    );
     Ok(())
 }

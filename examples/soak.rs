@@ -32,7 +32,10 @@ fn mib(b: u64) -> f64 {
 
 fn main() -> Result<()> {
     let a: Vec<String> = std::env::args().collect();
-    let weights = a.get(1).map(String::as_str).unwrap_or("weights/ccvnorm_full.safetensors");
+    let weights = a
+        .get(1)
+        .map(String::as_str)
+        .unwrap_or("weights/ccvnorm_full.safetensors");
     let n: usize = a.get(2).map(|s| s.parse()).transpose()?.unwrap_or(1000);
     let h: usize = a.get(3).map(|s| s.parse()).transpose()?.unwrap_or(64);
     let w: usize = a.get(4).map(|s| s.parse()).transpose()?.unwrap_or(128);
@@ -94,9 +97,12 @@ fn main() -> Result<()> {
                 println!(
                     "frame {done:5}: host RSS {:8.1} MiB, device {} ({:.1} s)",
                     mib(rss),
-                    dev.map_or("n/a (no allocator report on this backend)".into(), |(al, re)| {
-                        format!("{:.1} MiB allocated, {:.1} MiB reserved", mib(al), mib(re))
-                    }),
+                    dev.map_or(
+                        "n/a (no allocator report on this backend)".into(),
+                        |(al, re)| {
+                            format!("{:.1} MiB allocated, {:.1} MiB reserved", mib(al), mib(re))
+                        }
+                    ),
                     t0.elapsed().as_secs_f64()
                 );
                 if first.is_none() {

@@ -67,7 +67,11 @@ pub fn read_png(path: impl AsRef<Path>) -> IoResult<(u32, u32, Vec<f32>)> {
 /// `--min-confidence`: sets the disparity of every pixel whose confidence is below `min` to 0 (invalid;
 /// `disparity.png`, `depth.png` and `points.ply` then skip it). Returns the number of pixels masked.
 pub fn mask_below(disp: &mut DispMap, conf: &[f32], min: f32) -> usize {
-    assert_eq!(disp.data.len(), conf.len(), "disparity and confidence sizes");
+    assert_eq!(
+        disp.data.len(),
+        conf.len(),
+        "disparity and confidence sizes"
+    );
     let mut n = 0;
     for (d, &c) in disp.data.iter_mut().zip(conf) {
         // NaN confidence counts as below any threshold
@@ -203,10 +207,7 @@ pub fn sparsification(pred: &[f32], conf: &[f32], gt: &[f32]) -> Option<Sparsifi
 pub fn describe(s: &Sparsification) -> String {
     let mut out = String::new();
     for ((f, c), o) in s.fractions.iter().zip(&s.curve).zip(&s.oracle) {
-        out += &format!(
-            "  {:>4.0}%  {c:>8.3} px   oracle {o:>8.3} px\n",
-            100.0 * f
-        );
+        out += &format!("  {:>4.0}%  {c:>8.3} px   oracle {o:>8.3} px\n", 100.0 * f);
     }
     out += &format!(
         "  area {:.3} px (oracle {:.3} px, AUSE {:.3} px); most confident half / all: {:.3}; {} px scored",

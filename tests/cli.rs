@@ -1036,7 +1036,9 @@ fn raw_calib_pair() -> (String, String) {
         vals("P3").join(" ")
     );
     let tr = vals("Tr_velo_to_cam");
-    let r = [0, 1, 2, 4, 5, 6, 8, 9, 10].map(|i| tr[i].clone()).join(" ");
+    let r = [0, 1, 2, 4, 5, 6, 8, 9, 10]
+        .map(|i| tr[i].clone())
+        .join(" ");
     let tv = [3, 7, 11].map(|i| tr[i].clone()).join(" ");
     (cam, format!("R: {r}\nT: {tv}\n"))
 }
@@ -1094,7 +1096,10 @@ fn infer_confidence_and_min_confidence() {
             dropped += 1;
         }
     }
-    assert!(kept > 1000 && dropped > 1000, "{kept} kept, {dropped} dropped");
+    assert!(
+        kept > 1000 && dropped > 1000,
+        "{kept} kept, {dropped} dropped"
+    );
     assert_fails(
         &run(&args(&tmp.path().join("c"), &["--min-confidence", "1.5"])),
         &["--min-confidence 1.5", "[0, 1]"],
@@ -1127,8 +1132,16 @@ fn infer_sequence_kitti_raw_drive() {
     std::fs::write(&half_path, &half).unwrap();
     for i in 0..21 {
         let n = format!("{i:010}");
-        std::fs::copy(data("kitti/left.png"), drive.join(format!("image_02/data/{n}.png"))).unwrap();
-        std::fs::copy(data("kitti/right.png"), drive.join(format!("image_03/data/{n}.png"))).unwrap();
+        std::fs::copy(
+            data("kitti/left.png"),
+            drive.join(format!("image_02/data/{n}.png")),
+        )
+        .unwrap();
+        std::fs::copy(
+            data("kitti/right.png"),
+            drive.join(format!("image_03/data/{n}.png")),
+        )
+        .unwrap();
         let v: &[u8] = match i {
             7 => &sweep[..sweep.len() - 5],
             _ if i % 2 == 1 => &half,
@@ -1143,17 +1156,33 @@ fn infer_sequence_kitti_raw_drive() {
         }
         a.push(fixture("categorical").into());
     };
-    let mut a: Vec<std::ffi::OsString> = vec!["infer".into(), "--sequence".into(), drive.clone().into()];
+    let mut a: Vec<std::ffi::OsString> =
+        vec!["infer".into(), "--sequence".into(), drive.clone().into()];
     common(&mut a);
     a.extend(["--out".into(), out.clone().into()]);
     let o = run(&a);
-    let err = assert_fails(&o, &["frame 0000000007: FAILED (skipped)", "1 of 21 frames failed"]);
-    assert!(err.contains("VelodyneLength") || err.contains("multiple of 16"), "{err}");
+    let err = assert_fails(
+        &o,
+        &[
+            "frame 0000000007: FAILED (skipped)",
+            "1 of 21 frames failed",
+        ],
+    );
+    assert!(
+        err.contains("VelodyneLength") || err.contains("multiple of 16"),
+        "{err}"
+    );
     let (stdout, _) = text(&o);
     assert!(stdout.contains("KITTI raw drive"), "{stdout}");
     assert!(stdout.contains("20 of 21 frames in"), "{stdout}");
     assert!(stdout.contains("frames/s"), "{stdout}");
-    for k in ["latency (submit to result)", "interval (between results)", "p50", "p90", "max"] {
+    for k in [
+        "latency (submit to result)",
+        "interval (between results)",
+        "p50",
+        "p90",
+        "max",
+    ] {
         assert!(stdout.contains(k), "{k}:\n{stdout}");
     }
     for sub in ["disparity", "confidence", "depth"] {
@@ -1179,7 +1208,11 @@ fn infer_sequence_kitti_raw_drive() {
         a.extend(["--out".into(), single.clone().into()]);
         assert_ok(&run(&a));
         let n = format!("{i:010}.png");
-        for (seq, one) in [("disparity", "disparity.png"), ("confidence", "confidence.png"), ("depth", "depth.png")] {
+        for (seq, one) in [
+            ("disparity", "disparity.png"),
+            ("confidence", "confidence.png"),
+            ("depth", "depth.png"),
+        ] {
             assert_eq!(
                 std::fs::read(out.join(seq).join(&n)).unwrap(),
                 std::fs::read(single.join(one)).unwrap(),
@@ -1192,8 +1225,35 @@ fn infer_sequence_kitti_raw_drive() {
         std::fs::read(out.join("disparity/0000000001.png")).unwrap(),
         "neighbouring frames differ"
     );
+    // a folder of numbered frames (left/, right/, velodyne/, calib.txt): every frame runs, exit 0
+    let num = tmp.path().join("numbered");
+    for d in ["left", "right", "velodyne"] {
+        std::fs::create_dir_all(num.join(d)).unwrap();
+    }
+    std::fs::copy(data("kitti/calib.txt"), num.join("calib.txt")).unwrap();
+    for i in 0..3 {
+        let n = format!("{i:06}");
+        std::fs::copy(data("kitti/left.png"), num.join(format!("left/{n}.png"))).unwrap();
+        std::fs::copy(data("kitti/right.png"), num.join(format!("right/{n}.png"))).unwrap();
+        std::fs::copy(&half_path, num.join(format!("velodyne/{n}.bin"))).unwrap();
+    }
+    let nout = tmp.path().join("nout");
+    let mut a: Vec<std::ffi::OsString> = vec!["infer".into(), "--sequence".into(), num.into()];
+    common(&mut a);
+    a.extend(["--out".into(), nout.clone().into()]);
+    let (stdout, _) = assert_ok(&run(&a));
+    assert!(
+        stdout.contains("numbered frames") && stdout.contains("3 of 3 frames"),
+        "{stdout}"
+    );
+    // the same inputs as frame 1 of the drive (half the sweep): the same disparity
+    assert_eq!(
+        std::fs::read(nout.join("disparity/000001.png")).unwrap(),
+        std::fs::read(out.join("disparity/0000000001.png")).unwrap()
+    );
     // not a sequence folder
-    let mut a: Vec<std::ffi::OsString> = vec!["infer".into(), "--sequence".into(), tmp.path().into()];
+    let mut a: Vec<std::ffi::OsString> =
+        vec!["infer".into(), "--sequence".into(), tmp.path().into()];
     common(&mut a);
     a.extend(["--out".into(), out.into()]);
     assert_fails(&run(&a), &["not a sequence folder"]);

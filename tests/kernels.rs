@@ -1028,8 +1028,7 @@ fn check_soft_argmin_cost(
 ) {
     let cost = f16_round(half, cost);
     let want = r::soft_argmin(&cost, d, h, w, ho, wo);
-    let want_conf =
-        r::soft_argmin_confidence(&cost, d, h, w, ho, wo, soft_argmin::CONF_RADIUS);
+    let want_conf = r::soft_argmin_confidence(&cost, d, h, w, ho, wo, soft_argmin::CONF_RADIUS);
     let s = soft_argmin::SoftArgminShape {
         d: d as u32,
         h: h as u32,
@@ -1063,7 +1062,10 @@ fn check_soft_argmin_cost(
     );
     let got = g.read_f32(&cfb, 0, ho * wo).unwrap();
     assert_close(
-        &format!("soft-argmin confidence {what} f16 {half} ({} slabs)", steps.len()),
+        &format!(
+            "soft-argmin confidence {what} f16 {half} ({} slabs)",
+            steps.len()
+        ),
         &got,
         &want_conf,
         1e-5,

@@ -8,7 +8,9 @@ use std::sync::Arc;
 
 use ccvnorm::error::{GpuError, ModelError};
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
-use ccvnorm::io::{self, DepthToDisparity, DispMap, IoError, ProjectionOptions, StereoCalib, VeloPoint};
+use ccvnorm::io::{
+    self, DepthToDisparity, DispMap, IoError, ProjectionOptions, StereoCalib, VeloPoint,
+};
 use ccvnorm::model::{Engine as RsEngine, Frame, Storage, Ticket as RsTicket};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray2, PyReadonlyArray3};
@@ -231,9 +233,9 @@ impl Engine {
     #[new]
     #[pyo3(signature = (weights, device = "auto", storage = "f32"))]
     fn new(py: Python<'_>, weights: PathBuf, device: &str, storage: &str) -> PyResult<Self> {
-        let choice: DeviceChoice = device.parse().map_err(|e: GpuError| {
-            value_err(format!("device: {e}"))
-        })?;
+        let choice: DeviceChoice = device
+            .parse()
+            .map_err(|e: GpuError| value_err(format!("device: {e}")))?;
         let storage: Storage = storage
             .parse()
             .map_err(|e: GpuError| value_err(format!("storage: {e}")))?;
@@ -319,7 +321,9 @@ impl Engine {
             lidar_right,
         )?;
         let engine = &mut self.engine;
-        let t = py.detach(|| engine.submit(&inp.frame())).map_err(model_err)?;
+        let t = py
+            .detach(|| engine.submit(&inp.frame()))
+            .map_err(model_err)?;
         Ok(Ticket {
             ticket: Some(t),
             h: inp.h,
@@ -449,7 +453,9 @@ fn project_velodyne<'py>(
     }
     let (h, w) = size;
     if h == 0 || w == 0 || h > u16::MAX as usize || w > u16::MAX as usize {
-        return Err(value_err(format!("size: ({h}, {w}) is not a valid (height, width)")));
+        return Err(value_err(format!(
+            "size: ({h}, {w}) is not a valid (height, width)"
+        )));
     }
     let mut pts = Vec::with_capacity(v.nrows());
     for (i, r) in v.rows().into_iter().enumerate() {
@@ -551,6 +557,9 @@ fn _ccvnorm(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(write_kitti_png, m)?)?;
     m.add_function(wrap_pyfunction!(read_rgb, m)?)?;
     m.add_function(wrap_pyfunction!(read_velodyne, m)?)?;
-    m.add("CONFIDENCE_RADIUS", ccvnorm::kernels::soft_argmin::CONF_RADIUS)?;
+    m.add(
+        "CONFIDENCE_RADIUS",
+        ccvnorm::kernels::soft_argmin::CONF_RADIUS,
+    )?;
     Ok(())
 }

@@ -9,11 +9,11 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
+use ccvnorm::confidence::{self, Sparsification};
 use ccvnorm::holdout::{nearest_fill, HoldOut};
 use ccvnorm::io::{
     self, is_valid, write_atomic, ColorMap, ColorizeOptions, DispMap, LidarFormat, OutputGuard,
 };
-use ccvnorm::confidence::{self, Sparsification};
 use ccvnorm::metrics::{evaluate_frame, input_agreement, mean_over_frames, FrameMetrics};
 use ccvnorm::model::Engine;
 use indicatif::{ProgressBar, ProgressStyle};

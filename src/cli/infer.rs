@@ -116,8 +116,14 @@ impl InferArgs {
             _ => LidarInput::None,
         };
         InferJob {
-            left: self.left.clone().expect("clap requires --left without --sequence"),
-            right: self.right.clone().expect("clap requires --right without --sequence"),
+            left: self
+                .left
+                .clone()
+                .expect("clap requires --left without --sequence"),
+            right: self
+                .right
+                .clone()
+                .expect("clap requires --right without --sequence"),
             lidar,
             calib: self.calib.clone(),
             focal: self.focal_convention,

@@ -17,7 +17,9 @@ use ccvnorm::io::{
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::common::{conversion, describe_spec, peek_spec, read_pair, resolve_weights, StereoInput};
+use super::common::{
+    conversion, describe_spec, peek_spec, read_pair, resolve_weights, StereoInput,
+};
 use super::infer::InferArgs;
 
 /// One frame of a sequence.
@@ -119,8 +121,7 @@ fn load_frame(
             bail!("projecting {} needs a calibration", v.display());
         };
         let pts = read_velodyne(v)?;
-        let (l, r) =
-            project_stereo_disparity(&pts, c, w, h, &ProjectionOptions::default(), conv);
+        let (l, r) = project_stereo_disparity(&pts, c, w, h, &ProjectionOptions::default(), conv);
         (Some(l), Some(r))
     } else {
         (None, None)
@@ -265,20 +266,21 @@ pub fn run(a: &InferArgs, dir: &Path) -> Result<()> {
         failed.push((name.to_string(), msg));
         pb.inc(1);
     };
-    let mut finish = |pb: &ProgressBar, f: InFlight, engine: &mut ccvnorm::model::Engine| -> Result<()> {
-        let out = engine.collect_output(f.ticket)?;
-        let now = Instant::now();
-        latency.push((now - f.submitted).as_secs_f64());
-        done.push(now);
-        write_frame(a, &guard, &f.name, &f.input, out.disparity, &out.confidence)?;
-        pb.inc(1);
-        let n = done.len();
-        pb.set_message(format!(
-            "{:.2} frames/s",
-            n as f64 / (now - t0).as_secs_f64().max(1e-9)
-        ));
-        Ok(())
-    };
+    let mut finish =
+        |pb: &ProgressBar, f: InFlight, engine: &mut ccvnorm::model::Engine| -> Result<()> {
+            let out = engine.collect_output(f.ticket)?;
+            let now = Instant::now();
+            latency.push((now - f.submitted).as_secs_f64());
+            done.push(now);
+            write_frame(a, &guard, &f.name, &f.input, out.disparity, &out.confidence)?;
+            pb.inc(1);
+            let n = done.len();
+            pb.set_message(format!(
+                "{:.2} frames/s",
+                n as f64 / (now - t0).as_secs_f64().max(1e-9)
+            ));
+            Ok(())
+        };
     for (name, loaded) in rx {
         let input = match loaded {
             Ok(i) => i,
@@ -382,7 +384,10 @@ fn write_frame(
     let p = a.out.join("disparity").join(&file);
     guard.write(&p, &encode_kitti_png(&disp, &p)?)?;
     let p = a.out.join("confidence").join(&file);
-    guard.write(&p, &confidence::encode_png(disp.width, disp.height, conf, &p)?)?;
+    guard.write(
+        &p,
+        &confidence::encode_png(disp.width, disp.height, conf, &p)?,
+    )?;
     if let Some(conv) = &input.conv {
         let p = a.out.join("depth").join(&file);
         guard.write(&p, &encode_kitti_png(&conv.disp_map_to_depth(&disp), &p)?)?;
