@@ -105,6 +105,9 @@ fn check_outputs(dir: &Path, w: u32, h: u32, with_depth: bool, with_ply: bool) {
         (color.width, color.height),
         colorized_size(w, h, &ColorizeOptions::default())
     );
+    let (cw, ch, conf) = ccvnorm::confidence::read_png(dir.join("confidence.png")).unwrap();
+    assert_eq!((cw, ch), (w, h));
+    assert!(conf.iter().all(|c| (0.0..=1.0).contains(c)));
     let depth = dir.join("depth.png");
     assert_eq!(depth.exists(), with_depth, "depth.png");
     if with_depth {
@@ -235,7 +238,8 @@ fn infer_lidar_depth_maps_authors_convention_into_the_input_folder() {
         );
     }
     let after = files_in(dir);
-    assert_eq!(after.len(), before.len() + 4, "{after:?}");
+    // disparity.png, .pfm, _color.png, confidence.png, depth.png (no calibration: no point cloud)
+    assert_eq!(after.len(), before.len() + 5, "{after:?}");
     // depth.png uses the same convention: 0.54 * 721.5377 / disparity
     let conv = DepthToDisparity::authors_for_width(1242).unwrap();
     let disp = read_pfm(dir.join("disparity.pfm")).unwrap();
@@ -1257,4 +1261,38 @@ fn infer_sequence_kitti_raw_drive() {
     common(&mut a);
     a.extend(["--out".into(), out.into()]);
     assert_fails(&run(&a), &["not a sequence folder"]);
+}
+
+/// `run-tensors` writes the confidence beside the disparity: `[1,1,H,W]`, in [0, 1], and the same
+/// disparity as before the confidence existed (the fixture's PyTorch disparity, to its tolerance).
+#[test]
+fn run_tensors_writes_confidence() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = root().join("tests/fixtures/categorical");
+    let out = tmp.path().join("out.safetensors");
+    let o = run(&[
+        "run-tensors".as_ref(),
+        "--weights".as_ref(),
+        dir.join("weights.safetensors").as_os_str(),
+        "--inputs".as_ref(),
+        dir.join("inputs_50x90.safetensors").as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_ok(&o);
+    let f = ccvnorm::tensorfile::open(&out).unwrap();
+    let shape = [Some(1), Some(1), Some(50), Some(90)];
+    let c = ccvnorm::tensorfile::read_f32(&f, "confidence", &shape).unwrap();
+    assert!(c.data.iter().all(|v| (0.0..=1.0).contains(v)));
+    assert!(c.data.iter().any(|v| *v < 0.999), "not all saturated");
+    let d = ccvnorm::tensorfile::read_f32(&f, "disparity", &shape).unwrap();
+    let e = ccvnorm::tensorfile::open(&dir.join("expected_50x90.safetensors")).unwrap();
+    let want = ccvnorm::tensorfile::read_f32(&e, "disparity", &shape).unwrap();
+    let worst = d
+        .data
+        .iter()
+        .zip(&want.data)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(worst < 1e-2, "disparity differs from the fixture by {worst}");
 }
