@@ -1,9 +1,11 @@
-//! Which confidence measure of the soft-argmin's distribution ranks the errors best? Runs the KITTI
-//! frame's held-out-LiDAR split (`cargo run --release --example kitti_split -- DIR`) at the kitti2015
-//! crop with a debug plan (which keeps l37's cost volume), computes several per-pixel measures of the
-//! softmax over the 192 levels on the host, and prints each one's sparsification curve against the
-//! held-out LiDAR points (|disparity − held-out LiDAR disparity|, px), beside the engine's own
-//! confidence map.
+//! Which confidence measure of the soft-argmin's distribution ranks the errors best? Runs frame
+//! `000000_10` of a kitti2015-layout folder (`image_2/`, `image_3/`, LiDAR **disparity** maps in
+//! `velodyne_2/` and `velodyne_3/`, ground truth in `disp_noc_0/`) at a bottom-left crop with a debug plan
+//! (which keeps l37's cost volume), computes several per-pixel measures of the softmax over the 192
+//! levels on the host, and prints each one's sparsification curve against the ground truth
+//! (|disparity − GT disparity|, px, at every valid GT pixel), beside the engine's own confidence map.
+//! The README's comparison was made on the KITTI frame split by alternating Velodyne points (even points
+//! in, odd points as GT), the split main's `kitti_split` example wrote before it was removed.
 //!
 //! cargo run --release --example confidence_measures -- DIR [WxH=1216x352] [WEIGHTS]
 
