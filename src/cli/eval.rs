@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
+use ccvnorm::confidence::{self, Sparsification};
 use ccvnorm::holdout::{nearest_fill, HoldOut};
 use ccvnorm::io::{
     self, is_valid, write_atomic, ColorMap, ColorizeOptions, DispMap, LidarFormat, OutputGuard,
@@ -276,6 +277,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let mut rows: Vec<FrameMetrics> = Vec::new();
     let mut seconds: Vec<(String, f64)> = Vec::new();
     let mut failed: Vec<Failure> = Vec::new();
+    let mut sparse: Vec<Sparsification> = Vec::new();
     let mut said_conv = false;
     for f in &frames {
         pb.set_message(f.name.clone());
@@ -293,9 +295,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             &pb,
         );
         match res {
-            Ok(row) => {
+            Ok((row, sp)) => {
                 seconds.push((f.name.clone(), t.elapsed().as_secs_f64()));
                 rows.push(row);
+                sparse.extend(sp);
             }
             Err(e) => {
                 let msg = format!("{e:#}");
@@ -337,6 +340,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         "frames": rows,
         "mean": mean,
         "failed": failed,
+        "sparsification": Sparsification::mean(&sparse),
         "seconds": {
             "load": load_s,
             "per_frame": seconds.iter().map(|(n, s)| serde_json::json!({"frame": n, "seconds": s})).collect::<Vec<_>>(),
@@ -347,6 +351,13 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     write_atomic(&json_path, &json_bytes)?;
 
     print_table(&rows, &mean);
+    if let Some(s) = Sparsification::mean(&sparse) {
+        println!(
+            "sparsification (MAE of the most confident fraction of the GT pixels, mean over {} frames):\n{}",
+            sparse.len(),
+            confidence::describe(&s)
+        );
+    }
     if let Some(first) = seconds.first() {
         let rest: Vec<f64> = seconds.iter().skip(1).map(|s| s.1).collect();
         if rest.is_empty() {
@@ -401,7 +412,7 @@ fn eval_frame(
     disp_dir: &Path,
     said_conv: &mut bool,
     pb: &ProgressBar,
-) -> Result<FrameMetrics> {
+) -> Result<(FrameMetrics, Option<Sparsification>)> {
     let (input, conv_what) = load(f, opts)?;
     let (w, h) = (input.width(), input.height());
     let rect = crop.rect(w, h, &f.left)?;
@@ -418,8 +429,12 @@ fn eval_frame(
         Some(r) => input.crop(&r)?,
         None => input,
     };
-    let pred = match predictor {
-        Predictor::Engine(engine) => input.run(engine)?,
+    // the engine's confidence ranks its pixels for the sparsification curve; the other methods have none
+    let (pred, conf) = match predictor {
+        Predictor::Engine(engine) => {
+            let (p, c) = input.run_output(engine)?;
+            (p, Some(c))
+        }
         Predictor::Nearest => {
             let Some(l) = &input.left_sd else {
                 bail!(
@@ -427,21 +442,23 @@ fn eval_frame(
                     f.left.display()
                 );
             };
-            nearest_fill(l).with_context(|| {
+            let p = nearest_fill(l).with_context(|| {
                 format!(
                     "{}: lidar-nearest: no input LiDAR point in the evaluated window",
                     f.left.display()
                 )
-            })?
+            })?;
+            (p, None)
         }
         Predictor::Files(dir) => {
             let p = dir.join(file_name(&f.name));
             let m = io::read_disparity(&p)?;
             m.expect_size(w, h, "disparity file vs left image", &p)?;
-            match rect {
+            let m = match rect {
                 Some(r) => m.crop(&r, &p)?,
                 None => m,
-            }
+            };
+            (m, None)
         }
     };
     // Depth GT (KITTI depth completion): disparity metrics against it converted to disparity too.
@@ -471,7 +488,11 @@ fn eval_frame(
         let p = disp_dir.join(file_name(&f.name));
         guard.write(&p, &io::encode_kitti_png(&pred, &p)?)?;
     }
-    Ok(row)
+    let sp = match (&gt_disp, &conf) {
+        (Some(gt), Some(c)) => confidence::sparsification(&pred.data, c, &gt.data),
+        _ => None,
+    };
+    Ok((row, sp))
 }
 
 /// |pred − gt| colour-coded over 0..`max` px (turbo, with scale bar); black where the GT is invalid.

@@ -22,11 +22,17 @@ use super::common::{
 #[derive(clap::Args, Clone, Debug)]
 pub struct InferArgs {
     /// Left (reference) RGB image, PNG or JPEG.
-    #[arg(long)]
-    pub left: PathBuf,
+    #[arg(long, required_unless_present = "sequence")]
+    pub left: Option<PathBuf>,
     /// Right RGB image, same size as the left.
-    #[arg(long)]
-    pub right: PathBuf,
+    #[arg(long, required_unless_present = "sequence")]
+    pub right: Option<PathBuf>,
+    /// Stream a sequence through one engine instead of one pair: a KITTI raw drive (image_02/data,
+    /// image_03/data, velodyne_points/data; calibration in the date folder) or a folder of numbered
+    /// frames (left/, right/, velodyne/ with .bin sweeps, calib.txt). Writes OUT/disparity/,
+    /// OUT/confidence/, OUT/depth/ per frame; a bad frame is reported and skipped.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["left", "right", "lidar_left", "lidar_right", "velodyne"])]
+    pub sequence: Option<PathBuf>,
     /// Sparse LiDAR map of the left view: KITTI 16-bit PNG (value/256; 0 = none) or PFM.
     #[arg(long, requires = "lidar_right", conflicts_with = "velodyne")]
     pub lidar_left: Option<PathBuf>,
@@ -55,9 +61,20 @@ pub struct InferArgs {
     pub weights: Option<PathBuf>,
     #[command(flatten)]
     pub dev: DeviceArgs,
+    /// Invalidate (0 in disparity.png, depth.png; left out of points.ply) every pixel whose confidence
+    /// (softmax mass within ±2 px of the mode, in [0, 1]) is below C.
+    #[arg(long, value_name = "C", value_parser = parse_min_confidence)]
+    pub min_confidence: Option<f32>,
     /// Output folder (created if missing).
     #[arg(long)]
     pub out: PathBuf,
+}
+
+fn parse_min_confidence(s: &str) -> std::result::Result<f32, String> {
+    let v: f32 = s
+        .parse()
+        .map_err(|_| format!("--min-confidence {s}: not a number"))?;
+    ccvnorm::confidence::check_min(v)
 }
 
 /// Where the LiDAR comes from.
@@ -83,6 +100,7 @@ pub struct InferJob {
     pub crop: CropArg,
     pub weights: Option<PathBuf>,
     pub dev: DeviceArgs,
+    pub min_confidence: Option<f32>,
     pub out: PathBuf,
 }
 
@@ -98,14 +116,21 @@ impl InferArgs {
             _ => LidarInput::None,
         };
         InferJob {
-            left: self.left.clone(),
-            right: self.right.clone(),
+            left: self
+                .left
+                .clone()
+                .expect("clap requires --left without --sequence"),
+            right: self
+                .right
+                .clone()
+                .expect("clap requires --right without --sequence"),
             lidar,
             calib: self.calib.clone(),
             focal: self.focal_convention,
             crop: self.crop,
             weights: self.weights.clone(),
             dev: self.dev.clone(),
+            min_confidence: self.min_confidence,
             out: self.out.clone(),
         }
     }
@@ -113,6 +138,9 @@ impl InferArgs {
 
 /// `ccvnorm infer`.
 pub fn run(args: &InferArgs) -> Result<()> {
+    if let Some(dir) = &args.sequence {
+        return super::sequence::run(args, dir);
+    }
     run_job(&args.job())
 }
 
@@ -162,8 +190,8 @@ pub fn run_job(job: &InferJob) -> Result<()> {
         eprintln!("note: running on a CPU adapter; a frame can take minutes (use --crop to run a smaller window)");
     }
     let t1 = Instant::now();
-    let disp = input
-        .run(&mut engine)
+    let (mut disp, conf) = input
+        .run_output(&mut engine)
         .with_context(|| format!("running the model on {}", job.left.display()))?;
     let first = t1.elapsed();
     let tuned = engine.tune_report(h, w);
@@ -178,8 +206,17 @@ pub fn run_job(job: &InferJob) -> Result<()> {
         if tuned.is_some() { " and tuning" } else { "" }
     );
     println!("disparity: {}", describe_range(&disp, "px"));
+    println!("confidence: {}", describe_confidence(&conf));
+    if let Some(min) = job.min_confidence {
+        let n = ccvnorm::confidence::mask_below(&mut disp, &conf, min);
+        println!(
+            "--min-confidence {min}: {n} of {} px ({:.1} %) invalidated",
+            conf.len(),
+            100.0 * n as f64 / conf.len() as f64
+        );
+    }
 
-    let (written, notes) = write_outputs(&job.out, &input, &disp, &guard)?;
+    let (written, notes) = write_outputs(&job.out, &input, &disp, Some(&conf), &guard)?;
     for n in notes {
         eprintln!("note: {n}");
     }
@@ -188,6 +225,23 @@ pub fn run_job(job: &InferJob) -> Result<()> {
         println!("  {}  ({what})", p.display());
     }
     Ok(())
+}
+
+/// Mean and quartiles of a confidence map.
+fn describe_confidence(conf: &[f32]) -> String {
+    let mut v: Vec<f32> = conf.iter().copied().filter(|c| c.is_finite()).collect();
+    if v.is_empty() {
+        return "no finite value".into();
+    }
+    v.sort_by(f32::total_cmp);
+    let q = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
+    format!(
+        "mean {:.3}, quartiles {:.3} / {:.3} / {:.3}",
+        v.iter().map(|&c| c as f64).sum::<f64>() / v.len() as f64,
+        q(0.25),
+        q(0.5),
+        q(0.75)
+    )
 }
 
 /// Reads the images, the calibration and the LiDAR of a job, and applies the crop.
