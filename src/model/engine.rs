@@ -23,7 +23,18 @@ use frame::dumps;
 pub use frame::{Dump, Frame, MIN_SIDE};
 pub use tune::{tune_from_env, TuneRow};
 
-/// A submitted frame; pass it to [`Engine::collect`]. It owns what collecting needs (the staging
+/// A frame's result: the disparity and its confidence, both `[h][w]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Output {
+    /// Disparity in pixels (the soft-argmin, spec §6).
+    pub disparity: Vec<f32>,
+    /// Confidence in [0, 1]: the probability mass of the soft-argmin's own softmax within ±2 levels
+    /// (one level = one pixel of disparity) of its mode, computed in the same pass.
+    pub confidence: Vec<f32>,
+}
+
+/// A submitted frame; pass it to [`Engine::collect`] or [`Engine::collect_output`]. It owns what
+/// collecting needs (the staging
 /// buffer its disparity is copied into, and its submission), so nothing the engine does to its plans
 /// in the meantime (tuning, a storage switch, a debug run) can take it away.
 #[must_use]
@@ -426,10 +437,15 @@ impl Engine {
 
     /// Waits for a submitted frame and returns its disparity (`[h][w]`, pixels).
     pub fn collect(&mut self, t: Ticket) -> Result<Vec<f32>, ModelError> {
+        Ok(self.collect_output(t)?.disparity)
+    }
+
+    /// Waits for a submitted frame and returns its disparity with its confidence.
+    pub fn collect_output(&mut self, t: Ticket) -> Result<Output, ModelError> {
         let n = t.height as usize * t.width as usize;
         let bytes = self
             .gpu
-            .map_read_after(&t.staging, n * 4, Some(t.submission));
+            .map_read_after(&t.staging, 2 * n * 4, Some(t.submission));
         // the ticket's plan is never dropped while the ticket is out; it is idle after its last one
         if let Some(p) = self.plans.get_mut(&t.plan) {
             p.in_flight = p.in_flight.saturating_sub(1);
@@ -439,13 +455,23 @@ impl Engine {
                 p.spare.push(t.staging);
             }
         }
-        Ok(bytemuck::pod_collect_to_vec(&bytes?))
+        let all: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes?);
+        Ok(Output {
+            disparity: all[..n].to_vec(),
+            confidence: all[n..2 * n].to_vec(),
+        })
     }
 
     /// Runs one frame to completion.
     pub fn infer(&mut self, f: &Frame) -> Result<Vec<f32>, ModelError> {
         let t = self.submit(f)?;
         self.collect(t)
+    }
+
+    /// Runs one frame to completion and returns the disparity with its confidence.
+    pub fn infer_output(&mut self, f: &Frame) -> Result<Output, ModelError> {
+        let t = self.submit(f)?;
+        self.collect_output(t)
     }
 
     /// Runs a frame op by op, waiting after each, and returns (op label, seconds, multiply-accumulates,

@@ -296,6 +296,7 @@ pub(crate) fn record_op<'b>(
             input,
             state,
             out,
+            conf,
         } => {
             steps.extend(soft_argmin::record_fused(
                 gpu,
@@ -306,6 +307,7 @@ pub(crate) fn record_op<'b>(
                 &w.l37.1,
                 buf(*state),
                 buf(*out),
+                buf(*conf),
             )?);
         }
         Op::SoftArgmin {
@@ -313,6 +315,7 @@ pub(crate) fn record_op<'b>(
             cost,
             state,
             out,
+            conf,
         } => {
             steps.extend(soft_argmin::record(
                 gpu,
@@ -321,6 +324,7 @@ pub(crate) fn record_op<'b>(
                 buf(*cost),
                 buf(*state),
                 buf(*out),
+                buf(*conf),
             )?);
         }
     }

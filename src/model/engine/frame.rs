@@ -122,20 +122,20 @@ pub(super) fn upload(gpu: &Gpu, spec: &ModelSpec, p: &Plan, f: &Frame) -> Result
     Ok(())
 }
 
-/// A mappable buffer for one frame's disparity.
+/// A mappable buffer for one frame's disparity and confidence (`[h][w]` each, in that order).
 pub(super) fn staging(gpu: &Gpu, h: u32, w: u32) -> Result<wgpu::Buffer, GpuError> {
     gpu.scoped("staging", || {
         gpu.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("disparity staging"),
-            size: (h as u64 * w as u64 * 4).div_ceil(16) * 16,
+            label: Some("disparity+confidence staging"),
+            size: (2 * h as u64 * w as u64 * 4).div_ceil(16) * 16,
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         })
     })
 }
 
-/// Uploads a frame and submits all of `plan`'s work and the copy of its disparity into `staging` in
-/// one submission.
+/// Uploads a frame and submits all of `plan`'s work and the copy of its disparity and confidence
+/// into `staging` in one submission.
 pub(super) fn run(
     gpu: &Gpu,
     spec: &ModelSpec,
@@ -145,6 +145,7 @@ pub(super) fn run(
 ) -> Result<wgpu::SubmissionIndex, GpuError> {
     upload(gpu, spec, plan, f)?;
     let out = plan.tensor(plan.graph.disparity);
+    let conf = plan.tensor(plan.graph.confidence);
     let bytes = f.height as u64 * f.width as u64 * 4;
     gpu.scoped("frame", || {
         let mut enc = gpu
@@ -161,7 +162,8 @@ pub(super) fn run(
                 s.encode(&mut pass);
             }
         }
-        enc.copy_buffer_to_buffer(out.buf, out.base, staging, 0, bytes.div_ceil(4) * 4);
+        enc.copy_buffer_to_buffer(out.buf, out.base, staging, 0, bytes);
+        enc.copy_buffer_to_buffer(conf.buf, conf.base, staging, bytes, bytes);
         gpu.queue.submit([enc.finish()])
     })
 }
