@@ -174,7 +174,10 @@ fn main() {
             dev,
             dump,
         }) => run_tensors(weights, inputs, out, dev, dump.as_ref()),
-        Some(Cmd::Infer(a)) => cli::infer::run(a),
+        Some(Cmd::Infer(a)) => match &a.sequence {
+            Some(dir) => cli::sequence::run(a, dir),
+            None => cli::infer::run(a),
+        },
         Some(Cmd::Eval(a)) => cli::eval::run(a),
         Some(Cmd::Demo(a)) => cli::demo::run(a),
         None => cli::demo::run(&cli.demo),

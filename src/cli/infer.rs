@@ -136,11 +136,8 @@ impl InferArgs {
     }
 }
 
-/// `ccvnorm infer`.
+/// `ccvnorm infer` on one frame (`--sequence` goes to [`super::sequence::run`]; `main` picks).
 pub fn run(args: &InferArgs) -> Result<()> {
-    if let Some(dir) = &args.sequence {
-        return super::sequence::run(args, dir);
-    }
     run_job(&args.job())
 }
 
