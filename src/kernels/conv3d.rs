@@ -171,7 +171,11 @@ pub fn record_with(
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     let io = super::Io::of(&input, &out);
     // tuned for the device, else row_block (narrow planes take 1)
-    let xb = gpu.row_block(&tune_key(s, w.ocb, io));
+    // (a layer tuned to the Winograd form that runs here anyway takes the default row block)
+    let xb = match gpu.row_block(&tune_key(s, w.ocb, io)) {
+        super::winograd::FORM => row_block(s.stride, wout),
+        x => x,
+    };
     let key = KernelKey::Conv3d {
         cost: s.cost.is_some(),
         ocb: w.ocb,

@@ -13,6 +13,7 @@ pub mod deconv3d;
 pub mod lidar;
 pub mod peak;
 pub mod soft_argmin;
+pub mod winograd;
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -39,6 +40,7 @@ pub mod source {
     pub const PEAK: &str = include_str!("../../shaders/peak.wgsl");
     pub const COST_PREP: &str = include_str!("../../shaders/cost_prep.wgsl");
     pub const COST_COMBINE: &str = include_str!("../../shaders/cost_combine.wgsl");
+    pub const WINOGRAD3D: &str = include_str!("../../shaders/winograd3d.wgsl");
     /// Every source with its file name, for validation.
     pub const ALL: &[(&str, &str)] = &[
         ("conv2d.wgsl", CONV2D),
@@ -53,6 +55,7 @@ pub mod source {
         ("peak.wgsl", PEAK),
         ("cost_prep.wgsl", COST_PREP),
         ("cost_combine.wgsl", COST_COMBINE),
+        ("winograd3d.wgsl", WINOGRAD3D),
     ];
 }
 
@@ -77,6 +80,12 @@ pub enum KernelKey {
     Deconv3d {
         ocb: u32,
         xb: u32,
+        ccv: u32,
+        io: Io,
+    },
+    /// Stride-1 conv3d in the Winograd form ([`winograd`]), `ccv` as for `Conv3d`.
+    Winograd3d {
+        ocb: u32,
         ccv: u32,
         io: Io,
     },
@@ -228,6 +237,13 @@ impl KernelKey {
                 k.defines.push(("NL", ((xb - 1) * stride + 3).to_string()));
                 k
             }
+            KernelKey::Winograd3d { ocb, ccv, io } => {
+                let mut k = d(source::WINOGRAD3D, "main", "wrrww");
+                k.epilogue(ccv, 6, true);
+                io.defines(&mut k);
+                k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k
+            }
             KernelKey::Deconv3d { ocb, xb, ccv, io } => {
                 let mut k = d(source::DECONV3D, "main", "wrrww");
                 k.epilogue(ccv, 6, true);
@@ -335,15 +351,34 @@ impl TuneKey {
         }
     }
     /// The row blocks worth trying for this layer (output positions per invocation along x).
+    /// For the stride-1 conv3d layers that have a Winograd form, [`winograd::FORM`] (0) is one of them.
     pub fn candidates(&self) -> Vec<u32> {
         let width = self.width();
-        [1, 2, 4, 8]
-            .into_iter()
-            .filter(|&xb| xb == 1 || width >= 2 * xb)
+        let wino = self.winograd_form().then_some(winograd::FORM);
+        wino.into_iter()
+            .chain(
+                [1, 2, 4, 8]
+                    .into_iter()
+                    .filter(|&xb| xb == 1 || width >= 2 * xb),
+            )
             .collect()
+    }
+    /// Whether the layer is a conv3d that can run in the Winograd form.
+    fn winograd_form(&self) -> bool {
+        matches!(*self, TuneKey::Conv3d { stride: 1, cost: false, din, hin, win, .. }
+            if din >= 2 && hin >= 2 && win >= 2)
     }
     /// The row block the layer takes untuned: the heuristic measured on lavapipe.
     pub fn default_row_block(&self) -> u32 {
+        match *self {
+            TuneKey::Conv3d {
+                cin, din, hin, win, ..
+            } if self.winograd_form() && winograd::default_on(cin, din, hin, win) => winograd::FORM,
+            _ => self.direct_row_block(),
+        }
+    }
+    /// The direct form's untuned row block (the heuristic measured on lavapipe).
+    pub fn direct_row_block(&self) -> u32 {
         match *self {
             TuneKey::Conv3d { stride, .. } => conv3d::row_block(stride, self.width()),
             TuneKey::Deconv3d { ocb, .. } => deconv3d::row_block(ocb, self.width()),

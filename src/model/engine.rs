@@ -192,6 +192,7 @@ impl Engine {
             &host.conv2.bias,
         )?);
         let mut c3d = Vec::new();
+        let mut wino = Vec::new();
         for l in 19..=37u32 {
             let (ci, co) = spec.io(l);
             let fw = &host.l3d[(l - 19) as usize];
@@ -205,6 +206,7 @@ impl Engine {
                     win: 1,
                 };
                 c3d.push(deconv3d::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?);
+                wino.push(None);
             } else {
                 let s = conv3d::Conv3dShape {
                     cin: ci as u32,
@@ -218,6 +220,14 @@ impl Engine {
                 c3d.push(conv3d::Conv3dWeights::upload(
                     &gpu, &label, &s, &fw.weight, &fw.bias,
                 )?);
+                // (also for the stride-2 layers, which never use them: a few MiB at most)
+                wino.push(if l == 19 || l == 21 {
+                    None
+                } else {
+                    Some(crate::kernels::winograd::upload(
+                        &gpu, &label, s.cout, s.cin, &fw.weight, &fw.bias,
+                    )?)
+                });
             }
         }
         let tables = host
@@ -260,6 +270,7 @@ impl Engine {
             weights: DeviceWeights {
                 conv2d: c2d,
                 conv3d: c3d,
+                winograd: wino,
                 cost,
                 tables,
                 hoisted,
@@ -339,8 +350,19 @@ impl Engine {
                 tried.push((xb, t));
                 Ok(t)
             };
+            // the climb runs over the direct form's row blocks from its default; the Winograd form,
+            // where the layer has one, is timed on its own
+            let wino = cands.contains(&crate::kernels::winograd::FORM);
+            let cands: Vec<u32> = cands
+                .into_iter()
+                .filter(|&x| x != crate::kernels::winograd::FORM)
+                .collect();
+            let direct_xb = tk.direct_row_block();
             let climb = |tried: &mut Vec<(u32, f64)>| -> Result<(), ModelError> {
-                let mut at = cands.iter().position(|&x| x == default_xb).unwrap_or(0);
+                if wino {
+                    time(crate::kernels::winograd::FORM, tried)?;
+                }
+                let mut at = cands.iter().position(|&x| x == direct_xb).unwrap_or(0);
                 let mut t_at = time(cands[at], tried)?;
                 for dir in [-1i64, 1] {
                     loop {

@@ -7,7 +7,9 @@
 use super::graph::{Graph, Op};
 use crate::error::{GpuError, Result};
 use crate::gpu::Gpu;
-use crate::kernels::{ccvnorm, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef};
+use crate::kernels::{
+    ccvnorm, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, winograd, Step, TRef,
+};
 
 /// Offsets are aligned to this (a multiple of every adapter's storage offset alignment).
 pub const ALIGN: u64 = 256;
@@ -113,6 +115,9 @@ pub struct DeviceWeights {
     pub conv2d: Vec<conv2d::Conv2dWeights>,
     /// Indexed by layer - 19.
     pub conv3d: Vec<conv3d::Conv3dWeights>,
+    /// Indexed by layer - 19: the Winograd form's weights of the plain conv3d layers (None for the
+    /// transposed convs and the cost-volume convs l19, l21).
+    pub winograd: Vec<Option<crate::kernels::PackedConv>>,
     /// l19 and l21 packed for the factored cost-volume conv.
     pub cost: [costconv::CostWeights; 2],
     pub tables: Vec<(u32, wgpu::Buffer)>,
@@ -252,17 +257,39 @@ pub(crate) fn record_op<'b>(
         } => {
             let label = format!("l{l}");
             let ccv = ccv.map(fused);
-            steps.extend(conv3d::record(
-                gpu,
-                &label,
-                s,
-                &w.conv3d[(*l - 19) as usize],
-                buf(*input),
-                skip.map(buf),
-                buf(*out),
-                *relu,
-                ccv.as_ref(),
-            )?);
+            let direct = &w.conv3d[(*l - 19) as usize];
+            let io = crate::kernels::Io::of(&buf(*input), &buf(*out));
+            match &w.winograd[(*l - 19) as usize] {
+                Some(wino)
+                    if winograd::applies(s)
+                        && gpu.row_block(&conv3d::tune_key(s, direct.ocb, io))
+                            == winograd::FORM =>
+                {
+                    steps.extend(winograd::record(
+                        gpu,
+                        &label,
+                        s,
+                        wino,
+                        buf(*input),
+                        skip.map(buf),
+                        buf(*out),
+                        *relu,
+                        ccv.as_ref(),
+                        false,
+                    )?)
+                }
+                _ => steps.extend(conv3d::record(
+                    gpu,
+                    &label,
+                    s,
+                    direct,
+                    buf(*input),
+                    skip.map(buf),
+                    buf(*out),
+                    *relu,
+                    ccv.as_ref(),
+                )?),
+            }
         }
         Op::CostConv {
             s,

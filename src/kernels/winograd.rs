@@ -1,0 +1,282 @@
+//! Conv3d 3x3x3 stride 1 (pad 1) by Winograd's minimal filtering F(2x2x2, 3x3x3)
+//! (`shaders/winograd3d.wgsl`): the weights are transformed once at load ([`transform_weights`]), and one
+//! kernel does the input transform, the element-wise products summed over input channels, the output
+//! transform and the conv3d epilogue (bias, CCVNorm, ReLU, skip add). 64 multiplies per 2x2x2 output
+//! tile, input channel and output channel instead of 216 ([`macs`] against [`Conv3dShape::macs`]).
+//! Tiled along D (in pairs of output slices) so that every binding stays under the storage-binding
+//! limit, like the direct kernel. The same function as [`super::conv3d`] up to rounding (the sums run
+//! in another order; F(2,3)'s transforms only use 0, ±1 and ±1/2).
+//!
+//! Which form a layer runs is its row block in the tuner's table ([`super::Gpu::row_block`]):
+//! [`FORM`] (0) selects this kernel, so the tuner and its cache file choose between the two forms per
+//! layer and device exactly as between row blocks; untuned layers follow [`default_on`].
+
+use super::conv3d::Conv3dShape;
+use super::{binding_error, slabs, window_bytes, KernelKey, PackedConv, Step, TRef};
+use crate::error::Result;
+use crate::gpu::{BufRange, Gpu};
+
+/// The row block value that selects the Winograd form of a stride-1 conv3d.
+pub const FORM: u32 = 0;
+
+/// Output channels per invocation.
+pub const OCB: u32 = 8;
+
+/// Whether a conv3d has a Winograd form here: 3x3x3, stride 1, a stored (not gathered) input.
+pub fn applies(s: &Conv3dShape) -> bool {
+    s.stride == 1 && s.cost.is_none()
+}
+
+/// Whether an untuned layer takes the Winograd form: measured on lavapipe (benches/kernels.rs), it is
+/// faster wherever there are enough input channels to amortise the transforms and the volume has at
+/// least two slices (one-slice convs, the 2D feature extractor's, would waste half of each tile).
+pub fn default_on(cin: u32, din: u32, hin: u32, win: u32) -> bool {
+    cin >= 8 && din >= 2 && hin >= 2 && win >= 2
+}
+
+/// Multiplies of the Winograd form (the element-wise products; the transforms are additions and
+/// the host-side weight transform): 64 per 2x2x2 tile per input and output channel.
+pub fn macs(s: &Conv3dShape) -> u64 {
+    let t = |n: u32| n.div_ceil(2) as u64;
+    t(s.din) * t(s.hin) * t(s.win) * 64 * s.cin as u64 * s.cout as u64
+}
+
+/// G of F(2,3): the 4 transformed taps of a 3-tap filter.
+const G: [[f64; 3]; 4] = [
+    [1.0, 0.0, 0.0],
+    [0.5, 0.5, 0.5],
+    [0.5, -0.5, 0.5],
+    [0.0, 0.0, 1.0],
+];
+
+/// Transforms PyTorch conv3d weights `[cout][cin][3][3][3]` into U = G g G^T along each axis, laid out
+/// `[4 (D)][cin][16 (H*4+W)][cout padded to ocb]` (in f64, rounded once to f32).
+pub fn transform_weights(w: &[f32], cout: usize, cin: usize, ocb: usize) -> Vec<f32> {
+    assert_eq!(w.len(), cout * cin * 27, "weight size");
+    let cp = cout.div_ceil(ocb) * ocb;
+    let mut out = vec![0.0f32; 64 * cin * cp];
+    for o in 0..cout {
+        for i in 0..cin {
+            let g = &w[(o * cin + i) * 27..][..27];
+            for a in 0..4 {
+                for b in 0..4 {
+                    for c in 0..4 {
+                        let mut u = 0.0f64;
+                        for kd in 0..3 {
+                            for kh in 0..3 {
+                                for kw in 0..3 {
+                                    u += G[a][kd]
+                                        * G[b][kh]
+                                        * G[c][kw]
+                                        * g[kd * 9 + kh * 3 + kw] as f64;
+                                }
+                            }
+                        }
+                        out[((a * cin + i) * 16 + b * 4 + c) * cp + o] = u as f32;
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Uploads conv3d weights `[cout][cin][27]` (batch norm folded) in the Winograd layout, and the bias.
+pub fn upload(
+    gpu: &Gpu,
+    label: &str,
+    cout: u32,
+    cin: u32,
+    weight: &[f32],
+    bias: &[f32],
+) -> Result<PackedConv> {
+    let u = transform_weights(weight, cout as usize, cin as usize, OCB as usize);
+    Ok(PackedConv {
+        weight: gpu.upload(&format!("{label}.winograd"), &u)?,
+        bias: gpu.upload(
+            &format!("{label}.winograd.bias"),
+            &super::pad_bias(bias, OCB as usize),
+        )?,
+        ocb: OCB,
+    })
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    cin: u32,
+    cout: u32,
+    d: u32,
+    h: u32,
+    w: u32,
+    t0: u32,
+    nt: u32,
+    flags: u32,
+    in_off: u32,
+    out_off: u32,
+    skip_off: u32,
+    cout4: u32,
+    nw: u32,
+    ntx: u32,
+    nty: u32,
+    _p: u32,
+}
+
+/// Records the dispatches of one stride-1 conv3d in the Winograd form:
+/// `out = relu?(ccv?(conv(input) + bias)) (+ skip)`, with `relu_after` as in
+/// [`super::conv3d::record_with`]. `w` from [`upload`].
+#[allow(clippy::too_many_arguments)]
+pub fn record(
+    gpu: &Gpu,
+    label: &str,
+    s: &Conv3dShape,
+    w: &PackedConv,
+    input: TRef<'_>,
+    skip: Option<TRef<'_>>,
+    out: TRef<'_>,
+    relu: bool,
+    ccv: Option<&super::ccvnorm::Fused<'_>>,
+    relu_after: bool,
+) -> Result<Vec<Step>> {
+    assert!(applies(s), "{label}: no Winograd form for {s:?}");
+    let plane = s.cout as u64 * s.hin as u64 * s.win as u64;
+    let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
+    let ntz = s.din.div_ceil(2);
+    // output slices of D tiles t0 .. t0+nt, and the input slices they read
+    let out_range = |t0: u32, nt: u32| -> (u64, u64) {
+        (
+            2 * t0 as u64 * plane,
+            (2 * (t0 + nt)).min(s.din) as u64 * plane,
+        )
+    };
+    let in_range = |t0: u32, nt: u32| -> (u64, u64) {
+        let lo = (2 * t0 as i64 - 1).max(0) as u64;
+        let hi = (2 * (t0 + nt) as u64 + 1).min(s.din as u64);
+        (lo * in_plane, hi * in_plane)
+    };
+    let fits = |t0: u32, nt: u32| {
+        let (a, b) = out_range(t0, nt);
+        let (c, d) = in_range(t0, nt);
+        window_bytes(gpu, a, b, out.elem) <= gpu.max_binding
+            && window_bytes(gpu, c, d, input.elem) <= gpu.max_binding
+    };
+    let tiles = slabs(ntz, fits).ok_or_else(|| {
+        binding_error(
+            gpu,
+            label,
+            window_bytes(gpu, 0, 2 * plane, out.elem)
+                + window_bytes(gpu, 0, 4 * in_plane, input.elem),
+        )
+    })?;
+    let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
+    let key = KernelKey::Winograd3d {
+        ocb: w.ocb,
+        ccv: super::ccvnorm::Fused::key(ccv),
+        io: super::Io::of(&input, &out),
+    };
+    let (ntx, nty) = (s.win.div_ceil(2), s.hin.div_ceil(2));
+    let mut steps = Vec::new();
+    for (t, &(t0, nt)) in tiles.iter().enumerate() {
+        let (a, b) = out_range(t0, nt);
+        let ow = out.window(gpu, a, b);
+        let (c, d) = in_range(t0, nt);
+        let iw = input.window(gpu, c, d);
+        let sk = skip.unwrap_or(out);
+        let sw = if skip.is_some() {
+            sk.window(gpu, a, b)
+        } else {
+            sk.window(gpu, 0, 1)
+        };
+        let p = Params {
+            cin: s.cin,
+            cout: s.cout,
+            d: s.din,
+            h: s.hin,
+            w: s.win,
+            t0,
+            nt,
+            flags: (relu && !relu_after) as u32
+                | (skip.is_some() as u32) << 1
+                | ((relu && relu_after) as u32) << 2,
+            in_off: iw.elem_off,
+            out_off: ow.elem_off,
+            skip_off: sw.elem_off,
+            cout4,
+            nw: super::ccvnorm::Fused::words(ccv),
+            ntx,
+            nty,
+            _p: 0,
+        };
+        steps.push(gpu.step_grid(
+            key,
+            &format!("{label}[{t}]"),
+            bytemuck::bytes_of(&p),
+            &[
+                input.bind(iw),
+                BufRange::whole(&w.weight),
+                BufRange::whole(&w.bias),
+                sk.bind(sw),
+            ],
+            &[&[out.bind(ow)][..], &super::ccvnorm::Fused::bindings(ccv)].concat(),
+            [(ntx * nty).div_ceil(super::WG), nt, cout4 / (w.ocb / 4)],
+        )?);
+    }
+    Ok(steps)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The 1D identity behind the kernel: A^T [(G g) * (B^T d)] is the 2-output correlation of d by g.
+    #[test]
+    fn f23_identity() {
+        let g = [0.3f64, -1.2, 0.7];
+        let d = [1.5f64, -0.25, 2.0, 0.5];
+        let u: Vec<f64> = G
+            .iter()
+            .map(|r| r.iter().zip(&g).map(|(a, b)| a * b).sum())
+            .collect();
+        let v = [d[0] - d[2], d[1] + d[2], d[2] - d[1], d[1] - d[3]];
+        let m: Vec<f64> = u.iter().zip(&v).map(|(a, b)| a * b).collect();
+        let y = [m[0] + m[1] + m[2], m[1] - m[2] - m[3]];
+        for (i, yi) in y.iter().enumerate() {
+            let want: f64 = (0..3).map(|k| g[k] * d[i + k]).sum();
+            assert!((yi - want).abs() < 1e-12, "y{i} {yi} vs {want}");
+        }
+    }
+
+    #[test]
+    fn weight_layout() {
+        // one filter that is 1 at the centre tap: U = (G e1)^3 = 0.5 * (0, 1, -1, 0)^3 per axis... i.e.
+        // U[a][b][c] = h[a] h[b] h[c] with h = G [0, 1, 0] = (0, 0.5, -0.5, 0)
+        let (cout, cin) = (3usize, 2usize);
+        let mut w = vec![0.0f32; cout * cin * 27];
+        w[(cout * cin - 1) * 27 + 13] = 1.0; // o = 2, i = 1
+        let u = transform_weights(&w, cout, cin, 8);
+        let h = [0.0, 0.5, -0.5, 0.0];
+        for a in 0..4 {
+            for b in 0..4 {
+                for c in 0..4 {
+                    let at = ((a * cin + 1) * 16 + b * 4 + c) * 8 + 2;
+                    assert_eq!(u[at], (h[a] * h[b] * h[c]) as f32, "{a}{b}{c}");
+                }
+            }
+        }
+        assert_eq!(u.iter().filter(|v| **v != 0.0).count(), 8);
+    }
+
+    #[test]
+    fn macs_against_direct() {
+        let s = Conv3dShape {
+            cin: 32,
+            cout: 32,
+            din: 96,
+            hin: 64,
+            win: 128,
+            stride: 1,
+            cost: None,
+        };
+        assert_eq!(s.macs() * 8, macs(&s) * 27);
+    }
+}

@@ -1,0 +1,383 @@
+//! The Winograd F(2x2x2, 3x3x3) conv3d (kernels::winograd) against the plain CPU reference conv
+//! (and CCVNorm) on lavapipe or the GPU present: seeded random inputs, odd sizes (ragged tiles in
+//! every axis), outputs poisoned with NaN, every D tiling down to one tile per dispatch, f16 storage,
+//! each fused epilogue.
+
+mod common;
+
+use ccvnorm::gpu::Gpu;
+use ccvnorm::kernels::{ccvnorm as ccv, conv3d, lidar, winograd, TuneKey};
+use ccvnorm::reference as r;
+use common::*;
+use rand::Rng;
+
+fn shape(cin: u32, cout: u32, din: u32, hin: u32, win: u32) -> conv3d::Conv3dShape {
+    conv3d::Conv3dShape {
+        cin,
+        cout,
+        din,
+        hin,
+        win,
+        stride: 1,
+        cost: None,
+    }
+}
+
+/// `relu_after`: the ReLU after the skip add; `half`: input, skip and output stored as f16.
+#[allow(clippy::too_many_arguments)]
+fn check(
+    g: &Gpu,
+    seed: u64,
+    s: conv3d::Conv3dShape,
+    relu: bool,
+    with_skip: bool,
+    relu_after: bool,
+    half: bool,
+) -> usize {
+    let mut rg = rng(seed);
+    let x = f16_round(half, randn(&mut rg, s.in_len() as usize, 1.0));
+    let w = randn(&mut rg, (s.cout * s.cin * 27) as usize, 0.2);
+    let b = randn(&mut rg, s.cout as usize, 0.5);
+    let (mut want, _, _, _) = r::conv3d(
+        &x,
+        s.cin as usize,
+        s.din as usize,
+        s.hin as usize,
+        s.win as usize,
+        &w,
+        &b,
+        s.cout as usize,
+        1,
+    );
+    let skip = f16_round(half, randn(&mut rg, want.len(), 1.0));
+    for (i, v) in want.iter_mut().enumerate() {
+        if relu && !relu_after {
+            *v = v.max(0.0);
+        }
+        if with_skip {
+            *v += skip[i];
+        }
+        if relu && relu_after {
+            *v = v.max(0.0);
+        }
+    }
+    let xb = upload_t(g, "x", &x, half);
+    let sb = upload_t(g, "skip", &skip, half);
+    let ob = poisoned_t(g, "out", want.len(), half);
+    let wts = winograd::upload(g, "wino", s.cout, s.cin, &w, &b).unwrap();
+    let steps = winograd::record(
+        g,
+        "winograd",
+        &s,
+        &wts,
+        tref(&xb, half),
+        with_skip.then_some(tref(&sb, half)),
+        tref(&ob, half),
+        relu,
+        None,
+        relu_after,
+    )
+    .unwrap();
+    g.run(&steps).unwrap();
+    let got = read_t(g, &ob, want.len(), half);
+    assert_close(
+        &format!("winograd {s:?} f16 {half} ({} slabs)", steps.len()),
+        &got,
+        &want,
+        1e-4,
+        rtol_t(half, 1e-4),
+        if half { 1e-3 } else { 1e-5 },
+    );
+    steps.len()
+}
+
+#[test]
+fn winograd_odd_sizes_relu_skip() {
+    let g = gpu();
+    // ragged tiles along D, H and W; one channel block and a ragged one (11 of 16)
+    check(&g, 1, shape(5, 11, 7, 9, 13), true, true, false, false);
+    check(&g, 2, shape(3, 3, 2, 2, 3), false, false, false, false);
+    // more tiles than one workgroup across the plane (3 x 35), two channel blocks, 8 | cout
+    check(&g, 3, shape(16, 16, 5, 6, 70), true, false, false, false);
+    // the residual-tail order: ReLU after the add
+    check(&g, 4, shape(4, 9, 3, 5, 4), true, true, true, false);
+    // one slice and one row: half of each tile is outside
+    check(&g, 5, shape(6, 5, 1, 1, 9), true, true, false, false);
+}
+
+#[test]
+fn winograd_f16_storage() {
+    let g = gpu();
+    if !g.shader_f16 {
+        // the f16 variants need SHADER_F16; the f32 tests above still run
+        eprintln!("adapter without SHADER_F16: f16 variant not run");
+        return;
+    }
+    check(&g, 6, shape(7, 10, 5, 7, 11), true, true, false, true);
+}
+
+#[test]
+fn winograd_every_tiling() {
+    // one output slice pair of 4 channels x 5 x 7 is 560 B of f32 output and the input window of
+    // 4 slices x 6 channels 3.4 KiB: from 64 KiB (one dispatch) down to one tile per dispatch
+    let s = shape(6, 4, 9, 5, 7);
+    let mut counts = Vec::new();
+    for cap in [64 << 10, 8192, 6144, 4096] {
+        counts.push(check(&gpu_with(Some(cap)), 7, s, true, true, false, false));
+    }
+    assert_eq!(counts[0], 1, "{counts:?}");
+    assert_eq!(
+        *counts.last().unwrap(),
+        5,
+        "{counts:?}: one tile per dispatch"
+    );
+    assert!(counts.windows(2).all(|c| c[0] <= c[1]), "{counts:?}");
+    // even D, unaligned window starts
+    check(
+        &gpu_with(Some(4096)),
+        8,
+        shape(3, 5, 8, 3, 9),
+        true,
+        false,
+        false,
+        false,
+    );
+}
+
+#[test]
+fn winograd_multiply_count() {
+    let s = shape(64, 64, 48, 32, 64);
+    assert_eq!(winograd::macs(&s) * 27, s.macs() * 8);
+    // odd sizes count whole tiles
+    let s = shape(2, 3, 3, 3, 3);
+    assert_eq!(winograd::macs(&s), 2 * 2 * 2 * 64 * 6);
+}
+
+#[test]
+fn tuner_form_selects_winograd_only_for_stride1_stored_inputs() {
+    let io = Default::default();
+    let k = conv3d::tune_key(&shape(16, 16, 4, 8, 8), 16, io);
+    assert!(k.candidates().contains(&winograd::FORM));
+    assert_eq!(k.default_row_block(), winograd::FORM);
+    let s2 = conv3d::Conv3dShape {
+        stride: 2,
+        ..shape(16, 16, 4, 8, 8)
+    };
+    let cost = conv3d::Conv3dShape {
+        cost: Some(8),
+        ..shape(16, 16, 4, 8, 8)
+    };
+    for s in [s2, cost, shape(16, 16, 1, 8, 8)] {
+        let k = conv3d::tune_key(&s, 16, io);
+        assert!(!k.candidates().contains(&winograd::FORM), "{s:?}");
+        assert_ne!(k.default_row_block(), winograd::FORM, "{s:?}");
+    }
+    assert!(matches!(k, TuneKey::Conv3d { .. }));
+}
+
+#[test]
+fn direct_kernel_runs_when_the_form_is_winograd() {
+    // conv3d::record on a layer whose tuned form is Winograd takes the direct default row block
+    let g = gpu();
+    let s = shape(8, 5, 4, 3, 6);
+    g.set_row_block(
+        conv3d::tune_key(&s, 16, Default::default()),
+        Some(winograd::FORM),
+    );
+    let mut rg = rng(9);
+    let x = randn(&mut rg, s.in_len() as usize, 1.0);
+    let w = randn(&mut rg, (s.cout * s.cin * 27) as usize, 0.2);
+    let b = randn(&mut rg, s.cout as usize, 0.5);
+    let want = r::conv3d(&x, 8, 4, 3, 6, &w, &b, 5, 1).0;
+    let xb = g.upload("x", &x).unwrap();
+    let ob = poisoned(&g, "out", want.len());
+    let wts = conv3d::Conv3dWeights::upload(&g, "c", &s, &w, &b).unwrap();
+    let st = conv3d::record(
+        &g,
+        "direct",
+        &s,
+        &wts,
+        (&xb).into(),
+        None,
+        (&ob).into(),
+        false,
+        None,
+    )
+    .unwrap();
+    g.run(&st).unwrap();
+    let got = g.read_f32(&ob, 0, want.len()).unwrap();
+    assert_close("direct under FORM", &got, &want, 1e-4, 1e-4, 1e-5);
+}
+
+/// A sparse LiDAR disparity map with valid, invalid and out-of-range points.
+fn lidar_map(seed: u64, h: usize, w: usize) -> Vec<f32> {
+    let mut rg = rng(seed);
+    (0..h * w)
+        .map(|i| {
+            let u: f32 = rg.random();
+            if i % 97 < 20 {
+                0.0 // an invalid patch
+            } else if u < 0.2 {
+                rg.random::<f32>() * 200.0
+            } else if u < 0.22 {
+                400.0
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
+/// Winograd conv + CCVNorm (each mode) + ReLU + skip against the reference conv then the reference
+/// CCVNorm.
+fn check_ccv(g: &Gpu, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
+    let mut rg = rng(seed);
+    let (hf, wf, nlevel) = (40usize, 56usize, 96usize);
+    let sd = lidar_map(seed, hf, wf);
+    let f = 1usize << level;
+    let (h, w, dc) = (hf / f, wf / f, nlevel / f);
+    let ls = lidar::LevelShape {
+        h: hf as u32,
+        w: wf as u32,
+        f: f as u32,
+        nlevel: nlevel as u32,
+    };
+    let sdb = g.upload("sd", &sd).unwrap();
+    let continuous = mode == ccv::Mode::Continuous;
+    let cond = if continuous {
+        g.storage("cond", (h * w * 4) as u64).unwrap()
+    } else {
+        g.storage("cond", ls.categorical_words() * 4).unwrap()
+    };
+    let cells = r::lidar_categorical(&sd, hf, wf, nlevel, level).0;
+    let pooled = r::lidar_continuous(&sd, hf, wf, level);
+    let cin = 3usize;
+    let s = shape(cin as u32, c as u32, dc as u32, h as u32, w as u32);
+    let x = randn(&mut rg, s.in_len() as usize, 1.0);
+    let wt = randn(&mut rg, c * cin * 27, 0.3);
+    let bias = randn(&mut rg, c, 0.5);
+    let conv = r::conv3d(&x, cin, dc, h, w, &wt, &bias, c, 1).0;
+    let skip = randn(&mut rg, conv.len(), 1.0);
+    let n = c * dc;
+    let tabs: Vec<Vec<f32>> = match mode {
+        ccv::Mode::Categorical => vec![
+            randn(&mut rg, n * (dc + 1), 1.0),
+            randn(&mut rg, n * (dc + 1), 1.0),
+        ],
+        ccv::Mode::Hierarchical => (0..8).map(|_| randn(&mut rg, n, 1.0)).collect(),
+        ccv::Mode::Continuous => vec![
+            randn(&mut rg, n, 0.01),
+            randn(&mut rg, n, 1.0),
+            randn(&mut rg, n, 0.01),
+            randn(&mut rg, n, 1.0),
+        ],
+    };
+    let t = match mode {
+        ccv::Mode::Categorical => r::CcvTables::Categorical {
+            weight: &tabs[0],
+            bias: &tabs[1],
+        },
+        ccv::Mode::Hierarchical => r::CcvTables::Hierarchical {
+            phi_g: &tabs[0],
+            psi_g: &tabs[1],
+            phi_h: &tabs[2],
+            psi_h: &tabs[3],
+            gtab: &tabs[4],
+            htab: &tabs[5],
+            inv_w: &tabs[6],
+            inv_b: &tabs[7],
+        },
+        ccv::Mode::Continuous => r::CcvTables::Continuous {
+            gw: &tabs[0],
+            gb: &tabs[1],
+            bw: &tabs[2],
+            bb: &tabs[3],
+        },
+    };
+    let condr = if continuous {
+        r::Condition::Continuous(&pooled)
+    } else {
+        r::Condition::Categorical(&cells)
+    };
+    let want = r::ccvnorm(&conv, c, dc, h, w, &t, &condr, Some(&skip), true);
+    let parts: Vec<&[f32]> = tabs.iter().map(|v| v.as_slice()).collect();
+    let hier = mode == ccv::Mode::Hierarchical;
+    let packed = ccv::pack_tables(&parts);
+    let tb = g
+        .upload(
+            "tables",
+            &if hier {
+                ccv::hoist_hier_tables(&packed)
+            } else {
+                packed.clone()
+            },
+        )
+        .unwrap();
+    let tb_raw = g.upload("tables.raw", &packed).unwrap();
+    let sums = poisoned(
+        g,
+        "sums",
+        (ccv::hier_sums_bytes(c as u32, (h * w) as u64) / 4) as usize,
+    );
+    let mut steps =
+        vec![lidar::record(g, "lidar", &ls, continuous, (&sdb).into(), (&cond).into()).unwrap()];
+    if hier {
+        steps.push(
+            ccv::record_hier_prep(
+                g,
+                "binsums",
+                c as u32,
+                dc as u32,
+                (h * w) as u32,
+                ls.nw(),
+                (&cond).into(),
+                &tb_raw,
+                (&sums).into(),
+            )
+            .unwrap(),
+        );
+    }
+    let fz = ccv::Fused {
+        mode,
+        nw: if hier { (h * w) as u32 } else { ls.nw() },
+        cond: if hier { (&sums).into() } else { (&cond).into() },
+        tables: &tb,
+    };
+    let xb = g.upload("x", &x).unwrap();
+    let sb = g.upload("skip", &skip).unwrap();
+    let ob = poisoned(g, "out", want.len());
+    let wts = winograd::upload(g, "wino", s.cout, s.cin, &wt, &bias).unwrap();
+    steps.extend(
+        winograd::record(
+            g,
+            "winograd+ccv",
+            &s,
+            &wts,
+            (&xb).into(),
+            Some((&sb).into()),
+            (&ob).into(),
+            true,
+            Some(&fz),
+            false,
+        )
+        .unwrap(),
+    );
+    g.run(&steps).unwrap();
+    let got = g.read_f32(&ob, 0, want.len()).unwrap();
+    assert_close(
+        &format!("winograd + ccvnorm {mode:?} level {level} {s:?}"),
+        &got,
+        &want,
+        1e-4,
+        1e-4,
+        1e-5,
+    );
+}
+
+#[test]
+fn winograd_fused_ccvnorm_each_mode() {
+    let g = gpu();
+    check_ccv(&g, 20, ccv::Mode::Categorical, 5, 2);
+    check_ccv(&g, 21, ccv::Mode::Hierarchical, 9, 3);
+    check_ccv(&g, 22, ccv::Mode::Continuous, 6, 2);
+}
