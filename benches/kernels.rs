@@ -9,7 +9,7 @@
 
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
 use ccvnorm::kernels::{
-    ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef,
+    ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, winograd, Step, TRef,
 };
 
 fn wanted(name: &str) -> bool {
@@ -272,6 +272,48 @@ fn main() {
                 median_ms(&g, &st, reps),
                 2.0 * s.macs() as f64,
                 elem as f64 * (s.in_len() + s.out_len()) as f64,
+            );
+            if !winograd::applies(&s) {
+                continue;
+            }
+            // the same layer in the Winograd form (GFLOP/s of the direct form's count, so that the
+            // two rows compare by time)
+            let ww = winograd::upload(
+                &g,
+                "w",
+                s.cout,
+                s.cin,
+                &vec![0.001; (s.cout * s.cin * 27) as usize],
+                &vec![0.0; s.cout as usize],
+            )
+            .unwrap();
+            let st = winograd::record(
+                &g,
+                name,
+                &s,
+                &ww,
+                tensor(&i, elem),
+                None,
+                tensor(&o, elem),
+                true,
+                None,
+                false,
+            )
+            .unwrap();
+            row(
+                &format!("{name} winograd{suffix}"),
+                median_ms(&g, &st, reps),
+                2.0 * s.macs() as f64,
+                elem as f64 * (s.in_len() + s.out_len()) as f64,
+            );
+        }
+        if winograd::applies(&s) {
+            println!(
+                "{:38} multiplies: direct {:.3} GMAC, winograd {:.3} GMAC ({:.2}x fewer; GFLOP/s above count the direct form's)",
+                "",
+                s.macs() as f64 / 1e9,
+                winograd::macs(&s) as f64 / 1e9,
+                s.macs() as f64 / winograd::macs(&s) as f64
             );
         }
         if let Some(f) = s.cost {

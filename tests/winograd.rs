@@ -7,7 +7,11 @@ mod common;
 
 use ccvnorm::gpu::Gpu;
 use ccvnorm::kernels::{ccvnorm as ccv, conv3d, lidar, winograd, TuneKey};
+use ccvnorm::model::graph::{Graph, Op};
+use ccvnorm::model::{Engine, Frame};
 use ccvnorm::reference as r;
+use ccvnorm::tensorfile::read_f32;
+use std::path::Path;
 use common::*;
 use rand::Rng;
 
@@ -158,7 +162,11 @@ fn tuner_form_selects_winograd_only_for_stride1_stored_inputs() {
     let io = Default::default();
     let k = conv3d::tune_key(&shape(16, 16, 4, 8, 8), 16, io);
     assert!(k.candidates().contains(&winograd::FORM));
-    assert_eq!(k.default_row_block(), winograd::FORM);
+    // untuned layers stay direct (winograd::default_on: slower on lavapipe)
+    assert_eq!(
+        k.default_row_block() == winograd::FORM,
+        winograd::default_on(16, 4, 8, 8)
+    );
     let s2 = conv3d::Conv3dShape {
         stride: 2,
         ..shape(16, 16, 4, 8, 8)
@@ -380,4 +388,57 @@ fn winograd_fused_ccvnorm_each_mode() {
     check_ccv(&g, 20, ccv::Mode::Categorical, 5, 2);
     check_ccv(&g, 21, ccv::Mode::Hierarchical, 9, 3);
     check_ccv(&g, 22, ccv::Mode::Continuous, 6, 2);
+}
+
+/// The whole model (the authors' widths, hierarchical CCVNorm) with every stride-1 conv3d in the
+/// Winograd form: the disparity within 1e-3 px of the PyTorch fixture, as the direct form is.
+#[test]
+fn model_in_winograd_form_matches_fixture() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/categorical_hier");
+    let src = ccvnorm::model::weights::SafetensorsFile::open(&dir.join("inputs_50x90.safetensors"))
+        .unwrap();
+    let get = |n: &str, c: usize| {
+        read_f32(&src, n, &[Some(1), Some(c), Some(50), Some(90)])
+            .unwrap()
+            .data
+    };
+    let (l, rr, ls, rs) = (
+        get("left_rgb", 3),
+        get("right_rgb", 3),
+        get("left_sd", 1),
+        get("right_sd", 1),
+    );
+    let exp = ccvnorm::model::weights::SafetensorsFile::open(&dir.join("expected_50x90.safetensors"))
+        .unwrap();
+    let want = read_f32(&exp, "disparity", &[Some(1), Some(1), Some(50), Some(90)])
+        .unwrap()
+        .data;
+    let g = gpu();
+    let mut e = Engine::from_file(g.clone(), &dir.join("weights.safetensors")).unwrap();
+    let shapes: Vec<conv3d::Conv3dShape> = Graph::build(&e.spec, 50, 90, true, false, false)
+        .ops
+        .iter()
+        .filter_map(|op| match op {
+            Op::Conv3d { s, .. } => Some(*s),
+            _ => None,
+        })
+        .collect();
+    // l20, l22, l23, l25, l26, l28, l29, l31, l32 (l31 and l32 share a shape)
+    assert_eq!(winograd::select(&g, shapes, Default::default()), 9);
+    let f = Frame {
+        width: 90,
+        height: 50,
+        left_rgb: &l,
+        right_rgb: &rr,
+        left_sd: Some(&ls),
+        right_sd: Some(&rs),
+    };
+    let got = e.infer(&f).unwrap();
+    let max = got
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    eprintln!("winograd model: max abs error {max:e} px");
+    assert_close("winograd model disparity", &got, &want, 1e-3, 0.0, 1e-5);
 }

@@ -20,18 +20,38 @@ use crate::gpu::{BufRange, Gpu};
 pub const FORM: u32 = 0;
 
 /// Output channels per invocation.
-pub const OCB: u32 = 8;
+pub const OCB: u32 = 16;
 
 /// Whether a conv3d has a Winograd form here: 3x3x3, stride 1, a stored (not gathered) input.
 pub fn applies(s: &Conv3dShape) -> bool {
     s.stride == 1 && s.cost.is_none()
 }
 
-/// Whether an untuned layer takes the Winograd form: measured on lavapipe (benches/kernels.rs), it is
-/// faster wherever there are enough input channels to amortise the transforms and the volume has at
-/// least two slices (one-slice convs, the 2D feature extractor's, would waste half of each tile).
-pub fn default_on(cin: u32, din: u32, hin: u32, win: u32) -> bool {
-    cin >= 8 && din >= 2 && hin >= 2 && win >= 2
+/// Whether an untuned layer takes the Winograd form: nowhere yet. Measured on lavapipe (2-core VM,
+/// benches/kernels.rs at the 64x128 layer sizes of the authors' widths) the form is slower than the
+/// direct kernel at every model layer (l22: 2.48 s against 0.86 s; l20 and l31 alike), although it
+/// does 3.4x fewer multiplies: each transformed weight is used once per invocation, and llvmpipe's
+/// loads of the 64 distinct weight vectors per input channel and tile cost more than the saved
+/// multiply-adds (with the weight loads cut 16-fold, as a timing experiment, the kernel took 0.47 s).
+/// On other devices the tuner (`--tune`) measures both forms per layer and keeps the faster.
+pub fn default_on(_cin: u32, _din: u32, _hin: u32, _win: u32) -> bool {
+    false
+}
+
+/// Puts every conv3d of `shapes` that has a Winograd form on it for this device, as a tuned choice
+/// would (plans recorded afterwards use it): for benches and tests that run a whole model in either
+/// form. `shapes` as the plan holds them (e.g. the `Op::Conv3d` shapes of `model::graph::Graph::build`),
+/// `io` their storage types.
+pub fn select(gpu: &Gpu, shapes: impl IntoIterator<Item = Conv3dShape>, io: super::Io) -> usize {
+    let mut n = 0;
+    for s in shapes {
+        let key = super::conv3d::tune_key(&s, super::ocb_for(s.cout), io);
+        if applies(&s) && key.candidates().contains(&FORM) {
+            gpu.set_row_block(key, Some(FORM));
+            n += 1;
+        }
+    }
+    n
 }
 
 /// Multiplies of the Winograd form (the element-wise products; the transforms are additions and
