@@ -9,7 +9,9 @@
 //! (same widths, so their ratio is CCVNorm's overhead over plain GC-Net), then the full model again
 //! with f16 activation storage where the adapter has SHADER_F16. A `:f16` suffix runs a model with
 //! f16 storage; each f16 run is compared with the f32 run of the same file (time ratio and the
-//! largest disparity difference on the bench frame).
+//! largest disparity difference on the bench frame). A `:wino` suffix (after `:f16` if both) runs
+//! every stride-1 conv3d of that model in the Winograd form (kernels::winograd) instead of the
+//! default, e.g. `W W:wino` times the two forms interleaved.
 //! With CCVNORM_TUNE=1 the models are then tuned for the device (Engine::tune: row blocks per layer)
 //! and timed again, interleaved the same way, and the tuned / default ratio of each is printed.
 
@@ -70,19 +72,56 @@ fn main() {
     let mut engines = Vec::new();
     let mut outputs = Vec::new();
     for spec in &weights {
-        let (wpath, storage) = match spec.strip_suffix(":f16") {
+        // `:wino`: every stride-1 conv3d in the Winograd form (for this engine's plan only)
+        let (spec_s, wino) = match spec.strip_suffix(":wino") {
+            Some(p) => (p.to_string(), true),
+            None => (spec.clone(), false),
+        };
+        let (wpath, storage) = match spec_s.strip_suffix(":f16") {
             Some(p) => (p.to_string(), Storage::F16),
-            None => (spec.clone(), Storage::F32),
+            None => (spec_s.clone(), Storage::F32),
         };
         let opened = Engine::from_file(gpu.clone(), wpath.as_ref())
             .map_err(|e| e.to_string())
             .and_then(|mut e| e.set_storage(storage).map(|_| e).map_err(|e| e.to_string()));
         match opened {
             Ok(mut e) => {
+                let half = storage == Storage::F16;
+                let io = ccvnorm::kernels::Io {
+                    in_f16: half,
+                    out_f16: half,
+                };
+                let shapes: Vec<_> =
+                    ccvnorm::model::graph::Graph::build(&e.spec, h, w, true, false, half)
+                        .ops
+                        .iter()
+                        .filter_map(|op| match op {
+                            ccvnorm::model::graph::Op::Conv3d { s, .. } => Some(*s),
+                            _ => None,
+                        })
+                        .collect();
+                if wino {
+                    ccvnorm::kernels::winograd::select(&gpu, shapes.iter().copied(), io);
+                }
                 let t = Instant::now();
                 let out = e.infer(&f).unwrap();
+                if wino {
+                    // the plan is recorded; later engines take the defaults again
+                    for s in &shapes {
+                        let k = ccvnorm::kernels::conv3d::tune_key(
+                            s,
+                            ccvnorm::kernels::ocb_for(s.cout),
+                            io,
+                        );
+                        gpu.set_row_block(k, None);
+                    }
+                }
                 engines.push((
-                    wpath.clone(),
+                    if wino {
+                        format!("{wpath} winograd")
+                    } else {
+                        wpath.clone()
+                    },
                     e,
                     t.elapsed().as_secs_f64() * 1e3,
                     Vec::new(),

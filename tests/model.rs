@@ -458,7 +458,8 @@ fn f16_storage_tracks_the_f32_reference() {
 }
 
 /// Tuning changes the time, not the numbers: after `Engine::tune` the disparity equals the untuned
-/// one, and the device's table holds only candidates the kernels support.
+/// one (up to the rounding of the Winograd form where the tuner picks it: 2e-4 px), and the device's
+/// table holds only candidates the kernels support.
 #[test]
 fn tuning_keeps_the_output() {
     let dir = fixtures().join("categorical");
@@ -482,11 +483,11 @@ fn tuning_keeps_the_output() {
     }
     assert!(e.tune_report(50, 90).is_some());
     let after = e.infer(&inp.frame()).unwrap();
-    assert_close("tuned vs untuned", &after, &before, 1e-5, 0.0, 1e-7);
+    assert_close("tuned vs untuned", &after, &before, 2e-4, 0.0, 1e-6);
     // the auto-tuning path of a second engine on the same device: tunes its first frame, same output
     let mut e2 = Engine::from_file(g, &dir.join("weights.safetensors")).unwrap();
     e2.set_auto_tune(true);
     let auto = e2.infer(&inp.frame()).unwrap();
     assert!(e2.tune_report(50, 90).is_some(), "auto-tune ran");
-    assert_close("auto-tuned vs untuned", &auto, &before, 1e-5, 0.0, 1e-7);
+    assert_close("auto-tuned vs untuned", &auto, &before, 2e-4, 0.0, 1e-6);
 }

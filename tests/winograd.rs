@@ -11,9 +11,9 @@ use ccvnorm::model::graph::{Graph, Op};
 use ccvnorm::model::{Engine, Frame};
 use ccvnorm::reference as r;
 use ccvnorm::tensorfile::read_f32;
-use std::path::Path;
 use common::*;
 use rand::Rng;
+use std::path::Path;
 
 fn shape(cin: u32, cout: u32, din: u32, hin: u32, win: u32) -> conv3d::Conv3dShape {
     conv3d::Conv3dShape {
@@ -408,8 +408,9 @@ fn model_in_winograd_form_matches_fixture() {
         get("left_sd", 1),
         get("right_sd", 1),
     );
-    let exp = ccvnorm::model::weights::SafetensorsFile::open(&dir.join("expected_50x90.safetensors"))
-        .unwrap();
+    let exp =
+        ccvnorm::model::weights::SafetensorsFile::open(&dir.join("expected_50x90.safetensors"))
+            .unwrap();
     let want = read_f32(&exp, "disparity", &[Some(1), Some(1), Some(50), Some(90)])
         .unwrap()
         .data;

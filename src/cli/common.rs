@@ -157,18 +157,25 @@ impl DeviceArgs {
 
 /// The table of what tuning measured (printed by `infer --tune`).
 pub fn print_tune_report(rows: &[ccvnorm::model::TuneRow]) {
-    println!("tuning (row block = x positions per invocation; default -> chosen):");
+    println!("tuning (row block = x positions per invocation, W = the Winograd form; default -> chosen):");
+    let xb = |x: u32| {
+        if x == ccvnorm::kernels::winograd::FORM {
+            "W".to_string()
+        } else {
+            x.to_string()
+        }
+    };
     for r in rows {
         let tried: Vec<String> = r
             .tried
             .iter()
-            .map(|(x, ms)| format!("{x}: {ms:.1} ms"))
+            .map(|(x, ms)| format!("{}: {ms:.1} ms", xb(*x)))
             .collect();
         println!(
             "  {:14} {} -> {} ({:.1} -> {:.1} ms; {})",
             r.layers,
-            r.default_xb,
-            r.best_xb,
+            xb(r.default_xb),
+            xb(r.best_xb),
             r.default_ms,
             r.best_ms,
             tried.join(", ")

@@ -68,6 +68,8 @@ pub struct Gpu {
     /// storage needs.
     pub shader_f16: bool,
     pub(crate) kernels: crate::kernels::KernelCache,
+    /// The driver's pipeline cache, loaded from and saved to a file ([`crate::kernels::PipelineCacheFile`]).
+    pub(crate) pipeline_cache: Option<crate::kernels::PipelineCacheFile>,
     /// Row blocks tuned on this device ([`crate::kernels::TuneKey`]).
     pub(crate) tuning: crate::kernels::Tuning,
     lost: Arc<Mutex<Option<String>>>,
@@ -168,6 +170,10 @@ impl Gpu {
         if shader_f16 {
             features |= wgpu::Features::SHADER_F16;
         }
+        let cache_file = crate::kernels::PipelineCacheFile::path(&info);
+        if cache_file.is_some() && adapter.features().contains(wgpu::Features::PIPELINE_CACHE) {
+            features |= wgpu::Features::PIPELINE_CACHE;
+        }
         let desc = wgpu::DeviceDescriptor {
             label: Some("ccvnorm"),
             required_features: features,
@@ -214,7 +220,11 @@ impl Gpu {
                     .then(host_available_memory)
                     .flatten()
             });
+        let pipeline_cache = cache_file
+            .filter(|_| features.contains(wgpu::Features::PIPELINE_CACHE))
+            .map(|path| crate::kernels::PipelineCacheFile::open(&device, path));
         Ok(Arc::new(Gpu {
+            pipeline_cache,
             device,
             queue,
             info,

@@ -300,13 +300,112 @@ impl KernelKey {
     }
 }
 
-/// A compiled pipeline with its explicit bind-group layout.
+/// A pipeline with its explicit bind-group layout. The layout exists at once (steps bind against
+/// it); the pipeline is compiled later ([`Gpu::compile`]: the pipelines of a whole plan at once, on
+/// several threads), or at the latest when a step using it is first submitted.
 pub struct Kernel {
     pub key: KernelKey,
-    pub pipeline: wgpu::ComputePipeline,
+    pipeline: std::sync::OnceLock<wgpu::ComputePipeline>,
     pub layout: wgpu::BindGroupLayout,
+    pipeline_layout: wgpu::PipelineLayout,
     /// Storage bindings after the uniform.
     bindings: u32,
+}
+
+impl Kernel {
+    /// The compiled pipeline (compiled by [`Gpu::compile`] or [`Gpu::run`] before any step is encoded).
+    pub fn pipeline(&self) -> &wgpu::ComputePipeline {
+        self.pipeline
+            .get()
+            .expect("pipeline compiled before its steps are encoded (Gpu::compile)")
+    }
+    /// Whether the pipeline is compiled.
+    pub fn compiled(&self) -> bool {
+        self.pipeline.get().is_some()
+    }
+}
+
+/// The driver's pipeline cache (wgpu's `PipelineCache`, Vulkan only) persisted in a file:
+/// `CCVNORM_PIPELINE_CACHE` (a file path; `0` switches it off), else
+/// `$XDG_CACHE_HOME/ccvnorm/` or `~/.cache/ccvnorm/` with wgpu's per-adapter file name. A missing,
+/// stale or foreign file is ignored (the driver validates it and starts empty); failing to write it
+/// only costs the next cold start.
+pub struct PipelineCacheFile {
+    pub(crate) cache: wgpu::PipelineCache,
+    path: std::path::PathBuf,
+    saved: Mutex<usize>,
+}
+
+impl PipelineCacheFile {
+    /// The cache file for an adapter, or None where it is switched off or the backend has no cache.
+    pub fn path(info: &wgpu::AdapterInfo) -> Option<std::path::PathBuf> {
+        let env = std::env::var_os("CCVNORM_PIPELINE_CACHE");
+        if env.as_deref() == Some(std::ffi::OsStr::new("0")) {
+            return None;
+        }
+        let name = wgpu::util::pipeline_cache_key(info)?;
+        if let Some(p) = env.filter(|p| !p.is_empty()) {
+            return Some(p.into());
+        }
+        let base = std::env::var_os("XDG_CACHE_HOME")
+            .map(std::path::PathBuf::from)
+            .or_else(|| {
+                std::env::var_os("HOME").map(|h| std::path::Path::new(&h).join(".cache"))
+            })?;
+        Some(base.join("ccvnorm").join(name))
+    }
+
+    pub(crate) fn open(device: &wgpu::Device, path: std::path::PathBuf) -> Self {
+        let data = std::fs::read(&path).ok();
+        // SAFETY: the data is what `get_data` wrote to this per-adapter file (see `save`); wgpu
+        // checks its header against the adapter and driver, and `fallback` starts an empty cache
+        // when it does not match.
+        let cache = unsafe {
+            device.create_pipeline_cache(&wgpu::PipelineCacheDescriptor {
+                label: Some("ccvnorm pipelines"),
+                data: data.as_deref(),
+                fallback: true,
+            })
+        };
+        PipelineCacheFile {
+            cache,
+            path,
+            saved: Mutex::new(data.map_or(0, |d| d.len())),
+        }
+    }
+
+    /// Writes the cache to its file (atomically: a temporary file, then a rename) when it grew.
+    fn save(&self) {
+        let Some(data) = self.cache.get_data() else {
+            return;
+        };
+        let mut saved = self.saved.lock().unwrap();
+        if data.len() == *saved {
+            return;
+        }
+        let tmp = self
+            .path
+            .with_extension(format!("tmp{}", std::process::id()));
+        let ok = self
+            .path
+            .parent()
+            .is_none_or(|d| std::fs::create_dir_all(d).is_ok())
+            && std::fs::write(&tmp, &data).is_ok()
+            && std::fs::rename(&tmp, &self.path).is_ok();
+        if ok {
+            *saved = data.len();
+        } else {
+            let _ = std::fs::remove_file(&tmp);
+        }
+    }
+}
+
+impl Gpu {
+    fn save_pipeline_cache(&self) {
+        if let Some(c) = &self.pipeline_cache {
+            c.save();
+        }
+    }
 }
 
 /// The per-device pipeline cache.
@@ -495,20 +594,14 @@ fn eval_brackets(line: &str) -> String {
 }
 
 impl Gpu {
-    /// The cached pipeline for `key`, compiling it on first use.
+    /// The cached kernel for `key` (its layouts; the pipeline is compiled by [`Gpu::compile`]).
     pub fn kernel(&self, key: KernelKey) -> Result<Arc<Kernel>> {
         if let Some(k) = self.kernels.0.lock().unwrap().get(&key) {
             return Ok(k.clone());
         }
         let def = key.def();
         let label = format!("{key:?}");
-        let k = self.scoped(&format!("compile {label}"), || {
-            let module = self
-                .device
-                .create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(&label),
-                    source: wgpu::ShaderSource::Wgsl(preprocess(def.source, &def.defines).into()),
-                });
+        let k = self.scoped(&format!("layout {label}"), || {
             let mut entries = vec![wgpu::BindGroupLayoutEntry {
                 binding: 0,
                 visibility: wgpu::ShaderStages::COMPUTE,
@@ -546,28 +639,92 @@ impl Gpu {
                     bind_group_layouts: &[Some(&layout)],
                     immediate_size: 0,
                 });
-            let pipeline = self
+            Arc::new(Kernel {
+                key,
+                pipeline: std::sync::OnceLock::new(),
+                layout,
+                pipeline_layout: pl,
+                bindings: def.access.len() as u32,
+            })
+        })?;
+        let mut cache = self.kernels.0.lock().unwrap();
+        Ok(cache.entry(key).or_insert(k).clone())
+    }
+
+    /// Compiles the pipelines of `kernels` that are not compiled yet, each once, spread over the
+    /// machine's cores (shader compilation is most of a cold first frame: every variant is unrolled
+    /// WGSL that the driver compiles on its own), through the device's pipeline cache where it has
+    /// one ([`Gpu::pipeline_cache`]). Errors name the kernel.
+    pub fn compile<'k>(&self, kernels: impl IntoIterator<Item = &'k Arc<Kernel>>) -> Result<()> {
+        let mut todo: Vec<&Arc<Kernel>> = Vec::new();
+        for k in kernels {
+            if !k.compiled() && !todo.iter().any(|t| t.key == k.key) {
+                todo.push(k);
+            }
+        }
+        if todo.is_empty() {
+            return Ok(());
+        }
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .min(todo.len());
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let results: Vec<Result<()>> = std::thread::scope(|sc| {
+            let workers: Vec<_> = (0..threads)
+                .map(|_| {
+                    sc.spawn(|| -> Result<()> {
+                        loop {
+                            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            let Some(k) = todo.get(i) else {
+                                return Ok(());
+                            };
+                            self.compile_one(k)?;
+                        }
+                    })
+                })
+                .collect();
+            workers
+                .into_iter()
+                .map(|w| w.join().expect("pipeline compile thread"))
+                .collect()
+        });
+        results.into_iter().collect::<Result<Vec<()>>>()?;
+        self.save_pipeline_cache();
+        Ok(())
+    }
+
+    /// The pipelines of `steps`, compiled ([`Gpu::compile`]).
+    pub fn compile_steps(&self, steps: &[Step]) -> Result<()> {
+        self.compile(steps.iter().map(|s| &s.kernel))
+    }
+
+    fn compile_one(&self, k: &Kernel) -> Result<()> {
+        let def = k.key.def();
+        let label = format!("{:?}", k.key);
+        let src = preprocess(def.source, &def.defines);
+        let pipeline = self.scoped(&format!("compile {label}"), || {
+            let module = self
                 .device
+                .create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(&label),
+                    source: wgpu::ShaderSource::Wgsl(src.into()),
+                });
+            self.device
                 .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                     label: Some(&label),
-                    layout: Some(&pl),
+                    layout: Some(&k.pipeline_layout),
                     module: &module,
                     entry_point: Some(def.entry),
                     compilation_options: wgpu::PipelineCompilationOptions {
                         constants: &def.constants,
                         zero_initialize_workgroup_memory: false,
                     },
-                    cache: None,
-                });
-            Arc::new(Kernel {
-                key,
-                pipeline,
-                layout,
-                bindings: def.access.len() as u32,
-            })
+                    cache: self.pipeline_cache.as_ref().map(|c| &c.cache),
+                })
         })?;
-        self.kernels.0.lock().unwrap().insert(key, k.clone());
-        Ok(k)
+        // another thread may have compiled the same kernel meanwhile: either pipeline will do
+        let _ = k.pipeline.set(pipeline);
+        Ok(())
     }
 
     /// Records one dispatch: uniform `params`, its storage buffers in binding order (`inputs`, then
@@ -662,6 +819,7 @@ impl Gpu {
 
     /// Encodes steps into one compute pass and submits them as one command buffer.
     pub fn run(&self, steps: &[Step]) -> Result<wgpu::SubmissionIndex> {
+        self.compile_steps(steps)?;
         self.scoped("submit", || self.submit_pass(steps, None))
     }
 
@@ -729,6 +887,7 @@ impl Gpu {
         if !self.timestamps {
             return Ok(None);
         }
+        self.compile_steps(steps)?;
         let (qs, resolve, read) = self.scoped("timestamp query", || {
             let qs = self.device.create_query_set(&wgpu::QuerySetDescriptor {
                 label: Some("pass time"),
@@ -772,7 +931,7 @@ pub struct Step {
 
 impl Step {
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
-        pass.set_pipeline(&self.kernel.pipeline);
+        pass.set_pipeline(self.kernel.pipeline());
         pass.set_bind_group(0, &self.bind, &[]);
         pass.dispatch_workgroups(self.groups[0], self.groups[1], self.groups[2]);
     }

@@ -303,8 +303,10 @@ impl Engine {
     /// the row blocks its kernel supports (a hill climb from the default: neighbours are tried while
     /// they are faster), keeps the fastest where it beats the default heuristic by more than 3%
     /// (noise), and records the choice on the device ([`Gpu::set_row_block`]), so every later
-    /// plan of any engine on this device uses it. The outputs are the same either way (each output's
-    /// sum runs in the same order); only the time changes.
+    /// plan of any engine on this device uses it. A stride-1 conv3d also tries its Winograd form
+    /// ([`crate::kernels::winograd`], row block 0). The outputs are the same either way (each output's
+    /// sum runs in the same order) except where the Winograd form is chosen, which rounds differently
+    /// (well under the fixtures' 1e-3 px); only the time changes.
     pub fn tune(&mut self, f: &Frame) -> Result<Vec<TuneRow>, ModelError> {
         use crate::kernels::{Io, TuneKey};
         let key = (f.height, f.width, self.storage);

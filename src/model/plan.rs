@@ -185,6 +185,8 @@ impl Plan {
             steps.extend(record_op(gpu, op, &buf, w)?);
             op_steps.push(start..steps.len());
         }
+        // the plan's pipelines (only those), compiled in parallel before the first submission
+        gpu.compile_steps(&steps)?;
         Ok(Plan {
             graph,
             memory,
