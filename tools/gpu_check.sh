@@ -109,12 +109,14 @@ step devices 2 target/release/ccvnorm devices
 # the kernel tests (every kernel against its CPU reference) and the model tests (fixtures), on the device
 step test-kernels 15 cargo test --release --locked "${OFFLINE[@]}" --test kernels --test winograd
 step test-model 15 cargo test --release --locked "${OFFLINE[@]}" --test model
-# e2e: f32 and f16 storage; CCVNORM_TUNE=1 times the default plans, tunes, then times the tuned ones
+# e2e: f32 and f16 storage, default plans first (their numbers stand even if tuning runs out of
+# time), then CCVNORM_TUNE=1: the default plans again, the tuning, the tuned plans
 E2E_MODELS=("$WEIGHTS" "$WEIGHTS:f16")
-step e2e 30 env CCVNORM_TUNE=1 cargo bench --locked "${OFFLINE[@]}" --bench e2e -- "$SIZE" "$FRAMES" "${E2E_MODELS[@]}"
+step e2e-default 10 cargo bench --locked "${OFFLINE[@]}" --bench e2e -- "$SIZE" "$FRAMES" "${E2E_MODELS[@]}"
+step e2e-tuned 25 env CCVNORM_TUNE=1 cargo bench --locked "${OFFLINE[@]}" --bench e2e -- "$SIZE" "$FRAMES" "${E2E_MODELS[@]}"
 # the PyTorch peer on the same weights and device kind (CUDA on a GPU machine)
 if "$PY" -c 'import torch' >/dev/null 2>&1; then
-    step peer 25 "$PY" tools/bench_peer.py --weights "$WEIGHTS" --size "$SIZE" --device "$PEER_DEV" \
+    step peer 20 "$PY" tools/bench_peer.py --weights "$WEIGHTS" --size "$SIZE" --device "$PEER_DEV" \
         --repeats 3 --json "$OUT/raw/peer.json"
 else
     echo "skipped: $PY cannot import torch" >"$OUT/raw/peer.log"
@@ -128,7 +130,7 @@ R=$OUT/report.md
     echo
     echo "- $(head -1 "$OUT/raw/machine.log")"
     sed -n 2,3p "$OUT/raw/machine.log" | sed 's/^/- /'
-    echo "- adapter: $(grep -m1 -iE 'name|adapter' "$OUT/raw/devices.log" 2>/dev/null | sed 's/^ *//' || echo '?')"
+    echo "- adapters: $(sed -n 2p "$OUT/raw/devices.log" 2>/dev/null) $(grep -cE '^[^ =]' "$OUT/raw/devices.log" 2>/dev/null) listed (raw/devices.log)"
     echo "- total: $(($(date +%s) - START)) s of the $BUDGET s budget"
     echo
     echo "| step | result | seconds | raw output |"
@@ -144,8 +146,9 @@ R=$OUT/report.md
     echo "memory, a panic or a failed test (first 40):"
     echo
     echo '```'
-    grep -HniE 'validation|device lost|lost device|DeviceLost|out of memory|OutOfMemory|oom|panicked|FAILED|error\[|^error' \
-        "$OUT"/raw/*.log 2>/dev/null | sed "s|$OUT/raw/||" | grep -v '^machine.log' | head -40 || true
+    { grep -HniE 'validation error|validation:|device lost|lost device|DeviceLost|out of memory|OutOfMemory|panicked' \
+        "$OUT"/raw/*.log 2>/dev/null; grep -HnE 'FAILED|^error|TIMED OUT|failures:' "$OUT"/raw/*.log 2>/dev/null; } |
+        sed "s|$OUT/raw/||" | grep -vE '^(machine|devices)\.log' | sort -t: -k1,1 -k2,2n -u | head -40 || true
     echo '```'
     echo
     echo "## Tests"
@@ -157,7 +160,10 @@ R=$OUT/report.md
     echo "## End to end ($SIZE, authors' widths, $FRAMES frames per model)"
     echo
     echo '```'
-    grep -hE '^device:|^model|GMAC|safetensors|^ratio|^tuned|^f16/f32' "$OUT/raw/e2e.log" 2>/dev/null || echo "(no e2e output)"
+    for e in e2e-default e2e-tuned; do
+        echo "$e:"
+        grep -hE '^device:|^model|GMAC|safetensors|^ratio|^tuned|^f16/f32' "$OUT/raw/$e.log" 2>/dev/null || echo "(no e2e output)"
+    done
     echo '```'
     echo
     echo "## PyTorch peer (--device $PEER_DEV)"
