@@ -202,6 +202,7 @@ impl Engine {
             &host.conv2.bias,
         )?);
         let mut c3d = Vec::new();
+        let mut wino = Vec::new();
         for l in 19..=37u32 {
             let (ci, co) = spec.io(l);
             let fw = &host.l3d[(l - 19) as usize];
@@ -215,6 +216,7 @@ impl Engine {
                     win: 1,
                 };
                 c3d.push(deconv3d::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?);
+                wino.push(None);
             } else {
                 let s = conv3d::Conv3dShape {
                     cin: ci as u32,
@@ -228,6 +230,14 @@ impl Engine {
                 c3d.push(conv3d::Conv3dWeights::upload(
                     &gpu, &label, &s, &fw.weight, &fw.bias,
                 )?);
+                // (also for the stride-2 layers, which never use them: a few MiB at most)
+                wino.push(if l == 19 || l == 21 {
+                    None
+                } else {
+                    Some(crate::kernels::winograd::upload(
+                        &gpu, &label, s.cout, s.cin, &fw.weight, &fw.bias,
+                    )?)
+                });
             }
         }
         let tables = host
@@ -270,6 +280,7 @@ impl Engine {
             weights: DeviceWeights {
                 conv2d: c2d,
                 conv3d: c3d,
+                winograd: wino,
                 cost,
                 tables,
                 hoisted,
@@ -302,8 +313,10 @@ impl Engine {
     /// the row blocks its kernel supports (a hill climb from the default: neighbours are tried while
     /// they are faster), keeps the fastest where it beats the default heuristic by more than 3%
     /// (noise), and records the choice on the device ([`Gpu::set_row_block`]), so every later
-    /// plan of any engine on this device uses it. The outputs are the same either way (each output's
-    /// sum runs in the same order); only the time changes.
+    /// plan of any engine on this device uses it. A stride-1 conv3d also tries its Winograd form
+    /// ([`crate::kernels::winograd`], row block 0). The outputs are the same either way (each output's
+    /// sum runs in the same order) except where the Winograd form is chosen, which rounds differently
+    /// (well under the fixtures' 1e-3 px); only the time changes.
     pub fn tune(&mut self, f: &Frame) -> Result<Vec<TuneRow>, ModelError> {
         use crate::kernels::{Io, TuneKey};
         let key = (f.height, f.width, self.storage);
@@ -349,8 +362,19 @@ impl Engine {
                 tried.push((xb, t));
                 Ok(t)
             };
+            // the climb runs over the direct form's row blocks from its default; the Winograd form,
+            // where the layer has one, is timed on its own
+            let wino = cands.contains(&crate::kernels::winograd::FORM);
+            let cands: Vec<u32> = cands
+                .into_iter()
+                .filter(|&x| x != crate::kernels::winograd::FORM)
+                .collect();
+            let direct_xb = tk.direct_row_block();
             let climb = |tried: &mut Vec<(u32, f64)>| -> Result<(), ModelError> {
-                let mut at = cands.iter().position(|&x| x == default_xb).unwrap_or(0);
+                if wino {
+                    time(crate::kernels::winograd::FORM, tried)?;
+                }
+                let mut at = cands.iter().position(|&x| x == direct_xb).unwrap_or(0);
                 let mut t_at = time(cands[at], tried)?;
                 for dir in [-1i64, 1] {
                     loop {
