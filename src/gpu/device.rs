@@ -67,6 +67,8 @@ pub struct Gpu {
     /// The device has WGSL `f16` (SHADER_F16: 16-bit storage and arithmetic), which f16 activation
     /// storage needs.
     pub shader_f16: bool,
+    /// The driver's pipeline cache, loaded from and saved to a file ([`super::PipelineCacheFile`]).
+    pub(crate) pipeline_cache: Option<super::PipelineCacheFile>,
     lost: Arc<Mutex<Option<String>>>,
     uncaptured: Arc<Mutex<Vec<String>>>,
 }
@@ -165,6 +167,10 @@ impl Gpu {
         if shader_f16 {
             features |= wgpu::Features::SHADER_F16;
         }
+        let cache_file = super::PipelineCacheFile::path(&info);
+        if cache_file.is_some() && adapter.features().contains(wgpu::Features::PIPELINE_CACHE) {
+            features |= wgpu::Features::PIPELINE_CACHE;
+        }
         let desc = wgpu::DeviceDescriptor {
             label: Some("ccvnorm"),
             required_features: features,
@@ -211,7 +217,11 @@ impl Gpu {
                     .then(host_available_memory)
                     .flatten()
             });
+        let pipeline_cache = cache_file
+            .filter(|_| features.contains(wgpu::Features::PIPELINE_CACHE))
+            .map(|path| super::PipelineCacheFile::open(&device, path));
         Ok(Arc::new(Gpu {
+            pipeline_cache,
             device,
             queue,
             info,

@@ -6,4 +6,4 @@ mod dispatch;
 
 pub use buffer::BufRange;
 pub use device::{list_adapters, DeviceChoice, Gpu, GpuOptions};
-pub use dispatch::{Kernel, Step};
+pub use dispatch::{Kernel, PipelineCacheFile, Step};

@@ -56,7 +56,7 @@ impl Kernels {
         &self.gpu
     }
 
-    /// The cached pipeline for `key`, compiling it on first use.
+    /// The cached kernel for `key` (its layouts; the pipeline is compiled by [`Gpu::compile`]).
     pub fn kernel(&self, key: KernelKey) -> Result<Arc<Kernel>> {
         if let Some(k) = self.cache.lock().unwrap().get(&key) {
             return Ok(k.clone());
@@ -65,9 +65,9 @@ impl Kernels {
         let label = format!("{key:?}");
         let k = self
             .gpu
-            .compile(&label, key.wgsl(), def.entry, &def.access)?;
-        self.cache.lock().unwrap().insert(key, k.clone());
-        Ok(k)
+            .prepare(&label, key.wgsl(), def.entry, &def.access)?;
+        let mut cache = self.cache.lock().unwrap();
+        Ok(cache.entry(key).or_insert(k).clone())
     }
 
     /// Records one dispatch: uniform `params`, its storage buffers in binding order (`inputs`, then

@@ -29,6 +29,7 @@ pub mod deconv3d;
 pub mod lidar;
 pub mod peak;
 pub mod soft_argmin;
+pub mod winograd;
 
 pub use crate::gpu::{Kernel, Step};
 pub use library::{IntoKernels, Kernels};

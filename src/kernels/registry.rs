@@ -21,6 +21,7 @@ pub mod source {
     pub const PEAK: &str = include_str!("../../shaders/peak.wgsl");
     pub const COST_PREP: &str = include_str!("../../shaders/cost_prep.wgsl");
     pub const COST_COMBINE: &str = include_str!("../../shaders/cost_combine.wgsl");
+    pub const WINOGRAD3D: &str = include_str!("../../shaders/winograd3d.wgsl");
     /// Every source with its file name, for validation.
     pub const ALL: &[(&str, &str)] = &[
         ("conv2d.wgsl", CONV2D),
@@ -35,6 +36,7 @@ pub mod source {
         ("peak.wgsl", PEAK),
         ("cost_prep.wgsl", COST_PREP),
         ("cost_combine.wgsl", COST_COMBINE),
+        ("winograd3d.wgsl", WINOGRAD3D),
     ];
 }
 
@@ -50,6 +52,12 @@ pub enum KernelKey {
         ocb: u32,
         xb: u32,
         stride: u32,
+        ccv: u32,
+        io: Io,
+    },
+    /// Stride-1 conv3d in the Winograd form ([`super::winograd`]), `ccv` as for `Conv3d`.
+    Winograd3d {
+        ocb: u32,
         ccv: u32,
         io: Io,
     },
@@ -210,6 +218,13 @@ impl KernelKey {
                 k.defines.push(("XB", xb.to_string()));
                 k.defines.push(("S", stride.to_string()));
                 k.defines.push(("NL", ((xb - 1) * stride + 3).to_string()));
+                k
+            }
+            KernelKey::Winograd3d { ocb, ccv, io } => {
+                let mut k = d(source::WINOGRAD3D, "main", "wrrww");
+                k.epilogue(ccv, 6, true);
+                io.defines(&mut k);
+                k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k
             }
             KernelKey::Deconv3d { ocb, xb, ccv, io } => {

@@ -25,6 +25,20 @@ pub fn conv3d_row_block(stride: u32, wout: u32) -> u32 {
     }
 }
 
+/// The row block value that selects the Winograd form of a stride-1 conv3d ([`super::winograd`]).
+pub const WINOGRAD_FORM: u32 = 0;
+
+/// Whether an untuned layer takes the Winograd form ([`super::winograd`]): nowhere yet. Measured on
+/// lavapipe (2-core VM, benches/kernels.rs at the 64x128 layer sizes of the authors' widths) the form is slower than the
+/// direct kernel at every model layer (l22: 2.48 s against 0.86 s; l20 and l31 alike), although it
+/// does 3.4x fewer multiplies: each transformed weight is used once per invocation, and llvmpipe's
+/// loads of the 64 distinct weight vectors per input channel and tile cost more than the saved
+/// multiply-adds (with the weight loads cut 16-fold, as a timing experiment, the kernel took 0.47 s).
+/// On other devices the tuner (`--tune`) measures both forms per layer and keeps the faster.
+pub fn winograd_default_on(_cin: u32, _din: u32, _hin: u32, _win: u32) -> bool {
+    false
+}
+
 /// Input columns per invocation of the one-output-channel kernel (each gives four outputs per row pair).
 pub const XB_C1: u32 = 8;
 
@@ -84,15 +98,34 @@ impl TuneKey {
         }
     }
     /// The row blocks worth trying for this layer (output positions per invocation along x).
+    /// For the stride-1 conv3d layers that have a Winograd form, [`WINOGRAD_FORM`] (0) is one of them.
     pub fn candidates(&self) -> Vec<u32> {
         let width = self.width();
-        [1, 2, 4, 8]
-            .into_iter()
-            .filter(|&xb| xb == 1 || width >= 2 * xb)
+        let wino = self.winograd_form().then_some(WINOGRAD_FORM);
+        wino.into_iter()
+            .chain(
+                [1, 2, 4, 8]
+                    .into_iter()
+                    .filter(|&xb| xb == 1 || width >= 2 * xb),
+            )
             .collect()
+    }
+    /// Whether the layer is a conv3d that can run in the Winograd form.
+    fn winograd_form(&self) -> bool {
+        matches!(*self, TuneKey::Conv3d { stride: 1, cost: false, din, hin, win, .. }
+            if din >= 2 && hin >= 2 && win >= 2)
     }
     /// The row block the layer takes untuned: the heuristic measured on lavapipe.
     pub fn default_row_block(&self) -> u32 {
+        match *self {
+            TuneKey::Conv3d {
+                cin, din, hin, win, ..
+            } if self.winograd_form() && winograd_default_on(cin, din, hin, win) => WINOGRAD_FORM,
+            _ => self.direct_row_block(),
+        }
+    }
+    /// The direct form's untuned row block (the heuristic measured on lavapipe).
+    pub fn direct_row_block(&self) -> u32 {
         match *self {
             TuneKey::Conv3d { stride, .. } => conv3d_row_block(stride, self.width()),
             TuneKey::Deconv3d { ocb, .. } => deconv3d_row_block(ocb, self.width()),

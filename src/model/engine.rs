@@ -190,15 +190,30 @@ impl Engine {
             &host.conv2.bias,
         )?);
         let mut c3d = Vec::new();
+        let mut wino = Vec::new();
         for (y, fw) in topology::LAYERS.iter().zip(&host.l3d) {
             // the packing depends on the channels only: the shape of a 32x32 frame
             let label = format!("l{}", y.l);
-            c3d.push(match spec.shape(y, 32, 32) {
-                Shape::Deconv(s) => deconv3d::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?,
-                Shape::Conv(s) => {
-                    conv3d::Conv3dWeights::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?
+            match spec.shape(y, 32, 32) {
+                Shape::Deconv(s) => {
+                    c3d.push(deconv3d::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?);
+                    wino.push(None);
                 }
-            });
+                Shape::Conv(s) => {
+                    c3d.push(conv3d::Conv3dWeights::upload(
+                        &gpu, &label, &s, &fw.weight, &fw.bias,
+                    )?);
+                    // the Winograd form's weights of the plain convs (also for the stride-2
+                    // layers, which never use them: a few MiB at most)
+                    wino.push(if y.reads_cost_volume() {
+                        None
+                    } else {
+                        Some(crate::kernels::winograd::upload(
+                            &gpu, &label, s.cout, s.cin, &fw.weight, &fw.bias,
+                        )?)
+                    });
+                }
+            }
         }
         let tables = host
             .ccv
@@ -238,6 +253,7 @@ impl Engine {
             weights: DeviceWeights {
                 conv2d: c2d,
                 conv3d: c3d,
+                winograd: wino,
                 cost,
                 tables,
                 hoisted,

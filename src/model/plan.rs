@@ -9,7 +9,9 @@ use super::topology;
 use crate::error::{GpuError, Result};
 use crate::kernels::conv3d::Epilogue;
 use crate::kernels::Kernels;
-use crate::kernels::{ccvnorm, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, Step, TRef};
+use crate::kernels::{
+    ccvnorm, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, winograd, Step, TRef,
+};
 
 /// Offsets are aligned to this (a multiple of every adapter's storage offset alignment).
 pub const ALIGN: u64 = 256;
@@ -115,6 +117,9 @@ pub struct DeviceWeights {
     pub conv2d: Vec<conv2d::Conv2dWeights>,
     /// In [`topology::LAYERS`] order.
     pub conv3d: Vec<conv3d::Conv3dWeights>,
+    /// Indexed by layer - 19: the Winograd form's weights of the plain conv3d layers (None for the
+    /// transposed convs and the cost-volume convs l19, l21).
+    pub winograd: Vec<Option<crate::kernels::PackedConv>>,
     /// l19 and l21 packed for the factored cost-volume conv.
     pub cost: Vec<costconv::CostWeights>,
     pub tables: Vec<(u32, wgpu::Buffer)>,
@@ -182,6 +187,8 @@ impl Plan {
             steps.extend(record_op(gpu, op, &buf, w)?);
             op_steps.push(start..steps.len());
         }
+        // the plan's pipelines (only those), compiled in parallel before the first submission
+        gpu.compile_steps(&steps)?;
         Ok(Plan {
             graph,
             memory,
@@ -352,16 +359,38 @@ fn record_3d<'b>(
         } => {
             let label = format!("l{l}");
             let ccv = ccv.map(fused);
-            steps.extend(conv3d::record(
-                gpu,
-                &label,
-                s,
-                &w.conv3d[topology::index(*l)],
-                buf(*input),
-                skip.map(buf),
-                buf(*out),
-                Epilogue::new(*relu, ccv.as_ref()),
-            )?);
+            let direct = &w.conv3d[topology::index(*l)];
+            let io = crate::kernels::Io::of(&buf(*input), &buf(*out));
+            match &w.winograd[topology::index(*l)] {
+                Some(wino)
+                    if winograd::applies(s)
+                        && gpu.row_block(&conv3d::tune_key(s, direct.ocb, io))
+                            == winograd::FORM =>
+                {
+                    steps.extend(winograd::record(
+                        gpu,
+                        &label,
+                        s,
+                        wino,
+                        buf(*input),
+                        skip.map(buf),
+                        buf(*out),
+                        *relu,
+                        ccv.as_ref(),
+                        false,
+                    )?)
+                }
+                _ => steps.extend(conv3d::record(
+                    gpu,
+                    &label,
+                    s,
+                    direct,
+                    buf(*input),
+                    skip.map(buf),
+                    buf(*out),
+                    Epilogue::new(*relu, ccv.as_ref()),
+                )?),
+            }
         }
         Op::CostConv {
             s,

@@ -3,7 +3,7 @@
 use super::super::graph::Op;
 use super::{Engine, Frame};
 use crate::error::ModelError;
-use crate::kernels::{conv3d, deconv3d};
+use crate::kernels::{conv3d, deconv3d, winograd};
 use crate::model::topology;
 
 /// `CCVNORM_TUNE` is set to anything but empty or `0`: tune on the first frame ([`Engine::tune`]).
@@ -46,8 +46,10 @@ impl Engine {
     /// the row blocks its kernel supports (a hill climb from the default: neighbours are tried while
     /// they are faster), keeps the fastest where it beats the default heuristic by more than 3%
     /// (noise), and records the choice in the kernel library ([`Kernels::set_row_block`]), so every
-    /// later plan of any engine sharing the library uses it. The outputs are the same either way (each output's
-    /// sum runs in the same order); only the time changes.
+    /// later plan of any engine sharing the library uses it. A stride-1 conv3d also tries its
+    /// Winograd form ([`crate::kernels::winograd`], row block 0). The outputs are the same either way
+    /// (each output's sum runs in the same order) except where the Winograd form is chosen, which
+    /// rounds differently (well under the fixtures' 1e-3 px); only the time changes.
     pub fn tune(&mut self, f: &Frame) -> Result<Vec<TuneRow>, ModelError> {
         use crate::kernels::{Io, TuneKey};
         let key = (f.height, f.width, self.storage);
@@ -92,8 +94,16 @@ impl Engine {
                 tried.push((xb, t));
                 Ok(t)
             };
+            // the climb runs over the direct form's row blocks from its default; the Winograd form,
+            // where the layer has one, is timed on its own
+            let wino = cands.contains(&winograd::FORM);
+            let cands: Vec<u32> = cands.into_iter().filter(|&x| x != winograd::FORM).collect();
+            let direct_xb = tk.direct_row_block();
             let climb = |tried: &mut Vec<(u32, f64)>| -> Result<(), ModelError> {
-                let mut at = cands.iter().position(|&x| x == default_xb).unwrap_or(0);
+                if wino {
+                    time(winograd::FORM, tried)?;
+                }
+                let mut at = cands.iter().position(|&x| x == direct_xb).unwrap_or(0);
                 let mut t_at = time(cands[at], tried)?;
                 for dir in [-1i64, 1] {
                     loop {
