@@ -15,14 +15,16 @@ use ccvnorm::io::{
     self, is_valid, write_atomic, ColorMap, ColorizeOptions, DispMap, LidarFormat, OutputGuard,
 };
 use ccvnorm::metrics::{evaluate_frame, input_agreement, mean_over_frames, FrameMetrics};
-use ccvnorm::model::Engine;
+use ccvnorm::model::{Engine, ModelSpec};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::common::{
     describe_crop, describe_spec, peek_spec, resolve_weights, CropArg, DeviceArgs, FocalConvention,
     LidarFormatArg, StereoInput,
 };
-use super::layout::{discover, load, FrameFiles, Layout, LoadOptions};
+use super::eval_table::print_table;
+use super::layout::{discover, FrameFiles, Layout};
+use super::load::{load, LoadOptions};
 
 /// Arguments of `ccvnorm eval`.
 #[derive(clap::Args, Clone, Debug)]
@@ -127,39 +129,7 @@ struct Failure {
 /// `ccvnorm eval`.
 pub fn run(a: &EvalArgs) -> Result<()> {
     let holdout = a.holdout.unwrap_or(a.layout.default_holdout());
-    let model = match a.method {
-        Method::Model => {
-            let weights = resolve_weights(a.weights.as_deref())?;
-            let spec = peek_spec(&weights)?;
-            println!("model: {} from {}", describe_spec(&spec), weights.display());
-            Some((weights, spec))
-        }
-        Method::LidarNearest => {
-            println!(
-                "method: lidar-nearest (each pixel takes its nearest input LiDAR point; no images)"
-            );
-            None
-        }
-        Method::Files => {
-            let Some(d) = &a.disparity_dir else {
-                bail!("--method files needs --disparity-dir DIR");
-            };
-            if !d.is_dir() {
-                bail!("{}: disparity folder not found", d.display());
-            }
-            println!("method: disparity files from {}", d.display());
-            None
-        }
-    };
-    if !(a.input_fraction > 0.0 && a.input_fraction <= 1.0) {
-        bail!(
-            "--input-fraction must be in (0, 1], got {}",
-            a.input_fraction
-        );
-    }
-    if a.method != Method::Files && a.disparity_dir.is_some() {
-        bail!("--disparity-dir is only used with --method files");
-    }
+    let model = select_method(a)?;
     let uses_lidar = match &model {
         Some((_, spec)) => spec.variant.uses_lidar(),
         None => a.method == Method::LidarNearest,
@@ -211,107 +181,31 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         input_fraction: a.input_fraction,
     };
 
-    // outputs: never over an input
-    let mut guard = OutputGuard::new(model.iter().map(|m| &m.0));
-    if let Some(d) = &a.disparity_dir {
-        guard.protect(d);
-    }
-    if let Some(c) = &a.calib {
-        guard.protect(c);
-    }
-    for f in &frames {
-        for p in f.inputs() {
-            guard.protect(p);
-        }
-    }
-    if a.out.exists() && !a.out.is_dir() {
-        bail!("{}: output folder is an existing file", a.out.display());
-    }
-    let csv_path = a.out.join("metrics.csv");
-    let json_path = a.out.join("metrics.json");
-    let err_dir = a.out.join("error_maps");
-    let disp_dir = a.out.join("disparity");
-    guard.check(&csv_path)?;
-    guard.check(&json_path)?;
-    for f in &frames {
-        guard.check(err_dir.join(file_name(&f.name)))?;
-        if a.save_disparity {
-            guard.check(disp_dir.join(file_name(&f.name)))?;
-        }
-    }
-    std::fs::create_dir_all(&err_dir)
-        .with_context(|| format!("{}: cannot create the output folder", err_dir.display()))?;
-    if a.save_disparity {
-        std::fs::create_dir_all(&disp_dir)
-            .with_context(|| format!("{}: cannot create the output folder", disp_dir.display()))?;
-    }
-
+    let (guard, out) = prepare_outputs(a, model.as_ref().map(|m| &m.0), &frames)?;
+    let (csv_path, json_path, err_dir, disp_dir) =
+        (&out.csv, &out.json, &out.err_dir, &out.disp_dir);
     let t0 = Instant::now();
-    let (mut predictor, device) = match (&model, a.method) {
-        (Some((weights, _)), _) => {
-            let gpu = a.dev.open()?;
-            let device = gpu.describe();
-            (
-                Predictor::Engine(Box::new(a.dev.engine(gpu, weights)?)),
-                device,
-            )
-        }
-        (None, Method::Files) => (
-            Predictor::Files(a.disparity_dir.clone().expect("checked above")),
-            "none".into(),
-        ),
-        (None, _) => (Predictor::Nearest, "none".into()),
-    };
+    let (mut predictor, device) = make_predictor(a, model.as_ref().map(|m| &m.0))?;
     let load_s = t0.elapsed().as_secs_f64();
     if model.is_some() {
         println!("timing: load {load_s:.2} s (device + weights)");
     }
 
-    let pb = ProgressBar::new(frames.len() as u64);
-    pb.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames, eta {eta} {msg}",
-        )
-        .expect("valid template"),
+    let Collected {
+        rows,
+        seconds,
+        failed,
+        sparse,
+    } = evaluate_frames(
+        &frames,
+        &opts,
+        crop,
+        &mut predictor,
+        a,
+        &guard,
+        err_dir,
+        disp_dir,
     );
-    let mut rows: Vec<FrameMetrics> = Vec::new();
-    let mut seconds: Vec<(String, f64)> = Vec::new();
-    let mut failed: Vec<Failure> = Vec::new();
-    let mut sparse: Vec<Sparsification> = Vec::new();
-    let mut said_conv = false;
-    for f in &frames {
-        pb.set_message(f.name.clone());
-        let t = Instant::now();
-        let res = eval_frame(
-            f,
-            &opts,
-            crop,
-            &mut predictor,
-            a,
-            &guard,
-            &err_dir,
-            &disp_dir,
-            &mut said_conv,
-            &pb,
-        );
-        match res {
-            Ok((row, sp)) => {
-                seconds.push((f.name.clone(), t.elapsed().as_secs_f64()));
-                rows.push(row);
-                sparse.extend(sp);
-            }
-            Err(e) => {
-                let msg = format!("{e:#}");
-                pb.suspend(|| eprintln!("frame {}: FAILED: {msg}", f.name));
-                failed.push(Failure {
-                    frame: f.name.clone(),
-                    error: msg,
-                });
-            }
-        }
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
     if let Predictor::Engine(engine) = &predictor {
         if engine.tuned_sizes() > 0 {
             a.dev.save_tune_cache(engine)?;
@@ -319,13 +213,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     }
 
     let mean = mean_over_frames(&rows);
-    let mut w = csv::Writer::from_writer(Vec::new());
-    for r in rows.iter().chain(std::iter::once(&mean)) {
-        w.serialize(r).context("encoding metrics.csv")?;
-    }
-    let csv_bytes = w.into_inner().context("encoding metrics.csv")?;
-    guard.check(&csv_path)?;
-    write_atomic(&csv_path, &csv_bytes)?;
+    write_csv(&guard, csv_path, &rows, &mean)?;
     let json = serde_json::json!({
         "dataset": a.dataset.display().to_string(),
         "layout": a.layout.name(),
@@ -347,8 +235,8 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         },
     });
     let json_bytes = serde_json::to_vec_pretty(&json).context("encoding metrics.json")?;
-    guard.check(&json_path)?;
-    write_atomic(&json_path, &json_bytes)?;
+    guard.check(json_path)?;
+    write_atomic(json_path, &json_bytes)?;
 
     print_table(&rows, &mean);
     if let Some(s) = Sparsification::mean(&sparse) {
@@ -358,6 +246,244 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             confidence::describe(&s)
         );
     }
+    print_timing_and_paths(
+        &seconds,
+        &[csv_path, json_path],
+        err_dir,
+        a.save_disparity.then_some(disp_dir),
+        rows.len(),
+    );
+    if !failed.is_empty() {
+        bail!(
+            "{} of {} frames failed: {}",
+            failed.len(),
+            frames.len(),
+            failed
+                .iter()
+                .map(|f| f.frame.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    Ok(())
+}
+
+/// What the frame loop collects.
+struct Collected {
+    rows: Vec<FrameMetrics>,
+    seconds: Vec<(String, f64)>,
+    failed: Vec<Failure>,
+    sparse: Vec<Sparsification>,
+}
+
+/// Every frame through the predictor, with a progress bar; a failed frame is reported and skipped.
+#[allow(clippy::too_many_arguments)]
+fn evaluate_frames(
+    frames: &[FrameFiles],
+    opts: &LoadOptions,
+    crop: CropArg,
+    predictor: &mut Predictor,
+    a: &EvalArgs,
+    guard: &OutputGuard,
+    err_dir: &Path,
+    disp_dir: &Path,
+) -> Collected {
+    let pb = ProgressBar::new(frames.len() as u64);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames, eta {eta} {msg}",
+        )
+        .expect("valid template"),
+    );
+    let mut rows: Vec<FrameMetrics> = Vec::new();
+    let mut seconds: Vec<(String, f64)> = Vec::new();
+    let mut failed: Vec<Failure> = Vec::new();
+    let mut sparse: Vec<Sparsification> = Vec::new();
+    let mut said_conv = false;
+    for f in frames {
+        pb.set_message(f.name.clone());
+        let t = Instant::now();
+        let res = eval_frame(
+            f,
+            opts,
+            crop,
+            predictor,
+            a,
+            guard,
+            err_dir,
+            disp_dir,
+            &mut said_conv,
+            &pb,
+        );
+        match res {
+            Ok((row, sp)) => {
+                seconds.push((f.name.clone(), t.elapsed().as_secs_f64()));
+                rows.push(row);
+                sparse.extend(sp);
+            }
+            Err(e) => {
+                let msg = format!("{e:#}");
+                pb.suspend(|| eprintln!("frame {}: FAILED: {msg}", f.name));
+                failed.push(Failure {
+                    frame: f.name.clone(),
+                    error: msg,
+                });
+            }
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Collected {
+        rows,
+        seconds,
+        failed,
+        sparse,
+    }
+}
+
+/// `metrics.csv`: one row per frame and the mean row.
+fn write_csv(
+    guard: &OutputGuard,
+    path: &Path,
+    rows: &[FrameMetrics],
+    mean: &FrameMetrics,
+) -> Result<()> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in rows.iter().chain(std::iter::once(mean)) {
+        w.serialize(r).context("encoding metrics.csv")?;
+    }
+    let csv_bytes = w.into_inner().context("encoding metrics.csv")?;
+    guard.check(path)?;
+    write_atomic(path, &csv_bytes)?;
+    Ok(())
+}
+
+/// The engine (model) or baseline that makes each frame's disparity, and the device it runs on.
+fn make_predictor(a: &EvalArgs, weights: Option<&PathBuf>) -> Result<(Predictor, String)> {
+    Ok(match (weights, a.method) {
+        (Some(weights), _) => {
+            let gpu = a.dev.open()?;
+            let device = gpu.describe();
+            (
+                Predictor::Engine(Box::new(a.dev.engine(gpu, weights)?)),
+                device,
+            )
+        }
+        (None, Method::Files) => (
+            Predictor::Files(a.disparity_dir.clone().expect("checked by select_method")),
+            "none".into(),
+        ),
+        (None, _) => (Predictor::Nearest, "none".into()),
+    })
+}
+
+/// The output paths of a run.
+struct OutPaths {
+    csv: PathBuf,
+    json: PathBuf,
+    err_dir: PathBuf,
+    disp_dir: PathBuf,
+}
+
+/// Checks that no output lands on an input and creates the output folders.
+fn prepare_outputs(
+    a: &EvalArgs,
+    weights: Option<&PathBuf>,
+    frames: &[FrameFiles],
+) -> Result<(OutputGuard, OutPaths)> {
+    // outputs: never over an input
+    let mut guard = OutputGuard::new(weights);
+    if let Some(d) = &a.disparity_dir {
+        guard.protect(d);
+    }
+    if let Some(c) = &a.calib {
+        guard.protect(c);
+    }
+    for f in frames {
+        for p in f.inputs() {
+            guard.protect(p);
+        }
+    }
+    if a.out.exists() && !a.out.is_dir() {
+        bail!("{}: output folder is an existing file", a.out.display());
+    }
+    let csv_path = a.out.join("metrics.csv");
+    let json_path = a.out.join("metrics.json");
+    let err_dir = a.out.join("error_maps");
+    let disp_dir = a.out.join("disparity");
+    guard.check(&csv_path)?;
+    guard.check(&json_path)?;
+    for f in frames {
+        guard.check(err_dir.join(file_name(&f.name)))?;
+        if a.save_disparity {
+            guard.check(disp_dir.join(file_name(&f.name)))?;
+        }
+    }
+    std::fs::create_dir_all(&err_dir)
+        .with_context(|| format!("{}: cannot create the output folder", err_dir.display()))?;
+    if a.save_disparity {
+        std::fs::create_dir_all(&disp_dir)
+            .with_context(|| format!("{}: cannot create the output folder", disp_dir.display()))?;
+    }
+
+    Ok((
+        guard,
+        OutPaths {
+            csv: csv_path,
+            json: json_path,
+            err_dir,
+            disp_dir,
+        },
+    ))
+}
+
+/// The weights and their spec for `--method model` (printing what runs), after checking the method's
+/// arguments.
+fn select_method(a: &EvalArgs) -> Result<Option<(PathBuf, ModelSpec)>> {
+    let model = match a.method {
+        Method::Model => {
+            let weights = resolve_weights(a.weights.as_deref())?;
+            let spec = peek_spec(&weights)?;
+            println!("model: {} from {}", describe_spec(&spec), weights.display());
+            Some((weights, spec))
+        }
+        Method::LidarNearest => {
+            println!(
+                "method: lidar-nearest (each pixel takes its nearest input LiDAR point; no images)"
+            );
+            None
+        }
+        Method::Files => {
+            let Some(d) = &a.disparity_dir else {
+                bail!("--method files needs --disparity-dir DIR");
+            };
+            if !d.is_dir() {
+                bail!("{}: disparity folder not found", d.display());
+            }
+            println!("method: disparity files from {}", d.display());
+            None
+        }
+    };
+    if !(a.input_fraction > 0.0 && a.input_fraction <= 1.0) {
+        bail!(
+            "--input-fraction must be in (0, 1], got {}",
+            a.input_fraction
+        );
+    }
+    if a.method != Method::Files && a.disparity_dir.is_some() {
+        bail!("--disparity-dir is only used with --method files");
+    }
+    Ok(model)
+}
+
+/// The timing line and the written paths.
+fn print_timing_and_paths(
+    seconds: &[(String, f64)],
+    files: &[&Path],
+    err_dir: &Path,
+    disp_dir: Option<&PathBuf>,
+    n: usize,
+) {
     if let Some(first) = seconds.first() {
         let rest: Vec<f64> = seconds.iter().skip(1).map(|s| s.1).collect();
         if rest.is_empty() {
@@ -374,25 +500,13 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         }
     }
     println!("wrote:");
-    println!("  {}", csv_path.display());
-    println!("  {}", json_path.display());
-    println!("  {}/ ({} error maps)", err_dir.display(), rows.len());
-    if a.save_disparity {
-        println!("  {}/ ({} disparity maps)", disp_dir.display(), rows.len());
+    for f in files {
+        println!("  {}", f.display());
     }
-    if !failed.is_empty() {
-        bail!(
-            "{} of {} frames failed: {}",
-            failed.len(),
-            frames.len(),
-            failed
-                .iter()
-                .map(|f| f.frame.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        );
+    println!("  {}/ ({n} error maps)", err_dir.display());
+    if let Some(d) = disp_dir {
+        println!("  {}/ ({n} disparity maps)", d.display());
     }
-    Ok(())
 }
 
 /// A frame name as a file name in an output folder.
@@ -521,98 +635,4 @@ fn error_map_png(pred: &DispMap, gt: &DispMap, max: f32, path: &Path) -> Result<
         scale_bar: true,
     };
     Ok(io::colormap::encode_disparity_color_png(&err, &opts, path)?)
-}
-
-fn pct(v: Option<f64>) -> String {
-    v.map(|x| format!("{:.2}", 100.0 * x)).unwrap_or("-".into())
-}
-
-fn num(v: Option<f64>, prec: usize) -> String {
-    v.map(|x| format!("{x:.prec$}")).unwrap_or("-".into())
-}
-
-fn print_table(rows: &[FrameMetrics], mean: &FrameMetrics) {
-    let depth = rows.iter().any(|r| r.rmse_mm.is_some());
-    let agree = rows.iter().any(|r| r.input_px.is_some());
-    let width = rows
-        .iter()
-        .map(|r| r.frame.len())
-        .max()
-        .unwrap_or(5)
-        .max(5)
-        .max(format!("mean ({})", mean.frames).len());
-    println!(
-        "bad-N: |e| > N px (plain); err_Npx: |e| >= N px and >= 5% of the ground truth (the authors'); \
-         D1: KITTI's |e| > 3 px and > 5%"
-    );
-    let mut head = format!(
-        "{:<width$} {:>9} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>7} {:>8} {:>8}",
-        "frame",
-        "scored px",
-        "bad-1 %",
-        "bad-2 %",
-        "bad-3 %",
-        "err_1px%",
-        "err_2px%",
-        "err_3px%",
-        "D1 %",
-        "RMSE px",
-        "MAE px"
-    );
-    if depth {
-        head += &format!(
-            " {:>9} {:>9} {:>8} {:>8} {:>7}",
-            "RMSE mm", "MAE mm", "iRMSE", "iMAE", "MRE"
-        );
-    }
-    if agree {
-        head += &format!(
-            " {:>9} {:>11} {:>10}",
-            "input px", "in bad-3 %", "in MAE px"
-        );
-    }
-    println!("{head}");
-    println!("{}", "-".repeat(head.len()));
-    let line = |r: &FrameMetrics| {
-        let mut s = format!(
-            "{:<width$} {:>9} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>7} {:>8} {:>8}",
-            r.frame,
-            r.disp_valid_px.map(|n| n.to_string()).unwrap_or("-".into()),
-            pct(r.bad_1px),
-            pct(r.bad_2px),
-            pct(r.bad_3px),
-            pct(r.err_1px),
-            pct(r.err_2px),
-            pct(r.err_3px),
-            pct(r.d1),
-            num(r.rmse_px, 3),
-            num(r.mae_px, 3)
-        );
-        if depth {
-            s += &format!(
-                " {:>9} {:>9} {:>8} {:>8} {:>7}",
-                num(r.rmse_mm, 1),
-                num(r.mae_mm, 1),
-                num(r.irmse_1km, 3),
-                num(r.imae_1km, 3),
-                num(r.mre, 4)
-            );
-        }
-        if agree {
-            s += &format!(
-                " {:>9} {:>11} {:>10}",
-                r.input_px.map(|n| n.to_string()).unwrap_or("-".into()),
-                pct(r.input_bad_3px),
-                num(r.input_mae_px, 3)
-            );
-        }
-        s
-    };
-    for r in rows {
-        println!("{}", line(r));
-    }
-    println!("{}", "-".repeat(head.len()));
-    let mut m = mean.clone();
-    m.frame = format!("mean ({})", mean.frames);
-    println!("{}", line(&m));
 }

@@ -13,6 +13,8 @@ pub mod common;
 pub mod demo;
 pub mod device;
 pub mod eval;
+pub mod eval_table;
 pub mod infer;
 pub mod layout;
+pub mod load;
 pub mod sequence;
