@@ -113,7 +113,7 @@ impl HoldOut {
                 if !is_valid(d) {
                     continue;
                 }
-                let xl = (x as f64 + d as f64).round_ties_even() as i64;
+                let xl = left_column(x, d);
                 if !self.is_held(xl, y as i64) {
                     out.set(x, y, d);
                 }
@@ -139,6 +139,11 @@ impl HoldOut {
     }
 }
 
+/// The left-view column a right-view point at column `x` with disparity `d` came from: round(x + d).
+fn left_column(x: u32, d: f32) -> i64 {
+    (x as f64 + d as f64).round_ties_even() as i64
+}
+
 /// Keeps a deterministic fraction `keep` ∈ (0, 1] of a sparse (left, right) LiDAR pair, chosen per left-view
 /// pixel by a fixed hash (a right-view point follows the left pixel it came from, round(x_right + d)), so
 /// that a smaller fraction's points are a subset of a larger one's.
@@ -157,7 +162,7 @@ pub fn thin(left: &DispMap, right: &DispMap, keep: f64) -> (DispMap, DispMap) {
     for y in 0..right.height {
         for x in 0..right.width {
             let d = right.get(x, y);
-            if is_valid(d) && kept((x as f64 + d as f64).round_ties_even() as i64, y as i64) {
+            if is_valid(d) && kept(left_column(x, d), y as i64) {
                 r.set(x, y, d);
             }
         }
