@@ -15,8 +15,10 @@ One checkpoint file (default tools/train/checkpoints/<run>.ckpt), replaced atomi
 and at the end: model, optimizer state, global step, accumulated training time. A restarted run resumes from it
 (or starts from --init weights). The log (<ckpt>.log.csv) holds the training loss; every --val-every iterations
 the model is scored in eval mode on the synthetic held-out set (tools/train/heldout/, never trained on) into
-<ckpt>.val.csv and exported to <ckpt>.history/step-N.safetensors; <ckpt>.history/best.safetensors is the one with
-the lowest held-out EPE so far (the stopping rule: train until the budget is spent, ship the best on held-out).
+<ckpt>.val.csv and exported to <ckpt>.history/step-N.safetensors. An exponential moving average of the weights and
+buffers (--ema, default decay 0.999, kept in the checkpoint) is scored and exported beside them (<ckpt>.val_ema.csv,
+step-N-ema.safetensors). <ckpt>.history/best.safetensors is the snapshot, raw or averaged, with the lowest held-out
+EPE so far (the stopping rule: train until the budget is spent, ship the best on held-out).
 
     nice -n 10 python tools/train/train.py --variant categorical_hier --run full --minutes 600 \\
         --init weights/ccvnorm_full.safetensors
@@ -75,6 +77,9 @@ def get_args(argv=None):
                         "float32; held-out validation always float32)")
     p.add_argument("--init", default=None, help="safetensors weights to start from when no checkpoint exists "
                                                 "(optimizer state starts fresh)")
+    p.add_argument("--ema", type=float, default=0.999,
+                   help="decay of the exponential moving average of the weights (and BN/CCVNorm buffers) that is "
+                        "validated and snapshotted beside the raw weights (0 = off)")
     p.add_argument("--ckpt", default=None, help="the one checkpoint file (overwritten; weights + optimizer "
                                                 "state); default tools/train/checkpoints/<run>.ckpt")
     return p.parse_args(argv)
@@ -129,10 +134,36 @@ def crop(args, step, f, device):
     return img(f["left"]), img(f["right"]), one(f["lidar_left"]), one(f["lidar_right"]), one(f["disp"])
 
 
-def save_ckpt(path, model, opt, step, train_s):
+class Ema:
+    """Exponential moving average of every floating tensor of the state dict (weights and the running BN/CCVNorm
+    statistics); integer buffers are copied. `into(model)` loads the average into a model of the same shape."""
+
+    def __init__(self, model, decay, state=None):
+        self.decay = decay
+        src = state if state is not None else model.state_dict()
+        self.state = {k: v.detach().clone() for k, v in src.items()}
+
+    @torch.no_grad()
+    def update(self, model):
+        for k, v in model.state_dict().items():
+            e = self.state[k]
+            if e.is_floating_point():
+                e.mul_(self.decay).add_(v.detach().to(e.dtype), alpha=1.0 - self.decay)
+            else:
+                e.copy_(v)
+
+    def into(self, model):
+        model.load_state_dict(self.state)
+        return model
+
+
+def save_ckpt(path, model, opt, step, train_s, ema=None):
     """One checkpoint file, replaced atomically (write to .tmp, then rename)."""
     st = {"model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
           "optim": opt.state_dict(), "epoch": 0, "global_step": step, "train_seconds": train_s}
+    if ema is not None:
+        st["ema"] = {k: v.detach().cpu() for k, v in ema.state.items()}
+        st["ema_decay"] = ema.decay
     torch.save(st, path + ".tmp")
     os.replace(path + ".tmp", path)
     return path
@@ -222,10 +253,17 @@ def main(argv=None):
     opt = torch.optim.RMSprop(model.parameters(), lr=args.lr, alpha=0.9)
     if st is not None:
         opt.load_state_dict(st["optim"])
+    ema, ema_model = None, None
+    if args.ema > 0:
+        import copy
+        ema = Ema(model, args.ema, st.get("ema") if st is not None else None)
+        ema_model = copy.deepcopy(model)
     logs = {}
     for name, head in (("log", ["step", "train_min", "s_per_iter", "loss_l1", "bad3_pct", "lidar_density_pct"]),
                        ("val", ["step", "train_min", "disp_epe", "disp_bad3", "disp_err3", "noc_epe", "noc_bad3",
-                                "noc_err3", "ll_epe", "ll_bad3", "ll_err3"])):
+                                "noc_err3", "ll_epe", "ll_bad3", "ll_err3"]),
+                       ("val_ema", ["step", "train_min", "disp_epe", "disp_bad3", "disp_err3", "noc_epe", "noc_bad3",
+                                    "noc_err3", "ll_epe", "ll_bad3", "ll_err3"])):
         path = "%s.%s.csv" % (base, name)
         new = not os.path.exists(path)
         fh = open(path, "a", newline="")
@@ -235,6 +273,8 @@ def main(argv=None):
         logs[name] = (fh, w)
     meta = dict(variant=args.variant, widths=widths, crop=args.crop, seed=args.seed, lr=args.lr,
                 crops_per_frame=args.crops_per_frame, data_offset=args.data_offset, amp=args.amp)
+    if ema is not None:
+        meta["ema_decay"] = args.ema
     val_frames = heldout_frames(args.heldout) if args.val_every > 0 else []
     best_path = os.path.join(hist, "best.safetensors")
     best_epe = float("inf")
@@ -243,27 +283,34 @@ def main(argv=None):
         with safe_open(best_path, "pt") as f:
             best_epe = float((f.metadata() or {}).get("heldout_epe", "inf"))
 
-    def export(path, stage, extra=None):
-        E.export_model(model, path, dict(meta, iterations=step, train_minutes=round(train_s / 60, 1), stage=stage,
-                                         **(extra or {})))
+    def export(path, stage, extra=None, m=None):
+        E.export_model(m if m is not None else model, path,
+                       dict(meta, iterations=step, train_minutes=round(train_s / 60, 1), stage=stage, **(extra or {})))
 
-    def val_and_snapshot():
+    def val_one(m, log, suffix, label):
         nonlocal best_epe
-        v = validate(model, val_frames, device)
-        logs["val"][1].writerow([step, "%.2f" % (train_s / 60)] + ["%.4f" % v[k] for k in (
+        t0 = time.time()
+        v = validate(m, val_frames, device)
+        logs[log][1].writerow([step, "%.2f" % (train_s / 60)] + ["%.4f" % v[k] for k in (
             "disp_epe", "disp_bad3", "disp_err3", "noc_epe", "noc_bad3", "noc_err3", "ll_epe", "ll_bad3",
             "ll_err3")])
-        logs["val"][0].flush()
-        snap = os.path.join(hist, "step-%d.safetensors" % step)
-        export(snap, "snapshot", dict(heldout_epe="%.4f" % v["disp_epe"]))
-        msg = "held-out at step %d: EPE %.3f bad3 %.2f%% (noc EPE %.3f), input-LiDAR bad3 %.2f%%" % (
-            step, v["disp_epe"], v["disp_bad3"], v["noc_epe"], v["ll_bad3"])
+        logs[log][0].flush()
+        snap = os.path.join(hist, "step-%d%s.safetensors" % (step, suffix))
+        export(snap, "snapshot", dict(heldout_epe="%.4f" % v["disp_epe"], weights=label), m)
+        msg = "held-out at step %d (%s): EPE %.3f bad3 %.2f%% (noc EPE %.3f), input-LiDAR bad3 %.2f%%  [%.0f s]" % (
+            step, label, v["disp_epe"], v["disp_bad3"], v["noc_epe"], v["ll_bad3"], time.time() - t0)
         if v["disp_epe"] < best_epe:
             best_epe = v["disp_epe"]
             shutil.copyfile(snap, best_path + ".tmp")
             os.replace(best_path + ".tmp", best_path)
             msg += "  (best so far)"
         print(msg, flush=True)
+
+    def val_and_snapshot():
+        # the stopping rule: best.safetensors is the lowest held-out EPE over every snapshot, raw or averaged
+        val_one(model, "val", "", "raw")
+        if ema is not None:
+            val_one(ema.into(ema_model), "val_ema", "-ema", "ema %g" % ema.decay)
 
     stream = FrameStream(args, step // args.crops_per_frame)
     frame, frame_k = None, -1
@@ -287,6 +334,8 @@ def main(argv=None):
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            if ema is not None:
+                ema.update(model)
             step += 1
             if device.type == "cuda":
                 torch.cuda.synchronize()
@@ -307,11 +356,11 @@ def main(argv=None):
             if val_frames and step % args.val_every == 0:
                 val_and_snapshot()
             if time.time() - last_ck > args.ckpt_min * 60:
-                save_ckpt(ck, model, opt, step, train_s)
+                save_ckpt(ck, model, opt, step, train_s, ema)
                 last_ck = time.time()
     finally:
         stream.close()
-        path = save_ckpt(ck, model, opt, step, train_s)
+        path = save_ckpt(ck, model, opt, step, train_s, ema)
         print("checkpoint %s (step %d)" % (path, step), flush=True)
     if val_frames and step % args.val_every != 0:
         val_and_snapshot()
