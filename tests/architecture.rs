@@ -194,3 +194,130 @@ fn files_of_one_folder_import_each_other_without_cycles() {
         }
     }
 }
+
+/// A file's lines with string and char literals blanked (so braces inside them are not counted).
+fn without_literals(line: &str) -> String {
+    let mut out = String::with_capacity(line.len());
+    let mut chars = line.chars().peekable();
+    let mut in_str = false;
+    while let Some(c) = chars.next() {
+        if in_str {
+            match c {
+                '\\' => {
+                    chars.next();
+                }
+                '"' => in_str = false,
+                _ => {}
+            }
+            continue;
+        }
+        match c {
+            '"' => in_str = true,
+            // a char literal such as '{' or '\n' (a lifetime `'a` has no closing quote after one char)
+            '\'' => {
+                let rest: String = chars.clone().take(3).collect();
+                let r: Vec<char> = rest.chars().collect();
+                if r.len() >= 2 && r[0] != '\\' && r[1] == '\'' {
+                    chars.next();
+                    chars.next();
+                } else if r.len() >= 3 && r[0] == '\\' && r[2] == '\'' {
+                    chars.next();
+                    chars.next();
+                    chars.next();
+                } else {
+                    out.push(c);
+                }
+            }
+            _ => out.push(c),
+        }
+    }
+    out
+}
+
+/// `(name, first line, number of lines)` of every function with a body in `text`.
+fn functions(text: &str) -> Vec<(String, usize, usize)> {
+    let lines: Vec<String> = text.lines().map(without_literals).collect();
+    let mut out = Vec::new();
+    for (i, l) in lines.iter().enumerate() {
+        let t = l.trim_start();
+        let Some(at) = t.find("fn ") else { continue };
+        let head = &t[..at];
+        let is_item = head.split_whitespace().all(|w| {
+            matches!(w, "pub" | "const" | "async" | "unsafe" | "extern") || w.starts_with("pub(")
+        });
+        if !is_item {
+            continue;
+        }
+        let name: String = t[at + 3..]
+            .chars()
+            .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+            .collect();
+        // from the signature to the brace that closes the body; a declaration ends with `;`
+        let mut depth = 0i32;
+        let mut opened = false;
+        for (j, body) in lines.iter().enumerate().skip(i) {
+            for c in body.chars() {
+                match c {
+                    '{' => {
+                        depth += 1;
+                        opened = true;
+                    }
+                    '}' => depth -= 1,
+                    _ => {}
+                }
+            }
+            if opened && depth <= 0 {
+                out.push((name.clone(), i + 1, j - i + 1));
+                break;
+            }
+            if !opened && body.trim_end().ends_with(';') {
+                break;
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn the_function_counter_counts() {
+    let text = "fn a() {\n    let s = \"}\";\n    let c = '{';\n}\npub(crate) fn b(\n    x: u32,\n) -> u32 {\n    x\n}\nfn decl();\n";
+    let f = functions(text);
+    assert_eq!(
+        f,
+        vec![("a".to_string(), 1, 4), ("b".to_string(), 5, 5)],
+        "{f:?}"
+    );
+}
+
+/// No file of `src/` over 600 lines and no function over 120: each file is one concern, each
+/// function one step, so that a reader can hold it.
+#[test]
+fn files_and_functions_stay_small() {
+    const MAX_FILE: usize = 600;
+    const MAX_FN: usize = 120;
+    let mut files = Vec::new();
+    rs_files(&src(), &mut files);
+    files.sort();
+    assert!(
+        files.len() > 20,
+        "found only {} files under src/",
+        files.len()
+    );
+    let mut bad = Vec::new();
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        let rel = f.strip_prefix(src()).unwrap().display().to_string();
+        let n = text.lines().count();
+        if n > MAX_FILE {
+            bad.push(format!("{rel}: {n} lines (at most {MAX_FILE})"));
+        }
+        for (name, line, len) in functions(&code(f)) {
+            if len > MAX_FN {
+                bad.push(format!(
+                    "{rel}:{line}: fn {name} is {len} lines (at most {MAX_FN})"
+                ));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "too large:\n{}", bad.join("\n"));
+}

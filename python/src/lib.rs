@@ -469,7 +469,7 @@ fn project_velodyne<'py>(
             reflectance: r[3],
         });
     }
-    let c = calib.calib.clone();
+    let c = calib.calib;
     let (l, r) = py.detach(|| {
         io::project_stereo_disparity(
             &pts,

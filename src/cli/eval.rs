@@ -10,21 +10,18 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use ccvnorm::confidence::{self, Sparsification};
-use ccvnorm::holdout::{nearest_fill, HoldOut};
-use ccvnorm::io::{
-    self, is_valid, write_atomic, ColorMap, ColorizeOptions, DispMap, LidarFormat, OutputGuard,
-};
-use ccvnorm::metrics::{evaluate_frame, input_agreement, mean_over_frames, FrameMetrics};
-use ccvnorm::model::{Engine, ModelSpec};
-use indicatif::{ProgressBar, ProgressStyle};
+use ccvnorm::holdout::HoldOut;
+use ccvnorm::io::{write_atomic, LidarFormat, OutputGuard};
+use ccvnorm::metrics::{mean_over_frames, FrameMetrics};
+use ccvnorm::model::ModelSpec;
 
 use super::common::{
-    describe_crop, describe_spec, peek_spec, resolve_weights, CropArg, DeviceArgs, FocalConvention,
-    LidarFormatArg, StereoInput,
+    describe_spec, peek_spec, resolve_weights, CropArg, DeviceArgs, FocalConvention, LidarFormatArg,
 };
+use super::eval_frame::{evaluate_frames, file_name, Collected, FrameJob, Predictor};
 use super::eval_table::print_table;
 use super::layout::{discover, FrameFiles, Layout};
-use super::load::{load, LoadOptions};
+use super::load::LoadOptions;
 
 /// Arguments of `ccvnorm eval`.
 #[derive(clap::Args, Clone, Debug)]
@@ -112,20 +109,6 @@ impl Method {
     }
 }
 
-/// What makes each frame's disparity.
-enum Predictor {
-    Engine(Box<Engine>),
-    Nearest,
-    Files(PathBuf),
-}
-
-/// A frame that could not be evaluated.
-#[derive(serde::Serialize)]
-struct Failure {
-    frame: String,
-    error: String,
-}
-
 /// `ccvnorm eval`.
 pub fn run(a: &EvalArgs) -> Result<()> {
     let holdout = a.holdout.unwrap_or(a.layout.default_holdout());
@@ -134,40 +117,8 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         Some((_, spec)) => spec.variant.uses_lidar(),
         None => a.method == Method::LidarNearest,
     } || holdout != HoldOut::None;
-    println!(
-        "scored: ground truth {}{}",
-        match holdout {
-            HoldOut::None => "everywhere".to_string(),
-            h => format!("in the held-out area {h} (its LiDAR removed from the input)"),
-        },
-        if a.score_input_pixels {
-            ", input LiDAR pixels included"
-        } else {
-            ", never at an input LiDAR pixel"
-        }
-    );
-    let found = discover(a.layout, &a.dataset, a.calib.as_deref(), uses_lidar)?;
-    for n in &found.notes {
-        eprintln!("note: {n}");
-    }
-    let mut frames = found.frames;
-    let total = frames.len();
-    if let Some(n) = a.limit {
-        frames.truncate(n);
-    }
-    if frames.is_empty() {
-        bail!(
-            "{}: no frame to evaluate in the {} layout",
-            a.dataset.display(),
-            a.layout.name()
-        );
-    }
-    println!(
-        "dataset: {} ({}), {} of {total} frames",
-        a.dataset.display(),
-        a.layout.name(),
-        frames.len()
-    );
+    announce_scoring(a, holdout);
+    let frames = frames_to_evaluate(a, uses_lidar)?;
     let crop = a.crop.unwrap_or(a.layout.default_crop());
     let opts = LoadOptions {
         uses_lidar,
@@ -191,55 +142,41 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         println!("timing: load {load_s:.2} s (device + weights)");
     }
 
+    let job = FrameJob {
+        opts: &opts,
+        crop,
+        guard: &guard,
+        err_dir,
+        disp_dir,
+        error_max: a.error_max,
+        save_disparity: a.save_disparity,
+    };
+    let done = evaluate_frames(&frames, &job, &mut predictor);
     let Collected {
         rows,
         seconds,
         failed,
         sparse,
-    } = evaluate_frames(
-        &frames,
-        &opts,
-        crop,
-        &mut predictor,
-        a,
-        &guard,
-        err_dir,
-        disp_dir,
-    );
+    } = &done;
     if let Predictor::Engine(engine) = &predictor {
         if engine.tuned_sizes() > 0 {
             a.dev.save_tune_cache(engine)?;
         }
     }
 
-    let mean = mean_over_frames(&rows);
-    write_csv(&guard, csv_path, &rows, &mean)?;
-    let json = serde_json::json!({
-        "dataset": a.dataset.display().to_string(),
-        "layout": a.layout.name(),
-        "method": a.method.name(),
-        "weights": model.as_ref().map(|m| m.0.display().to_string()),
-        "model": model.as_ref().map(|m| m.1.variant.name()),
-        "holdout": holdout.to_string(),
-        "score_input_pixels": a.score_input_pixels,
-        "input_fraction": a.input_fraction,
-        "crop": crop.to_string(),
-        "device": device,
-        "frames": rows,
-        "mean": mean,
-        "failed": failed,
-        "sparsification": Sparsification::mean(&sparse),
-        "seconds": {
-            "load": load_s,
-            "per_frame": seconds.iter().map(|(n, s)| serde_json::json!({"frame": n, "seconds": s})).collect::<Vec<_>>(),
-        },
-    });
-    let json_bytes = serde_json::to_vec_pretty(&json).context("encoding metrics.json")?;
-    guard.check(json_path)?;
-    write_atomic(json_path, &json_bytes)?;
+    let mean = mean_over_frames(rows);
+    write_csv(&guard, csv_path, rows, &mean)?;
+    let run = RunInfo {
+        model: model.as_ref(),
+        holdout,
+        crop,
+        device: &device,
+        load_s,
+    };
+    write_json(a, &guard, json_path, &run, &done, &mean)?;
 
-    print_table(&rows, &mean);
-    if let Some(s) = Sparsification::mean(&sparse) {
+    print_table(rows, &mean);
+    if let Some(s) = Sparsification::mean(sparse) {
         println!(
             "sparsification (MAE of the most confident fraction of the GT pixels, mean over {} frames):\n{}",
             sparse.len(),
@@ -247,7 +184,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         );
     }
     print_timing_and_paths(
-        &seconds,
+        seconds,
         &[csv_path, json_path],
         err_dir,
         a.save_disparity.then_some(disp_dir),
@@ -268,77 +205,98 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// What the frame loop collects.
-struct Collected {
-    rows: Vec<FrameMetrics>,
-    seconds: Vec<(String, f64)>,
-    failed: Vec<Failure>,
-    sparse: Vec<Sparsification>,
+/// Says which pixels are scored.
+fn announce_scoring(a: &EvalArgs, holdout: HoldOut) {
+    println!(
+        "scored: ground truth {}{}",
+        match holdout {
+            HoldOut::None => "everywhere".to_string(),
+            h => format!("in the held-out area {h} (its LiDAR removed from the input)"),
+        },
+        if a.score_input_pixels {
+            ", input LiDAR pixels included"
+        } else {
+            ", never at an input LiDAR pixel"
+        }
+    );
 }
 
-/// Every frame through the predictor, with a progress bar; a failed frame is reported and skipped.
-#[allow(clippy::too_many_arguments)]
-fn evaluate_frames(
-    frames: &[FrameFiles],
-    opts: &LoadOptions,
+/// The data set's frames in the layout (at most `--limit`), with the layout's notes printed.
+fn frames_to_evaluate(a: &EvalArgs, uses_lidar: bool) -> Result<Vec<FrameFiles>> {
+    let found = discover(a.layout, &a.dataset, a.calib.as_deref(), uses_lidar)?;
+    for n in &found.notes {
+        eprintln!("note: {n}");
+    }
+    let mut frames = found.frames;
+    let total = frames.len();
+    if let Some(n) = a.limit {
+        frames.truncate(n);
+    }
+    if frames.is_empty() {
+        bail!(
+            "{}: no frame to evaluate in the {} layout",
+            a.dataset.display(),
+            a.layout.name()
+        );
+    }
+    println!(
+        "dataset: {} ({}), {} of {total} frames",
+        a.dataset.display(),
+        a.layout.name(),
+        frames.len()
+    );
+    Ok(frames)
+}
+
+/// What metrics.json says about the run besides the frames.
+struct RunInfo<'a> {
+    model: Option<&'a (PathBuf, ModelSpec)>,
+    holdout: HoldOut,
     crop: CropArg,
-    predictor: &mut Predictor,
+    device: &'a str,
+    load_s: f64,
+}
+
+/// `metrics.json`: the run, every frame, the mean, the failures, sparsification and timing.
+fn write_json(
     a: &EvalArgs,
     guard: &OutputGuard,
-    err_dir: &Path,
-    disp_dir: &Path,
-) -> Collected {
-    let pb = ProgressBar::new(frames.len() as u64);
-    pb.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames, eta {eta} {msg}",
-        )
-        .expect("valid template"),
-    );
-    let mut rows: Vec<FrameMetrics> = Vec::new();
-    let mut seconds: Vec<(String, f64)> = Vec::new();
-    let mut failed: Vec<Failure> = Vec::new();
-    let mut sparse: Vec<Sparsification> = Vec::new();
-    let mut said_conv = false;
-    for f in frames {
-        pb.set_message(f.name.clone());
-        let t = Instant::now();
-        let res = eval_frame(
-            f,
-            opts,
-            crop,
-            predictor,
-            a,
-            guard,
-            err_dir,
-            disp_dir,
-            &mut said_conv,
-            &pb,
-        );
-        match res {
-            Ok((row, sp)) => {
-                seconds.push((f.name.clone(), t.elapsed().as_secs_f64()));
-                rows.push(row);
-                sparse.extend(sp);
-            }
-            Err(e) => {
-                let msg = format!("{e:#}");
-                pb.suspend(|| eprintln!("frame {}: FAILED: {msg}", f.name));
-                failed.push(Failure {
-                    frame: f.name.clone(),
-                    error: msg,
-                });
-            }
-        }
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
-    Collected {
+    json_path: &Path,
+    run: &RunInfo,
+    done: &Collected,
+    mean: &FrameMetrics,
+) -> Result<()> {
+    let Collected {
         rows,
         seconds,
         failed,
         sparse,
-    }
+    } = done;
+    let json = serde_json::json!({
+        "dataset": a.dataset.display().to_string(),
+        "layout": a.layout.name(),
+        "method": a.method.name(),
+        "weights": run.model.map(|m| m.0.display().to_string()),
+        "model": run.model.map(|m| m.1.variant.name()),
+        "holdout": run.holdout.to_string(),
+        "score_input_pixels": a.score_input_pixels,
+        "input_fraction": a.input_fraction,
+        "crop": run.crop.to_string(),
+        "device": run.device,
+        "frames": rows,
+        "mean": mean,
+        "failed": failed,
+        "sparsification": Sparsification::mean(sparse),
+        "seconds": {
+            "load": run.load_s,
+            "per_frame": seconds.iter().map(|(n, s)| serde_json::json!({"frame": n, "seconds": s})).collect::<Vec<_>>(),
+        },
+    });
+    let json_bytes = serde_json::to_vec_pretty(&json).context("encoding metrics.json")?;
+    guard.check(json_path)?;
+    write_atomic(json_path, &json_bytes)?;
+
+    Ok(())
 }
 
 /// `metrics.csv`: one row per frame and the mean row.
@@ -507,132 +465,4 @@ fn print_timing_and_paths(
     if let Some(d) = disp_dir {
         println!("  {}/ ({n} disparity maps)", d.display());
     }
-}
-
-/// A frame name as a file name in an output folder.
-fn file_name(frame: &str) -> String {
-    format!("{}.png", frame.replace(['/', '\\'], "_"))
-}
-
-#[allow(clippy::too_many_arguments)]
-fn eval_frame(
-    f: &FrameFiles,
-    opts: &LoadOptions,
-    crop: CropArg,
-    predictor: &mut Predictor,
-    a: &EvalArgs,
-    guard: &OutputGuard,
-    err_dir: &Path,
-    disp_dir: &Path,
-    said_conv: &mut bool,
-    pb: &ProgressBar,
-) -> Result<(FrameMetrics, Option<Sparsification>)> {
-    let (input, conv_what) = load(f, opts)?;
-    let (w, h) = (input.width(), input.height());
-    let rect = crop.rect(w, h, &f.left)?;
-    if !*said_conv {
-        *said_conv = true;
-        pb.suspend(|| {
-            println!("crop: {}", describe_crop(rect.as_ref(), w, h));
-            if let Some(c) = &conv_what {
-                println!("depth<->disparity: {c}");
-            }
-        });
-    }
-    let input: StereoInput = match rect {
-        Some(r) => input.crop(&r)?,
-        None => input,
-    };
-    // the engine's confidence ranks its pixels for the sparsification curve; the other methods have none
-    let (pred, conf) = match predictor {
-        Predictor::Engine(engine) => {
-            let (p, c) = input.run_output(engine)?;
-            (p, Some(c))
-        }
-        Predictor::Nearest => {
-            let Some(l) = &input.left_sd else {
-                bail!(
-                    "{}: lidar-nearest needs LiDAR and the frame has none",
-                    f.left.display()
-                );
-            };
-            let p = nearest_fill(l).with_context(|| {
-                format!(
-                    "{}: lidar-nearest: no input LiDAR point in the evaluated window",
-                    f.left.display()
-                )
-            })?;
-            (p, None)
-        }
-        Predictor::Files(dir) => {
-            let p = dir.join(file_name(&f.name));
-            let m = io::read_disparity(&p)?;
-            m.expect_size(w, h, "disparity file vs left image", &p)?;
-            let m = match rect {
-                Some(r) => m.crop(&r, &p)?,
-                None => m,
-            };
-            (m, None)
-        }
-    };
-    // Depth GT (KITTI depth completion): disparity metrics against it converted to disparity too.
-    let conv = input.conv;
-    let gt_disp = match (&input.gt_disp, &input.gt_depth, &conv) {
-        (Some(g), _, _) => Some(g.clone()),
-        (None, Some(d), Some(c)) => Some(c.depth_map_to_disp(d)),
-        _ => None,
-    };
-    let mut row = evaluate_frame(
-        f.name.clone(),
-        &pred,
-        gt_disp.as_ref(),
-        input.gt_depth.as_ref(),
-        conv.map(|c| c.fb()),
-    )
-    .with_context(|| format!("{}: metrics", f.left.display()))?;
-    if let Some(l) = &input.left_sd {
-        row.set_input_agreement(input_agreement(&pred, l));
-    }
-    if let Some(gt) = &gt_disp {
-        let p = err_dir.join(file_name(&f.name));
-        let bytes = error_map_png(&pred, gt, a.error_max, &p)?;
-        guard.write(&p, &bytes)?;
-    }
-    if a.save_disparity {
-        let p = disp_dir.join(file_name(&f.name));
-        guard.write(&p, &io::encode_kitti_png(&pred, &p)?)?;
-    }
-    let sp = match (&gt_disp, &conf) {
-        (Some(gt), Some(c)) => confidence::sparsification(&pred.data, c, &gt.data),
-        _ => None,
-    };
-    Ok((row, sp))
-}
-
-/// |pred − gt| colour-coded over 0..`max` px (turbo, with scale bar); black where the GT is invalid.
-fn error_map_png(pred: &DispMap, gt: &DispMap, max: f32, path: &Path) -> Result<Vec<u8>> {
-    let data = pred
-        .data
-        .iter()
-        .zip(&gt.data)
-        .map(|(&p, &t)| {
-            if is_valid(t) {
-                // a perfect pixel still gets the bottom colour, not the invalid black
-                (p - t).abs().max(f32::MIN_POSITIVE)
-            } else {
-                0.0
-            }
-        })
-        .collect();
-    let err = DispMap {
-        width: gt.width,
-        height: gt.height,
-        data,
-    };
-    let opts = ColorizeOptions {
-        colormap: ColorMap::Turbo,
-        range: Some((0.0, max.max(1e-3))),
-        scale_bar: true,
-    };
-    Ok(io::colormap::encode_disparity_color_png(&err, &opts, path)?)
 }

@@ -6,13 +6,14 @@
 //! - [`infer`]: one stereo pair (+ LiDAR) → disparity/depth/colour/point-cloud files.
 //! - [`sequence`]: `infer --sequence`, a drive streamed through one engine.
 //! - [`layout`]: the data-set layouts `eval` understands.
-//! - [`eval`]: a whole data set → per-frame and mean metrics, error maps.
+//! - [`eval`]: a whole data set → per-frame and mean metrics, error maps ([`eval_frame`]: one frame).
 //! - [`demo`]: the shipped KITTI frame with the shipped weights.
 
 pub mod common;
 pub mod demo;
 pub mod device;
 pub mod eval;
+pub mod eval_frame;
 pub mod eval_table;
 pub mod infer;
 pub mod layout;

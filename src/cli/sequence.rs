@@ -15,6 +15,7 @@ use ccvnorm::io::{
     self, encode_kitti_png, load_calib, project_stereo_disparity, read_velodyne, DepthToDisparity,
     DispMap, OutputGuard, ProjectionOptions, StereoCalib,
 };
+use ccvnorm::model::Engine;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::common::{
@@ -172,8 +173,19 @@ struct InFlight {
     submitted: Instant,
 }
 
-/// `ccvnorm infer --sequence DIR`.
-pub fn run(a: &InferArgs, dir: &Path) -> Result<()> {
+/// What `run` needs before the first frame: the frames, their calibration and conversion, the
+/// protected inputs and the created output folders.
+struct Setup {
+    weights: PathBuf,
+    frames: Vec<SeqFrame>,
+    calib: Option<StereoCalib>,
+    conv: Option<DepthToDisparity>,
+    uses_lidar: bool,
+    guard: OutputGuard,
+    dirs: Vec<PathBuf>,
+}
+
+fn prepare(a: &InferArgs, dir: &Path) -> Result<Setup> {
     let weights = resolve_weights(a.weights.as_deref())?;
     let spec = peek_spec(&weights)?;
     println!("model: {} from {}", describe_spec(&spec), weights.display());
@@ -227,138 +239,188 @@ pub fn run(a: &InferArgs, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(d)
             .with_context(|| format!("{}: cannot create the output folder", d.display()))?;
     }
+    Ok(Setup {
+        weights,
+        frames,
+        calib,
+        conv,
+        uses_lidar,
+        guard,
+        dirs,
+    })
+}
 
-    let gpu = a.dev.open()?;
-    let mut engine = a.dev.engine(gpu, &weights)?;
+/// The loader thread: reads frame after frame into a channel that holds one (so it runs one frame
+/// ahead of the frame being submitted).
+type Loaded = (String, Result<StereoInput>);
 
-    // the loader runs one frame ahead (and the channel holds one more)
-    let (tx, rx) = mpsc::sync_channel::<(String, Result<StereoInput>)>(1);
-    let loader = {
-        let frames = frames.clone();
-        let crop = a.crop;
-        std::thread::spawn(move || {
-            for f in &frames {
-                let r = load_frame(f, calib.as_ref(), conv, uses_lidar, crop)
-                    .with_context(|| format!("frame {}", f.name));
-                if tx.send((f.name.clone(), r)).is_err() {
-                    break;
-                }
+fn spawn_loader(a: &InferArgs, s: &Setup) -> (mpsc::Receiver<Loaded>, std::thread::JoinHandle<()>) {
+    let (tx, rx) = mpsc::sync_channel::<Loaded>(1);
+    let frames = s.frames.clone();
+    let (calib, conv, uses_lidar, crop) = (s.calib, s.conv, s.uses_lidar, a.crop);
+    let handle = std::thread::spawn(move || {
+        for f in &frames {
+            let r = load_frame(f, calib.as_ref(), conv, uses_lidar, crop)
+                .with_context(|| format!("frame {}", f.name));
+            if tx.send((f.name.clone(), r)).is_err() {
+                break;
             }
-        })
-    };
+        }
+    });
+    (rx, handle)
+}
 
-    let pb = ProgressBar::new(frames.len() as u64);
-    pb.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames, {msg}",
-        )
-        .expect("valid template"),
-    );
-    let t0 = Instant::now();
-    let mut failed: Vec<(String, String)> = Vec::new();
-    let mut latency: Vec<f64> = Vec::new();
-    let mut done: Vec<Instant> = Vec::new();
-    let mut inflight: VecDeque<InFlight> = VecDeque::new();
-    let mut fail = |pb: &ProgressBar, name: &str, e: anyhow::Error| {
+/// The frames in flight and what became of the finished ones.
+struct Stream<'a> {
+    a: &'a InferArgs,
+    guard: &'a OutputGuard,
+    pb: ProgressBar,
+    t0: Instant,
+    inflight: VecDeque<InFlight>,
+    failed: Vec<(String, String)>,
+    latency: Vec<f64>,
+    done: Vec<Instant>,
+}
+
+impl<'a> Stream<'a> {
+    fn new(a: &'a InferArgs, guard: &'a OutputGuard, frames: usize) -> Self {
+        let pb = ProgressBar::new(frames as u64);
+        pb.set_style(
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames, {msg}",
+            )
+            .expect("valid template"),
+        );
+        Stream {
+            a,
+            guard,
+            pb,
+            t0: Instant::now(),
+            inflight: VecDeque::new(),
+            failed: Vec::new(),
+            latency: Vec::new(),
+            done: Vec::new(),
+        }
+    }
+
+    fn fail(&mut self, name: &str, e: anyhow::Error) {
         let msg = format!("{e:#}");
-        pb.suspend(|| eprintln!("frame {name}: FAILED (skipped): {msg}"));
-        failed.push((name.to_string(), msg));
-        pb.inc(1);
-    };
-    let mut finish =
-        |pb: &ProgressBar, f: InFlight, engine: &mut ccvnorm::model::Engine| -> Result<()> {
-            let out = engine.collect_output(f.ticket)?;
-            let now = Instant::now();
-            latency.push((now - f.submitted).as_secs_f64());
-            done.push(now);
-            write_frame(a, &guard, &f.name, &f.input, out.disparity, &out.confidence)?;
-            pb.inc(1);
-            let n = done.len();
-            pb.set_message(format!(
-                "{:.2} frames/s",
-                n as f64 / (now - t0).as_secs_f64().max(1e-9)
-            ));
-            Ok(())
-        };
-    for (name, loaded) in rx {
+        self.pb
+            .suspend(|| eprintln!("frame {name}: FAILED (skipped): {msg}"));
+        self.failed.push((name.to_string(), msg));
+        self.pb.inc(1);
+    }
+
+    fn submit(&mut self, engine: &mut Engine, name: String, loaded: Result<StereoInput>) {
         let input = match loaded {
             Ok(i) => i,
-            Err(e) => {
-                fail(&pb, &name, e);
-                continue;
-            }
+            Err(e) => return self.fail(&name, e),
         };
         let submitted = Instant::now();
-        match input.submit(&mut engine) {
-            Ok(ticket) => inflight.push_back(InFlight {
+        match input.submit(engine) {
+            Ok(ticket) => self.inflight.push_back(InFlight {
                 name,
                 input,
                 ticket,
                 submitted,
             }),
-            Err(e) => {
-                fail(&pb, &name, e);
-                continue;
-            }
-        }
-        // frame i+1 is uploaded and queued; now wait for frame i
-        while inflight.len() > 1 {
-            let f = inflight.pop_front().unwrap();
-            let name = f.name.clone();
-            if let Err(e) = finish(&pb, f, &mut engine) {
-                fail(&pb, &name, e);
-            }
+            Err(e) => self.fail(&name, e),
         }
     }
-    while let Some(f) = inflight.pop_front() {
-        let name = f.name.clone();
-        if let Err(e) = finish(&pb, f, &mut engine) {
-            fail(&pb, &name, e);
-        }
-    }
-    pb.finish_and_clear();
-    loader.join().expect("loader thread");
-    let total = t0.elapsed();
 
-    let intervals: Vec<f64> = done
-        .windows(2)
-        .map(|w| (w[1] - w[0]).as_secs_f64())
-        .collect();
-    let ok = latency.len();
-    println!(
-        "{ok} of {} frames in {:.2?} ({:.2} frames/s); outputs in {}",
-        frames.len(),
-        total,
-        ok as f64 / total.as_secs_f64().max(1e-9),
-        dirs.iter()
-            .map(|d| d.display().to_string())
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
-    if let Some(first) = latency.first() {
-        println!(
-            "first frame: {:.1} ms (includes pipeline compilation)",
-            first * 1e3
-        );
-        println!(
-            "latency (submit to result), frames 2..: {}",
-            percentiles(&latency[1..])
-        );
-        println!("interval (between results): {}", percentiles(&intervals));
+    /// Collects and writes the oldest frames until at most `keep` are in flight.
+    fn drain(&mut self, engine: &mut Engine, keep: usize) {
+        while self.inflight.len() > keep {
+            let f = self.inflight.pop_front().expect("a frame in flight");
+            let name = f.name.clone();
+            if let Err(e) = self.finish(f, engine) {
+                self.fail(&name, e);
+            }
+        }
     }
-    if !failed.is_empty() {
-        bail!(
-            "{} of {} frames failed and were skipped: {}",
-            failed.len(),
-            frames.len(),
-            failed
-                .iter()
-                .map(|f| f.0.as_str())
+
+    fn finish(&mut self, f: InFlight, engine: &mut Engine) -> Result<()> {
+        let out = engine.collect_output(f.ticket)?;
+        let now = Instant::now();
+        self.latency.push((now - f.submitted).as_secs_f64());
+        self.done.push(now);
+        write_frame(
+            self.a,
+            self.guard,
+            &f.name,
+            &f.input,
+            out.disparity,
+            &out.confidence,
+        )?;
+        self.pb.inc(1);
+        let n = self.done.len();
+        self.pb.set_message(format!(
+            "{:.2} frames/s",
+            n as f64 / (now - self.t0).as_secs_f64().max(1e-9)
+        ));
+        Ok(())
+    }
+
+    /// The summary lines; an error listing the failed frames if there were any.
+    fn report(self, frames: usize, dirs: &[PathBuf]) -> Result<()> {
+        self.pb.finish_and_clear();
+        let total = self.t0.elapsed();
+        let intervals: Vec<f64> = self
+            .done
+            .windows(2)
+            .map(|w| (w[1] - w[0]).as_secs_f64())
+            .collect();
+        let ok = self.latency.len();
+        println!(
+            "{ok} of {frames} frames in {:.2?} ({:.2} frames/s); outputs in {}",
+            total,
+            ok as f64 / total.as_secs_f64().max(1e-9),
+            dirs.iter()
+                .map(|d| d.display().to_string())
                 .collect::<Vec<_>>()
                 .join(", ")
         );
+        if let Some(first) = self.latency.first() {
+            println!(
+                "first frame: {:.1} ms (includes pipeline compilation)",
+                first * 1e3
+            );
+            println!(
+                "latency (submit to result), frames 2..: {}",
+                percentiles(&self.latency[1..])
+            );
+            println!("interval (between results): {}", percentiles(&intervals));
+        }
+        if !self.failed.is_empty() {
+            bail!(
+                "{} of {frames} frames failed and were skipped: {}",
+                self.failed.len(),
+                self.failed
+                    .iter()
+                    .map(|f| f.0.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+        Ok(())
     }
-    Ok(())
+}
+
+/// `ccvnorm infer --sequence DIR`.
+pub fn run(a: &InferArgs, dir: &Path) -> Result<()> {
+    let setup = prepare(a, dir)?;
+    let gpu = a.dev.open()?;
+    let mut engine = a.dev.engine(gpu, &setup.weights)?;
+    let (rx, loader) = spawn_loader(a, &setup);
+    let mut stream = Stream::new(a, &setup.guard, setup.frames.len());
+    for (name, loaded) in rx {
+        stream.submit(&mut engine, name, loaded);
+        // frame i+1 is uploaded and queued; now wait for frame i
+        stream.drain(&mut engine, 1);
+    }
+    stream.drain(&mut engine, 0);
+    loader.join().expect("loader thread");
+    stream.report(setup.frames.len(), &setup.dirs)
 }
 
 /// OUT/disparity/<name>.png (KITTI 16-bit, --min-confidence applied), OUT/confidence/<name>.png,

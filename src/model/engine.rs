@@ -9,15 +9,14 @@ use std::sync::Arc;
 use super::fold::HostModel;
 use super::graph::{Graph, GraphOptions};
 use super::plan::{DeviceWeights, MemoryPlan, Plan};
-use super::topology::{self, Shape};
 use super::weights::{self, ModelSpec, SafetensorsFile, StateDict, WeightSource};
 use crate::error::{GpuError, ModelError};
 use crate::gpu::Gpu;
-use crate::kernels::{conv2d, conv3d, costconv, deconv3d};
 use crate::kernels::{IntoKernels, Kernels};
 
 mod frame;
 mod tune;
+mod upload;
 
 use frame::dumps;
 pub use frame::{Dump, Frame, MIN_SIDE};
@@ -140,125 +139,11 @@ impl Engine {
         let gpu = gpu.into_kernels();
         let host = HostModel::from_state_dict(sd);
         let spec = host.spec;
-        let f = spec.f as u32;
-        let mut c2d = Vec::new();
-        let s1 = conv2d::Conv2dShape {
-            n: 2,
-            cin: spec.cin as u32,
-            cout: f,
-            hin: 1,
-            win: 1,
-            k: 5,
-            stride: 2,
-            pad: 2,
-        };
-        c2d.push(conv2d::upload(
-            &gpu,
-            "conv1",
-            &s1,
-            &host.conv1.weight,
-            &host.conv1.bias,
-        )?);
-        let s3 = conv2d::Conv2dShape {
-            cin: f,
-            k: 3,
-            stride: 1,
-            pad: 1,
-            ..s1
-        };
-        for (i, (a, b)) in host.blocks.iter().enumerate() {
-            c2d.push(conv2d::upload(
-                &gpu,
-                &format!("block{i}.conv1"),
-                &s3,
-                &a.weight,
-                &a.bias,
-            )?);
-            c2d.push(conv2d::upload(
-                &gpu,
-                &format!("block{i}.conv2"),
-                &s3,
-                &b.weight,
-                &b.bias,
-            )?);
-        }
-        c2d.push(conv2d::upload(
-            &gpu,
-            "conv2",
-            &s3,
-            &host.conv2.weight,
-            &host.conv2.bias,
-        )?);
-        let mut c3d = Vec::new();
-        let mut wino = Vec::new();
-        for (y, fw) in topology::LAYERS.iter().zip(&host.l3d) {
-            // the packing depends on the channels only: the shape of a 32x32 frame
-            let label = format!("l{}", y.l);
-            match spec.shape(y, 32, 32) {
-                Shape::Deconv(s) => {
-                    c3d.push(deconv3d::upload(&gpu, &label, &s, &fw.weight, &fw.bias)?);
-                    wino.push(None);
-                }
-                Shape::Conv(s) => {
-                    c3d.push(conv3d::Conv3dWeights::upload(
-                        &gpu, &label, &s, &fw.weight, &fw.bias,
-                    )?);
-                    // the Winograd form's weights of the plain convs (also for the stride-2
-                    // layers, which never use them: a few MiB at most)
-                    wino.push(if y.reads_cost_volume() {
-                        None
-                    } else {
-                        Some(crate::kernels::winograd::upload(
-                            &gpu, &label, s.cout, s.cin, &fw.weight, &fw.bias,
-                        )?)
-                    });
-                }
-            }
-        }
-        let tables = host
-            .ccv
-            .iter()
-            .map(|(l, t)| Ok((*l, gpu.upload(&format!("l{l}.tables"), t)?)))
-            .collect::<Result<Vec<_>, GpuError>>()?;
-        let hoisted = if host.ccv_mode() == Some(crate::kernels::ccvnorm::Mode::Hierarchical) {
-            host.ccv
-                .iter()
-                .map(|(l, t)| {
-                    let h = crate::kernels::ccvnorm::hoist_hier_tables(t);
-                    Ok((*l, gpu.upload(&format!("l{l}.tables.hoisted"), &h)?))
-                })
-                .collect::<Result<Vec<_>, GpuError>>()?
-        } else {
-            vec![]
-        };
-        // the cost-volume layers again, packed per view for the factored kernel
-        let cost = topology::cost_layers()
-            .map(|y| {
-                let fw = &host.l3d[topology::index(y.l)];
-                let co = spec.io(y.l).1 as u32;
-                let label = format!("l{}", y.l);
-                costconv::CostWeights::upload(&gpu, &label, co, f, &fw.weight, &fw.bias)
-            })
-            .collect::<Result<Vec<_>, GpuError>>()?;
-        // the last layer again, for the kernel fused with the soft-argmin
-        let last = topology::LAST;
-        let fw = &host.l3d[topology::index(last)];
-        let l37 = (
-            gpu.upload(&format!("l{last}.weight"), &fw.weight)?,
-            gpu.upload(&format!("l{last}.bias"), &fw.bias)?,
-        );
+        let weights = upload::device_weights(&gpu, &host)?;
         Ok(Engine {
             gpu,
             spec,
-            weights: DeviceWeights {
-                conv2d: c2d,
-                conv3d: c3d,
-                winograd: wino,
-                cost,
-                tables,
-                hoisted,
-                l37,
-            },
+            weights,
             plans: HashMap::new(),
             storage: Storage::F32,
             auto_tune: false,

@@ -1,0 +1,225 @@
+//! One frame of `ccvnorm eval`: load it, make its disparity with the chosen method, score it, write its
+//! error map (and disparity); the loop over frames with its progress bar.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use ccvnorm::confidence::{self, Sparsification};
+use ccvnorm::holdout::nearest_fill;
+use ccvnorm::io::{self, is_valid, ColorMap, ColorizeOptions, DispMap, OutputGuard};
+use ccvnorm::metrics::{evaluate_frame, input_agreement, FrameMetrics};
+use ccvnorm::model::Engine;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::common::{describe_crop, CropArg, StereoInput};
+use super::layout::FrameFiles;
+use super::load::{load, LoadOptions};
+
+/// What makes each frame's disparity.
+pub enum Predictor {
+    /// The network.
+    Engine(Box<Engine>),
+    /// The LiDAR-only nearest fill.
+    Nearest,
+    /// Disparity maps from this folder, one per frame (`file_name`).
+    Files(PathBuf),
+}
+
+/// What every frame of a run shares: how to load it, the crop, where its outputs go.
+pub struct FrameJob<'a> {
+    pub opts: &'a LoadOptions,
+    pub crop: CropArg,
+    pub guard: &'a OutputGuard,
+    pub err_dir: &'a Path,
+    pub disp_dir: &'a Path,
+    /// The top of the error maps' colour scale, px.
+    pub error_max: f32,
+    pub save_disparity: bool,
+}
+
+/// A frame that could not be evaluated.
+#[derive(serde::Serialize)]
+pub struct Failure {
+    pub frame: String,
+    pub error: String,
+}
+
+/// What the frame loop collects.
+pub struct Collected {
+    pub rows: Vec<FrameMetrics>,
+    pub seconds: Vec<(String, f64)>,
+    pub failed: Vec<Failure>,
+    pub sparse: Vec<Sparsification>,
+}
+
+/// Every frame through the predictor, with a progress bar; a failed frame is reported and skipped.
+pub fn evaluate_frames(
+    frames: &[FrameFiles],
+    job: &FrameJob,
+    predictor: &mut Predictor,
+) -> Collected {
+    let pb = ProgressBar::new(frames.len() as u64);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames, eta {eta} {msg}",
+        )
+        .expect("valid template"),
+    );
+    let mut rows: Vec<FrameMetrics> = Vec::new();
+    let mut seconds: Vec<(String, f64)> = Vec::new();
+    let mut failed: Vec<Failure> = Vec::new();
+    let mut sparse: Vec<Sparsification> = Vec::new();
+    let mut said_conv = false;
+    for f in frames {
+        pb.set_message(f.name.clone());
+        let t = Instant::now();
+        let res = eval_frame(f, job, predictor, &mut said_conv, &pb);
+        match res {
+            Ok((row, sp)) => {
+                seconds.push((f.name.clone(), t.elapsed().as_secs_f64()));
+                rows.push(row);
+                sparse.extend(sp);
+            }
+            Err(e) => {
+                let msg = format!("{e:#}");
+                pb.suspend(|| eprintln!("frame {}: FAILED: {msg}", f.name));
+                failed.push(Failure {
+                    frame: f.name.clone(),
+                    error: msg,
+                });
+            }
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Collected {
+        rows,
+        seconds,
+        failed,
+        sparse,
+    }
+}
+
+/// A frame name as a file name in an output folder.
+pub fn file_name(frame: &str) -> String {
+    format!("{}.png", frame.replace(['/', '\\'], "_"))
+}
+
+fn eval_frame(
+    f: &FrameFiles,
+    job: &FrameJob,
+    predictor: &mut Predictor,
+    said_conv: &mut bool,
+    pb: &ProgressBar,
+) -> Result<(FrameMetrics, Option<Sparsification>)> {
+    let (crop, guard) = (job.crop, job.guard);
+    let (input, conv_what) = load(f, job.opts)?;
+    let (w, h) = (input.width(), input.height());
+    let rect = crop.rect(w, h, &f.left)?;
+    if !*said_conv {
+        *said_conv = true;
+        pb.suspend(|| {
+            println!("crop: {}", describe_crop(rect.as_ref(), w, h));
+            if let Some(c) = &conv_what {
+                println!("depth<->disparity: {c}");
+            }
+        });
+    }
+    let input: StereoInput = match rect {
+        Some(r) => input.crop(&r)?,
+        None => input,
+    };
+    // the engine's confidence ranks its pixels for the sparsification curve; the other methods have none
+    let (pred, conf) = match predictor {
+        Predictor::Engine(engine) => {
+            let (p, c) = input.run_output(engine)?;
+            (p, Some(c))
+        }
+        Predictor::Nearest => {
+            let Some(l) = &input.left_sd else {
+                bail!(
+                    "{}: lidar-nearest needs LiDAR and the frame has none",
+                    f.left.display()
+                );
+            };
+            let p = nearest_fill(l).with_context(|| {
+                format!(
+                    "{}: lidar-nearest: no input LiDAR point in the evaluated window",
+                    f.left.display()
+                )
+            })?;
+            (p, None)
+        }
+        Predictor::Files(dir) => {
+            let p = dir.join(file_name(&f.name));
+            let m = io::read_disparity(&p)?;
+            m.expect_size(w, h, "disparity file vs left image", &p)?;
+            let m = match rect {
+                Some(r) => m.crop(&r, &p)?,
+                None => m,
+            };
+            (m, None)
+        }
+    };
+    // Depth GT (KITTI depth completion): disparity metrics against it converted to disparity too.
+    let conv = input.conv;
+    let gt_disp = match (&input.gt_disp, &input.gt_depth, &conv) {
+        (Some(g), _, _) => Some(g.clone()),
+        (None, Some(d), Some(c)) => Some(c.depth_map_to_disp(d)),
+        _ => None,
+    };
+    let mut row = evaluate_frame(
+        f.name.clone(),
+        &pred,
+        gt_disp.as_ref(),
+        input.gt_depth.as_ref(),
+        conv.map(|c| c.fb()),
+    )
+    .with_context(|| format!("{}: metrics", f.left.display()))?;
+    if let Some(l) = &input.left_sd {
+        row.set_input_agreement(input_agreement(&pred, l));
+    }
+    if let Some(gt) = &gt_disp {
+        let p = job.err_dir.join(file_name(&f.name));
+        let bytes = error_map_png(&pred, gt, job.error_max, &p)?;
+        guard.write(&p, &bytes)?;
+    }
+    if job.save_disparity {
+        let p = job.disp_dir.join(file_name(&f.name));
+        guard.write(&p, &io::encode_kitti_png(&pred, &p)?)?;
+    }
+    let sp = match (&gt_disp, &conf) {
+        (Some(gt), Some(c)) => confidence::sparsification(&pred.data, c, &gt.data),
+        _ => None,
+    };
+    Ok((row, sp))
+}
+
+/// |pred − gt| colour-coded over 0..`max` px (turbo, with scale bar); black where the GT is invalid.
+fn error_map_png(pred: &DispMap, gt: &DispMap, max: f32, path: &Path) -> Result<Vec<u8>> {
+    let data = pred
+        .data
+        .iter()
+        .zip(&gt.data)
+        .map(|(&p, &t)| {
+            if is_valid(t) {
+                // a perfect pixel still gets the bottom colour, not the invalid black
+                (p - t).abs().max(f32::MIN_POSITIVE)
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let err = DispMap {
+        width: gt.width,
+        height: gt.height,
+        data,
+    };
+    let opts = ColorizeOptions {
+        colormap: ColorMap::Turbo,
+        range: Some((0.0, max.max(1e-3))),
+        scale_bar: true,
+    };
+    Ok(io::colormap::encode_disparity_color_png(&err, &opts, path)?)
+}
