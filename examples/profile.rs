@@ -1,4 +1,7 @@
 //! Per-op wall-clock profile of one frame: cargo run --release --example profile -- WEIGHTS [H] [W]
+//! [--first-use]. With `--first-use` each op is timed on its first dispatch and again on its second
+//! (`Engine::profile_first_use`); run it on an empty driver cache (lavapipe:
+//! `MESA_SHADER_CACHE_DISABLE=true CCVNORM_PIPELINE_CACHE=0`) to see where a cold start goes.
 use anyhow::Result;
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
 use ccvnorm::model::{Engine, Frame};
@@ -28,6 +31,36 @@ fn main() -> Result<()> {
         left_sd: Some(&sd),
         right_sd: Some(&sd),
     };
+    if a.iter().any(|s| s == "--first-use") {
+        let t0 = std::time::Instant::now();
+        let prof = e.profile_first_use(&f)?;
+        let wall = t0.elapsed().as_secs_f64();
+        let (mut first, mut second) = (0.0, 0.0);
+        let mut rows = prof.clone();
+        rows.sort_by(|x, y| (y.1 - y.2).total_cmp(&(x.1 - x.2)));
+        println!(
+            "{:16} {:>12} {:>12} {:>12}",
+            "op", "first ms", "second ms", "extra ms"
+        );
+        for (l, t1, t2) in &rows {
+            first += t1;
+            second += t2;
+            println!(
+                "{l:16} {:12.1} {:12.1} {:12.1}",
+                t1 * 1e3,
+                t2 * 1e3,
+                (t1 - t2) * 1e3
+            );
+        }
+        println!(
+            "first pass {:.1} s, second {:.1} s, first-use extra {:.1} s (whole call {:.1} s, plan and pipelines included)",
+            first,
+            second,
+            first - second,
+            wall
+        );
+        return Ok(());
+    }
     let prof = e.profile(&f)?;
     let total: f64 = prof.iter().map(|p| p.1).sum();
     for (l, t, m, _) in &prof {

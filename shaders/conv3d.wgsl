@@ -44,13 +44,11 @@ struct Params {
 
 const FUSED: u32 = {{CCVON}}u;
 
-// FUSED: 0 no CCVNorm; 1 CCVNorm in a loop after all stores (the lookup has loops of its own, which
-// would otherwise be inlined into every unrolled store); 2 CCVNorm inline (the hoisted hierarchical
-// lookup, a few loads)
+// FUSED: 1 with the CCVNorm lookup, 0 without. The epilogue runs in a loop over this invocation's
+// outputs (see the end of main), so its code, the lookup's included, exists once.
 fn store(o: u32, idx: u32, a: f32, cell: u32, z: u32) {
     var v = a + bias[o];
-    if (FUSED == 1u) { outp[idx - p.out_off] = to_out(v); return; }
-    if (FUSED == 2u) { v = ccv(v, o, z, cell, p.cout, p.dout, p.nw); }
+    if (FUSED == 1u) { v = ccv(v, o, z, cell, p.cout, p.dout, p.nw); }
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
     if ((p.flags & 2u) != 0u) { v += f32(skip[idx - p.skip_off]); }
     if ((p.flags & 4u) != 0u) { v = max(v, 0.0); }
@@ -122,23 +120,18 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     if (!live) { return; }
     let npos = p.hout * p.wout;
     let obase = (z * p.cout) * npos + y * p.wout + x0;
+    // The accumulators go through a private array so that the epilogue is one loop body instead of
+    // XB * 4 * OCB4 inlined copies: with the copies, llvmpipe's JIT spent seconds on each variant
+    // (measured with examples/profile.rs --first-use), for no gain at run time.
+    var acc: array<vec4<f32>, XB * OCB4>;
     //@unroll {{XB}} {{OCB4}}
-    if (x0 + $0u < p.wout) { let o = (ob * OCB4 + $1u) * 4u; let cl = y * p.wout + x0 + $0u; let i = obase + $0u + o * npos; if (o < p.cout) { store(o, i, a$0_$1.x, cl, z); } if (o + 1u < p.cout) { store(o + 1u, i + npos, a$0_$1.y, cl, z); } if (o + 2u < p.cout) { store(o + 2u, i + 2u * npos, a$0_$1.z, cl, z); } if (o + 3u < p.cout) { store(o + 3u, i + 3u * npos, a$0_$1.w, cl, z); } }
-    if (FUSED == 1u) {
-        // CCVNorm, ReLU, skip over this invocation's outputs, in a loop: one copy of the lookup code
-        // instead of one per unrolled store
-        for (var xi = 0u; xi < XB; xi++) {
-            if (!(x0 + xi < p.wout)) { continue; }
-            for (var oo = 0u; oo < 4u * OCB4; oo++) {
-                let o = ob * OCB4 * 4u + oo;
-                if (o >= p.cout) { break; }
-                let i = obase + xi + o * npos;
-                var v = ccv(f32(outp[i - p.out_off]), o, z, y * p.wout + x0 + xi, p.cout, p.dout, p.nw);
-                if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
-                if ((p.flags & 2u) != 0u) { v += f32(skip[i - p.skip_off]); }
-                if ((p.flags & 4u) != 0u) { v = max(v, 0.0); }
-                outp[i - p.out_off] = to_out(v);
-            }
+    acc[$0u * OCB4 + $1u] = a$0_$1;
+    for (var xi = 0u; xi < XB; xi++) {
+        if (x0 + xi >= p.wout) { break; }
+        for (var oo = 0u; oo < 4u * OCB4; oo++) {
+            let o = ob * OCB4 * 4u + oo;
+            if (o >= p.cout) { break; }
+            store(o, obase + xi + o * npos, acc[xi * OCB4 + oo / 4u][oo % 4u], y * p.wout + x0 + xi, z);
         }
     }
 }

@@ -37,13 +37,11 @@ struct Params {
 
 const FUSED: u32 = {{CCVON}}u;
 
-// FUSED: 0 no CCVNorm; 1 CCVNorm in a loop after all stores (the lookup has loops of its own, which
-// would otherwise be inlined into every unrolled store); 2 CCVNorm inline (the hoisted hierarchical
-// lookup, a few loads)
+// FUSED: 1 with the CCVNorm lookup, 0 without. The epilogue runs in a loop over this invocation's
+// outputs (see the end of main), so its code, the lookup's included, exists once.
 fn store(o: u32, idx: u32, a: f32, cell: u32, z: u32) {
     var v = a + bias[o];
-    if (FUSED == 1u) { outp[idx - p.out_off] = to_out(v); return; }
-    if (FUSED == 2u) { v = ccv(v, o, z, cell, p.cout, p.dout, p.nw); }
+    if (FUSED == 1u) { v = ccv(v, o, z, cell, p.cout, p.dout, p.nw); }
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
     if ((p.flags & 2u) != 0u) { v += f32(skip[idx - p.skip_off]); }
     if ((p.flags & 4u) != 0u) { v += f32(outp[idx - p.out_off]); }
@@ -110,22 +108,17 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     if (!live) { return; }
     let npos = p.hout * p.wout;
     let obase = (z * p.cout) * npos + (2u * ty + py) * p.wout + px;
+    // the epilogue as one loop body over a private array of the accumulators (see conv3d.wgsl)
+    var acc: array<vec4<f32>, XB * OCB4>;
     //@unroll {{XB}} {{OCB4}}
-    if (tx0 + $0u <= wl) { let o = (ob * OCB4 + $1u) * 4u; let cl = (2u * ty + py) * p.wout + 2u * (tx0 + $0u) + px; let i = obase + 2u * (tx0 + $0u) + o * npos; if (o < p.cout) { store(o, i, a$0_$1.x, cl, z); } if (o + 1u < p.cout) { store(o + 1u, i + npos, a$0_$1.y, cl, z); } if (o + 2u < p.cout) { store(o + 2u, i + 2u * npos, a$0_$1.z, cl, z); } if (o + 3u < p.cout) { store(o + 3u, i + 3u * npos, a$0_$1.w, cl, z); } }
-    if (FUSED == 1u) {
-        // CCVNorm, ReLU, skip over this invocation's outputs, in a loop: one copy of the lookup code
-        // instead of one per unrolled store
-        for (var xi = 0u; xi < XB; xi++) {
-            if (!(tx0 + xi <= wl)) { continue; }
-            for (var oo = 0u; oo < 4u * OCB4; oo++) {
-                let o = ob * OCB4 * 4u + oo;
-                if (o >= p.cout) { break; }
-                let i = obase + 2u * (tx0 + xi) + o * npos;
-                var v = ccv(f32(outp[i - p.out_off]), o, z, (2u * ty + py) * p.wout + 2u * (tx0 + xi) + px, p.cout, p.dout, p.nw);
-                if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
-                if ((p.flags & 2u) != 0u) { v += f32(skip[i - p.skip_off]); }
-                outp[i - p.out_off] = to_out(v);
-            }
+    acc[$0u * OCB4 + $1u] = a$0_$1;
+    for (var xi = 0u; xi < XB; xi++) {
+        if (tx0 + xi > wl) { break; }
+        let x = 2u * (tx0 + xi) + px;
+        for (var oo = 0u; oo < 4u * OCB4; oo++) {
+            let o = ob * OCB4 * 4u + oo;
+            if (o >= p.cout) { break; }
+            store(o, obase + 2u * (tx0 + xi) + o * npos, acc[xi * OCB4 + oo / 4u][oo % 4u], (2u * ty + py) * p.wout + x, z);
         }
     }
 }

@@ -48,11 +48,11 @@ struct Params {
 
 const FUSED: u32 = {{CCVON}}u;
 
-// as conv3d.wgsl: FUSED 1 applies CCVNorm in a loop after all stores, 2 inline
+// FUSED 1 (a CCVNorm epilogue): the sums with bias are stored here, and the CCVNorm lookup, ReLU and
+// skip run in a loop after all stores (one copy of the lookup instead of one per unrolled store)
 fn store(o: u32, idx: u32, a: f32, cell: u32, z: u32) {
     var v = a + bias[o];
     if (FUSED == 1u) { outp[idx - p.out_off] = to_out(v); return; }
-    if (FUSED == 2u) { v = ccv(v, o, z, cell, p.cout, p.d, p.nw); }
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
     if ((p.flags & 2u) != 0u) { v += f32(skip[idx - p.skip_off]); }
     if ((p.flags & 4u) != 0u) { v = max(v, 0.0); }

@@ -172,8 +172,7 @@ impl KernelDef {
             source::CCV_EPILOGUE
         };
         self.defines.insert(0, ("CCV", src.to_string()));
-        let on = if hoisted && hier { "2" } else { "1" };
-        self.defines.push(("CCVON", on.into()));
+        self.defines.push(("CCVON", "1".into()));
         self.defines.push(("CCVMODE", (ccv - 1).to_string()));
         self.defines.push(("CCVB0", binding.to_string()));
         self.defines.push(("CCVB1", (binding + 1).to_string()));
@@ -358,12 +357,11 @@ mod tests {
                     })
             {
                 let epi_is_ccv = epi != id;
-                let hoisted = epi.contains("hoisted");
                 let defs = [
                     ("WG", super::super::WG.to_string()),
                     ("CCV", epi),
                     ("CCVMODE", format!("{mode}")),
-                    ("CCVON", format!("{}", epi_is_ccv as u32 + hoisted as u32)),
+                    ("CCVON", format!("{}", epi_is_ccv as u32)),
                     ("CCVB0", format!("{b0}")),
                     ("CCVB1", format!("{}", b0 + 1)),
                     ("OCB4", format!("{ocb4}")),

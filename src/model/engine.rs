@@ -399,6 +399,34 @@ impl Engine {
         Ok(out)
     }
 
+    /// Where a cold start goes: records the frame's plan afresh (pipelines created, nothing dispatched
+    /// yet) and runs it op by op twice, waiting after each op. Returns (op label, seconds of the first
+    /// pass, seconds of the second): the difference is what the driver does at a pipeline's first
+    /// dispatch (lavapipe JIT-compiles there) plus first-touch costs of the buffers.
+    pub fn profile_first_use(&mut self, f: &Frame) -> Result<Vec<(String, f64, f64)>, ModelError> {
+        self.check_frame(f)?;
+        let key = self.prepare(f.height, f.width)?;
+        let p = &self.plans[&key].plan;
+        self.upload(p, f)?;
+        self.gpu.wait()?;
+        let mut out: Vec<(String, f64, f64)> = Vec::new();
+        for pass in 0..2 {
+            for (i, r) in p.op_steps.iter().enumerate() {
+                let t = std::time::Instant::now();
+                self.gpu.run(&p.steps[r.clone()])?;
+                self.gpu.wait()?;
+                let s = t.elapsed().as_secs_f64();
+                if pass == 0 {
+                    let label = p.steps[r.start].label.split('[').next().unwrap_or("");
+                    out.push((label.to_string(), s, 0.0));
+                } else {
+                    out[i].2 = s;
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// Runs a frame with a plan of its own that keeps every tensor, and returns the disparity and
     /// every intermediate in PyTorch's NCDHW order (feature maps split into `feat_left` and
     /// `feat_right`). Tuning is suspended here (it would re-record plans): a debug run never tunes,
