@@ -15,17 +15,11 @@ import argparse
 import csv
 import json
 import os
-import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def run(cmd):
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    if p.returncode != 0:
-        sys.exit("failed: %s\n%s" % (" ".join(cmd), p.stderr[-2000:]))
-    return p
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+from baselines import ccvnorm_eval  # noqa: E402
 
 
 def main():
@@ -43,9 +37,8 @@ def main():
 
     def evaluate(label, extra, frac):
         o = os.path.join(a.out, "eval_%s_%.2f" % (label, frac))
-        run([exe, "eval", "--dataset", "data/kitti", "--layout", "kitti-velodyne", "--holdout", a.holdout,
-             "--input-fraction", "%g" % frac, "--out", o] + extra)
-        mean = json.load(open(os.path.join(o, "metrics.json")))["mean"]
+        mean = ccvnorm_eval(exe, ["--dataset", "data/kitti", "--layout", "kitti-velodyne", "--holdout", a.holdout,
+                                  "--input-fraction", "%g" % frac] + extra, o)
         r = dict(fraction=frac, method=label, bad3=100 * mean["bad_3px"], err3=100 * mean["err_3px"],
                  mae=mean["mae_px"], rmse=mean["rmse_px"], scored_px=mean["disp_valid_px"],
                  input_px=mean["input_px"])

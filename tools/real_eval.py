@@ -12,11 +12,8 @@ on exactly the same pixels with the same code.
     python3 tools/real_eval.py [--weights weights/ccvnorm_full.safetensors weights/gcnet.safetensors]
                                [--out out/real_eval] [--bin target/release/ccvnorm] [--md FILE] [--json FILE]
 
-SGBM (opencv-python-headless): minDisparity 0, numDisparities D (192 for KITTI, 64 for the quarter-size
-Middlebury frame, whose ground truth spans 7-60 px), blockSize 5, P1 8*3*25, P2 32*3*25, disp12MaxDiff 1,
-uniquenessRatio 10, speckleWindowSize 100, speckleRange 2, preFilterCap 63, MODE_SGBM_3WAY, BGR input; holes
-(negative output) filled per row with the smaller of the two bordering values as the KITTI devkit does (row ends
-extrapolated), so SGBM gives a disparity at every pixel like the other rows.
+SGBM: tools/baselines.py (its parameters and hole fill), numDisparities 192 for KITTI and 64 for the
+quarter-size Middlebury frame, whose ground truth spans 7-60 px.
 """
 
 from __future__ import annotations
@@ -24,12 +21,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 
-import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+from baselines import ccvnorm_eval, read_bgr, sgbm, write_kitti_png  # noqa: E402
 
 # (label, dataset folder, layout, frame name as ccvnorm names it, SGBM numDisparities, hold-outs)
 FRAMES = [
@@ -44,57 +41,8 @@ METRICS = [("bad_3px", "bad-3 % (|e| > 3 px)", 100.0), ("mae_px", "MAE px", 1.0)
            ("input_bad_3px", "disagreement with its own input LiDAR: bad-3 % at the input points", 100.0)]
 
 
-def read_png_rgb(path):
-    import cv2
-    im = cv2.imread(path, cv2.IMREAD_COLOR)
-    if im is None:
-        raise SystemExit("%s: cannot read" % path)
-    return im
-
-
-def fill_holes(d):
-    """KITTI devkit background interpolation: each hole takes the smaller of its bordering values per row."""
-    out = d.copy()
-    h, w = d.shape
-    for y in range(h):
-        row = out[y]
-        valid = row > 0
-        if not valid.any():
-            row[:] = 0
-            continue
-        x = 0
-        while x < w:
-            if valid[x]:
-                x += 1
-                continue
-            x0 = x
-            while x < w and not valid[x]:
-                x += 1
-            left = row[x0 - 1] if x0 > 0 else None
-            right = row[x] if x < w else None
-            v = min(v for v in (left, right) if v is not None)
-            row[x0:x] = v
-    return out
-
-
-def sgbm(left_path, right_path, ndisp):
-    import cv2
-    cv2.setNumThreads(2)
-    l, r = read_png_rgb(left_path), read_png_rgb(right_path)
-    s = cv2.StereoSGBM_create(minDisparity=0, numDisparities=ndisp, blockSize=5, P1=8 * 3 * 25, P2=32 * 3 * 25,
-                              disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
-                              preFilterCap=63, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    d = s.compute(l, r).astype(np.float32) / 16.0
-    d[d <= 0] = 0
-    return fill_holes(d)
-
-
-def write_kitti_png(path, d):
-    import cv2
-    v = np.clip(np.round(d * 256.0), 0, 65535).astype(np.uint16)
-    v[d <= 0] = 0
-    if not cv2.imwrite(path, v):
-        raise SystemExit("%s: cannot write" % path)
+def sgbm_file(left_path, right_path, ndisp):
+    return sgbm(read_bgr(left_path), read_bgr(right_path), ndisp)[0]
 
 
 def left_right(ds):
@@ -105,12 +53,7 @@ def left_right(ds):
 
 
 def run_eval(binary, ds, layout, holdout, out, extra):
-    cmd = [binary, "eval", "--dataset", ds, "--layout", layout, "--holdout", holdout, "--out", out] + extra
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    if p.returncode != 0:
-        raise SystemExit("failed: %s\n%s%s" % (" ".join(cmd), p.stdout, p.stderr))
-    with open(os.path.join(ROOT, out, "metrics.json")) as f:
-        return json.load(f)["mean"]
+    return ccvnorm_eval(binary, ["--dataset", ds, "--layout", layout, "--holdout", holdout] + extra, out)
 
 
 def main(argv=None):
@@ -135,7 +78,7 @@ def main(argv=None):
         sg_dir = os.path.join(a.out, "sgbm", fname)
         os.makedirs(os.path.join(ROOT, sg_dir), exist_ok=True)
         lp, rp = left_right(os.path.join(ROOT, ds))
-        write_kitti_png(os.path.join(ROOT, sg_dir, fname + ".png"), sgbm(lp, rp, ndisp))
+        write_kitti_png(os.path.join(ROOT, sg_dir, fname + ".png"), sgbm_file(lp, rp, ndisp))
         for ho in holdouts:
             col = "%s, hold-out %s" % (label, ho)
             columns.append(col)

@@ -1,14 +1,14 @@
 #!/usr/bin/env python3
 """Learning curve: synthetic held-out error and real-frame errors against training iterations.
 
-Reads each run's held-out log (tools/train/checkpoints/<run>.val.csv, written by train.py every --val-every
-iterations) and scores the snapshots train.py exported (<run>.history/step-N.safetensors) on the real frames with
+Reads each run's held-out log (tools/train/checkpoints/<run>.val.csv and, for the moving average of the weights, <run>.val_ema.csv, written
+by train.py every --val-every iterations) and scores the snapshots train.py exported (<run>.history/step-N.safetensors) on the real frames with
 the project's own `ccvnorm eval` (the KITTI frame with its sweep held out by tiles:64:0, Motorcycle with no scored
 pixel in the input). Real-frame results are cached in weights/learning_curve.csv, so a later call only scores new
 snapshots (the snapshots themselves are not committed). The two baselines are drawn as lines from
 weights/real_eval.json (tools/real_eval.py).
 
-    python3 tools/train/curve.py [--runs full gcnet] [--every 1] [--bin target/release/ccvnorm]
+    python3 tools/train/curve.py [--runs full full-ema gcnet gcnet-ema] [--every 1] [--bin target/release/ccvnorm]
 """
 
 from __future__ import annotations
@@ -18,20 +18,46 @@ import csv
 import glob
 import json
 import os
-import subprocess
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))
 CK = os.path.join(HERE, "checkpoints")
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+from baselines import ccvnorm_eval  # noqa: E402
 REAL = [("kitti", "data/kitti", "kitti-velodyne", "tiles:64:0"),
         ("motorcycle", "data/middlebury-motorcycle", "middlebury", "none")]
 CURVE = os.path.join(ROOT, "weights", "learning_curve.csv")
 FIELDS = ["run", "step", "frame", "holdout", "bad_3px", "mae_px", "err_3px", "input_bad_3px"]
 
 
+def series(run):
+    """`full` / `gcnet`: the raw weights of that training run; `full-ema` / `gcnet-ema`: its moving average
+    (train.py --ema). Returns (checkpoint name, suffix of the val log and of the snapshot files)."""
+    if run.endswith("-ema"):
+        return run[:-4], "_ema"
+    return run, ""
+
+
+def snapshots(run):
+    """[(step, path)] of a series' exported snapshots, in step order."""
+    ck, suf = series(run)
+    out = []
+    for p in glob.glob(os.path.join(CK, ck + ".history", "step-*.safetensors")):
+        stem = os.path.basename(p)[len("step-"):-len(".safetensors")]
+        if suf:
+            if not stem.endswith("-ema"):
+                continue
+            stem = stem[:-4]
+        elif not stem.isdigit():
+            continue
+        out.append((int(stem), p))
+    return sorted(out)
+
+
 def read_val(run):
-    path = os.path.join(CK, run + ".val.csv")
+    ck, suf = series(run)
+    path = os.path.join(CK, "%s.val%s.csv" % (ck, suf))
     if not os.path.exists(path):
         return []
     with open(path) as f:
@@ -39,18 +65,13 @@ def read_val(run):
 
 
 def score(binary, weights, ds, layout, holdout, out):
-    cmd = [binary, "eval", "--dataset", ds, "--layout", layout, "--holdout", holdout, "--weights", weights,
-           "--out", out]
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    if p.returncode != 0:
-        raise SystemExit("failed: %s\n%s%s" % (" ".join(cmd), p.stdout, p.stderr))
-    with open(os.path.join(ROOT, out, "metrics.json")) as f:
-        return json.load(f)["mean"]
+    return ccvnorm_eval(binary, ["--dataset", ds, "--layout", layout, "--holdout", holdout, "--weights", weights],
+                        out)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--runs", nargs="+", default=["full", "gcnet"])
+    ap.add_argument("--runs", nargs="+", default=["full", "full-ema", "gcnet", "gcnet-ema"])
     ap.add_argument("--every", type=int, default=1, help="score every Nth snapshot on the real frames")
     ap.add_argument("--bin", default="target/release/ccvnorm")
     ap.add_argument("--out", default="out/curve")
@@ -63,10 +84,8 @@ def main(argv=None):
                 cached[(r["run"], int(r["step"]), r["frame"])] = r
     if not a.no_real:
         for run in a.runs:
-            snaps = sorted(glob.glob(os.path.join(CK, run + ".history", "step-*.safetensors")),
-                           key=lambda p: int(os.path.basename(p)[5:-12]))
-            for i, s in enumerate(snaps):
-                step = int(os.path.basename(s)[5:-12])
+            snaps = snapshots(run)
+            for i, (step, s) in enumerate(snaps):
                 if i % a.every and i != len(snaps) - 1:
                     continue
                 for name, ds, layout, ho in REAL:
@@ -95,7 +114,7 @@ def plot(runs, cached):
         with open(rj) as f:
             base = json.load(f)
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.6))
-    colors = {"full": "tab:red", "gcnet": "tab:blue"}
+    colors = {"full": "tab:red", "gcnet": "tab:blue", "full-ema": "darkred", "gcnet-ema": "navy"}
     for run in runs:
         v = read_val(run)
         if v:

@@ -28,6 +28,7 @@ from safetensors.torch import load_file
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.join(HERE, "..", "reference"))
+sys.path.insert(0, os.path.join(HERE, ".."))
 import ccvnorm_ref as R  # noqa: E402
 from pngio import read_png  # noqa: E402
 
@@ -57,27 +58,9 @@ def frames(root):
 
 
 def sgbm(left, right, D=192):
-    import cv2
-    cv2.setNumThreads(1)
-    s = cv2.StereoSGBM_create(minDisparity=0, numDisparities=D, blockSize=5, P1=8 * 3 * 25, P2=32 * 3 * 25,
-                              disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
-                              preFilterCap=63, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    d = s.compute(left[..., ::-1].copy(), right[..., ::-1].copy()).astype(np.float32) / 16
-    d[d < 0] = -1
-    # KITTI-devkit-style background fill: a hole takes the smaller of its two bordering values
-    out = d.copy()
-    for y in range(d.shape[0]):
-        row = d[y]
-        valid = np.nonzero(row >= 0)[0]
-        if len(valid) == 0:
-            out[y] = 0
-            continue
-        for x in np.nonzero(row < 0)[0]:
-            lft = valid[valid < x]
-            rgt = valid[valid > x]
-            cands = ([row[lft[-1]]] if len(lft) else []) + ([row[rgt[0]]] if len(rgt) else [])
-            out[y, x] = min(cands)
-    return out, float((d >= 0).mean() * 100)
+    """tools/baselines.py's SGBM on an RGB pair (holes filled); (disparity, % SGBM itself gave)."""
+    from baselines import sgbm as sgbm_bgr
+    return sgbm_bgr(left[..., ::-1].copy(), right[..., ::-1].copy(), D, threads=1)
 
 
 def summarize(rows):
