@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Puts what tools/train/gpu_train.sh brought back (results.tar or results.tar.part-*) into
-# tools/train/checkpoints/ (gpu_<variant>.ckpt, .log.csv, .val.csv, .best.safetensors), so that the next GPU run
+# tools/train/checkpoints/ (gpu_<variant>.ckpt, .log.csv, .val.csv, .val_ema.csv, .best.safetensors), so that the
+# next GPU run
 # resumes from it once it is committed.
 #
 #   tools/train/gpu_import.sh DIR

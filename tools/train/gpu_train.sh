@@ -51,7 +51,7 @@ for v in categorical_hier gcnet; do
   ck="$WORK/gpu_$v.ckpt"
   if [[ -f "tools/train/checkpoints/gpu_$v.ckpt" && "${GPU_TRAIN_TINY:-0}" != 1 ]]; then
     cp "tools/train/checkpoints/gpu_$v.ckpt" "$ck"
-    for s in log.csv val.csv; do
+    for s in log.csv val.csv val_ema.csv; do
       [[ -f "tools/train/checkpoints/gpu_$v.$s" ]] && cp "tools/train/checkpoints/gpu_$v.$s" "$WORK/gpu_$v.$s"
     done
   fi
@@ -85,7 +85,7 @@ for p in "${pids[@]}"; do wait "$p" || rc=$?; done
 # what comes back: checkpoints, logs, held-out CSVs, best weights
 files=()
 for v in categorical_hier gcnet; do
-  for f in "gpu_$v.ckpt" "gpu_$v.log.csv" "gpu_$v.val.csv" "gpu_$v.stdout"; do
+  for f in "gpu_$v.ckpt" "gpu_$v.log.csv" "gpu_$v.val.csv" "gpu_$v.val_ema.csv" "gpu_$v.stdout"; do
     [[ -f "$WORK/$f" ]] && files+=("$f")
   done
   if [[ -f "$WORK/gpu_$v.history/best.safetensors" ]]; then

@@ -309,7 +309,7 @@ def main(argv=None):
     def val_and_snapshot():
         # the stopping rule: best.safetensors is the lowest held-out EPE over every snapshot, raw or averaged
         val_one(model, "val", "", "raw")
-        if ema is not None:
+        if ema is not None and not STOP:  # asked to stop: the averaged weights wait for the next validation
             val_one(ema.into(ema_model), "val_ema", "-ema", "ema %g" % ema.decay)
 
     stream = FrameStream(args, step // args.crops_per_frame)
@@ -354,6 +354,9 @@ def main(argv=None):
                                                                             a[1]), flush=True)
                 avg = []
             if val_frames and step % args.val_every == 0:
+                # the checkpoint first: a run killed during the (slow) validation loses nothing
+                save_ckpt(ck, model, opt, step, train_s, ema)
+                last_ck = time.time()
                 val_and_snapshot()
             if time.time() - last_ck > args.ckpt_min * 60:
                 save_ckpt(ck, model, opt, step, train_s, ema)
