@@ -28,6 +28,7 @@ from baselines import ccvnorm_eval  # noqa: E402
 REAL = [("kitti", "data/kitti", "kitti-velodyne", "tiles:64:0"),
         ("motorcycle", "data/middlebury-motorcycle", "middlebury", "none")]
 CURVE = os.path.join(ROOT, "weights", "learning_curve.csv")
+SERIES = ["full", "full-ema", "gcnet", "gcnet-ema"]
 FIELDS = ["run", "step", "frame", "holdout", "bad_3px", "mae_px", "err_3px", "input_bad_3px"]
 
 
@@ -71,11 +72,13 @@ def score(binary, weights, ds, layout, holdout, out):
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--runs", nargs="+", default=["full", "full-ema", "gcnet", "gcnet-ema"])
+    ap.add_argument("--runs", nargs="+", default=SERIES, help="the series to score (all four are drawn)")
     ap.add_argument("--every", type=int, default=1, help="score every Nth snapshot on the real frames")
     ap.add_argument("--bin", default="target/release/ccvnorm")
     ap.add_argument("--out", default="out/curve")
     ap.add_argument("--no-real", action="store_true", help="only redraw from what is cached")
+    ap.add_argument("--since", type=int, default=0, help="score only snapshots from this step on (the plot keeps "
+                                                          "every cached point)")
     a = ap.parse_args(argv)
     cached = {}
     if os.path.exists(CURVE):
@@ -84,7 +87,7 @@ def main(argv=None):
                 cached[(r["run"], int(r["step"]), r["frame"])] = r
     if not a.no_real:
         for run in a.runs:
-            snaps = snapshots(run)
+            snaps = [(st, p) for st, p in snapshots(run) if st >= a.since]
             for i, (step, s) in enumerate(snaps):
                 if i % a.every and i != len(snaps) - 1:
                     continue
@@ -101,7 +104,7 @@ def main(argv=None):
                         w.writeheader()
                         w.writerows(rows)
                     os.replace(CURVE + ".tmp", CURVE)
-    plot(a.runs, cached)
+    plot(SERIES, cached)
 
 
 def plot(runs, cached):

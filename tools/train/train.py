@@ -66,7 +66,7 @@ def get_args(argv=None):
     p.add_argument("--minutes", type=float, default=55.0, help="training-time budget (accumulated over resumes)")
     p.add_argument("--max-iters", type=int, default=10 ** 9)
     p.add_argument("--ckpt-min", type=float, default=5.0)
-    p.add_argument("--val-every", type=int, default=250, help="held-out evaluation every N iterations (0 = off)")
+    p.add_argument("--val-every", type=int, default=500, help="held-out evaluation every N iterations (0 = off)")
     p.add_argument("--heldout", default=os.path.join(HERE, "heldout"))
     p.add_argument("--export", default=None, help="also export the final weights to this safetensors path")
     p.add_argument("--threads", type=int, default=1)
