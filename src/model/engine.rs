@@ -184,10 +184,10 @@ impl Engine {
     /// recorded for it and the bytes of the largest tensor it reads or writes.
     pub fn recorded_ops(&self, h: u32, w: u32) -> Option<Vec<(String, usize, u64)>> {
         let p = &self.plans.get(&(h, w, self.storage))?.plan;
-        let ops = p.graph.ops.iter().zip(&p.op_steps);
+        let ops = p.graph.ops.iter().zip(&p.op_steps).enumerate();
         Some(
-            ops.map(|(op, r)| {
-                let label = p.steps[r.start].label.split('[').next().unwrap_or("");
+            ops.map(|(i, (op, r))| {
+                let label = p.op_label(i);
                 let tensors = op.reads().into_iter().chain(op.writes());
                 let largest = tensors.map(|t| p.graph.tensors[t].bytes).max();
                 (label.to_string(), r.len(), largest.unwrap_or(0))
@@ -382,20 +382,13 @@ impl Engine {
         let p = &self.plans[&(f.height, f.width, self.storage)].plan;
         self.upload(p, f)?;
         self.gpu.wait()?;
-        let mut out = Vec::new();
-        for (op, r) in p.graph.ops.iter().zip(&p.op_steps) {
-            let t = std::time::Instant::now();
-            self.gpu.run(&p.steps[r.clone()])?;
-            self.gpu.wait()?;
-            let label = p.steps[r.start]
-                .label
-                .split('[')
-                .next()
-                .unwrap_or("")
-                .to_string();
-            let bytes = op.writes().iter().map(|&t| p.graph.tensors[t].bytes).sum();
-            out.push((label, t.elapsed().as_secs_f64(), op.macs(), bytes));
-        }
+        let secs = p.time_ops(&self.gpu)?;
+        let out = (p.graph.ops.iter().zip(secs).enumerate())
+            .map(|(i, (op, s))| {
+                let bytes = op.writes().iter().map(|&t| p.graph.tensors[t].bytes).sum();
+                (p.op_label(i).to_string(), s, op.macs(), bytes)
+            })
+            .collect();
         Ok(out)
     }
 
@@ -409,21 +402,11 @@ impl Engine {
         let p = &self.plans[&key].plan;
         self.upload(p, f)?;
         self.gpu.wait()?;
-        let mut out: Vec<(String, f64, f64)> = Vec::new();
-        for pass in 0..2 {
-            for (i, r) in p.op_steps.iter().enumerate() {
-                let t = std::time::Instant::now();
-                self.gpu.run(&p.steps[r.clone()])?;
-                self.gpu.wait()?;
-                let s = t.elapsed().as_secs_f64();
-                if pass == 0 {
-                    let label = p.steps[r.start].label.split('[').next().unwrap_or("");
-                    out.push((label.to_string(), s, 0.0));
-                } else {
-                    out[i].2 = s;
-                }
-            }
-        }
+        let first = p.time_ops(&self.gpu)?;
+        let second = p.time_ops(&self.gpu)?;
+        let out = (first.into_iter().zip(second).enumerate())
+            .map(|(i, (a, b))| (p.op_label(i).to_string(), a, b))
+            .collect();
         Ok(out)
     }
 

@@ -140,6 +140,24 @@ pub struct Plan {
 }
 
 impl Plan {
+    /// The label of op `i` (its first step's label without the slab suffix `[..]`).
+    pub fn op_label(&self, i: usize) -> &str {
+        let label = &self.steps[self.op_steps[i].start].label;
+        label.split('[').next().unwrap_or("")
+    }
+
+    /// Runs every op on its own, waiting after each, and returns the wall-clock seconds of each.
+    pub fn time_ops(&self, gpu: &crate::gpu::Gpu) -> Result<Vec<f64>, GpuError> {
+        let mut out = Vec::with_capacity(self.op_steps.len());
+        for r in &self.op_steps {
+            let t = std::time::Instant::now();
+            gpu.run(&self.steps[r.clone()])?;
+            gpu.wait()?;
+            out.push(t.elapsed().as_secs_f64());
+        }
+        Ok(out)
+    }
+
     /// The buffer and byte offset of tensor `t`.
     pub fn tensor(&self, t: usize) -> TRef<'_> {
         let (a, base) = self.memory.assign[t];
