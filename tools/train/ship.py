@@ -14,30 +14,24 @@ frames play no part. Prints the choice and the runner-up candidates.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import shutil
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-CK = os.path.join(HERE, "checkpoints")
+sys.path.insert(0, HERE)
+from curve import CK, read_val, snapshots  # noqa: E402  (the runs' logs and snapshot files, named once)
 
 
 def candidates(run, max_step=None):
-    """[(epe, step, kind, path)] of the run's validated snapshots whose file exists."""
+    """[(epe, step, kind, path)] of the run's validated snapshots whose file exists, lowest EPE first."""
     out = []
-    for suffix, kind, snap in (("", "raw", "step-%d.safetensors"), ("_ema", "ema", "step-%d-ema.safetensors")):
-        path = os.path.join(CK, "%s.val%s.csv" % (run, suffix))
-        if not os.path.exists(path):
-            continue
-        with open(path) as f:
-            for r in csv.DictReader(f):
-                step = int(r["step"])
-                if max_step is not None and step > max_step:
-                    continue
-                p = os.path.join(CK, run + ".history", snap % step)
-                if os.path.exists(p):
-                    out.append((float(r["disp_epe"]), step, kind, p))
+    for series, kind in ((run, "raw"), (run + "-ema", "ema")):
+        files = dict(snapshots(series))
+        for r in read_val(series):
+            step = int(r["step"])
+            if step in files and (max_step is None or step <= max_step):
+                out.append((float(r["disp_epe"]), step, kind, files[step]))
     return sorted(out)
 
 
