@@ -56,9 +56,10 @@ def snapshots(run):
     return sorted(out)
 
 
-def read_val(run):
+def read_val(run, area=False):
+    """Rows of a series' held-out log; `area`: its log on the held-out scenes with LiDAR-free areas."""
     ck, suf = series(run)
-    path = os.path.join(CK, "%s.val%s.csv" % (ck, suf))
+    path = os.path.join(CK, "%s.val%s%s.csv" % (ck, suf, "_area" if area else ""))
     if not os.path.exists(path):
         return []
     with open(path) as f:

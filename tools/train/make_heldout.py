@@ -7,6 +7,10 @@
                     lidar_left.png lidar_right.png uint16 KITTI disparity PNG (d*256, 0 = no point)
 
     python tools/train/make_heldout.py [--n 8] [--out tools/train/heldout]
+
+`--holes` writes the same frames with LiDAR-free areas (synth.area_holes, always on) into
+tools/train/heldout_area/<frame>/, only lidar_left.png and lidar_right.png: the images and the ground truth are
+those of heldout/<frame>/ (same seed, same scene), so the two sets differ only in where the LiDAR is missing.
 """
 import argparse
 import os
@@ -31,12 +35,19 @@ def main():
     p.add_argument("--n", type=int, default=8)
     p.add_argument("--H", type=int, default=256)
     p.add_argument("--W", type=int, default=512)
-    p.add_argument("--out", default=os.path.join(HERE, "heldout"))
+    p.add_argument("--out", default=None, help="default tools/train/heldout (heldout_area with --holes)")
+    p.add_argument("--holes", action="store_true", help="LiDAR-free areas in every frame; LiDAR files only")
     a = p.parse_args()
+    out = a.out or os.path.join(HERE, "heldout_area" if a.holes else "heldout")
     for i in range(a.n):
-        f = make_frame(HELDOUT_SEED0 + i, a.H, a.W)
-        d = os.path.join(a.out, "%06d" % i)
+        f = make_frame(HELDOUT_SEED0 + i, a.H, a.W, holes_p=1.0 if a.holes else 0.0)
+        d = os.path.join(out, "%06d" % i)
         os.makedirs(d, exist_ok=True)
+        if a.holes:
+            write_png(os.path.join(d, "lidar_left.png"), to16(f["lidar_left"]))
+            write_png(os.path.join(d, "lidar_right.png"), to16(f["lidar_right"]))
+            print("%s: lidar %.2f%%" % (d, 100 * (f["lidar_left"] > 0).mean()), flush=True)
+            continue
         write_png(os.path.join(d, "left.png"), f["left"].astype(np.uint8))
         write_png(os.path.join(d, "right.png"), f["right"].astype(np.uint8))
         write_png(os.path.join(d, "disp_gt.png"), to16(f["disp"]))

@@ -2,6 +2,7 @@
 import os
 import sys
 
+import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -25,4 +26,17 @@ for variant in ("categorical_hier", "gcnet"):
     b = R.forward(m, l, r, sd, sd)
     print(variant, "max |diff| %.2e" % (a - b).abs().max().item())
     assert (a - b).abs().max() < 1e-4
+
+# LiDAR-free areas: the same frame otherwise, a subset of its points, removed from both views consistently
+from synth import area_holes, make_frame  # noqa: E402
+
+for seed in (900_000_003, 500_017):
+    a, b = make_frame(seed, 128, 256), make_frame(seed, 128, 256, holes_p=1.0)
+    for k in ("left", "right", "disp", "disp_noc"):
+        assert np.array_equal(a[k], b[k]), k
+    holes = area_holes(seed, 128, 256, 1.0)
+    # left view: exactly the points outside the holes (all points of one left pixel share its fate)
+    assert not (b["lidar_left"][holes] > 0).any() and np.array_equal(b["lidar_left"][~holes], a["lidar_left"][~holes])
+    # right view: a subset of the same scan, so fewer points
+    assert 0 < (b["lidar_right"] > 0).sum() < (a["lidar_right"] > 0).sum()
 print("selftest ok")

@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
-"""The stopping rule, applied: copy the snapshot with the lowest synthetic held-out EPE of a training run to a
-weights file.
+"""The stopping rule, applied: copy the snapshot with the lowest synthetic held-out score of a training run to a
+weights file (the held-out EPE; for a model that takes LiDAR, the mean EPE over the held-out set and the same
+scenes with LiDAR-free areas).
 
 The candidates are every validated snapshot of the run, raw (<run>.val.csv, step-N.safetensors) and the moving
 average of the weights (<run>.val_ema.csv, step-N-ema.safetensors), optionally only those at or below
@@ -24,14 +25,24 @@ from curve import CK, read_val, snapshots  # noqa: E402  (the runs' logs and sna
 
 
 def candidates(run, max_step=None):
-    """[(epe, step, kind, path)] of the run's validated snapshots whose file exists, lowest EPE first."""
+    """[(score, step, kind, path)] of the run's validated snapshots whose file exists, lowest score first.
+
+    The score is the held-out EPE; for a run that is also scored on the held-out scenes with LiDAR-free areas
+    (<run>.val_area.csv, a model that takes LiDAR), it is the mean of the two EPEs, and only snapshots scored on
+    both sets are candidates."""
     out = []
     for series, kind in ((run, "raw"), (run + "-ema", "ema")):
         files = dict(snapshots(series))
+        area_log = read_val(series, area=True)
+        area = {int(r["step"]): float(r["disp_epe"]) for r in area_log}
         for r in read_val(series):
             step = int(r["step"])
-            if step in files and (max_step is None or step <= max_step):
-                out.append((float(r["disp_epe"]), step, kind, files[step]))
+            if step not in files or (max_step is not None and step > max_step):
+                continue
+            if area_log and step not in area:
+                continue
+            epe = float(r["disp_epe"])
+            out.append(((epe + area[step]) / 2 if area_log else epe, step, kind, files[step]))
     return sorted(out)
 
 
@@ -45,11 +56,11 @@ def main(argv=None):
     if not c:
         raise SystemExit("%s: no validated snapshot in %s" % (a.run, CK))
     for epe, step, kind, p in c[:5]:
-        print("  %-4s step %6d  held-out EPE %.4f px  %s" % (kind, step, epe, os.path.relpath(p)))
+        print("  %-4s step %6d  held-out score %.4f px  %s" % (kind, step, epe, os.path.relpath(p)))
     epe, step, kind, p = c[0]
     shutil.copyfile(p, a.dest + ".tmp")
     os.replace(a.dest + ".tmp", a.dest)
-    print("%s: step %d (%s), held-out EPE %.4f px -> %s" % (a.run, step, kind, epe, a.dest))
+    print("%s: step %d (%s), held-out score %.4f px -> %s" % (a.run, step, kind, epe, a.dest))
 
 
 if __name__ == "__main__":

@@ -14,7 +14,8 @@ Scene model (all in left-camera pixel coordinates, KITTI-like pixel scale: dispa
     view (so it sees points hidden to the camera at foreground edges: the LiDAR-camera parallax), 64 beams with
     uneven elevation spacing mapped to sensor rows, azimuth step of a few px, ~4% density in the camera image,
     range noise (disparity noise grows with d^2), random and per-surface dropouts, no returns from the far
-    background, 0.3% outliers; each point is projected into the left view (rounded, nearest kept) and, shifted by
+    background, 0.3% outliers, optionally LiDAR-free areas (area_holes: tiles, bands of rows,
+    rectangles); each point is projected into the left view (rounded, nearest kept) and, shifted by
     its disparity, into the right view.
 Ground truth: dense left disparity (all pixels), plus a non-occluded version (0 where the left pixel is occluded
 in, or out of, the right view).
@@ -347,8 +348,38 @@ def _photometric(rng, img):
     return np.clip(np.rint(out), 0, 255).astype(np.float32)
 
 
-def _lidar(rng, layers, H, W, yh, gt_left):
-    """Velodyne-like scan in the sensor's own view, projected into the left and right images."""
+def area_holes(seed: int, H: int, W: int, p: float = 0.5):
+    """LiDAR-free areas (left-image coordinates, True = no point kept) for frame `seed`, or None.
+
+    Real LiDAR leaves large areas empty (beyond range, absorbing or specular surfaces, occlusion by the sensor
+    mount, a cropped field of view), and a hold-out by area (`ccvnorm eval --holdout tiles:N` / `bands:N`) does the
+    same on purpose, so the model has to fall back on stereo over tens of pixels. With probability `p` a frame gets
+    one of: a checkerboard of square tiles (24-96 px, random phase and colour), alternating bands of image rows
+    (12-48 rows), or 1-5 rectangles (30-220 x 24-140 px). Drawn from its own generator, so the images, the ground
+    truth and the rest of the LiDAR simulation of a frame do not depend on it."""
+    rng = np.random.default_rng([seed, 0x40135])
+    if rng.uniform() >= p:
+        return None
+    v, u = np.mgrid[0:H, 0:W]
+    kind = rng.integers(0, 3)
+    if kind == 0:
+        n = int(rng.integers(24, 97))
+        ox, oy = rng.integers(0, n, 2)
+        return ((u + ox) // n + (v + oy) // n) % 2 == rng.integers(0, 2)
+    if kind == 1:
+        n = int(rng.integers(12, 49))
+        return ((v + rng.integers(0, n)) // n) % 2 == rng.integers(0, 2)
+    m = np.zeros((H, W), bool)
+    for _ in range(int(rng.integers(1, 6))):
+        w, h = int(rng.integers(30, 221)), int(rng.integers(24, 141))
+        x0, y0 = int(rng.integers(-w // 2, W - w // 2)), int(rng.integers(-h // 2, H - h // 2))
+        m[max(y0, 0):y0 + h, max(x0, 0):x0 + w] = True
+    return m
+
+
+def _lidar(rng, layers, H, W, yh, gt_left, holes=None):
+    """Velodyne-like scan in the sensor's own view, projected into the left and right images; points whose
+    left-image pixel falls in `holes` (area_holes) are dropped from both."""
     dl, il, xl, yl = _render(layers, H, W, "lidar")
     # 64 beams: HDL-64-like uneven elevation spacing (upper block ~1/3 deg, lower ~1/2 deg), f = 721.5 px
     elev = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.8, 32)])
@@ -388,6 +419,8 @@ def _lidar(rng, layers, H, W, yh, gt_left):
     xi = np.rint(x).astype(int)
     yi = np.rint(y).astype(int)
     keep &= (xi >= 0) & (xi < W) & (yi >= 0) & (yi < H) & (d > 0.5)
+    if holes is not None:
+        keep &= ~holes[np.clip(yi, 0, H - 1), np.clip(xi, 0, W - 1)]
     xi, yi, d = xi[keep], yi[keep], d[keep].astype(np.float32)
     left = np.zeros((H, W), np.float32)
     right = np.zeros((H, W), np.float32)
@@ -400,7 +433,8 @@ def _lidar(rng, layers, H, W, yh, gt_left):
     return left, right
 
 
-def make_frame(seed: int, H: int = 256, W: int = 512) -> dict:
+def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0) -> dict:
+    """One frame; `holes_p` is the probability of LiDAR-free areas (area_holes; 1.0 = always)."""
     rng = np.random.default_rng(seed)
     for _ in range(20):
         layers = _make_scene(rng, H, W)
@@ -429,7 +463,7 @@ def make_frame(seed: int, H: int = 256, W: int = 512) -> dict:
     inview = (xri >= 0) & (xri < W)
     xri = np.clip(xri, 0, W - 1)
     noc = inview & (dR[v, xri] <= dL + 1.0)
-    lid_l, lid_r = _lidar(rng, layers, H, W, yh, dL)
+    lid_l, lid_r = _lidar(rng, layers, H, W, yh, dL, area_holes(seed, H, W, holes_p) if holes_p > 0 else None)
     disp = np.clip(dL, 0, 191).astype(np.float32)
     return dict(left=left, right=right, disp=disp, disp_noc=np.where(noc, disp, 0).astype(np.float32),
                 lidar_left=lid_l, lidar_right=lid_r)

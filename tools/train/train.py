@@ -17,8 +17,13 @@ and at the end: model, optimizer state, global step, accumulated training time. 
 the model is scored in eval mode on the synthetic held-out set (tools/train/heldout/, never trained on) into
 <ckpt>.val.csv and exported to <ckpt>.history/step-N.safetensors. An exponential moving average of the weights and
 buffers (--ema, default decay 0.999, kept in the checkpoint) is scored and exported beside them (<ckpt>.val_ema.csv,
-step-N-ema.safetensors). <ckpt>.history/best.safetensors is the snapshot, raw or averaged, with the lowest held-out
-EPE so far (the stopping rule: train until the budget is spent, ship the best on held-out).
+step-N-ema.safetensors). A model that takes LiDAR is also scored on the same held-out scenes with LiDAR-free areas
+(tools/train/heldout_area/, <ckpt>.val_area.csv / <ckpt>.val_ema_area.csv); its score is then the mean EPE of the
+two sets. <ckpt>.history/best.safetensors is the snapshot, raw or averaged, with the lowest score so far (the
+stopping rule: train until the budget is spent, ship the best on held-out; tools/train/ship.py applies it).
+
+Training frames get LiDAR-free areas with probability --holes-p (synth.area_holes; from full step 12,309 on,
+before that none).
 
     nice -n 10 python tools/train/train.py --variant categorical_hier --run full --minutes 600 \\
         --init weights/ccvnorm_full.safetensors
@@ -68,6 +73,11 @@ def get_args(argv=None):
     p.add_argument("--ckpt-min", type=float, default=5.0)
     p.add_argument("--val-every", type=int, default=500, help="held-out evaluation every N iterations (0 = off)")
     p.add_argument("--heldout", default=os.path.join(HERE, "heldout"))
+    p.add_argument("--heldout-area", default=os.path.join(HERE, "heldout_area"),
+                   help="the held-out frames again with LiDAR-free areas (LiDAR files only; make_heldout.py "
+                        "--holes); scored too for every variant that takes LiDAR")
+    p.add_argument("--holes-p", type=float, default=0.5,
+                   help="probability that a training frame has LiDAR-free areas (synth.area_holes)")
     p.add_argument("--export", default=None, help="also export the final weights to this safetensors path")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--workers", type=int, default=0, help="processes that synthesize frames (0 = inline)")
@@ -102,11 +112,11 @@ class FrameStream:
 
     def _submit(self):
         k = self.k + len(self.q)
-        self.q.append(self.pool.apply_async(make_frame, (self._seed(k), FRAME_H, FRAME_W)))
+        self.q.append(self.pool.apply_async(make_frame, (self._seed(k), FRAME_H, FRAME_W, self.args.holes_p)))
 
     def next(self):
         if self.pool is None:
-            f = make_frame(self._seed(self.k), FRAME_H, FRAME_W)
+            f = make_frame(self._seed(self.k), FRAME_H, FRAME_W, self.args.holes_p)
         else:
             f = self.q.popleft().get()
             self._submit()
@@ -169,15 +179,24 @@ def save_ckpt(path, model, opt, step, train_s, ema=None):
     return path
 
 
-def heldout_frames(root):
+def heldout_frames(root, lidar_root=None):
+    """The held-out frames of `root`; with `lidar_root`, the LiDAR of each frame is read from the frame folder of
+    the same name there instead (heldout_area: the same scenes with LiDAR-free areas)."""
     from pngio import read_png
     out = []
     for d in sorted(glob.glob(os.path.join(root, "*", ""))):
         rd = lambda n: read_png(os.path.join(d, n))  # noqa: E731
+        ld = os.path.join(lidar_root, os.path.basename(os.path.dirname(d))) if lidar_root else d
+        if not os.path.isdir(ld):
+            raise SystemExit("%s: no frame %s for %s" % (lidar_root, os.path.basename(ld), d))
         out.append(dict(left=rd("left.png"), right=rd("right.png"), disp=rd("disp_gt.png") / 256.0,
-                        noc=rd("disp_noc.png") / 256.0, ll=rd("lidar_left.png") / 256.0,
-                        lr=rd("lidar_right.png") / 256.0))
+                        noc=rd("disp_noc.png") / 256.0, ll=read_png(os.path.join(ld, "lidar_left.png")) / 256.0,
+                        lr=read_png(os.path.join(ld, "lidar_right.png")) / 256.0))
     return out
+
+
+def uses_lidar(variant):
+    return variant != "gcnet"
 
 
 def validate(model, frames, device):
@@ -204,6 +223,7 @@ def validate(model, frames, device):
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 
 
+VAL_KEYS = ["disp_epe", "disp_bad3", "disp_err3", "noc_epe", "noc_bad3", "noc_err3", "ll_epe", "ll_bad3", "ll_err3"]
 STOP = []
 
 
@@ -259,29 +279,36 @@ def main(argv=None):
         ema = Ema(model, args.ema, st.get("ema") if st is not None else None)
         ema_model = copy.deepcopy(model)
     logs = {}
+    val_head = ["step", "train_min"] + VAL_KEYS
     for name, head in (("log", ["step", "train_min", "s_per_iter", "loss_l1", "bad3_pct", "lidar_density_pct"]),
-                       ("val", ["step", "train_min", "disp_epe", "disp_bad3", "disp_err3", "noc_epe", "noc_bad3",
-                                "noc_err3", "ll_epe", "ll_bad3", "ll_err3"]),
-                       ("val_ema", ["step", "train_min", "disp_epe", "disp_bad3", "disp_err3", "noc_epe", "noc_bad3",
-                                    "noc_err3", "ll_epe", "ll_bad3", "ll_err3"])):
+                       ("val", val_head), ("val_ema", val_head)) + (
+                       (("val_area", val_head), ("val_ema_area", val_head)) if uses_lidar(args.variant) else ()):
         path = "%s.%s.csv" % (base, name)
         new = not os.path.exists(path)
         fh = open(path, "a", newline="")
         w = csv.writer(fh)
         if new:
             w.writerow(head)
+            fh.flush()  # the header first, even if another process (revalidate.py) appends rows later
         logs[name] = (fh, w)
     meta = dict(variant=args.variant, widths=widths, crop=args.crop, seed=args.seed, lr=args.lr,
                 crops_per_frame=args.crops_per_frame, data_offset=args.data_offset, amp=args.amp)
     if ema is not None:
         meta["ema_decay"] = args.ema
+    if uses_lidar(args.variant):
+        meta["holes_p"] = args.holes_p
     val_frames = heldout_frames(args.heldout) if args.val_every > 0 else []
+    # the same scenes with LiDAR-free areas; a model without LiDAR input would score the same on both
+    area_frames = (heldout_frames(args.heldout, args.heldout_area)
+                   if val_frames and uses_lidar(args.variant) and os.path.isdir(args.heldout_area) else [])
     best_path = os.path.join(hist, "best.safetensors")
     best_epe = float("inf")
     if os.path.exists(best_path):
         from safetensors import safe_open
         with safe_open(best_path, "pt") as f:
-            best_epe = float((f.metadata() or {}).get("heldout_epe", "inf"))
+            md = f.metadata() or {}
+        # with the LiDAR-free set the score is the mean over both sets; a best from before it does not compare
+        best_epe = float(md.get("heldout_score", "inf") if area_frames else md.get("heldout_epe", "inf"))
 
     def export(path, stage, extra=None, m=None):
         E.export_model(m if m is not None else model, path,
@@ -291,16 +318,24 @@ def main(argv=None):
         nonlocal best_epe
         t0 = time.time()
         v = validate(m, val_frames, device)
-        logs[log][1].writerow([step, "%.2f" % (train_s / 60)] + ["%.4f" % v[k] for k in (
-            "disp_epe", "disp_bad3", "disp_err3", "noc_epe", "noc_bad3", "noc_err3", "ll_epe", "ll_bad3",
-            "ll_err3")])
+        logs[log][1].writerow([step, "%.2f" % (train_s / 60)] + ["%.4f" % v[k] for k in VAL_KEYS])
         logs[log][0].flush()
+        extra = dict(heldout_epe="%.4f" % v["disp_epe"], weights=label)
+        msg = "held-out at step %d (%s): EPE %.3f bad3 %.2f%% (noc EPE %.3f), input-LiDAR bad3 %.2f%%" % (
+            step, label, v["disp_epe"], v["disp_bad3"], v["noc_epe"], v["ll_bad3"])
+        score = v["disp_epe"]
+        if area_frames:
+            va = validate(m, area_frames, device)
+            logs[log + "_area"][1].writerow([step, "%.2f" % (train_s / 60)] + ["%.4f" % va[k] for k in VAL_KEYS])
+            logs[log + "_area"][0].flush()
+            score = (v["disp_epe"] + va["disp_epe"]) / 2  # the stopping rule's score (ship.py)
+            extra.update(heldout_area_epe="%.4f" % va["disp_epe"], heldout_score="%.4f" % score)
+            msg += "; LiDAR-free areas: EPE %.3f bad3 %.2f%%" % (va["disp_epe"], va["disp_bad3"])
         snap = os.path.join(hist, "step-%d%s.safetensors" % (step, suffix))
-        export(snap, "snapshot", dict(heldout_epe="%.4f" % v["disp_epe"], weights=label), m)
-        msg = "held-out at step %d (%s): EPE %.3f bad3 %.2f%% (noc EPE %.3f), input-LiDAR bad3 %.2f%%  [%.0f s]" % (
-            step, label, v["disp_epe"], v["disp_bad3"], v["noc_epe"], v["ll_bad3"], time.time() - t0)
-        if v["disp_epe"] < best_epe:
-            best_epe = v["disp_epe"]
+        export(snap, "snapshot", extra, m)
+        msg += "  [%.0f s]" % (time.time() - t0)
+        if score < best_epe:
+            best_epe = score
             shutil.copyfile(snap, best_path + ".tmp")
             os.replace(best_path + ".tmp", best_path)
             msg += "  (best so far)"
