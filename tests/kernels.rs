@@ -9,6 +9,7 @@ use ccvnorm::kernels::{
     ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, peak, soft_argmin,
 };
 use ccvnorm::reference as r;
+use common::ccv as ccv_case;
 use common::*;
 use rand::Rng;
 
@@ -775,74 +776,20 @@ fn check_ccv_t(
     let mut rg = rng(seed);
     let (hf, wf, nlevel) = (64usize, 96usize, 192usize);
     let sd = lidar_map(seed, hf, wf);
-    let f = 1usize << level;
-    let (h, w, dc) = (hf / f, wf / f, nlevel / f);
-    let ls = lidar::LevelShape {
-        h: hf as u32,
-        w: wf as u32,
-        f: f as u32,
-        nlevel: nlevel as u32,
-    };
+    let case = ccv_case::CcvCase::new(&mut rg, &sd, (hf, wf, nlevel), mode, c, level);
+    let (h, w, dc, ls) = (case.h, case.w, case.dc, &case.ls);
     let sdb = g.upload("sd", &sd).unwrap();
-    let continuous = mode == ccv::Mode::Continuous;
-    let cond = if continuous {
-        g.storage("cond", (h * w * 4) as u64).unwrap()
-    } else {
-        g.storage("cond", ls.categorical_words() * 4).unwrap()
-    };
-    let cells = r::lidar_categorical(&sd, hf, wf, nlevel, level).0;
-    let pooled = r::lidar_continuous(&sd, hf, wf, level);
+    let continuous = case.continuous();
+    let cond = case.cond_buffer(g);
     let x = f16_round(half, randn(&mut rg, dc * c * h * w, 2.0));
     let skip = f16_round(half, randn(&mut rg, x.len(), 1.0));
-    let n = c * dc;
-    let tabs: Vec<Vec<f32>> = match mode {
-        ccv::Mode::Categorical => vec![
-            randn(&mut rg, n * (dc + 1), 1.0),
-            randn(&mut rg, n * (dc + 1), 1.0),
-        ],
-        ccv::Mode::Hierarchical => (0..8).map(|_| randn(&mut rg, n, 1.0)).collect(),
-        ccv::Mode::Continuous => vec![
-            randn(&mut rg, n, 0.01),
-            randn(&mut rg, n, 1.0),
-            randn(&mut rg, n, 0.01),
-            randn(&mut rg, n, 1.0),
-        ],
-    };
-    let t = match mode {
-        ccv::Mode::Categorical => r::CcvTables::Categorical {
-            weight: &tabs[0],
-            bias: &tabs[1],
-        },
-        ccv::Mode::Hierarchical => r::CcvTables::Hierarchical {
-            phi_g: &tabs[0],
-            psi_g: &tabs[1],
-            phi_h: &tabs[2],
-            psi_h: &tabs[3],
-            gtab: &tabs[4],
-            htab: &tabs[5],
-            inv_w: &tabs[6],
-            inv_b: &tabs[7],
-        },
-        ccv::Mode::Continuous => r::CcvTables::Continuous {
-            gw: &tabs[0],
-            gb: &tabs[1],
-            bw: &tabs[2],
-            bb: &tabs[3],
-        },
-    };
-    let condr = if continuous {
-        r::Condition::Continuous(&pooled)
-    } else {
-        r::Condition::Categorical(&cells)
-    };
-    let want = r::ccvnorm(&x, c, dc, h, w, &t, &condr, Some(&skip), true);
-    // tabs are in the kernel's order
-    let part = |n: &str| tabs[mode.table_names().iter().position(|m| *m == n).unwrap()].as_slice();
-    let tb = g.upload("tables", &ccv::pack_tables(mode, part)).unwrap();
+    let want = case.reference(&x, &skip);
+    let packed = case.packed();
+    let tb = g.upload("tables", &packed).unwrap();
     let xb = upload_t(g, "x", &x, half);
     let sb = upload_t(g, "skip", &skip, half);
     let mut steps =
-        vec![lidar::record(g, "lidar", &ls, continuous, (&sdb).into(), (&cond).into()).unwrap()];
+        vec![lidar::record(g, "lidar", ls, continuous, (&sdb).into(), (&cond).into()).unwrap()];
     let s = ccv::CcvShape {
         c: c as u32,
         dc: dc as u32,
@@ -857,11 +804,8 @@ fn check_ccv_t(
         (ccv::hier_sums_bytes(c as u32, (h * w) as u64) / 4) as usize,
     );
     let tbh = if mode == ccv::Mode::Hierarchical {
-        g.upload(
-            "tables.hoisted",
-            &ccv::hoist_hier_tables(&ccv::pack_tables(mode, part)),
-        )
-        .unwrap()
+        g.upload("tables.hoisted", &ccv::hoist_hier_tables(&packed))
+            .unwrap()
     } else {
         g.upload("unused", &[0.0]).unwrap()
     };

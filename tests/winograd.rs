@@ -11,6 +11,7 @@ use ccvnorm::model::graph::{Graph, GraphOptions, Op};
 use ccvnorm::model::{Engine, Frame};
 use ccvnorm::reference as r;
 use ccvnorm::tensorfile::read_f32;
+use common::ccv as ccv_case;
 use common::*;
 use rand::Rng;
 use std::path::Path;
@@ -241,23 +242,11 @@ fn check_ccv(g: &Kernels, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
     let mut rg = rng(seed);
     let (hf, wf, nlevel) = (40usize, 56usize, 96usize);
     let sd = lidar_map(seed, hf, wf);
-    let f = 1usize << level;
-    let (h, w, dc) = (hf / f, wf / f, nlevel / f);
-    let ls = lidar::LevelShape {
-        h: hf as u32,
-        w: wf as u32,
-        f: f as u32,
-        nlevel: nlevel as u32,
-    };
+    let case = ccv_case::CcvCase::new(&mut rg, &sd, (hf, wf, nlevel), mode, c, level);
+    let (h, w, dc, ls) = (case.h, case.w, case.dc, &case.ls);
     let sdb = g.upload("sd", &sd).unwrap();
-    let continuous = mode == ccv::Mode::Continuous;
-    let cond = if continuous {
-        g.storage("cond", (h * w * 4) as u64).unwrap()
-    } else {
-        g.storage("cond", ls.categorical_words() * 4).unwrap()
-    };
-    let cells = r::lidar_categorical(&sd, hf, wf, nlevel, level).0;
-    let pooled = r::lidar_continuous(&sd, hf, wf, level);
+    let continuous = case.continuous();
+    let cond = case.cond_buffer(g);
     let cin = 3usize;
     let s = shape(cin as u32, c as u32, dc as u32, h as u32, w as u32);
     let x = randn(&mut rg, s.in_len() as usize, 1.0);
@@ -265,52 +254,9 @@ fn check_ccv(g: &Kernels, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
     let bias = randn(&mut rg, c, 0.5);
     let conv = r::conv3d(&x, cin, dc, h, w, &wt, &bias, c, 1).0;
     let skip = randn(&mut rg, conv.len(), 1.0);
-    let n = c * dc;
-    let tabs: Vec<Vec<f32>> = match mode {
-        ccv::Mode::Categorical => vec![
-            randn(&mut rg, n * (dc + 1), 1.0),
-            randn(&mut rg, n * (dc + 1), 1.0),
-        ],
-        ccv::Mode::Hierarchical => (0..8).map(|_| randn(&mut rg, n, 1.0)).collect(),
-        ccv::Mode::Continuous => vec![
-            randn(&mut rg, n, 0.01),
-            randn(&mut rg, n, 1.0),
-            randn(&mut rg, n, 0.01),
-            randn(&mut rg, n, 1.0),
-        ],
-    };
-    let t = match mode {
-        ccv::Mode::Categorical => r::CcvTables::Categorical {
-            weight: &tabs[0],
-            bias: &tabs[1],
-        },
-        ccv::Mode::Hierarchical => r::CcvTables::Hierarchical {
-            phi_g: &tabs[0],
-            psi_g: &tabs[1],
-            phi_h: &tabs[2],
-            psi_h: &tabs[3],
-            gtab: &tabs[4],
-            htab: &tabs[5],
-            inv_w: &tabs[6],
-            inv_b: &tabs[7],
-        },
-        ccv::Mode::Continuous => r::CcvTables::Continuous {
-            gw: &tabs[0],
-            gb: &tabs[1],
-            bw: &tabs[2],
-            bb: &tabs[3],
-        },
-    };
-    let condr = if continuous {
-        r::Condition::Continuous(&pooled)
-    } else {
-        r::Condition::Categorical(&cells)
-    };
-    let want = r::ccvnorm(&conv, c, dc, h, w, &t, &condr, Some(&skip), true);
-    // tabs are in the kernel's order
-    let part = |n: &str| tabs[mode.table_names().iter().position(|m| *m == n).unwrap()].as_slice();
+    let want = case.reference(&conv, &skip);
     let hier = mode == ccv::Mode::Hierarchical;
-    let packed = ccv::pack_tables(mode, part);
+    let packed = case.packed();
     let tb = g
         .upload(
             "tables",
@@ -328,7 +274,7 @@ fn check_ccv(g: &Kernels, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
         (ccv::hier_sums_bytes(c as u32, (h * w) as u64) / 4) as usize,
     );
     let mut steps =
-        vec![lidar::record(g, "lidar", &ls, continuous, (&sdb).into(), (&cond).into()).unwrap()];
+        vec![lidar::record(g, "lidar", ls, continuous, (&sdb).into(), (&cond).into()).unwrap()];
     if hier {
         steps.push(
             ccv::record_hier_prep(

@@ -2,9 +2,9 @@
 //! input from the left/right feature pair as the cost volume of spec §4. Tiled along D so that every
 //! binding stays under the device's storage-binding limit.
 
+use super::pack::{epilogue_flags, ConvSlab};
 use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
-use crate::gpu::BufRange;
 
 /// Shape of one conv3d. Input `[din][cin][hin][win]`, output `[dout][cout][hout][wout]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -181,15 +181,8 @@ pub fn record(
     };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
-        let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
-        let (a, b) = in_range(z0, nz);
-        let iw = input.window(gpu, a, b);
-        let sk = skip.unwrap_or(out);
-        let sw = if skip.is_some() {
-            sk.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane)
-        } else {
-            sk.window(gpu, 0, 1)
-        };
+        let outs = (z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
+        let slab = ConvSlab::new(gpu, input, in_range(z0, nz), out, outs, skip);
         let p = Params {
             cin: s.cin,
             cout: s.cout,
@@ -202,12 +195,10 @@ pub fn record(
             stride: s.stride,
             z0,
             nz,
-            flags: (relu && !relu_after) as u32
-                | (skip.is_some() as u32) << 1
-                | ((relu && relu_after) as u32) << 2,
-            in_off: iw.elem_off,
-            out_off: ow.elem_off,
-            skip_off: sw.elem_off,
+            flags: epilogue_flags(relu, relu_after, skip.is_some()),
+            in_off: slab.iw.elem_off,
+            out_off: slab.ow.elem_off,
+            skip_off: slab.sw.elem_off,
             feat: s.cost.unwrap_or(0),
             cout4,
             nw: super::ccvnorm::Fused::words(ccv),
@@ -217,13 +208,8 @@ pub fn record(
             key,
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
-            &[
-                input.bind(iw),
-                BufRange::whole(&w.weight),
-                BufRange::whole(&w.bias),
-                sk.bind(sw),
-            ],
-            &[&[out.bind(ow)][..], &super::ccvnorm::Fused::bindings(ccv)].concat(),
+            &slab.reads(w),
+            &slab.writes(ccv),
             [
                 (hout * wout.div_ceil(xb)).div_ceil(super::WG),
                 nz,

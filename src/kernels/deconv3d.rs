@@ -2,6 +2,7 @@
 //! skip add. Tiled along the output D so that every binding fits the storage-binding limit.
 
 use super::conv3d::Epilogue;
+use super::pack::ConvSlab;
 use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
 use crate::gpu::BufRange;
@@ -164,15 +165,8 @@ pub fn record(
     let xb = gpu.row_block(&tune_key(s, w.ocb, io));
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
-        let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
-        let (a, b) = in_range(z0, nz);
-        let iw = input.window(gpu, a, b);
-        let sk = skip.unwrap_or(out);
-        let sw = if skip.is_some() {
-            sk.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane)
-        } else {
-            sk.window(gpu, 0, 1)
-        };
+        let outs = (z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
+        let slab = ConvSlab::new(gpu, input, in_range(z0, nz), out, outs, skip);
         let p = Params {
             cin: s.cin,
             cout: s.cout,
@@ -185,9 +179,9 @@ pub fn record(
             z0,
             nz,
             flags: relu as u32 | (skip.is_some() as u32) << 1 | (in_place_skip as u32) << 2,
-            in_off: iw.elem_off,
-            out_off: ow.elem_off,
-            skip_off: sw.elem_off,
+            in_off: slab.iw.elem_off,
+            out_off: slab.ow.elem_off,
+            skip_off: slab.sw.elem_off,
             cout4,
             nw: super::ccvnorm::Fused::words(ccv),
         };
@@ -200,13 +194,8 @@ pub fn record(
             },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
-            &[
-                input.bind(iw),
-                BufRange::whole(&w.weight),
-                BufRange::whole(&w.bias),
-                sk.bind(sw),
-            ],
-            &[&[out.bind(ow)][..], &super::ccvnorm::Fused::bindings(ccv)].concat(),
+            &slab.reads(w),
+            &slab.writes(ccv),
             [
                 (s.hin * s.win.div_ceil(xb)).div_ceil(super::WG),
                 nz,

@@ -1,7 +1,9 @@
 //! Conv weights packed for the register-blocked kernels: `[cin][taps][cout padded to ocb]` as vec4s.
 
+use super::ccvnorm::Fused;
+use super::{TRef, Window};
 use crate::error::Result;
-use crate::gpu::Gpu;
+use crate::gpu::{BufRange, Gpu};
 
 /// Output channels per invocation of the register-blocked conv kernels (a multiple of 4).
 pub const OCB: u32 = 16;
@@ -96,6 +98,64 @@ pub fn pack_weights(w: &[f32], cout: usize, cin: usize, taps: usize, ocb: usize)
         }
     }
     out
+}
+
+/// One slab (a range of output slices) of a layer run by a conv-family kernel with the conv epilogue
+/// (conv3d, the transposed conv, Winograd): the windows of its input, output and skip, and the bindings
+/// those kernels share: read `(input, weights, bias, skip)`, write `(output, then a fused CCVNorm's)`.
+pub struct ConvSlab<'a> {
+    pub iw: Window,
+    pub ow: Window,
+    /// The skip window; without a skip add, one element of the output (bound, never read).
+    pub sw: Window,
+    input: TRef<'a>,
+    out: TRef<'a>,
+    skip: TRef<'a>,
+}
+
+impl<'a> ConvSlab<'a> {
+    /// `ins`, `outs`: the element ranges of the input and of the output (and skip) the slab covers.
+    pub fn new(
+        gpu: &Gpu,
+        input: TRef<'a>,
+        ins: (u64, u64),
+        out: TRef<'a>,
+        outs: (u64, u64),
+        skip: Option<TRef<'a>>,
+    ) -> Self {
+        let sw = match skip {
+            Some(sk) => sk.window(gpu, outs.0, outs.1),
+            None => out.window(gpu, 0, 1),
+        };
+        ConvSlab {
+            iw: input.window(gpu, ins.0, ins.1),
+            ow: out.window(gpu, outs.0, outs.1),
+            sw,
+            input,
+            out,
+            skip: skip.unwrap_or(out),
+        }
+    }
+
+    /// The read bindings: input window, weights, bias, skip window.
+    pub fn reads(&self, w: &'a PackedConv) -> [BufRange<'a>; 4] {
+        [
+            self.input.bind(self.iw),
+            BufRange::whole(&w.weight),
+            BufRange::whole(&w.bias),
+            self.skip.bind(self.sw),
+        ]
+    }
+
+    /// The written bindings: the output window, then the fused CCVNorm's conditioning and tables.
+    pub fn writes(&self, ccv: Option<&Fused<'a>>) -> Vec<BufRange<'a>> {
+        [vec![self.out.bind(self.ow)], Fused::bindings(ccv)].concat()
+    }
+}
+
+/// The conv epilogue's flags word: bit0 ReLU before the skip add, bit1 the skip add, bit2 ReLU after it.
+pub fn epilogue_flags(relu: bool, relu_after: bool, skip: bool) -> u32 {
+    (relu && !relu_after) as u32 | (skip as u32) << 1 | ((relu && relu_after) as u32) << 2
 }
 
 /// Pads a bias vector to a multiple of `ocb` entries.

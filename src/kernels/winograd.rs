@@ -12,9 +12,10 @@
 //! layer and device exactly as between row blocks; untuned layers follow [`default_on`].
 
 use super::conv3d::Conv3dShape;
+use super::pack::{epilogue_flags, ConvSlab};
 use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, PackedConv, Step, TRef};
 use crate::error::Result;
-use crate::gpu::{BufRange, Gpu};
+use crate::gpu::Gpu;
 
 /// The row block value that selects the Winograd form of a stride-1 conv3d, and whether an untuned
 /// layer takes it (the tuner's side: [`super::tune`]).
@@ -191,16 +192,7 @@ pub fn record(
     let (ntx, nty) = (s.win.div_ceil(2), s.hin.div_ceil(2));
     let mut steps = Vec::new();
     for (t, &(t0, nt)) in tiles.iter().enumerate() {
-        let (a, b) = out_range(t0, nt);
-        let ow = out.window(gpu, a, b);
-        let (c, d) = in_range(t0, nt);
-        let iw = input.window(gpu, c, d);
-        let sk = skip.unwrap_or(out);
-        let sw = if skip.is_some() {
-            sk.window(gpu, a, b)
-        } else {
-            sk.window(gpu, 0, 1)
-        };
+        let slab = ConvSlab::new(gpu, input, in_range(t0, nt), out, out_range(t0, nt), skip);
         let p = Params {
             cin: s.cin,
             cout: s.cout,
@@ -209,12 +201,10 @@ pub fn record(
             w: s.win,
             t0,
             nt,
-            flags: (relu && !relu_after) as u32
-                | (skip.is_some() as u32) << 1
-                | ((relu && relu_after) as u32) << 2,
-            in_off: iw.elem_off,
-            out_off: ow.elem_off,
-            skip_off: sw.elem_off,
+            flags: epilogue_flags(relu, relu_after, skip.is_some()),
+            in_off: slab.iw.elem_off,
+            out_off: slab.ow.elem_off,
+            skip_off: slab.sw.elem_off,
             cout4,
             nw: super::ccvnorm::Fused::words(ccv),
             ntx,
@@ -225,13 +215,8 @@ pub fn record(
             key,
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
-            &[
-                input.bind(iw),
-                BufRange::whole(&w.weight),
-                BufRange::whole(&w.bias),
-                sk.bind(sw),
-            ],
-            &[&[out.bind(ow)][..], &super::ccvnorm::Fused::bindings(ccv)].concat(),
+            &slab.reads(w),
+            &slab.writes(ccv),
             [(ntx * nty).div_ceil(super::WG), nt, cout4 / (w.ocb / 4)],
         )?);
     }

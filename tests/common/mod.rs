@@ -1,6 +1,8 @@
 //! Shared test helpers: the device, seeded inputs and tolerance checks.
 #![allow(dead_code)]
 
+pub mod ccv;
+
 use std::sync::Arc;
 
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
