@@ -10,8 +10,10 @@
 //! with f16 activation storage where the adapter has SHADER_F16. A `:f16` suffix runs a model with
 //! f16 storage; each f16 run is compared with the f32 run of the same file (time ratio and the
 //! largest disparity difference on the bench frame). A `:wino` suffix (after `:f16` if both) runs
-//! every stride-1 conv3d of that model in the Winograd form (kernels::winograd) instead of the
-//! default, e.g. `W W:wino` times the two forms interleaved.
+//! every stride-1 conv3d of that model in the one-pass Winograd form (kernels::winograd) instead of
+//! the default, `:wino3` in the three-pass form (kernels::winograd_split), e.g. `W W:wino3` times
+//! the two interleaved; `:direct` runs every conv3d in the direct form (by default the large, wide
+//! stride-1 layers take the three-pass form: kernels::tune::winograd_default).
 //! With CCVNORM_TUNE=1 the models are then tuned for the device (Engine::tune: row blocks per layer)
 //! and timed again, interleaved the same way, and the tuned / default ratio of each is printed.
 
@@ -72,10 +74,17 @@ fn main() {
     let mut engines = Vec::new();
     let mut outputs = Vec::new();
     for spec in &weights {
-        // `:wino`: every stride-1 conv3d in the Winograd form (for this engine's plan only)
-        let (spec_s, wino) = match spec.strip_suffix(":wino") {
-            Some(p) => (p.to_string(), true),
-            None => (spec.clone(), false),
+        // `:wino` / `:wino3`: every stride-1 conv3d in the one-pass / three-pass Winograd form (for
+        // this engine's plan only)
+        // `:direct`: every conv3d in the direct form (u32::MAX here)
+        let (spec_s, wino) = if let Some(p) = spec.strip_suffix(":direct") {
+            (p.to_string(), Some(u32::MAX))
+        } else if let Some(p) = spec.strip_suffix(":wino3") {
+            (p.to_string(), Some(ccvnorm::kernels::winograd_split::FORM))
+        } else if let Some(p) = spec.strip_suffix(":wino") {
+            (p.to_string(), Some(ccvnorm::kernels::winograd::FORM))
+        } else {
+            (spec.clone(), None)
         };
         let (wpath, storage) = match spec_s.strip_suffix(":f16") {
             Some(p) => (p.to_string(), Storage::F16),
@@ -108,15 +117,31 @@ fn main() {
                     _ => None,
                 })
                 .collect();
-                if wino {
+                match wino {
                     // on this engine's own kernel library: the other engines keep the defaults
-                    ccvnorm::kernels::winograd::select(e.kernels(), shapes.iter().copied(), io);
+                    Some(u32::MAX) => {
+                        for s in &shapes {
+                            let ocb = ccvnorm::kernels::ocb_for(s.cout);
+                            let key = ccvnorm::kernels::conv3d::tune_key(s, ocb, io);
+                            e.kernels().set_row_block(key, Some(key.direct_row_block()));
+                        }
+                    }
+                    Some(form) => {
+                        let k = e.kernels();
+                        ccvnorm::kernels::winograd::select(k, shapes.iter().copied(), io, form);
+                    }
+                    None => {}
                 }
                 let t = Instant::now();
                 let out = e.infer(&f).unwrap();
                 engines.push((
-                    if wino {
-                        format!("{wpath} winograd")
+                    if let Some(form) = wino {
+                        let tag = match form {
+                            u32::MAX => " direct",
+                            ccvnorm::kernels::winograd_split::FORM => " winograd3",
+                            _ => " winograd",
+                        };
+                        format!("{wpath}{tag}")
                     } else {
                         wpath.clone()
                     },
@@ -169,9 +194,10 @@ fn main() {
     for (wpath, e, first, ts) in &engines {
         let med = median(ts.clone());
         let macs = Engine::macs(&e.spec, h, w) as f64;
+        // activations and the three-pass Winograd layers' scratch
         let peak =
-            Engine::planned_peak_bytes(&e.spec, h, w, gpu.limits.max_buffer_size, e.storage())
-                as f64
+            (Engine::planned_peak_bytes(&e.spec, h, w, gpu.limits.max_buffer_size, e.storage())
+                + e.planned_scratch_bytes(h, w).unwrap()) as f64
                 / 1048576.0;
         let name = format!(
             "{} ({}, {})",

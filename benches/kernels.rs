@@ -10,7 +10,8 @@
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
 use ccvnorm::kernels::conv3d::Epilogue;
 use ccvnorm::kernels::{
-    ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, winograd, Step, TRef,
+    ccvnorm as ccv, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, winograd,
+    winograd_split, Step, TRef,
 };
 use ccvnorm::model::topology::{self, Shape};
 use ccvnorm::model::{ModelSpec, Variant};
@@ -244,25 +245,49 @@ fn main() {
                 &vec![0.0; s.cout as usize],
             )
             .unwrap();
-            let st = winograd::record(
-                &g,
-                name,
-                &s,
-                &ww,
-                tensor(&i, elem),
-                None,
-                tensor(&o, elem),
-                true,
-                None,
-                false,
-            )
-            .unwrap();
-            row(
-                &format!("{name} winograd{suffix}"),
-                median_ms(&g, &st, reps),
-                2.0 * s.macs() as f64,
-                elem as f64 * (s.in_len() + s.out_len()) as f64,
-            );
+            // both forms on the same weights: one pass, then three (kept for its per-pass rows)
+            let mut st = Vec::new();
+            for (tag, three) in [("winograd", false), ("winograd3", true)] {
+                let (i, o) = (tensor(&i, elem), tensor(&o, elem));
+                st = if three {
+                    winograd_split::record(&g, name, &s, &ww, i, None, o, true, None, false, None)
+                } else {
+                    winograd::record(&g, name, &s, &ww, i, None, o, true, None, false)
+                }
+                .unwrap();
+                row(
+                    &format!("{name} {tag}{suffix}"),
+                    median_ms(&g, &st, reps),
+                    2.0 * s.macs() as f64,
+                    elem as f64 * (s.in_len() + s.out_len()) as f64,
+                );
+            }
+            // its passes on their own (GFLOP/s of the products pass: the form's own multiplies;
+            // GB/s of the transforms: the activation and scratch bytes they move)
+            let scratch_in = 4.0 * winograd::macs(&s) as f64 / s.cout as f64;
+            let scratch_out = 4.0 * winograd::macs(&s) as f64 / s.cin as f64;
+            for (pass, flops, bytes) in [
+                ("in", 0.0, elem as f64 * s.in_len() as f64 + scratch_in),
+                (
+                    "gemm",
+                    2.0 * winograd::macs(&s) as f64,
+                    scratch_in + scratch_out,
+                ),
+                ("out", 0.0, scratch_out + elem as f64 * s.out_len() as f64),
+            ] {
+                let tag = format!(".{pass}[");
+                let part: Vec<Step> = st
+                    .iter()
+                    .filter(|x| x.label.contains(&tag))
+                    .cloned()
+                    .collect();
+                row(
+                    &format!("{name} winograd3{suffix}  pass {pass}"),
+                    median_ms(&g, &part, reps),
+                    flops,
+                    bytes,
+                );
+            }
         }
         if winograd::applies(&s) {
             println!(

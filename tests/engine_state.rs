@@ -89,12 +89,14 @@ fn a_frame_in_flight_survives_tuning_and_storage_changes() {
     }
     let got_b = e.collect(tb).unwrap();
     let got_a = e.collect(ta).unwrap();
-    // tuning changes the time, not the numbers
-    assert_close("32x64 frame in flight", &got_a, &want_a, 1e-5, 0.0, 1e-7);
-    assert_close("32x96 tuned frame", &got_b, &want_b, 1e-5, 0.0, 1e-7);
+    // tuning changes the time, and the numbers only by the rounding of a Winograd form where it picks
+    // one (both sizes are tuned: auto-tuning tunes the first frame of every size); a lost or
+    // overwritten frame would be off by whole pixels
+    assert_close("32x64 frame in flight", &got_a, &want_a, 1e-3, 0.0, 1e-5);
+    assert_close("32x96 tuned frame", &got_b, &want_b, 1e-3, 0.0, 1e-5);
     // and the engine goes on working for both sizes
     let again = e.infer(&a.frame()).unwrap();
-    assert_close("32x64 after", &again, &want_a, 1e-5, 0.0, 1e-7);
+    assert_close("32x64 after", &again, &want_a, 1e-3, 0.0, 1e-5);
 }
 
 /// `debug_run` with auto-tuning on dumps the intermediates of its own plan: the same tensors as

@@ -1,12 +1,12 @@
-//! The Winograd F(2x2x2, 3x3x3) conv3d (kernels::winograd) against the plain CPU reference conv
-//! (and CCVNorm) on lavapipe or the GPU present: seeded random inputs, odd sizes (ragged tiles in
-//! every axis), outputs poisoned with NaN, every D tiling down to one tile per dispatch, f16 storage,
-//! each fused epilogue.
+//! The Winograd F(2x2x2, 3x3x3) conv3d in both forms, one pass (kernels::winograd) and three
+//! (kernels::winograd_split), against the plain CPU reference conv (and CCVNorm) on lavapipe or the
+//! GPU present: seeded random inputs, odd sizes (ragged tiles in every axis), outputs poisoned with
+//! NaN, every tiling down to one tile (row) per dispatch, f16 storage, each fused epilogue.
 
 mod common;
 
 use ccvnorm::kernels::conv3d::Epilogue;
-use ccvnorm::kernels::{ccvnorm as ccv, conv3d, lidar, winograd, Kernels, TuneKey};
+use ccvnorm::kernels::{ccvnorm as ccv, conv3d, lidar, winograd, winograd_split, Kernels, TuneKey};
 use ccvnorm::model::graph::{Graph, GraphOptions, Op};
 use ccvnorm::model::{Engine, Frame};
 use ccvnorm::reference as r;
@@ -28,10 +28,58 @@ fn shape(cin: u32, cout: u32, din: u32, hin: u32, win: u32) -> conv3d::Conv3dSha
     }
 }
 
-/// `relu_after`: the ReLU after the skip add; `half`: input, skip and output stored as f16.
+/// Both forms: the one-pass kernel and the three passes.
+const FORMS: [u32; 2] = [winograd::FORM, winograd_split::FORM];
+
+/// Records `s` in a form (the three-pass one allocating its own scratch).
+#[allow(clippy::too_many_arguments)]
+fn record_form(
+    form: u32,
+    g: &Kernels,
+    label: &str,
+    s: &conv3d::Conv3dShape,
+    w: &ccvnorm::kernels::PackedConv,
+    input: ccvnorm::kernels::TRef<'_>,
+    skip: Option<ccvnorm::kernels::TRef<'_>>,
+    out: ccvnorm::kernels::TRef<'_>,
+    relu: bool,
+    ccv: Option<&ccv::Fused<'_>>,
+    relu_after: bool,
+) -> ccvnorm::error::Result<Vec<ccvnorm::kernels::Step>> {
+    if form == winograd::FORM {
+        winograd::record(g, label, s, w, input, skip, out, relu, ccv, relu_after)
+    } else {
+        winograd_split::record(
+            g, label, s, w, input, skip, out, relu, ccv, relu_after, None,
+        )
+    }
+}
+
+/// Dispatches per slab of a form.
+fn passes(form: u32) -> usize {
+    if form == winograd::FORM {
+        1
+    } else {
+        3
+    }
+}
+
+/// Checks `s` in both forms; returns the slab counts.
+fn check_both(
+    g: &Kernels,
+    seed: u64,
+    s: conv3d::Conv3dShape,
+    (relu, with_skip, relu_after, half): (bool, bool, bool, bool),
+) -> [usize; 2] {
+    FORMS.map(|form| check(g, form, seed, s, relu, with_skip, relu_after, half))
+}
+
+/// `relu_after`: the ReLU after the skip add; `half`: input, skip and output stored as f16. Returns
+/// the number of slabs.
 #[allow(clippy::too_many_arguments)]
 fn check(
     g: &Kernels,
+    form: u32,
     seed: u64,
     s: conv3d::Conv3dShape,
     relu: bool,
@@ -70,7 +118,8 @@ fn check(
     let sb = upload_t(g, "skip", &skip, half);
     let ob = poisoned_t(g, "out", want.len(), half);
     let wts = winograd::upload(g, "wino", s.cout, s.cin, &w, &b).unwrap();
-    let steps = winograd::record(
+    let steps = record_form(
+        form,
         g,
         "winograd",
         &s,
@@ -85,29 +134,33 @@ fn check(
     .unwrap();
     g.run(&steps).unwrap();
     let got = read_t(g, &ob, want.len(), half);
+    let slabs = steps.len() / passes(form);
     assert_close(
-        &format!("winograd {s:?} f16 {half} ({} slabs)", steps.len()),
+        &format!("winograd form {form} {s:?} f16 {half} ({slabs} slabs)"),
         &got,
         &want,
         1e-4,
         rtol_t(half, 1e-4),
         if half { 1e-3 } else { 1e-5 },
     );
-    steps.len()
+    slabs
 }
 
 #[test]
 fn winograd_odd_sizes_relu_skip() {
     let g = gpu();
     // ragged tiles along D, H and W; one channel block and a ragged one (11 of 16)
-    check(&g, 1, shape(5, 11, 7, 9, 13), true, true, false, false);
-    check(&g, 2, shape(3, 3, 2, 2, 3), false, false, false, false);
+    check_both(&g, 1, shape(5, 11, 7, 9, 13), (true, true, false, false));
+    check_both(&g, 2, shape(3, 3, 2, 2, 3), (false, false, false, false));
     // more tiles than one workgroup across the plane (3 x 35), two channel blocks, 8 | cout
-    check(&g, 3, shape(16, 16, 5, 6, 70), true, false, false, false);
+    check_both(&g, 3, shape(16, 16, 5, 6, 70), (true, false, false, false));
     // the residual-tail order: ReLU after the add
-    check(&g, 4, shape(4, 9, 3, 5, 4), true, true, true, false);
+    check_both(&g, 4, shape(4, 9, 3, 5, 4), (true, true, true, false));
     // one slice and one row: half of each tile is outside
-    check(&g, 5, shape(6, 5, 1, 1, 9), true, true, false, false);
+    check_both(&g, 5, shape(6, 5, 1, 1, 9), (true, true, false, false));
+    // three output-channel blocks of 16 and more than two workgroups of tiles (17 x 5 x 4 = 340
+    // tiles: the products' last workgroup only partly live)
+    check_both(&g, 10, shape(7, 40, 8, 10, 33), (true, true, false, false));
 }
 
 #[test]
@@ -118,7 +171,7 @@ fn winograd_f16_storage() {
         eprintln!("adapter without SHADER_F16: f16 variant not run");
         return;
     }
-    check(&g, 6, shape(7, 10, 5, 7, 11), true, true, false, true);
+    check_both(&g, 6, shape(7, 10, 5, 7, 11), (true, true, false, true));
 }
 
 #[test]
@@ -128,7 +181,16 @@ fn winograd_every_tiling() {
     let s = shape(6, 4, 9, 5, 7);
     let mut counts = Vec::new();
     for cap in [64 << 10, 8192, 6144, 4096] {
-        counts.push(check(&gpu_with(Some(cap)), 7, s, true, true, false, false));
+        counts.push(check(
+            &gpu_with(Some(cap)),
+            winograd::FORM,
+            7,
+            s,
+            true,
+            true,
+            false,
+            false,
+        ));
     }
     assert_eq!(counts[0], 1, "{counts:?}");
     assert_eq!(
@@ -140,6 +202,7 @@ fn winograd_every_tiling() {
     // even D, unaligned window starts
     check(
         &gpu_with(Some(4096)),
+        winograd::FORM,
         8,
         shape(3, 5, 8, 3, 9),
         true,
@@ -147,6 +210,50 @@ fn winograd_every_tiling() {
         false,
         false,
     );
+}
+
+#[test]
+fn winograd_split_every_tiling() {
+    // the three-pass form's slabs are runs of tile rows (5 D tiles x 3 H tiles = 15); its scratch per
+    // row is 64 x 6 x 4 tiles x 4 B = 6 KiB of transformed input and 64 x 16 (4 channels padded to
+    // 16) x 4 x 4 B = 16 KiB of products: from one dispatch per pass down to one tile row per slab
+    let s = shape(6, 4, 9, 5, 7);
+    let split = winograd_split::FORM;
+    let mut counts = Vec::new();
+    for cap in [1 << 20, 96 << 10, 48 << 10, 16 << 10] {
+        counts.push(check(
+            &gpu_with(Some(cap)),
+            split,
+            7,
+            s,
+            true,
+            true,
+            false,
+            false,
+        ));
+    }
+    assert_eq!(counts[0], 1, "{counts:?}");
+    assert_eq!(
+        *counts.last().unwrap(),
+        15,
+        "{counts:?}: one tile row per slab"
+    );
+    assert!(counts.windows(2).all(|c| c[0] <= c[1]), "{counts:?}");
+    // slabs that start and end inside a D tile (rows of 3 H tiles; 2 rows a slab), even D, f16
+    check(
+        &gpu_with(Some(32 << 10)),
+        split,
+        8,
+        shape(3, 5, 8, 5, 9),
+        true,
+        true,
+        true,
+        false,
+    );
+    let g = gpu_with(Some(32 << 10));
+    if g.shader_f16 {
+        check(&g, split, 9, shape(3, 5, 8, 5, 9), true, true, false, true);
+    }
 }
 
 #[test]
@@ -163,11 +270,13 @@ fn tuner_form_selects_winograd_only_for_stride1_stored_inputs() {
     let io = Default::default();
     let k = conv3d::tune_key(&shape(16, 16, 4, 8, 8), 16, io);
     assert!(k.candidates().contains(&winograd::FORM));
-    // untuned layers stay direct (winograd::default_on: slower on lavapipe)
-    assert_eq!(
-        k.default_row_block() == winograd::FORM,
-        winograd::default_on(16, 4, 8, 8)
-    );
+    assert!(k.candidates().contains(&winograd_split::FORM));
+    // untuned layers take the form winograd::default_form says: direct for this small one, the
+    // three-pass form for a wide, large one
+    assert_eq!(winograd::default_form(16, 4, 8, 8), None);
+    assert_eq!(k.default_row_block(), k.direct_row_block());
+    let big = conv3d::tune_key(&shape(64, 64, 48, 32, 64), 16, io);
+    assert_eq!(big.default_row_block(), winograd_split::FORM);
     let s2 = conv3d::Conv3dShape {
         stride: 2,
         ..shape(16, 16, 4, 8, 8)
@@ -179,6 +288,7 @@ fn tuner_form_selects_winograd_only_for_stride1_stored_inputs() {
     for s in [s2, cost, shape(16, 16, 1, 8, 8)] {
         let k = conv3d::tune_key(&s, 16, io);
         assert!(!k.candidates().contains(&winograd::FORM), "{s:?}");
+        assert!(!k.candidates().contains(&winograd_split::FORM), "{s:?}");
         assert_ne!(k.default_row_block(), winograd::FORM, "{s:?}");
     }
     assert!(matches!(k, TuneKey::Conv3d { .. }));
@@ -187,12 +297,15 @@ fn tuner_form_selects_winograd_only_for_stride1_stored_inputs() {
 #[test]
 fn direct_kernel_runs_when_the_form_is_winograd() {
     // conv3d::record on a layer whose tuned form is Winograd takes the direct default row block
+    for form in FORMS {
+        direct_under_form(form);
+    }
+}
+
+fn direct_under_form(form: u32) {
     let g = gpu();
     let s = shape(8, 5, 4, 3, 6);
-    g.set_row_block(
-        conv3d::tune_key(&s, 16, Default::default()),
-        Some(winograd::FORM),
-    );
+    g.set_row_block(conv3d::tune_key(&s, 16, Default::default()), Some(form));
     let mut rg = rng(9);
     let x = randn(&mut rg, s.in_len() as usize, 1.0);
     let w = randn(&mut rg, (s.cout * s.cin * 27) as usize, 0.2);
@@ -238,7 +351,7 @@ fn lidar_map(seed: u64, h: usize, w: usize) -> Vec<f32> {
 
 /// Winograd conv + CCVNorm (each mode) + ReLU + skip against the reference conv then the reference
 /// CCVNorm.
-fn check_ccv(g: &Kernels, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
+fn check_ccv(g: &Kernels, form: u32, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
     let mut rg = rng(seed);
     let (hf, wf, nlevel) = (40usize, 56usize, 96usize);
     let sd = lidar_map(seed, hf, wf);
@@ -302,7 +415,8 @@ fn check_ccv(g: &Kernels, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
     let ob = poisoned(g, "out", want.len());
     let wts = winograd::upload(g, "wino", s.cout, s.cin, &wt, &bias).unwrap();
     steps.extend(
-        winograd::record(
+        record_form(
+            form,
             g,
             "winograd+ccv",
             &s,
@@ -319,7 +433,7 @@ fn check_ccv(g: &Kernels, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
     g.run(&steps).unwrap();
     let got = g.read_f32(&ob, 0, want.len()).unwrap();
     assert_close(
-        &format!("winograd + ccvnorm {mode:?} level {level} {s:?}"),
+        &format!("winograd form {form} + ccvnorm {mode:?} level {level} {s:?}"),
         &got,
         &want,
         1e-4,
@@ -331,15 +445,26 @@ fn check_ccv(g: &Kernels, seed: u64, mode: ccv::Mode, c: usize, level: u32) {
 #[test]
 fn winograd_fused_ccvnorm_each_mode() {
     let g = gpu();
-    check_ccv(&g, 20, ccv::Mode::Categorical, 5, 2);
-    check_ccv(&g, 21, ccv::Mode::Hierarchical, 9, 3);
-    check_ccv(&g, 22, ccv::Mode::Continuous, 6, 2);
+    for form in FORMS {
+        check_ccv(&g, form, 20, ccv::Mode::Categorical, 5, 2);
+        check_ccv(&g, form, 21, ccv::Mode::Hierarchical, 9, 3);
+        check_ccv(&g, form, 22, ccv::Mode::Continuous, 6, 2);
+    }
 }
 
 /// The whole model (the authors' widths, hierarchical CCVNorm) with every stride-1 conv3d in the
 /// Winograd form: the disparity within 1e-3 px of the PyTorch fixture, as the direct form is.
 #[test]
 fn model_in_winograd_form_matches_fixture() {
+    model_in_form(winograd::FORM);
+}
+
+#[test]
+fn model_in_three_pass_winograd_form_matches_fixture() {
+    model_in_form(winograd_split::FORM);
+}
+
+fn model_in_form(form: u32) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/categorical_hier");
     let src = ccvnorm::model::weights::SafetensorsFile::open(&dir.join("inputs_50x90.safetensors"))
         .unwrap();
@@ -380,7 +505,7 @@ fn model_in_winograd_form_matches_fixture() {
     })
     .collect();
     // l20, l22, l23, l25, l26, l28, l29, l31, l32 (l31 and l32 share a shape)
-    assert_eq!(winograd::select(&g, shapes, Default::default()), 9);
+    assert_eq!(winograd::select(&g, shapes, Default::default(), form), 9);
     let f = Frame {
         width: 90,
         height: 50,
@@ -395,6 +520,6 @@ fn model_in_winograd_form_matches_fixture() {
         .zip(&want)
         .map(|(a, b)| (a - b).abs())
         .fold(0f32, f32::max);
-    eprintln!("winograd model: max abs error {max:e} px");
+    eprintln!("winograd model (form {form}): max abs error {max:e} px");
     assert_close("winograd model disparity", &got, &want, 1e-3, 0.0, 1e-5);
 }

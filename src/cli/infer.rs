@@ -169,18 +169,27 @@ pub fn run_job(job: &InferJob) -> Result<()> {
     let mut engine = job.dev.engine(gpu.clone(), &weights)?;
     let load = t0.elapsed();
     let (wp, hp) = (w.div_ceil(32) * 32, h.div_ceil(32) * 32);
+    let scratch = engine.planned_scratch_bytes(h, w)?;
     println!(
-        "plan: {w}x{h}{}, {:.1} GMAC, about {:.0} MiB of device memory ({} activations)",
+        "plan: {w}x{h}{}, {:.1} GMAC, about {:.0} MiB of device memory ({} activations{})",
         if (wp, hp) != (w, h) {
             format!(" (padded to {wp}x{hp})")
         } else {
             String::new()
         },
         Engine::macs(&spec, h, w) as f64 / 1e9,
-        Engine::planned_peak_bytes(&spec, h, w, gpu.limits.max_buffer_size, engine.storage())
-            as f64
+        (Engine::planned_peak_bytes(&spec, h, w, gpu.limits.max_buffer_size, engine.storage())
+            + scratch) as f64
             / (1 << 20) as f64,
-        engine.storage().name()
+        engine.storage().name(),
+        if scratch > 0 {
+            format!(
+                ", {:.0} MiB Winograd scratch",
+                scratch as f64 / (1 << 20) as f64
+            )
+        } else {
+            String::new()
+        }
     );
 
     if gpu.is_cpu() {

@@ -428,6 +428,7 @@ impl Gpu {
 }
 
 /// One recorded dispatch.
+#[derive(Clone)]
 pub struct Step {
     pub label: String,
     pub kernel: Arc<Kernel>,

@@ -30,6 +30,7 @@ pub mod lidar;
 pub mod peak;
 pub mod soft_argmin;
 pub mod winograd;
+pub mod winograd_split;
 
 pub use crate::gpu::{Kernel, Step};
 pub use library::{IntoKernels, Kernels};

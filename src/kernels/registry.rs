@@ -22,6 +22,9 @@ pub mod source {
     pub const COST_PREP: &str = include_str!("../../shaders/cost_prep.wgsl");
     pub const COST_COMBINE: &str = include_str!("../../shaders/cost_combine.wgsl");
     pub const WINOGRAD3D: &str = include_str!("../../shaders/winograd3d.wgsl");
+    pub const WINO_IN: &str = include_str!("../../shaders/wino_in.wgsl");
+    pub const WINO_GEMM: &str = include_str!("../../shaders/wino_gemm.wgsl");
+    pub const WINO_OUT: &str = include_str!("../../shaders/wino_out.wgsl");
     /// Every source with its file name, for validation.
     pub const ALL: &[(&str, &str)] = &[
         ("conv2d.wgsl", CONV2D),
@@ -37,6 +40,9 @@ pub mod source {
         ("cost_prep.wgsl", COST_PREP),
         ("cost_combine.wgsl", COST_COMBINE),
         ("winograd3d.wgsl", WINOGRAD3D),
+        ("wino_in.wgsl", WINO_IN),
+        ("wino_gemm.wgsl", WINO_GEMM),
+        ("wino_out.wgsl", WINO_OUT),
     ];
 }
 
@@ -58,6 +64,20 @@ pub enum KernelKey {
     /// Stride-1 conv3d in the Winograd form ([`super::winograd`]), `ccv` as for `Conv3d`.
     Winograd3d {
         ocb: u32,
+        ccv: u32,
+        io: Io,
+    },
+    /// The three passes of the split Winograd form ([`super::winograd_split`]): input transform,
+    /// the products (`ocb` output channels times `tb` tiles per invocation, a multiple of 4), output transform with the
+    /// conv epilogue (`ccv` as for `Conv3d`).
+    WinoIn {
+        io: Io,
+    },
+    WinoGemm {
+        ocb: u32,
+        tb: u32,
+    },
+    WinoOut {
         ccv: u32,
         io: Io,
     },
@@ -226,6 +246,24 @@ impl KernelKey {
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k
             }
+            KernelKey::WinoIn { io } => {
+                let mut k = d(source::WINO_IN, "main", "ww");
+                io.defines(&mut k);
+                k
+            }
+            KernelKey::WinoGemm { ocb, tb } => {
+                let mut k = d(source::WINO_GEMM, "main", "wrw");
+                k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k.defines.push(("OCB", ocb.to_string()));
+                k.defines.push(("TB4", (tb / 4).to_string()));
+                k
+            }
+            KernelKey::WinoOut { ccv, io } => {
+                let mut k = d(source::WINO_OUT, "main", "wrww");
+                k.epilogue(ccv, 5, true);
+                io.defines(&mut k);
+                k
+            }
             KernelKey::Deconv3d { ocb, xb, ccv, io } => {
                 let mut k = d(source::DECONV3D, "main", "wrrww");
                 k.epilogue(ccv, 6, true);
@@ -342,11 +380,15 @@ mod tests {
         let id = CCV_IDENTITY;
         for (name, src) in source::ALL {
             // the identity epilogue and the CCVNorm one in each mode (ccvnorm.wgsl: always CCVNorm)
-            let b0 = if *name == "ccvnorm.wgsl" { 1 } else { 6 };
+            let b0 = match *name {
+                "ccvnorm.wgsl" => 1,
+                "wino_out.wgsl" => 5,
+                _ => 6,
+            };
             let epis: Vec<(String, u32)> = (0..3)
                 .map(|m| (source::CCV_EPILOGUE.to_string(), m))
-                .chain((b0 == 6).then(|| (id.to_string(), 0)))
-                .chain((b0 == 6).then(|| (source::CCV_HIER_EPILOGUE.to_string(), 1)))
+                .chain((b0 != 1).then(|| (id.to_string(), 0)))
+                .chain((b0 != 1).then(|| (source::CCV_HIER_EPILOGUE.to_string(), 1)))
                 .collect();
             for (((ocb4, xb, st), (epi, mode)), (ti, to)) in
                 [(1, 1, 1), (2, 4, 2), (4, 4, 1), (2, 3, 1)]
@@ -367,6 +409,8 @@ mod tests {
                     ("OCB4", format!("{ocb4}")),
                     ("XB", format!("{xb}")),
                     ("S", format!("{st}")),
+                    ("TB4", format!("{xb}")),
+                    ("OCB", format!("{}", 4 * ocb4)),
                     ("NL", format!("{}", (xb - 1) * st + 3)),
                     ("COST", format!("{}", xb % 2)),
                     (

@@ -28,15 +28,27 @@ pub fn conv3d_row_block(stride: u32, wout: u32) -> u32 {
 /// The row block value that selects the Winograd form of a stride-1 conv3d ([`super::winograd`]).
 pub const WINOGRAD_FORM: u32 = 0;
 
-/// Whether an untuned layer takes the Winograd form ([`super::winograd`]): nowhere yet. Measured on
-/// lavapipe (2-core VM, benches/kernels.rs at the 64x128 layer sizes of the authors' widths) the form is slower than the
-/// direct kernel at every model layer (l22: 2.48 s against 0.86 s; l20 and l31 alike), although it
-/// does 3.4x fewer multiplies: each transformed weight is used once per invocation, and llvmpipe's
-/// loads of the 64 distinct weight vectors per input channel and tile cost more than the saved
-/// multiply-adds (with the weight loads cut 16-fold, as a timing experiment, the kernel took 0.47 s).
-/// On other devices the tuner (`--tune`) measures both forms per layer and keeps the faster.
-pub fn winograd_default_on(_cin: u32, _din: u32, _hin: u32, _win: u32) -> bool {
-    false
+/// The row block value that selects the three-pass Winograd form ([`super::winograd_split`]); not a
+/// row block of the direct kernel either.
+pub const WINOGRAD_SPLIT_FORM: u32 = 1 << 16;
+
+/// Whether a row block value selects one of the Winograd forms rather than a direct row block.
+pub fn is_winograd_form(x: u32) -> bool {
+    x == WINOGRAD_FORM || x == WINOGRAD_SPLIT_FORM
+}
+
+/// The Winograd form an untuned stride-1 conv3d takes, if any: the three-pass form
+/// ([`super::winograd_split`]) for layers of at least 32 input channels and 4096 output tiles, else
+/// the direct kernel. Measured on lavapipe (2-core VM, `cargo bench --bench kernels`, authors'
+/// widths): at the 64x128 frame's sizes l22 (64 channels, 3072 tiles) took 153 ms in the three-pass
+/// form against 247 ms direct; at 128x256, l20 (32 channels, 98,304 tiles) 1.84 s against 2.08 s and
+/// l31 (128 channels, 192 tiles) 67 ms against 71 ms; the whole shipped model (16 channels at l20)
+/// was no faster with every layer in the form. The one-pass form ([`super::winograd`]) is slower than
+/// direct at every layer there (l22: 774 ms): each transformed weight it loads serves one multiply-add.
+/// On other devices the tuner (`--tune`) measures all three per layer and keeps the fastest.
+pub fn winograd_default(cin: u32, din: u32, hin: u32, win: u32) -> Option<u32> {
+    let tiles = din.div_ceil(2) as u64 * hin.div_ceil(2) as u64 * win.div_ceil(2) as u64;
+    (cin >= 32 && tiles >= 4096).then_some(WINOGRAD_SPLIT_FORM)
 }
 
 /// Input columns per invocation of the one-output-channel kernel (each gives four outputs per row pair).
@@ -98,11 +110,15 @@ impl TuneKey {
         }
     }
     /// The row blocks worth trying for this layer (output positions per invocation along x).
-    /// For the stride-1 conv3d layers that have a Winograd form, [`WINOGRAD_FORM`] (0) is one of them.
+    /// For the stride-1 conv3d layers that have a Winograd form, [`WINOGRAD_FORM`] (0) and
+    /// [`WINOGRAD_SPLIT_FORM`] are among them.
     pub fn candidates(&self) -> Vec<u32> {
         let width = self.width();
-        let wino = self.winograd_form().then_some(WINOGRAD_FORM);
+        let wino = self
+            .winograd_form()
+            .then_some([WINOGRAD_FORM, WINOGRAD_SPLIT_FORM]);
         wino.into_iter()
+            .flatten()
             .chain(
                 [1, 2, 4, 8]
                     .into_iter()
@@ -120,7 +136,9 @@ impl TuneKey {
         match *self {
             TuneKey::Conv3d {
                 cin, din, hin, win, ..
-            } if self.winograd_form() && winograd_default_on(cin, din, hin, win) => WINOGRAD_FORM,
+            } if self.winograd_form() => {
+                winograd_default(cin, din, hin, win).unwrap_or_else(|| self.direct_row_block())
+            }
             _ => self.direct_row_block(),
         }
     }

@@ -9,7 +9,7 @@
 //!
 //! Which form a layer runs is its row block in the tuner's table ([`super::Kernels::row_block`]):
 //! [`FORM`] (0) selects this kernel, so the tuner and its cache file choose between the two forms per
-//! layer and device exactly as between row blocks; untuned layers follow [`default_on`].
+//! layer and device exactly as between row blocks; untuned layers follow [`default_form`].
 
 use super::conv3d::Conv3dShape;
 use super::pack::{epilogue_flags, ConvSlab};
@@ -19,7 +19,7 @@ use crate::gpu::Gpu;
 
 /// The row block value that selects the Winograd form of a stride-1 conv3d, and whether an untuned
 /// layer takes it (the tuner's side: [`super::tune`]).
-pub use super::tune::{winograd_default_on as default_on, WINOGRAD_FORM as FORM};
+pub use super::tune::{winograd_default as default_form, WINOGRAD_FORM as FORM};
 
 /// Output channels per invocation.
 pub const OCB: u32 = 16;
@@ -32,17 +32,23 @@ pub fn applies(s: &Conv3dShape) -> bool {
 /// Puts every conv3d of `shapes` that has a Winograd form on it for this device, as a tuned choice
 /// would (plans recorded afterwards use it): for benches and tests that run a whole model in either
 /// form. `shapes` as the plan holds them (e.g. the `Op::Conv3d` shapes of `model::graph::Graph::build`),
-/// `io` their storage types.
+/// `io` their storage types, `form` [`FORM`] (this one-pass kernel) or
+/// [`super::winograd_split::FORM`] (the three passes).
 pub fn select(
     gpu: &Kernels,
     shapes: impl IntoIterator<Item = Conv3dShape>,
     io: super::Io,
+    form: u32,
 ) -> usize {
+    assert!(
+        super::tune::is_winograd_form(form),
+        "{form} is no Winograd form"
+    );
     let mut n = 0;
     for s in shapes {
         let key = super::conv3d::tune_key(&s, super::ocb_for(s.cout), io);
-        if applies(&s) && key.candidates().contains(&FORM) {
-            gpu.set_row_block(key, Some(FORM));
+        if applies(&s) && key.candidates().contains(&form) {
+            gpu.set_row_block(key, Some(form));
             n += 1;
         }
     }

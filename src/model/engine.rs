@@ -213,6 +213,15 @@ impl Engine {
             .peak_bytes()
     }
 
+    /// Bytes of the scratch buffer that an `h x w` plan allocates besides its activations on this
+    /// device: the layers in the three-pass Winograd form share one (0 if none takes that form).
+    pub fn planned_scratch_bytes(&self, h: u32, w: u32) -> Result<u64, GpuError> {
+        let cap = self.gpu.limits.max_buffer_size;
+        let (graph, _) =
+            super::plan::production(&self.spec, h, w, cap, self.storage == Storage::F16);
+        super::plan::scratch_need(&self.gpu, &graph, &self.weights)
+    }
+
     /// Multiply-accumulates of one `h x w` frame.
     pub fn macs(spec: &ModelSpec, h: u32, w: u32) -> u64 {
         super::plan::production(spec, h, w, u64::MAX, false)
@@ -268,7 +277,8 @@ impl Engine {
             (g, m)
         };
         // refuse before allocating anything when the plan cannot fit
-        let need = memory.peak_bytes();
+        let need =
+            memory.peak_bytes() + super::plan::scratch_need(&self.gpu, &graph, &self.weights)?;
         if let Some(avail) = self.gpu.memory_budget {
             if need > avail {
                 return Err(GpuError::TooLarge {

@@ -4,14 +4,14 @@
 //! arenas capped at the device's largest buffer. Then every op becomes dispatches, recorded once and
 //! replayed every frame in one submission.
 
+mod record3d;
+
 use super::graph::{Graph, GraphOptions, Op};
-use super::topology;
 use crate::error::{GpuError, Result};
-use crate::kernels::conv3d::Epilogue;
 use crate::kernels::Kernels;
-use crate::kernels::{
-    ccvnorm, conv2d, conv3d, costconv, deconv3d, lidar, soft_argmin, winograd, Step, TRef,
-};
+use crate::kernels::{ccvnorm, conv2d, conv3d, costconv, lidar, soft_argmin, Step, TRef};
+use record3d::record_3d;
+pub use record3d::scratch_need;
 
 /// Offsets are aligned to this (a multiple of every adapter's storage offset alignment).
 pub const ALIGN: u64 = 256;
@@ -137,6 +137,9 @@ pub struct Plan {
     pub steps: Vec<Step>,
     /// Index of the first step of each op, for per-op dumps and profiling.
     pub op_steps: Vec<std::ops::Range<usize>>,
+    /// The scratch buffer that every layer in the three-pass Winograd form uses in turn (none if no
+    /// layer takes that form): [`scratch_need`] bytes.
+    pub scratch: Option<wgpu::Buffer>,
 }
 
 impl Plan {
@@ -198,11 +201,17 @@ impl Plan {
                 elem: graph.tensors[t].elem,
             }
         };
+        let need = scratch_need(gpu, &graph, w)?;
+        let scratch = if need > 0 {
+            Some(gpu.storage("winograd.scratch", need)?)
+        } else {
+            None
+        };
         let mut steps = Vec::new();
         let mut op_steps = Vec::new();
         for op in &graph.ops {
             let start = steps.len();
-            steps.extend(record_op(gpu, op, &buf, w)?);
+            steps.extend(record_op(gpu, op, &buf, w, scratch.as_ref())?);
             op_steps.push(start..steps.len());
         }
         // the plan's pipelines (only those), compiled in parallel before the first submission
@@ -213,6 +222,7 @@ impl Plan {
             buffers,
             steps,
             op_steps,
+            scratch,
         })
     }
 }
@@ -249,16 +259,19 @@ fn fused<'b>(
 }
 
 /// Records one op's dispatches over the tensors `buf` places (a plan's, or any others of the same sizes).
+/// `scratch`: the plan's scratch buffer ([`scratch_need`] bytes) for a layer in the three-pass
+/// Winograd form; without it such a layer allocates its own.
 pub(crate) fn record_op<'b>(
     gpu: &Kernels,
     op: &Op,
     buf: &dyn Fn(usize) -> TRef<'b>,
     w: &'b DeviceWeights,
+    scratch: Option<&wgpu::Buffer>,
 ) -> Result<Vec<Step>> {
     let mut steps = Vec::new();
     match op {
         Op::Conv3d { .. } | Op::CostConv { .. } | Op::Deconv3d { .. } => {
-            steps.extend(record_3d(gpu, op, buf, w)?);
+            steps.extend(record_3d(gpu, op, buf, w, scratch)?);
         }
         Op::Conv2d {
             s,
@@ -352,128 +365,6 @@ pub(crate) fn record_op<'b>(
                 buf(*conf),
             )?);
         }
-    }
-    Ok(steps)
-}
-
-/// [`record_op`] for the 3D convs (conv, cost-volume conv, transposed conv).
-fn record_3d<'b>(
-    gpu: &Kernels,
-    op: &Op,
-    buf: &dyn Fn(usize) -> TRef<'b>,
-    w: &'b DeviceWeights,
-) -> Result<Vec<Step>> {
-    let fused = |c| fused(w, buf, c);
-    let mut steps = Vec::new();
-    match op {
-        Op::Conv3d {
-            s,
-            w: l,
-            input,
-            skip,
-            out,
-            relu,
-            ccv,
-        } => {
-            let label = format!("l{l}");
-            let ccv = ccv.map(fused);
-            let direct = &w.conv3d[topology::index(*l)];
-            let io = crate::kernels::Io::of(&buf(*input), &buf(*out));
-            match &w.winograd[topology::index(*l)] {
-                Some(wino)
-                    if winograd::applies(s)
-                        && gpu.row_block(&conv3d::tune_key(s, direct.ocb, io))
-                            == winograd::FORM =>
-                {
-                    steps.extend(winograd::record(
-                        gpu,
-                        &label,
-                        s,
-                        wino,
-                        buf(*input),
-                        skip.map(buf),
-                        buf(*out),
-                        *relu,
-                        ccv.as_ref(),
-                        false,
-                    )?)
-                }
-                _ => steps.extend(conv3d::record(
-                    gpu,
-                    &label,
-                    s,
-                    direct,
-                    buf(*input),
-                    skip.map(buf),
-                    buf(*out),
-                    Epilogue::new(*relu, ccv.as_ref()),
-                )?),
-            }
-        }
-        Op::CostConv {
-            s,
-            w: l,
-            feat,
-            maps,
-            out,
-            relu,
-            ccv,
-        } => {
-            let label = format!("l{l}");
-            let ccv = ccv.map(fused);
-            // one tap row's maps are about as large as the three input slices l20 / l22
-            // bind, so in this network the fallback only guards against other shapes
-            if costconv::fits(gpu, s) {
-                steps.extend(costconv::record(
-                    gpu,
-                    &label,
-                    s,
-                    &w.cost[topology::cost_index(*l)],
-                    buf(*feat),
-                    buf(*maps),
-                    buf(*out),
-                    Epilogue::new(*relu, ccv.as_ref()),
-                )?);
-            } else {
-                steps.extend(conv3d::record(
-                    gpu,
-                    &label,
-                    s,
-                    &w.conv3d[topology::index(*l)],
-                    buf(*feat),
-                    None,
-                    buf(*out),
-                    Epilogue::new(*relu, ccv.as_ref()),
-                )?);
-            }
-        }
-        Op::Deconv3d {
-            s,
-            w: l,
-            input,
-            skip,
-            out,
-            relu,
-            ccv,
-        } => {
-            let label = format!("l{l}");
-            let ccv = ccv.map(fused);
-            let in_place = *skip == Some(*out);
-            steps.extend(deconv3d::record(
-                gpu,
-                &label,
-                s,
-                &w.conv3d[topology::index(*l)],
-                buf(*input),
-                skip.filter(|_| !in_place).map(buf),
-                buf(*out),
-                Epilogue {
-                    in_place_skip: in_place,
-                    ..Epilogue::new(*relu, ccv.as_ref())
-                },
-            )?);
-        }
-        _ => unreachable!("not a 3D conv"),
     }
     Ok(steps)
 }

@@ -3,7 +3,8 @@
 use super::super::graph::Op;
 use super::{Engine, Frame};
 use crate::error::ModelError;
-use crate::kernels::{conv3d, deconv3d, winograd};
+use crate::kernels::tune::is_winograd_form;
+use crate::kernels::{conv3d, deconv3d};
 use crate::model::topology;
 
 /// `CCVNORM_TUNE` is set to anything but empty or `0`: tune on the first frame ([`Engine::tune`]).
@@ -47,7 +48,8 @@ impl Engine {
     /// they are faster), keeps the fastest where it beats the default heuristic by more than 3%
     /// (noise), and records the choice in the kernel library ([`Kernels::set_row_block`]), so every
     /// later plan of any engine sharing the library uses it. A stride-1 conv3d also tries its
-    /// Winograd form ([`crate::kernels::winograd`], row block 0). The outputs are the same either way
+    /// Winograd forms ([`crate::kernels::winograd`], row block 0, and [`crate::kernels::winograd_split`]).
+    /// The outputs are the same either way
     /// (each output's sum runs in the same order) except where the Winograd form is chosen, which
     /// rounds differently (well under the fixtures' 1e-3 px); only the time changes.
     pub fn tune(&mut self, f: &Frame) -> Result<Vec<TuneRow>, ModelError> {
@@ -89,19 +91,26 @@ impl Engine {
                     return Ok(t);
                 }
                 gpu.set_row_block(tk, Some(xb));
-                let steps = super::super::plan::record_op(&gpu, op, &buf, &self.weights)?;
+                let steps = super::super::plan::record_op(&gpu, op, &buf, &self.weights, None)?;
                 let t = gpu.median_run(&steps, 2)? * 1e3;
                 tried.push((xb, t));
                 Ok(t)
             };
             // the climb runs over the direct form's row blocks from its default; the Winograd form,
             // where the layer has one, is timed on its own
-            let wino = cands.contains(&winograd::FORM);
-            let cands: Vec<u32> = cands.into_iter().filter(|&x| x != winograd::FORM).collect();
+            let wino: Vec<u32> = cands
+                .iter()
+                .copied()
+                .filter(|&x| is_winograd_form(x))
+                .collect();
+            let cands: Vec<u32> = cands
+                .into_iter()
+                .filter(|&x| !is_winograd_form(x))
+                .collect();
             let direct_xb = tk.direct_row_block();
             let climb = |tried: &mut Vec<(u32, f64)>| -> Result<(), ModelError> {
-                if wino {
-                    time(winograd::FORM, tried)?;
+                for &form in &wino {
+                    time(form, tried)?;
                 }
                 let mut at = cands.iter().position(|&x| x == direct_xb).unwrap_or(0);
                 let mut t_at = time(cands[at], tried)?;

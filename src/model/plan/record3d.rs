@@ -1,0 +1,191 @@
+//! Recording the 3D convs of a plan (conv, cost-volume conv, transposed conv), with the form each
+//! conv3d takes on the device: direct, one-pass or three-pass Winograd; and the scratch buffer that
+//! the three-pass layers of a plan share.
+
+use super::super::graph::{Graph, Op};
+use super::super::topology;
+use super::{fused, DeviceWeights};
+use crate::error::Result;
+use crate::kernels::conv3d::Epilogue;
+use crate::kernels::{conv3d, costconv, deconv3d, winograd, winograd_split, Kernels, Step, TRef};
+
+/// Whether conv3d layer `l` of shape `s` runs in the three-pass Winograd form on this device (its
+/// tuned or default form), given the storage of its input and output.
+fn three_pass(
+    gpu: &Kernels,
+    w: &DeviceWeights,
+    l: u32,
+    s: &conv3d::Conv3dShape,
+    io: crate::kernels::Io,
+) -> bool {
+    w.winograd[topology::index(l)].is_some()
+        && winograd::applies(s)
+        && gpu.row_block(&conv3d::tune_key(s, w.conv3d[topology::index(l)].ocb, io))
+            == winograd_split::FORM
+}
+
+/// Bytes of the scratch buffer a plan of `graph` needs: the most that one of its layers in the
+/// three-pass Winograd form needs (they run one after the other), 0 if none takes that form.
+pub fn scratch_need(gpu: &Kernels, graph: &Graph, w: &DeviceWeights) -> Result<u64> {
+    let mut need = 0;
+    for op in &graph.ops {
+        if let Op::Conv3d {
+            s,
+            w: l,
+            input,
+            out,
+            ..
+        } = op
+        {
+            let (ie, oe) = (graph.tensors[*input].elem, graph.tensors[*out].elem);
+            let io = crate::kernels::Io {
+                in_f16: ie == 2,
+                out_f16: oe == 2,
+            };
+            if three_pass(gpu, w, *l, s, io) {
+                let ocb = w.winograd[topology::index(*l)]
+                    .as_ref()
+                    .map_or(16, |p| p.ocb);
+                need = need.max(winograd_split::scratch_need(gpu, s, ocb, (ie, oe))?);
+            }
+        }
+    }
+    Ok(need)
+}
+
+/// [`record_op`] for the 3D convs (conv, cost-volume conv, transposed conv).
+pub(super) fn record_3d<'b>(
+    gpu: &Kernels,
+    op: &Op,
+    buf: &dyn Fn(usize) -> TRef<'b>,
+    w: &'b DeviceWeights,
+    scratch: Option<&wgpu::Buffer>,
+) -> Result<Vec<Step>> {
+    let fused = |c| fused(w, buf, c);
+    let mut steps = Vec::new();
+    match op {
+        Op::Conv3d { .. } => steps.extend(record_conv3d(gpu, op, buf, w, scratch)?),
+        Op::CostConv {
+            s,
+            w: l,
+            feat,
+            maps,
+            out,
+            relu,
+            ccv,
+        } => {
+            let label = format!("l{l}");
+            let ccv = ccv.map(fused);
+            // one tap row's maps are about as large as the three input slices l20 / l22
+            // bind, so in this network the fallback only guards against other shapes
+            if costconv::fits(gpu, s) {
+                steps.extend(costconv::record(
+                    gpu,
+                    &label,
+                    s,
+                    &w.cost[topology::cost_index(*l)],
+                    buf(*feat),
+                    buf(*maps),
+                    buf(*out),
+                    Epilogue::new(*relu, ccv.as_ref()),
+                )?);
+            } else {
+                steps.extend(conv3d::record(
+                    gpu,
+                    &label,
+                    s,
+                    &w.conv3d[topology::index(*l)],
+                    buf(*feat),
+                    None,
+                    buf(*out),
+                    Epilogue::new(*relu, ccv.as_ref()),
+                )?);
+            }
+        }
+        Op::Deconv3d {
+            s,
+            w: l,
+            input,
+            skip,
+            out,
+            relu,
+            ccv,
+        } => {
+            let label = format!("l{l}");
+            let ccv = ccv.map(fused);
+            let in_place = *skip == Some(*out);
+            steps.extend(deconv3d::record(
+                gpu,
+                &label,
+                s,
+                &w.conv3d[topology::index(*l)],
+                buf(*input),
+                skip.filter(|_| !in_place).map(buf),
+                buf(*out),
+                Epilogue {
+                    in_place_skip: in_place,
+                    ..Epilogue::new(*relu, ccv.as_ref())
+                },
+            )?);
+        }
+        _ => unreachable!("not a 3D conv"),
+    }
+    Ok(steps)
+}
+
+/// A stride-1 or stride-2 conv3d in the form the device takes for it: direct, one-pass or three-pass
+/// Winograd (the tuned or default choice, [`Kernels::row_block`]).
+fn record_conv3d<'b>(
+    gpu: &Kernels,
+    op: &Op,
+    buf: &dyn Fn(usize) -> TRef<'b>,
+    w: &'b DeviceWeights,
+    scratch: Option<&wgpu::Buffer>,
+) -> Result<Vec<Step>> {
+    let Op::Conv3d {
+        s,
+        w: l,
+        input,
+        skip,
+        out,
+        relu,
+        ccv,
+    } = op
+    else {
+        unreachable!("not a conv3d")
+    };
+    let label = format!("l{l}");
+    let ccv = ccv.map(|c| fused(w, buf, c));
+    let direct = &w.conv3d[topology::index(*l)];
+    let io = crate::kernels::Io::of(&buf(*input), &buf(*out));
+    let form = gpu.row_block(&conv3d::tune_key(s, direct.ocb, io));
+    let (i, sk, o) = (buf(*input), skip.map(buf), buf(*out));
+    Ok(match &w.winograd[topology::index(*l)] {
+        Some(wino) if winograd::applies(s) && form == winograd::FORM => {
+            winograd::record(gpu, &label, s, wino, i, sk, o, *relu, ccv.as_ref(), false)?
+        }
+        Some(wino) if three_pass(gpu, w, *l, s, io) => winograd_split::record(
+            gpu,
+            &label,
+            s,
+            wino,
+            i,
+            sk,
+            o,
+            *relu,
+            ccv.as_ref(),
+            false,
+            scratch,
+        )?,
+        _ => conv3d::record(
+            gpu,
+            &label,
+            s,
+            direct,
+            i,
+            sk,
+            o,
+            Epilogue::new(*relu, ccv.as_ref()),
+        )?,
+    })
+}
