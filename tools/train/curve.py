@@ -29,6 +29,7 @@ REAL = [("kitti", "data/kitti", "kitti-velodyne", "tiles:64:0"),
         ("motorcycle", "data/middlebury-motorcycle", "middlebury", "none")]
 CURVE = os.path.join(ROOT, "weights", "learning_curve.csv")
 SERIES = ["full", "full-ema", "gcnet", "gcnet-ema"]
+HOLES_FROM = 12542  # the full run's first iteration on frames with LiDAR-free areas (train.py --holes-p)
 FIELDS = ["run", "step", "frame", "holdout", "bad_3px", "mae_px", "err_3px", "input_bad_3px"]
 
 
@@ -127,9 +128,16 @@ def plot(runs, cached):
                        label="%s: EPE px" % run)
             ax[0].plot(st, [float(r["disp_bad3"]) / 10 for r in v], "--", color=colors.get(run),
                        label="%s: bad-3 %% / 10" % run)
+        va = read_val(run, area=True)
+        if va:
+            va = sorted(va, key=lambda r: int(r["step"]))
+            ax[0].plot([int(r["step"]) for r in va], [float(r["disp_epe"]) for r in va], ":^", ms=4,
+                       color=colors.get(run), label="%s: EPE px, same scenes with LiDAR-free areas" % run)
+    ax[0].axvline(HOLES_FROM, color="gray", lw=0.8)
+    ax[0].text(HOLES_FROM, 0.2, " LiDAR-free areas\n in training", fontsize=7, color="gray", va="bottom")
     ax[0].set_title("synthetic held-out (8 frames, 256x512)")
     ax[0].set_xlabel("training iteration")
-    ax[0].legend(fontsize=8)
+    ax[0].legend(fontsize=6.5, loc="upper right")
     ax[0].grid(alpha=0.3)
     for k, (name, title, col) in enumerate([("kitti", "KITTI frame, LiDAR held out by tiles:64:0",
                                              "KITTI frame, hold-out tiles:64:0"),
