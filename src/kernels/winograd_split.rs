@@ -6,9 +6,9 @@
 //! add (`shaders/wino_out.wgsl`). Same weights as the one-pass form ([`super::winograd::upload`]), same
 //! function as [`super::conv3d`] up to rounding.
 //!
-//! The transformed input and the products of a slab live in a scratch buffer of this layer, 4 bytes
-//! per value: 64 * cin and 64 * cout (padded) values per 2x2x2 tile, 8 and 8 * cout / cin times its
-//! input activation. Slabs are runs of tile rows (D tile, H tile) sized so that each of the two stays
+//! The transformed input and the products of a slab live in a scratch buffer (a plan's layers share
+//! one: `model::plan::scratch_need`), 4 bytes per value: 64 * cin and 64 * cout (padded) values per
+//! 2x2x2 tile, 8 and 8 * cout / cin times the layer's input activation. Slabs are runs of tile rows (D tile, H tile) sized so that each of the two stays
 //! under [`SCRATCH_BUDGET`] and the storage-binding limit, and the input and output windows under the
 //! binding limit.
 //!
