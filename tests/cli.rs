@@ -995,7 +995,7 @@ fn infer_with_f16_storage() {
         ]);
         let (stdout, _) = assert_ok(&o);
         assert!(
-            stdout.contains(&format!("({storage} activations)")),
+            stdout.contains(&format!("({storage} activations")),
             "storage stated:\n{stdout}"
         );
         let plan = stdout.lines().find(|l| l.starts_with("plan:")).unwrap();
@@ -1005,12 +1005,18 @@ fn infer_with_f16_storage() {
             .and_then(|s| s.split(' ').next())
             .and_then(|s| s.parse().ok())
             .unwrap_or_else(|| panic!("planned MiB in {plan:?}"));
-        mib.push(m);
+        // the activations only: the Winograd scratch (f32 in either storage) is stated apart
+        let scratch: f64 = plan
+            .split(", ")
+            .find(|p| p.ends_with("MiB Winograd scratch)"))
+            .and_then(|p| p.split(' ').next())
+            .map_or(0.0, |s| s.parse().unwrap());
+        mib.push(m - scratch);
         disp.push(read_pfm(out.join("disparity.pfm")).unwrap().data);
     }
     assert!(
         mib[1] < 0.6 * mib[0],
-        "f16 plan {} MiB vs f32 {} MiB",
+        "f16 plan {} MiB of activations vs f32 {} MiB",
         mib[1],
         mib[0]
     );
