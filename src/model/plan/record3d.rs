@@ -7,21 +7,34 @@ use super::super::topology;
 use super::{fused, DeviceWeights};
 use crate::error::Result;
 use crate::kernels::conv3d::Epilogue;
-use crate::kernels::{conv3d, costconv, deconv3d, winograd, winograd_split, Kernels, Step, TRef};
+use crate::kernels::{
+    conv3d, costconv, deconv3d, winograd, winograd_split, Io, Kernels, PackedConv, Step, TRef,
+};
 
-/// Whether conv3d layer `l` of shape `s` runs in the three-pass Winograd form on this device (its
-/// tuned or default form), given the storage of its input and output.
-fn three_pass(
+/// The form conv3d layer `l` of shape `s` runs in on this device (its tuned or default row block),
+/// given the storage of its input and output; the Winograd forms with the layer's transformed weights.
+enum Form<'w> {
+    Direct,
+    OnePass(&'w PackedConv),
+    ThreePass(&'w PackedConv),
+}
+
+fn form<'w>(
     gpu: &Kernels,
-    w: &DeviceWeights,
+    w: &'w DeviceWeights,
     l: u32,
     s: &conv3d::Conv3dShape,
-    io: crate::kernels::Io,
-) -> bool {
-    w.winograd[topology::index(l)].is_some()
-        && winograd::applies(s)
-        && gpu.row_block(&conv3d::tune_key(s, w.conv3d[topology::index(l)].ocb, io))
-            == winograd_split::FORM
+    io: Io,
+) -> Form<'w> {
+    let i = topology::index(l);
+    let Some(wino) = w.winograd[i].as_ref().filter(|_| winograd::applies(s)) else {
+        return Form::Direct;
+    };
+    match gpu.row_block(&conv3d::tune_key(s, w.conv3d[i].ocb, io)) {
+        x if x == winograd::FORM => Form::OnePass(wino),
+        x if x == winograd_split::FORM => Form::ThreePass(wino),
+        _ => Form::Direct,
+    }
 }
 
 /// Bytes of the scratch buffer a plan of `graph` needs: the most that one of its layers in the
@@ -38,15 +51,12 @@ pub fn scratch_need(gpu: &Kernels, graph: &Graph, w: &DeviceWeights) -> Result<u
         } = op
         {
             let (ie, oe) = (graph.tensors[*input].elem, graph.tensors[*out].elem);
-            let io = crate::kernels::Io {
+            let io = Io {
                 in_f16: ie == 2,
                 out_f16: oe == 2,
             };
-            if three_pass(gpu, w, *l, s, io) {
-                let ocb = w.winograd[topology::index(*l)]
-                    .as_ref()
-                    .map_or(16, |p| p.ocb);
-                need = need.max(winograd_split::scratch_need(gpu, s, ocb, (ie, oe))?);
+            if let Form::ThreePass(wino) = form(gpu, w, *l, s, io) {
+                need = need.max(winograd_split::scratch_need(gpu, s, wino.ocb, (ie, oe))?);
             }
         }
     }
@@ -157,14 +167,12 @@ fn record_conv3d<'b>(
     let label = format!("l{l}");
     let ccv = ccv.map(|c| fused(w, buf, c));
     let direct = &w.conv3d[topology::index(*l)];
-    let io = crate::kernels::Io::of(&buf(*input), &buf(*out));
-    let form = gpu.row_block(&conv3d::tune_key(s, direct.ocb, io));
     let (i, sk, o) = (buf(*input), skip.map(buf), buf(*out));
-    Ok(match &w.winograd[topology::index(*l)] {
-        Some(wino) if winograd::applies(s) && form == winograd::FORM => {
+    Ok(match form(gpu, w, *l, s, Io::of(&i, &o)) {
+        Form::OnePass(wino) => {
             winograd::record(gpu, &label, s, wino, i, sk, o, *relu, ccv.as_ref(), false)?
         }
-        Some(wino) if three_pass(gpu, w, *l, s, io) => winograd_split::record(
+        Form::ThreePass(wino) => winograd_split::record(
             gpu,
             &label,
             s,
@@ -177,7 +185,7 @@ fn record_conv3d<'b>(
             false,
             scratch,
         )?,
-        _ => conv3d::record(
+        Form::Direct => conv3d::record(
             gpu,
             &label,
             s,
