@@ -11,7 +11,8 @@
 //! f16 storage; each f16 run is compared with the f32 run of the same file (time ratio and the
 //! largest disparity difference on the bench frame). A `:wino` suffix (after `:f16` if both) runs
 //! every stride-1 conv3d of that model in the one-pass Winograd form (kernels::winograd) instead of
-//! the default, `:wino3` in the three-pass form (kernels::winograd_split), e.g. `W W:wino3` times
+//! the default, `:wino3` in the three-pass form (kernels::winograd_split) with F(2,3) tiles, `:wino4`
+//! in the three-pass form with F(4,3) tiles, e.g. `W W:wino3` times
 //! the two interleaved; `:direct` runs every conv3d in the direct form (by default the large, wide
 //! stride-1 layers take the three-pass form: kernels::tune::winograd_default).
 //! With CCVNORM_TUNE=1 the models are then tuned for the device (Engine::tune: row blocks per layer)
@@ -74,11 +75,13 @@ fn main() {
     let mut engines = Vec::new();
     let mut outputs = Vec::new();
     for spec in &weights {
-        // `:wino` / `:wino3`: every stride-1 conv3d in the one-pass / three-pass Winograd form (for
-        // this engine's plan only)
+        // `:wino` / `:wino3` / `:wino4`: every stride-1 conv3d in the one-pass / three-pass F(2,3) /
+        // three-pass F(4,3) Winograd form (for this engine's plan only)
         // `:direct`: every conv3d in the direct form (u32::MAX here)
         let (spec_s, wino) = if let Some(p) = spec.strip_suffix(":direct") {
             (p.to_string(), Some(u32::MAX))
+        } else if let Some(p) = spec.strip_suffix(":wino4") {
+            (p.to_string(), Some(ccvnorm::kernels::winograd_split::FORM4))
         } else if let Some(p) = spec.strip_suffix(":wino3") {
             (p.to_string(), Some(ccvnorm::kernels::winograd_split::FORM))
         } else if let Some(p) = spec.strip_suffix(":wino") {
@@ -139,6 +142,7 @@ fn main() {
                         let tag = match form {
                             u32::MAX => " direct",
                             ccvnorm::kernels::winograd_split::FORM => " winograd3",
+                            ccvnorm::kernels::winograd_split::FORM4 => " winograd4",
                             _ => " winograd",
                         };
                         format!("{wpath}{tag}")

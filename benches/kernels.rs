@@ -15,9 +15,18 @@ use ccvnorm::kernels::{
 };
 use ccvnorm::model::topology::{self, Shape};
 use ccvnorm::model::{ModelSpec, Variant};
+use winograd_split::Tile;
 
+/// `BENCH_FILTER=a|b`: only the rows whose name (or kernel label, e.g. `l22 conv3d 64->64.gemm`
+/// for one pass) contains `a` or `b`.
 fn wanted(name: &str) -> bool {
-    std::env::var("BENCH_FILTER").map_or(true, |f| name.contains(&f))
+    std::env::var("BENCH_FILTER").map_or(true, |f| f.split('|').any(|p| name.contains(p)))
+}
+
+/// Whether any row of a layer named `name` is wanted: its own name, or a pass label under it.
+fn wanted_layer(name: &str) -> bool {
+    wanted(name)
+        || std::env::var("BENCH_FILTER").is_ok_and(|f| f.split('|').any(|p| p.contains(name)))
 }
 
 fn median_ms(g: &Gpu, steps: &[Step], reps: usize) -> f64 {
@@ -189,10 +198,10 @@ fn main() {
         Shape::Conv(s) => (label(l), s),
         Shape::Deconv(_) => unreachable!("l{l} is a conv"),
     };
-    let cases = [19, 20, 21, 22, 24, 31].map(conv);
+    let cases = [19, 20, 21, 22, 24, 25, 28, 31].map(conv);
     for (name, s) in cases {
         let name = name.as_str();
-        if !wanted(name) {
+        if !wanted_layer(name) {
             continue;
         }
         let wts = conv3d::Conv3dWeights::upload(
@@ -234,26 +243,46 @@ fn main() {
             if !winograd::applies(&s) {
                 continue;
             }
-            // the same layer in the Winograd form (GFLOP/s of the direct form's count, so that the
-            // two rows compare by time)
-            let ww = winograd::upload(
-                &g,
-                "w",
-                s.cout,
-                s.cin,
-                &vec![0.001; (s.cout * s.cin * 27) as usize],
-                &vec![0.0; s.cout as usize],
-            )
-            .unwrap();
-            // both forms on the same weights: one pass, then three (kept for its per-pass rows)
-            let mut st = Vec::new();
-            for (tag, three) in [("winograd", false), ("winograd3", true)] {
-                let (i, o) = (tensor(&i, elem), tensor(&o, elem));
-                st = if three {
-                    winograd_split::record(&g, name, &s, &ww, i, None, o, true, None, false, None)
-                } else {
-                    winograd::record(&g, name, &s, &ww, i, None, o, true, None, false)
-                }
+            // the same layer in the Winograd forms (GFLOP/s of the direct form's count, so that the
+            // rows compare by time)
+            let wts = |tile: Tile| {
+                tile.upload(
+                    &g,
+                    "w",
+                    s.cout,
+                    s.cin,
+                    &vec![0.001; (s.cout * s.cin * 27) as usize],
+                    &vec![0.0; s.cout as usize],
+                )
+                .unwrap()
+            };
+            let (i, o) = (tensor(&i, elem), tensor(&o, elem));
+            let st = winograd::record(&g, name, &s, &wts(Tile::F2), i, None, o, true, None, false)
+                .unwrap();
+            row(
+                &format!("{name} winograd{suffix}"),
+                median_ms(&g, &st, reps),
+                2.0 * s.macs() as f64,
+                elem as f64 * (s.in_len() + s.out_len()) as f64,
+            );
+            // the three-pass form with each tile, then its passes on their own (GFLOP/s of the
+            // products pass: the form's own multiplies; GB/s of the transforms: the activation
+            // and scratch bytes they move)
+            for (tag, tile) in [("winograd3", Tile::F2), ("winograd4", Tile::F4)] {
+                let st = winograd_split::record(
+                    &g,
+                    name,
+                    &s,
+                    &wts(tile),
+                    tile,
+                    i,
+                    None,
+                    o,
+                    true,
+                    None,
+                    false,
+                    None,
+                )
                 .unwrap();
                 row(
                     &format!("{name} {tag}{suffix}"),
@@ -261,41 +290,38 @@ fn main() {
                     2.0 * s.macs() as f64,
                     elem as f64 * (s.in_len() + s.out_len()) as f64,
                 );
-            }
-            // its passes on their own (GFLOP/s of the products pass: the form's own multiplies;
-            // GB/s of the transforms: the activation and scratch bytes they move)
-            let scratch_in = 4.0 * winograd::macs(&s) as f64 / s.cout as f64;
-            let scratch_out = 4.0 * winograd::macs(&s) as f64 / s.cin as f64;
-            for (pass, flops, bytes) in [
-                ("in", 0.0, elem as f64 * s.in_len() as f64 + scratch_in),
-                (
-                    "gemm",
-                    2.0 * winograd::macs(&s) as f64,
-                    scratch_in + scratch_out,
-                ),
-                ("out", 0.0, scratch_out + elem as f64 * s.out_len() as f64),
-            ] {
-                let tag = format!(".{pass}[");
-                let part: Vec<Step> = st
-                    .iter()
-                    .filter(|x| x.label.contains(&tag))
-                    .cloned()
-                    .collect();
-                row(
-                    &format!("{name} winograd3{suffix}  pass {pass}"),
-                    median_ms(&g, &part, reps),
-                    flops,
-                    bytes,
-                );
+                let macs = tile.macs(&s) as f64;
+                let scratch_in = 4.0 * macs / s.cout as f64;
+                let scratch_out = 4.0 * macs / s.cin as f64;
+                for (pass, flops, bytes) in [
+                    ("in", 0.0, elem as f64 * s.in_len() as f64 + scratch_in),
+                    ("gemm", 2.0 * macs, scratch_in + scratch_out),
+                    ("out", 0.0, scratch_out + elem as f64 * s.out_len() as f64),
+                ] {
+                    let tag2 = format!(".{pass}[");
+                    let part: Vec<Step> = st
+                        .iter()
+                        .filter(|x| x.label.contains(&tag2))
+                        .cloned()
+                        .collect();
+                    row(
+                        &format!("{name} {tag}{suffix}  pass {pass}"),
+                        median_ms(&g, &part, reps),
+                        flops,
+                        bytes,
+                    );
+                }
             }
         }
         if winograd::applies(&s) {
             println!(
-                "{:38} multiplies: direct {:.3} GMAC, winograd {:.3} GMAC ({:.2}x fewer; GFLOP/s above count the direct form's)",
+                "{:38} multiplies: direct {:.3} GMAC, F(2,3) {:.3} GMAC ({:.2}x fewer), F(4,3) {:.3} GMAC ({:.2}x fewer); GFLOP/s above count the direct form's",
                 "",
                 s.macs() as f64 / 1e9,
-                winograd::macs(&s) as f64 / 1e9,
-                s.macs() as f64 / winograd::macs(&s) as f64
+                Tile::F2.macs(&s) as f64 / 1e9,
+                s.macs() as f64 / Tile::F2.macs(&s) as f64,
+                Tile::F4.macs(&s) as f64 / 1e9,
+                s.macs() as f64 / Tile::F4.macs(&s) as f64
             );
         }
         if let Some(f) = s.cost {

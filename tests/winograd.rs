@@ -1,5 +1,5 @@
-//! The Winograd F(2x2x2, 3x3x3) conv3d in both forms, one pass (kernels::winograd) and three
-//! (kernels::winograd_split), against the plain CPU reference conv (and CCVNorm) on lavapipe or the
+//! The Winograd conv3d in its three forms, F(2x2x2, 3x3x3) in one pass (kernels::winograd) and in
+//! three (kernels::winograd_split), and F(4x4x4, 3x3x3) in three, against the plain CPU reference conv (and CCVNorm) on lavapipe or the
 //! GPU present: seeded random inputs, odd sizes (ragged tiles in every axis), outputs poisoned with
 //! NaN, every tiling down to one tile (row) per dispatch, f16 storage, each fused epilogue.
 
@@ -15,6 +15,7 @@ use common::ccv as ccv_case;
 use common::*;
 use rand::Rng;
 use std::path::Path;
+use winograd_split::Tile;
 
 fn shape(cin: u32, cout: u32, din: u32, hin: u32, win: u32) -> conv3d::Conv3dShape {
     conv3d::Conv3dShape {
@@ -28,8 +29,22 @@ fn shape(cin: u32, cout: u32, din: u32, hin: u32, win: u32) -> conv3d::Conv3dSha
     }
 }
 
-/// Both forms: the one-pass kernel and the three passes.
-const FORMS: [u32; 2] = [winograd::FORM, winograd_split::FORM];
+/// Every form: the one-pass kernel and the three passes with F(2,3) and F(4,3) tiles.
+const FORMS: [u32; 3] = [winograd::FORM, winograd_split::FORM, winograd_split::FORM4];
+
+/// The weights of `form`.
+fn upload_form(
+    g: &Kernels,
+    form: u32,
+    s: &conv3d::Conv3dShape,
+    w: &[f32],
+    b: &[f32],
+) -> ccvnorm::kernels::PackedConv {
+    Tile::of_form(form)
+        .unwrap_or(Tile::F2)
+        .upload(g, "wino", s.cout, s.cin, w, b)
+        .unwrap()
+}
 
 /// Records `s` in a form (the three-pass one allocating its own scratch).
 #[allow(clippy::too_many_arguments)]
@@ -46,12 +61,11 @@ fn record_form(
     ccv: Option<&ccv::Fused<'_>>,
     relu_after: bool,
 ) -> ccvnorm::error::Result<Vec<ccvnorm::kernels::Step>> {
-    if form == winograd::FORM {
-        winograd::record(g, label, s, w, input, skip, out, relu, ccv, relu_after)
-    } else {
-        winograd_split::record(
-            g, label, s, w, input, skip, out, relu, ccv, relu_after, None,
-        )
+    match Tile::of_form(form) {
+        None => winograd::record(g, label, s, w, input, skip, out, relu, ccv, relu_after),
+        Some(tile) => winograd_split::record(
+            g, label, s, w, tile, input, skip, out, relu, ccv, relu_after, None,
+        ),
     }
 }
 
@@ -64,13 +78,13 @@ fn passes(form: u32) -> usize {
     }
 }
 
-/// Checks `s` in both forms; returns the slab counts.
+/// Checks `s` in every form; returns the slab counts.
 fn check_both(
     g: &Kernels,
     seed: u64,
     s: conv3d::Conv3dShape,
     (relu, with_skip, relu_after, half): (bool, bool, bool, bool),
-) -> [usize; 2] {
+) -> [usize; 3] {
     FORMS.map(|form| check(g, form, seed, s, relu, with_skip, relu_after, half))
 }
 
@@ -117,7 +131,7 @@ fn check(
     let xb = upload_t(g, "x", &x, half);
     let sb = upload_t(g, "skip", &skip, half);
     let ob = poisoned_t(g, "out", want.len(), half);
-    let wts = winograd::upload(g, "wino", s.cout, s.cin, &w, &b).unwrap();
+    let wts = upload_form(g, form, &s, &w, &b);
     let steps = record_form(
         form,
         g,
@@ -257,12 +271,40 @@ fn winograd_split_every_tiling() {
 }
 
 #[test]
+fn winograd_f4_every_tiling() {
+    // F(4,3) tiles: 3 D tiles x 2 H tiles = 6 tile rows of 4 tiles (W = 14: the last ragged); per
+    // row 216 x 6 x 4 x 4 B = 20 KiB of transformed input and 216 x 16 (4 channels padded to 16) x
+    // 4 x 4 B = 54 KiB of products: from one dispatch per pass down to one tile row per slab
+    let s = shape(6, 4, 9, 5, 14);
+    let f4 = winograd_split::FORM4;
+    let counts: Vec<usize> = [1 << 20, 256 << 10, 128 << 10, 64 << 10]
+        .into_iter()
+        .map(|cap| check(&gpu_with(Some(cap)), f4, 7, s, true, true, false, false))
+        .collect();
+    assert_eq!(counts, [1, 2, 3, 6], "slabs per binding limit");
+    // slabs of 3 rows (165 KiB of products) that start and end inside a D tile, ReLU after the add;
+    // f16 storage
+    let g = gpu_with(Some(192 << 10));
+    assert_eq!(
+        check(&g, f4, 8, shape(3, 5, 8, 5, 14), true, true, true, false),
+        2
+    );
+    if g.shader_f16 {
+        check(&g, f4, 9, shape(3, 5, 8, 5, 14), true, true, false, true);
+    }
+}
+
+#[test]
 fn winograd_multiply_count() {
     let s = shape(64, 64, 48, 32, 64);
     assert_eq!(winograd::macs(&s) * 27, s.macs() * 8);
     // odd sizes count whole tiles
     let s = shape(2, 3, 3, 3, 3);
     assert_eq!(winograd::macs(&s), 2 * 2 * 2 * 64 * 6);
+    assert_eq!(Tile::F2.macs(&s), winograd::macs(&s));
+    assert_eq!(Tile::F4.macs(&s), 216 * 6);
+    let s = shape(64, 64, 48, 32, 64);
+    assert_eq!(Tile::F4.macs(&s) * 8, s.macs());
 }
 
 #[test]
@@ -271,12 +313,16 @@ fn tuner_form_selects_winograd_only_for_stride1_stored_inputs() {
     let k = conv3d::tune_key(&shape(16, 16, 4, 8, 8), 16, io);
     assert!(k.candidates().contains(&winograd::FORM));
     assert!(k.candidates().contains(&winograd_split::FORM));
+    assert!(k.candidates().contains(&winograd_split::FORM4));
     // untuned layers take the form winograd::default_form says: direct for this small one, the
-    // three-pass form for a wide, large one
+    // three-pass form with F(4,3) tiles for a large one, with F(2,3) tiles for a wide one of few
+    // tiles
     assert_eq!(winograd::default_form(16, 4, 8, 8), None);
     assert_eq!(k.default_row_block(), k.direct_row_block());
-    let big = conv3d::tune_key(&shape(64, 64, 48, 32, 64), 16, io);
-    assert_eq!(big.default_row_block(), winograd_split::FORM);
+    let big = conv3d::tune_key(&shape(16, 16, 48, 32, 64), 16, io);
+    assert_eq!(big.default_row_block(), winograd_split::FORM4);
+    let wide = conv3d::tune_key(&shape(128, 128, 6, 4, 8), 16, io);
+    assert_eq!(wide.default_row_block(), winograd_split::FORM);
     let s2 = conv3d::Conv3dShape {
         stride: 2,
         ..shape(16, 16, 4, 8, 8)
@@ -289,6 +335,7 @@ fn tuner_form_selects_winograd_only_for_stride1_stored_inputs() {
         let k = conv3d::tune_key(&s, 16, io);
         assert!(!k.candidates().contains(&winograd::FORM), "{s:?}");
         assert!(!k.candidates().contains(&winograd_split::FORM), "{s:?}");
+        assert!(!k.candidates().contains(&winograd_split::FORM4), "{s:?}");
         assert_ne!(k.default_row_block(), winograd::FORM, "{s:?}");
     }
     assert!(matches!(k, TuneKey::Conv3d { .. }));
@@ -413,7 +460,7 @@ fn check_ccv(g: &Kernels, form: u32, seed: u64, mode: ccv::Mode, c: usize, level
     let xb = g.upload("x", &x).unwrap();
     let sb = g.upload("skip", &skip).unwrap();
     let ob = poisoned(g, "out", want.len());
-    let wts = winograd::upload(g, "wino", s.cout, s.cin, &wt, &bias).unwrap();
+    let wts = upload_form(g, form, &s, &wt, &bias);
     steps.extend(
         record_form(
             form,
@@ -462,6 +509,11 @@ fn model_in_winograd_form_matches_fixture() {
 #[test]
 fn model_in_three_pass_winograd_form_matches_fixture() {
     model_in_form(winograd_split::FORM);
+}
+
+#[test]
+fn model_in_three_pass_f4_winograd_form_matches_fixture() {
+    model_in_form(winograd_split::FORM4);
 }
 
 fn model_in_form(form: u32) {

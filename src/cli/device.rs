@@ -143,12 +143,14 @@ impl DeviceArgs {
 
 /// The table of what tuning measured (printed by `infer --tune`).
 pub fn print_tune_report(rows: &[ccvnorm::model::TuneRow]) {
-    println!("tuning (row block = x positions per invocation, W / W3 = the one-pass / three-pass Winograd form; default -> chosen):");
+    println!("tuning (row block = x positions per invocation, W / W3 / W4 = the one-pass / three-pass F(2,3) / three-pass F(4,3) Winograd form; default -> chosen):");
     let xb = |x: u32| {
         if x == ccvnorm::kernels::winograd::FORM {
             "W".to_string()
         } else if x == ccvnorm::kernels::winograd_split::FORM {
             "W3".to_string()
+        } else if x == ccvnorm::kernels::winograd_split::FORM4 {
+            "W4".to_string()
         } else {
             x.to_string()
         }

@@ -25,6 +25,8 @@ pub mod source {
     pub const WINO_IN: &str = include_str!("../../shaders/wino_in.wgsl");
     pub const WINO_GEMM: &str = include_str!("../../shaders/wino_gemm.wgsl");
     pub const WINO_OUT: &str = include_str!("../../shaders/wino_out.wgsl");
+    pub const WINO4_IN: &str = include_str!("../../shaders/wino4_in.wgsl");
+    pub const WINO4_OUT: &str = include_str!("../../shaders/wino4_out.wgsl");
     /// Every source with its file name, for validation.
     pub const ALL: &[(&str, &str)] = &[
         ("conv2d.wgsl", CONV2D),
@@ -43,6 +45,8 @@ pub mod source {
         ("wino_in.wgsl", WINO_IN),
         ("wino_gemm.wgsl", WINO_GEMM),
         ("wino_out.wgsl", WINO_OUT),
+        ("wino4_in.wgsl", WINO4_IN),
+        ("wino4_out.wgsl", WINO4_OUT),
     ];
 }
 
@@ -67,19 +71,25 @@ pub enum KernelKey {
         ccv: u32,
         io: Io,
     },
-    /// The three passes of the split Winograd form ([`super::winograd_split`]): input transform,
-    /// the products (`ocb` output channels times `tb` tiles per invocation, a multiple of 4), output transform with the
-    /// conv epilogue (`ccv` as for `Conv3d`).
+    /// The three passes of the split Winograd form ([`super::winograd_split`]) F(m, 3), `m` = 2 or 4
+    /// outputs per tile and axis: input transform, the products (`ocb` output channels times `tb`
+    /// tiles per invocation, a multiple of 4), output transform with the conv epilogue (`ccv` as for
+    /// `Conv3d`).
     WinoIn {
         io: Io,
+        m: u32,
     },
     WinoGemm {
         ocb: u32,
         tb: u32,
+        m: u32,
+        /// workgroup size (a power of two up to [`super::WG`]: smaller for slabs of few tiles)
+        wg: u32,
     },
     WinoOut {
         ccv: u32,
         io: Io,
+        m: u32,
     },
     Deconv3d {
         ocb: u32,
@@ -246,20 +256,32 @@ impl KernelKey {
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k
             }
-            KernelKey::WinoIn { io } => {
-                let mut k = d(source::WINO_IN, "main", "ww");
+            KernelKey::WinoIn { io, m } => {
+                let src = if m == 4 {
+                    source::WINO4_IN
+                } else {
+                    source::WINO_IN
+                };
+                let mut k = d(src, "main", "ww");
                 io.defines(&mut k);
                 k
             }
-            KernelKey::WinoGemm { ocb, tb } => {
+            KernelKey::WinoGemm { ocb, tb, m, wg } => {
                 let mut k = d(source::WINO_GEMM, "main", "wrw");
+                k.defines[0].1 = wg.to_string();
+                k.defines.push(("QA", ((m + 2) * (m + 2)).to_string()));
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k.defines.push(("OCB", ocb.to_string()));
                 k.defines.push(("TB4", (tb / 4).to_string()));
                 k
             }
-            KernelKey::WinoOut { ccv, io } => {
-                let mut k = d(source::WINO_OUT, "main", "wrww");
+            KernelKey::WinoOut { ccv, io, m } => {
+                let src = if m == 4 {
+                    source::WINO4_OUT
+                } else {
+                    source::WINO_OUT
+                };
+                let mut k = d(src, "main", "wrww");
                 k.epilogue(ccv, 5, true);
                 io.defines(&mut k);
                 k

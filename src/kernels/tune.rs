@@ -32,23 +32,34 @@ pub const WINOGRAD_FORM: u32 = 0;
 /// row block of the direct kernel either.
 pub const WINOGRAD_SPLIT_FORM: u32 = 1 << 16;
 
+/// The row block value that selects the three-pass form with F(4x4x4, 3x3x3) tiles.
+pub const WINOGRAD_SPLIT4_FORM: u32 = 1 << 17;
+
 /// Whether a row block value selects one of the Winograd forms rather than a direct row block.
 pub fn is_winograd_form(x: u32) -> bool {
-    x == WINOGRAD_FORM || x == WINOGRAD_SPLIT_FORM
+    x == WINOGRAD_FORM || x == WINOGRAD_SPLIT_FORM || x == WINOGRAD_SPLIT4_FORM
 }
 
-/// The Winograd form an untuned stride-1 conv3d takes, if any: the three-pass form
-/// ([`super::winograd_split`]) for layers of at least 32 input channels and 4096 output tiles, else
-/// the direct kernel. Measured on lavapipe (2-core VM, `cargo bench --bench kernels`, authors'
-/// widths): at the 64x128 frame's sizes l22 (64 channels, 3072 tiles) took 153 ms in the three-pass
-/// form against 247 ms direct; at 128x256, l20 (32 channels, 98,304 tiles) 1.84 s against 2.08 s and
-/// l31 (128 channels, 192 tiles) 67 ms against 71 ms; the whole shipped model (16 channels at l20)
-/// was no faster with every layer in the form. The one-pass form ([`super::winograd`]) is slower than
-/// direct at every layer there (l22: 774 ms): each transformed weight it loads serves one multiply-add.
-/// On other devices the tuner (`--tune`) measures all three per layer and keeps the fastest.
+/// The Winograd form an untuned stride-1 conv3d takes, if any: the three-pass form with F(4,3)
+/// tiles for layers of at least 16 input channels and 16 such tiles, else with F(2,3) tiles for
+/// layers of at least 32 input channels; the direct kernel for the others. Measured on lavapipe (2-core VM,
+/// `cargo bench --bench kernels -- 128 256`, authors' widths; direct / F(2,3) three passes / F(4,3)
+/// three passes): l20 (32 channels, 12,288 F(4,3) tiles) 2.32 / 2.40 / 1.06 s, l22 (64, 1,536)
+/// 1.54 s / 934 / 347 ms, l25 (64, 192) 125 / 104 / 50 ms, l28 (64, 24) 51 / 15 / 11 ms, l31
+/// (128, 4 F(4,3) tiles, 24 F(2,3) tiles) 77 / 10.7 / 42.5 ms; end to end, the shipped model
+/// (16 channels at l20) took 2.67 s all direct, 2.67 s all F(2,3) and 1.79 s all F(4,3). The one-pass form
+/// ([`super::winograd`]) is slower than direct at every layer there (l22: 3.4 s): each transformed
+/// weight it loads serves one multiply-add. On other devices the tuner (`--tune`) measures every
+/// form per layer and keeps the fastest.
 pub fn winograd_default(cin: u32, din: u32, hin: u32, win: u32) -> Option<u32> {
-    let tiles = din.div_ceil(2) as u64 * hin.div_ceil(2) as u64 * win.div_ceil(2) as u64;
-    (cin >= 32 && tiles >= 4096).then_some(WINOGRAD_SPLIT_FORM)
+    let tiles4 = din.div_ceil(4) as u64 * hin.div_ceil(4) as u64 * win.div_ceil(4) as u64;
+    if cin >= 16 && tiles4 >= 16 {
+        Some(WINOGRAD_SPLIT4_FORM)
+    } else if cin >= 32 {
+        Some(WINOGRAD_SPLIT_FORM)
+    } else {
+        None
+    }
 }
 
 /// Input columns per invocation of the one-output-channel kernel (each gives four outputs per row pair).
@@ -114,9 +125,11 @@ impl TuneKey {
     /// [`WINOGRAD_SPLIT_FORM`] are among them.
     pub fn candidates(&self) -> Vec<u32> {
         let width = self.width();
-        let wino = self
-            .winograd_form()
-            .then_some([WINOGRAD_FORM, WINOGRAD_SPLIT_FORM]);
+        let wino = self.winograd_form().then_some([
+            WINOGRAD_FORM,
+            WINOGRAD_SPLIT_FORM,
+            WINOGRAD_SPLIT4_FORM,
+        ]);
         wino.into_iter()
             .flatten()
             .chain(

@@ -70,30 +70,56 @@ const G: [[f64; 3]; 4] = [
     [0.0, 0.0, 1.0],
 ];
 
-/// Transforms PyTorch conv3d weights `[cout][cin][3][3][3]` into U = G g G^T along each axis, laid out
-/// `[4 (D)][cin][16 (H*4+W)][cout padded to ocb]` (in f64, rounded once to f32).
+/// G of F(4,3) for the interpolation points 0, 1, -1, 1/2, -2 and infinity (`shaders/wino4_in.wgsl`
+/// says why these): the 6 transformed taps.
+const G4: [[f64; 3]; 6] = [
+    [1.0, 0.0, 0.0],
+    [1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0],
+    [-1.0 / 3.0, 1.0 / 3.0, -1.0 / 3.0],
+    [-16.0 / 15.0, -8.0 / 15.0, -4.0 / 15.0],
+    [1.0 / 15.0, -2.0 / 15.0, 4.0 / 15.0],
+    [0.0, 0.0, 1.0],
+];
+
+/// Transforms PyTorch conv3d weights `[cout][cin][3][3][3]` into U = G g G^T along each axis for
+/// F(2,3), laid out `[4 (D)][cin][16 (H*4+W)][cout padded to ocb]` (in f64, rounded once to f32).
 pub fn transform_weights(w: &[f32], cout: usize, cin: usize, ocb: usize) -> Vec<f32> {
+    transform_with(&G, w, cout, cin, ocb)
+}
+
+/// [`transform_weights`] for F(4,3): `[6 (D)][cin][36 (H*6+W)][cout padded to ocb]`.
+pub fn transform_weights4(w: &[f32], cout: usize, cin: usize, ocb: usize) -> Vec<f32> {
+    transform_with(&G4, w, cout, cin, ocb)
+}
+
+fn transform_with<const N: usize>(
+    g3: &[[f64; 3]; N],
+    w: &[f32],
+    cout: usize,
+    cin: usize,
+    ocb: usize,
+) -> Vec<f32> {
     assert_eq!(w.len(), cout * cin * 27, "weight size");
     let cp = cout.div_ceil(ocb) * ocb;
-    let mut out = vec![0.0f32; 64 * cin * cp];
+    let mut out = vec![0.0f32; N * N * N * cin * cp];
     for o in 0..cout {
         for i in 0..cin {
             let g = &w[(o * cin + i) * 27..][..27];
-            for a in 0..4 {
-                for b in 0..4 {
-                    for c in 0..4 {
+            for a in 0..N {
+                for b in 0..N {
+                    for c in 0..N {
                         let mut u = 0.0f64;
                         for kd in 0..3 {
                             for kh in 0..3 {
                                 for kw in 0..3 {
-                                    u += G[a][kd]
-                                        * G[b][kh]
-                                        * G[c][kw]
+                                    u += g3[a][kd]
+                                        * g3[b][kh]
+                                        * g3[c][kw]
                                         * g[kd * 9 + kh * 3 + kw] as f64;
                                 }
                             }
                         }
-                        out[((a * cin + i) * 16 + b * 4 + c) * cp + o] = u as f32;
+                        out[((a * cin + i) * N * N + b * N + c) * cp + o] = u as f32;
                     }
                 }
             }
@@ -111,9 +137,18 @@ pub fn upload(
     weight: &[f32],
     bias: &[f32],
 ) -> Result<PackedConv> {
-    let u = transform_weights(weight, cout as usize, cin as usize, OCB as usize);
+    upload_transformed(
+        gpu,
+        label,
+        &transform_weights(weight, cout as usize, cin as usize, OCB as usize),
+        bias,
+    )
+}
+
+/// Uploads weights transformed by [`transform_weights`] or [`transform_weights4`], and the bias.
+pub fn upload_transformed(gpu: &Gpu, label: &str, u: &[f32], bias: &[f32]) -> Result<PackedConv> {
     Ok(PackedConv {
-        weight: gpu.upload(&format!("{label}.winograd"), &u)?,
+        weight: gpu.upload(&format!("{label}.winograd"), u)?,
         bias: gpu.upload(
             &format!("{label}.winograd.bias"),
             &super::pad_bias(bias, OCB as usize),

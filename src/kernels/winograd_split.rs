@@ -1,18 +1,24 @@
-//! Conv3d 3x3x3 stride 1 (pad 1) by Winograd F(2x2x2, 3x3x3) in three passes, the form of a batched
-//! matrix product: the input transform of every tile (`shaders/wino_in.wgsl`), 64 independent products
-//! of the transformed input by the transformed weights summed over input channels
-//! (`shaders/wino_gemm.wgsl`, register-blocked over tiles and output channels, so each loaded weight
-//! serves several tiles), and the output transform with the conv3d epilogue: bias, CCVNorm, ReLU, skip
-//! add (`shaders/wino_out.wgsl`). Same weights as the one-pass form ([`super::winograd::upload`]), same
-//! function as [`super::conv3d`] up to rounding.
+//! Conv3d 3x3x3 stride 1 (pad 1) by Winograd F(m x m x m, 3x3x3) in three passes, the form of a
+//! batched matrix product, for two tile sizes ([`Tile`]): F(2,3) (m = 2, 4x4x4 transformed tiles) and
+//! F(4,3) (m = 4, 6x6x6). The passes: the input transform of every tile (`shaders/wino_in.wgsl`,
+//! `wino4_in.wgsl`), n^3 (n = m + 2) independent products of the transformed input by the transformed
+//! weights summed over input channels (`shaders/wino_gemm.wgsl`, register-blocked over tiles and
+//! output channels, so each loaded weight serves several tiles), and the output transform with the
+//! conv3d epilogue: bias, CCVNorm, ReLU, skip add (`shaders/wino_out.wgsl`, `wino4_out.wgsl`). F(2,3)
+//! takes the one-pass form's weights ([`super::winograd::upload`]), F(4,3) its own ([`upload`]); both
+//! compute the function of [`super::conv3d`] up to rounding (F(4,3)'s transforms have coefficients up
+//! to 8 and 1/24, so it rounds a few times more than F(2,3)'s 0, ±1, ±1/2).
 //!
-//! The transformed input and the products of a slab live in a scratch buffer (a plan's layers share
-//! one: `model::plan::scratch_need`), 4 bytes per value: 64 * cin and 64 * cout (padded) values per
-//! 2x2x2 tile, 8 and 8 * cout / cin times the layer's input activation. Slabs are runs of tile rows (D tile, H tile) sized so that each of the two stays
-//! under [`SCRATCH_BUDGET`] and the storage-binding limit, and the input and output windows under the
-//! binding limit.
+//! Multiplies per output, input and output channel: 27 direct, 64 / 8 = 8 for F(2,3), 216 / 64 = 3.375
+//! for F(4,3). The transformed input and the products of a slab live in a scratch buffer (a plan's
+//! layers share one: `model::plan::scratch_need`), 4 bytes per value: n^3 * cin and n^3 * cout
+//! (padded) values per tile, 8 (F(2,3)) or 3.375 (F(4,3)) times the layer's input activation and
+//! that times cout / cin. Slabs are runs of tile rows (D tile, H tile) sized so that each of the two
+//! stays under [`SCRATCH_BUDGET`] and the storage-binding limit, and the input and output windows
+//! under the binding limit.
 //!
-//! Which form a layer runs is its row block in the tuner's table: [`FORM`] selects this one.
+//! Which form a layer runs is its row block in the tuner's table: [`FORM`] selects F(2,3) in this
+//! form, [`FORM4`] F(4,3).
 
 use super::conv3d::Conv3dShape;
 use super::pack::epilogue_flags;
@@ -20,8 +26,80 @@ use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, PackedConv, 
 use crate::error::Result;
 use crate::gpu::BufRange;
 
-/// The row block value that selects this form of a stride-1 conv3d (the tuner's side: [`super::tune`]).
-pub use super::tune::WINOGRAD_SPLIT_FORM as FORM;
+/// The row block values that select this form of a stride-1 conv3d with F(2,3) and F(4,3) tiles (the
+/// tuner's side: [`super::tune`]).
+pub use super::tune::{WINOGRAD_SPLIT4_FORM as FORM4, WINOGRAD_SPLIT_FORM as FORM};
+
+/// The tile of the three-pass form: F(2x2x2, 3x3x3) or F(4x4x4, 3x3x3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Tile {
+    F2,
+    F4,
+}
+
+impl Tile {
+    /// Outputs per tile along each axis.
+    pub fn m(self) -> u32 {
+        match self {
+            Tile::F2 => 2,
+            Tile::F4 => 4,
+        }
+    }
+    /// Transformed values per tile (n^3, n = m + 2): the number of products of the middle pass.
+    pub fn positions(self) -> u32 {
+        (self.m() + 2).pow(3)
+    }
+    /// The row block value of the tuner's table that selects this tile ([`FORM`], [`FORM4`]).
+    pub fn form(self) -> u32 {
+        match self {
+            Tile::F2 => FORM,
+            Tile::F4 => FORM4,
+        }
+    }
+    /// The tile a row block value selects, if it selects this form.
+    pub fn of_form(x: u32) -> Option<Tile> {
+        [Tile::F2, Tile::F4].into_iter().find(|t| t.form() == x)
+    }
+    /// Multiplies of the products pass: `positions` per tile per input and output channel.
+    pub fn macs(self, s: &Conv3dShape) -> u64 {
+        let t = |n: u32| n.div_ceil(self.m()) as u64;
+        t(s.din) * t(s.hin) * t(s.win) * self.positions() as u64 * s.cin as u64 * s.cout as u64
+    }
+    /// The weights transformed for this tile (`[cout][cin][27]`, batch norm folded), on the device.
+    pub fn upload(
+        self,
+        gpu: &crate::gpu::Gpu,
+        label: &str,
+        cout: u32,
+        cin: u32,
+        weight: &[f32],
+        bias: &[f32],
+    ) -> Result<PackedConv> {
+        match self {
+            Tile::F2 => super::winograd::upload(gpu, label, cout, cin, weight, bias),
+            Tile::F4 => upload(gpu, label, cout, cin, weight, bias),
+        }
+    }
+}
+
+/// Uploads conv3d weights `[cout][cin][27]` (batch norm folded) transformed for F(4,3)
+/// ([`super::winograd::transform_weights4`]), and the bias.
+pub fn upload(
+    gpu: &crate::gpu::Gpu,
+    label: &str,
+    cout: u32,
+    cin: u32,
+    weight: &[f32],
+    bias: &[f32],
+) -> Result<PackedConv> {
+    let u = super::winograd::transform_weights4(
+        weight,
+        cout as usize,
+        cin as usize,
+        super::winograd::OCB as usize,
+    );
+    super::winograd::upload_transformed(gpu, &format!("{label}.f4"), &u, bias)
+}
 
 /// Output channels per invocation of the product pass, and tiles per invocation (a multiple of 4: the
 /// pass loads and stores vec4s of consecutive tiles).
@@ -30,7 +108,7 @@ pub const TB: u32 = 8;
 
 /// The most bytes of transformed input, and of products, one slab keeps (each; the binding limit
 /// also applies).
-pub const SCRATCH_BUDGET: u64 = 16 << 20;
+pub const SCRATCH_BUDGET: u64 = 32 << 20;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -83,10 +161,11 @@ fn padded(ntile: u64) -> u64 {
 }
 
 /// Bytes of transformed input and of products for `ntile` tiles (each padded to the binding alignment).
-fn scratch_bytes(gpu: &Kernels, s: &Conv3dShape, coutp: u32, ntile: u64) -> (u64, u64) {
+fn scratch_bytes(gpu: &Kernels, s: &Conv3dShape, tile: Tile, coutp: u32, ntile: u64) -> (u64, u64) {
     let a = gpu.limits.min_storage_buffer_offset_alignment as u64;
-    let v = (64 * s.cin as u64 * padded(ntile) * 4).div_ceil(a) * a;
-    let m = (64 * coutp as u64 * padded(ntile) * 4).div_ceil(a) * a;
+    let q = tile.positions() as u64;
+    let v = (q * s.cin as u64 * padded(ntile) * 4).div_ceil(a) * a;
+    let m = (q * coutp as u64 * padded(ntile) * 4).div_ceil(a) * a;
     (v, m)
 }
 
@@ -95,6 +174,8 @@ fn scratch_bytes(gpu: &Kernels, s: &Conv3dShape, coutp: u32, ntile: u64) -> (u64
 /// the input and the output.
 struct SlabPlan {
     rows: Vec<(u32, u32)>,
+    /// tiles of the largest slab
+    most: u32,
     vbytes: u64,
     mbytes: u64,
 }
@@ -103,71 +184,120 @@ fn slab_plan(
     gpu: &Kernels,
     label: &str,
     s: &Conv3dShape,
+    tile: Tile,
     ocb: u32,
     (in_elem, out_elem): (u64, u64),
 ) -> Result<SlabPlan> {
-    let (ntx, nty, ntz) = (s.win.div_ceil(2), s.hin.div_ceil(2), s.din.div_ceil(2));
+    let m = tile.m();
+    let (ntx, nty, ntz) = (s.win.div_ceil(m), s.hin.div_ceil(m), s.din.div_ceil(m));
     let coutp = s.cout.div_ceil(ocb) * ocb;
-    let (in_range, out_range) = ranges(s);
+    let (in_range, out_range) = ranges(s, m);
     let budget = SCRATCH_BUDGET.min(gpu.max_binding);
     let fits = |r0: u32, nr: u32| {
         let (a, b) = out_range(r0, nr);
         let (c, d) = in_range(r0, nr);
-        let (v, m) = scratch_bytes(gpu, s, coutp, nr as u64 * ntx as u64);
+        let (v, p) = scratch_bytes(gpu, s, tile, coutp, nr as u64 * ntx as u64);
         window_bytes(gpu, a, b, out_elem) <= gpu.max_binding
             && window_bytes(gpu, c, d, in_elem) <= gpu.max_binding
             && v <= budget
-            && m <= budget
+            && p <= budget
     };
-    let rows = slabs(ntz * nty, fits).ok_or_else(|| {
-        let (v, m) = scratch_bytes(gpu, s, coutp, ntx as u64);
-        binding_error(gpu, label, v.max(m))
-    })?;
+    let n = ntz * nty;
+    let rows = aligned_rows(n, ntx, &fits)
+        .or_else(|| slabs(n, fits))
+        .ok_or_else(|| {
+            let (v, p) = scratch_bytes(gpu, s, tile, coutp, ntx as u64);
+            binding_error(gpu, label, v.max(p))
+        })?;
     let most = rows.iter().map(|&(_, nr)| nr).max().unwrap_or(1) as u64 * ntx as u64;
-    let (vbytes, mbytes) = scratch_bytes(gpu, s, coutp, most);
+    let (vbytes, mbytes) = scratch_bytes(gpu, s, tile, coutp, most);
     Ok(SlabPlan {
         rows,
+        most: most as u32,
         vbytes,
         mbytes,
     })
 }
 
-/// The element ranges of the input and of the output that the tile rows `r0 .. r0 + nr` read and
-/// write (whole D slices: a slab's rows may start and end inside a D tile).
+/// Tiles one workgroup of the products pass covers.
+const GEMM_TILES: u32 = super::WG * TB;
+
+/// The workgroup size of the products pass for slabs of at most `ntile` tiles: the smallest power of
+/// two from 8 (lavapipe's SIMD width) to [`super::WG`] whose workgroup covers them, so that a layer of
+/// few tiles (the 1/16 and 1/32 resolution layers, and F(4,3) tiles) does not leave most lanes of its
+/// one workgroup per position and channel block idle.
+fn gemm_wg(ntile: u32) -> u32 {
+    ntile.div_ceil(TB).next_power_of_two().clamp(8, super::WG)
+}
+
+/// Slabs of `n` tile rows of `ntx` tiles whose tile count fills whole workgroups of the products pass
+/// where a slab holds more than one workgroup's tiles: of the row counts from half the largest that
+/// fits up to it, the one that leaves the fewest lanes of its last workgroup idle (l20 at 128x256 in
+/// F(4,3) tiles: 16 rows of 32 tiles, one full workgroup, instead of 18 rows, two workgroups 56% live).
+/// Runs of that many rows, the last shorter; None where a slab is smaller than one workgroup (then
+/// [`slabs`] sizes them evenly) or a run does not fit.
+fn aligned_rows(n: u32, ntx: u32, fits: &impl Fn(u32, u32) -> bool) -> Option<Vec<(u32, u32)>> {
+    let most = (1..=n).take_while(|&nr| fits(0, nr)).last()?;
+    if most * ntx <= GEMM_TILES {
+        return None;
+    }
+    let live = |nr: u32| (nr * ntx) as f64 / ((nr * ntx).div_ceil(GEMM_TILES) * GEMM_TILES) as f64;
+    // max_by keeps the last of equals: the most rows
+    let best = (most.div_ceil(2)..=most).max_by(|&a, &b| live(a).total_cmp(&live(b)))?;
+    let rows: Vec<(u32, u32)> = (0..n)
+        .step_by(best as usize)
+        .map(|r0| (r0, best.min(n - r0)))
+        .collect();
+    rows.iter().all(|&(r0, nr)| fits(r0, nr)).then_some(rows)
+}
+
+/// The element ranges of the input and of the output that the tile rows `r0 .. r0 + nr` of tiles of
+/// `m` outputs per axis read and write (whole D slices: a slab's rows may start and end inside a D
+/// tile).
 #[allow(clippy::type_complexity)]
 fn ranges(
     s: &Conv3dShape,
+    m: u32,
 ) -> (
     impl Fn(u32, u32) -> (u64, u64) + '_,
     impl Fn(u32, u32) -> (u64, u64) + '_,
 ) {
-    let nty = s.hin.div_ceil(2);
+    let nty = s.hin.div_ceil(m);
     let plane = s.cout as u64 * s.hin as u64 * s.win as u64;
     let in_plane = s.cin as u64 * s.hin as u64 * s.win as u64;
     let tz = move |r0: u32, nr: u32| (r0 / nty, (r0 + nr - 1) / nty + 1);
     let in_range = move |r0: u32, nr: u32| {
         let (z0, z1) = tz(r0, nr);
-        let lo = (2 * z0 as i64 - 1).max(0) as u64;
-        let hi = (2 * z1 as u64 + 1).min(s.din as u64);
+        let lo = (m as i64 * z0 as i64 - 1).max(0) as u64;
+        let hi = (m as u64 * z1 as u64 + 1).min(s.din as u64);
         (lo * in_plane, hi * in_plane)
     };
     let out_range = move |r0: u32, nr: u32| {
         let (z0, z1) = tz(r0, nr);
-        (2 * z0 as u64 * plane, (2 * z1).min(s.din) as u64 * plane)
+        (
+            m as u64 * z0 as u64 * plane,
+            (m * z1).min(s.din) as u64 * plane,
+        )
     };
     (in_range, out_range)
 }
 
 /// Scratch bytes the layer needs (one buffer, reused by its slabs, and shareable by every layer of a
 /// plan that runs one after the other): see [`record`].
-pub fn scratch_need(gpu: &Kernels, s: &Conv3dShape, ocb: u32, elems: (u64, u64)) -> Result<u64> {
-    let p = slab_plan(gpu, "winograd3", s, ocb, elems)?;
+pub fn scratch_need(
+    gpu: &Kernels,
+    s: &Conv3dShape,
+    tile: Tile,
+    ocb: u32,
+    elems: (u64, u64),
+) -> Result<u64> {
+    let p = slab_plan(gpu, "winograd3", s, tile, ocb, elems)?;
     Ok(p.vbytes + p.mbytes)
 }
 
 /// Records the dispatches of one stride-1 conv3d in the three-pass Winograd form:
 /// `out = relu?(ccv?(conv(input) + bias)) (+ skip)`, with `relu_after` as in
-/// [`super::conv3d::record_with`]. `w` from [`super::winograd::upload`]. `scratch`: at least
+/// [`super::conv3d::record_with`]. `w` from [`Tile::upload`] for `tile`. `scratch`: at least
 /// [`scratch_need`] bytes whose contents before and after are of no use (the layers of one plan share
 /// one); without it the layer allocates its own.
 #[allow(clippy::too_many_arguments)]
@@ -176,6 +306,7 @@ pub fn record(
     label: &str,
     s: &Conv3dShape,
     w: &PackedConv,
+    tile: Tile,
     input: TRef<'_>,
     skip: Option<TRef<'_>>,
     out: TRef<'_>,
@@ -188,7 +319,14 @@ pub fn record(
         super::winograd::applies(s),
         "{label}: no Winograd form for {s:?}"
     );
-    let plan = slab_plan(gpu, label, s, w.ocb, (input.elem, out.elem))?;
+    // weights transformed for another tile would be read out of place: their sizes differ
+    let coutp = s.cout.div_ceil(w.ocb) * w.ocb;
+    assert_eq!(
+        w.weight.size(),
+        tile.positions() as u64 * s.cin as u64 * coutp as u64 * 4,
+        "{label}: weights not transformed for {tile:?}"
+    );
+    let plan = slab_plan(gpu, label, s, tile, w.ocb, (input.elem, out.elem))?;
     let need = plan.vbytes + plan.mbytes;
     let own;
     let scratch = match scratch {
@@ -216,12 +354,19 @@ pub fn record(
         out,
         ccv,
         flags: epilogue_flags(relu, relu_after, skip.is_some()),
+        tile,
         keys: [
-            KernelKey::WinoIn { io },
-            KernelKey::WinoGemm { ocb: OCB, tb: TB },
+            KernelKey::WinoIn { io, m: tile.m() },
+            KernelKey::WinoGemm {
+                ocb: OCB,
+                tb: TB,
+                m: tile.m(),
+                wg: gemm_wg(plan.most),
+            },
             KernelKey::WinoOut {
                 ccv: super::ccvnorm::Fused::key(ccv),
                 io,
+                m: tile.m(),
             },
         ],
         scratch,
@@ -245,6 +390,7 @@ struct Layer<'a> {
     out: TRef<'a>,
     ccv: Option<&'a super::ccvnorm::Fused<'a>>,
     flags: u32,
+    tile: Tile,
     /// input transform, products, output transform
     keys: [KernelKey; 3],
     scratch: &'a wgpu::Buffer,
@@ -256,11 +402,12 @@ impl Layer<'_> {
     /// The three dispatches of slab `t`: tile rows `r0 .. r0 + nr`.
     fn slab(&self, t: usize, r0: u32, nr: u32) -> Result<[Step; 3]> {
         let (gpu, s, label) = (self.gpu, self.s, self.label);
-        let (ntx, nty) = (s.win.div_ceil(2), s.hin.div_ceil(2));
+        let m = self.tile.m();
+        let (ntx, nty) = (s.win.div_ceil(m), s.hin.div_ceil(m));
         let cout4 = s.cout.div_ceil(self.w.ocb) * self.w.ocb / 4;
         let ntile = nr * ntx;
         let ntp = padded(ntile as u64) as u32;
-        let (vb, mb) = scratch_bytes(gpu, s, 4 * cout4, ntile as u64);
+        let (vb, mb) = scratch_bytes(gpu, s, self.tile, 4 * cout4, ntile as u64);
         let vr = BufRange {
             buffer: self.scratch,
             offset: 0,
@@ -271,7 +418,7 @@ impl Layer<'_> {
             offset: self.mbase,
             size: mb,
         };
-        let (in_range, out_range) = ranges(s);
+        let (in_range, out_range) = ranges(s, m);
         let slab = super::pack::ConvSlab::new(
             gpu,
             self.input,
@@ -318,6 +465,9 @@ impl Layer<'_> {
         };
         let reads = slab.reads(self.w);
         let [kin, kgemm, kout] = self.keys;
+        let KernelKey::WinoGemm { wg, .. } = kgemm else {
+            unreachable!("the products pass")
+        };
         Ok([
             gpu.step_grid(
                 kin,
@@ -333,7 +483,11 @@ impl Layer<'_> {
                 bytemuck::bytes_of(&pgemm),
                 &[vr, reads[1]],
                 &[mr],
-                [ntile.div_ceil(super::WG * TB), cout4 / (OCB / 4), 64],
+                [
+                    ntile.div_ceil(wg * TB),
+                    cout4 / (OCB / 4),
+                    self.tile.positions(),
+                ],
             )?,
             gpu.step_grid(
                 kout,
@@ -356,50 +510,57 @@ mod uniform_tests {
         use crate::kernels::registry::check_uniform;
         use crate::kernels::Io;
         let io = Io::default();
-        check_uniform(
-            KernelKey::WinoIn { io },
-            crate::uniform_layout!(InParams {
-                cin,
-                d,
-                h,
-                w,
-                r0,
-                nr,
-                ntx,
-                nty,
-                in_off,
-                ntp,
-                _p
-            }),
-        );
-        check_uniform(
-            KernelKey::WinoGemm { ocb: OCB, tb: TB },
-            crate::uniform_layout!(GemmParams {
-                cin,
-                cout4,
-                ntile,
-                ntp
-            }),
-        );
-        check_uniform(
-            KernelKey::WinoOut { ccv: 0, io },
-            crate::uniform_layout!(OutParams {
-                cout,
-                coutp,
-                d,
-                h,
-                w,
-                r0,
-                nr,
-                ntx,
-                nty,
-                flags,
-                out_off,
-                skip_off,
-                nw,
-                ntp,
-                _p
-            }),
-        );
+        for m in [2, 4] {
+            check_uniform(
+                KernelKey::WinoIn { io, m },
+                crate::uniform_layout!(InParams {
+                    cin,
+                    d,
+                    h,
+                    w,
+                    r0,
+                    nr,
+                    ntx,
+                    nty,
+                    in_off,
+                    ntp,
+                    _p
+                }),
+            );
+            check_uniform(
+                KernelKey::WinoGemm {
+                    ocb: OCB,
+                    tb: TB,
+                    m,
+                    wg: 8,
+                },
+                crate::uniform_layout!(GemmParams {
+                    cin,
+                    cout4,
+                    ntile,
+                    ntp
+                }),
+            );
+            check_uniform(
+                KernelKey::WinoOut { ccv: 0, io, m },
+                crate::uniform_layout!(OutParams {
+                    cout,
+                    coutp,
+                    d,
+                    h,
+                    w,
+                    r0,
+                    nr,
+                    ntx,
+                    nty,
+                    flags,
+                    out_off,
+                    skip_off,
+                    nw,
+                    ntp,
+                    _p
+                }),
+            );
+        }
     }
 }

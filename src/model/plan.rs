@@ -120,6 +120,8 @@ pub struct DeviceWeights {
     /// Indexed by layer - 19: the Winograd form's weights of the plain conv3d layers (None for the
     /// transposed convs and the cost-volume convs l19, l21).
     pub winograd: Vec<Option<crate::kernels::PackedConv>>,
+    /// Indexed the same way: the F(4,3) weights of the three-pass form, for the stride-1 plain convs.
+    pub winograd4: Vec<Option<crate::kernels::PackedConv>>,
     /// l19 and l21 packed for the factored cost-volume conv.
     pub cost: Vec<costconv::CostWeights>,
     pub tables: Vec<(u32, wgpu::Buffer)>,

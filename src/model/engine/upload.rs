@@ -4,20 +4,23 @@ use super::super::fold::HostModel;
 use super::super::plan::DeviceWeights;
 use super::super::topology::{self, Shape};
 use crate::error::GpuError;
-use crate::kernels::{ccvnorm, conv2d, conv3d, costconv, deconv3d, winograd, Kernels};
+use crate::kernels::{
+    ccvnorm, conv2d, conv3d, costconv, deconv3d, winograd, winograd_split, Kernels,
+};
 
 /// A buffer per CCVNorm layer, by layer number.
 type LayerTables = Vec<(u32, wgpu::Buffer)>;
 
 /// Every weight of `host` on the device of `gpu`.
 pub(super) fn device_weights(gpu: &Kernels, host: &HostModel) -> Result<DeviceWeights, GpuError> {
-    let (conv3d, winograd) = layers_3d(gpu, host)?;
+    let (conv3d, winograd, winograd4) = layers_3d(gpu, host)?;
     let (tables, hoisted) = ccv_tables(gpu, host)?;
     let (cost, l37) = fused_copies(gpu, host)?;
     Ok(DeviceWeights {
         conv2d: layers_2d(gpu, host)?,
         conv3d,
         winograd,
+        winograd4,
         cost,
         tables,
         hoisted,
@@ -80,20 +83,19 @@ fn layers_2d(gpu: &Kernels, host: &HostModel) -> Result<Vec<conv2d::Conv2dWeight
     Ok(c2d)
 }
 
-/// The 19 3D layers in the packing of their direct kernels, and the Winograd form of the plain convs.
+/// The Winograd weights of each 3D layer (None where the layer has none).
+type WinoWeights = Vec<Option<crate::kernels::PackedConv>>;
+
+/// The 19 3D layers in the packing of their direct kernels, the F(2,3) Winograd form of the plain
+/// convs and the F(4,3) form of the stride-1 ones.
 fn layers_3d(
     gpu: &Kernels,
     host: &HostModel,
-) -> Result<
-    (
-        Vec<conv3d::Conv3dWeights>,
-        Vec<Option<crate::kernels::PackedConv>>,
-    ),
-    GpuError,
-> {
+) -> Result<(Vec<conv3d::Conv3dWeights>, WinoWeights, WinoWeights), GpuError> {
     let spec = host.spec;
     let mut c3d = Vec::new();
     let mut wino = Vec::new();
+    let mut wino4 = Vec::new();
     for (y, fw) in topology::LAYERS.iter().zip(&host.l3d) {
         // the packing depends on the channels only: the shape of a 32x32 frame
         let label = format!("l{}", y.l);
@@ -101,6 +103,7 @@ fn layers_3d(
             Shape::Deconv(s) => {
                 c3d.push(deconv3d::upload(gpu, &label, &s, &fw.weight, &fw.bias)?);
                 wino.push(None);
+                wino4.push(None);
             }
             Shape::Conv(s) => {
                 c3d.push(conv3d::Conv3dWeights::upload(
@@ -115,10 +118,18 @@ fn layers_3d(
                         gpu, &label, s.cout, s.cin, &fw.weight, &fw.bias,
                     )?)
                 });
+                // F(4,3): 8x the direct weights, so only where it can run
+                wino4.push(if y.reads_cost_volume() || s.stride != 1 {
+                    None
+                } else {
+                    Some(winograd_split::upload(
+                        gpu, &label, s.cout, s.cin, &fw.weight, &fw.bias,
+                    )?)
+                });
             }
         }
     }
-    Ok((c3d, wino))
+    Ok((c3d, wino, wino4))
 }
 
 /// The CCVNorm tables of each conditioned layer, and their hoisted form for the hierarchical mode.

@@ -16,7 +16,7 @@ use crate::kernels::{
 enum Form<'w> {
     Direct,
     OnePass(&'w PackedConv),
-    ThreePass(&'w PackedConv),
+    ThreePass(&'w PackedConv, winograd_split::Tile),
 }
 
 fn form<'w>(
@@ -26,13 +26,18 @@ fn form<'w>(
     s: &conv3d::Conv3dShape,
     io: Io,
 ) -> Form<'w> {
+    use winograd_split::Tile;
     let i = topology::index(l);
-    let Some(wino) = w.winograd[i].as_ref().filter(|_| winograd::applies(s)) else {
+    if !winograd::applies(s) {
         return Form::Direct;
-    };
+    }
+    let (f2, f4) = (w.winograd[i].as_ref(), w.winograd4[i].as_ref());
     match gpu.row_block(&conv3d::tune_key(s, w.conv3d[i].ocb, io)) {
-        x if x == winograd::FORM => Form::OnePass(wino),
-        x if x == winograd_split::FORM => Form::ThreePass(wino),
+        x if x == winograd::FORM => f2.map_or(Form::Direct, Form::OnePass),
+        x if x == winograd_split::FORM => f2.map_or(Form::Direct, |w| Form::ThreePass(w, Tile::F2)),
+        x if x == winograd_split::FORM4 => {
+            f4.map_or(Form::Direct, |w| Form::ThreePass(w, Tile::F4))
+        }
         _ => Form::Direct,
     }
 }
@@ -55,8 +60,14 @@ pub fn scratch_need(gpu: &Kernels, graph: &Graph, w: &DeviceWeights) -> Result<u
                 in_f16: ie == 2,
                 out_f16: oe == 2,
             };
-            if let Form::ThreePass(wino) = form(gpu, w, *l, s, io) {
-                need = need.max(winograd_split::scratch_need(gpu, s, wino.ocb, (ie, oe))?);
+            if let Form::ThreePass(wino, tile) = form(gpu, w, *l, s, io) {
+                need = need.max(winograd_split::scratch_need(
+                    gpu,
+                    s,
+                    tile,
+                    wino.ocb,
+                    (ie, oe),
+                )?);
             }
         }
     }
@@ -172,11 +183,12 @@ fn record_conv3d<'b>(
         Form::OnePass(wino) => {
             winograd::record(gpu, &label, s, wino, i, sk, o, *relu, ccv.as_ref(), false)?
         }
-        Form::ThreePass(wino) => winograd_split::record(
+        Form::ThreePass(wino, tile) => winograd_split::record(
             gpu,
             &label,
             s,
             wino,
+            tile,
             i,
             sk,
             o,
