@@ -609,12 +609,24 @@ fn deconv3d_eight_wide_blocks_for_halving_layers() {
     };
     assert_eq!(deconv3d::row_block(8, s.win), 8);
     check_deconv(&g, 26, s, true, true);
+    // 16-channel blocks (cout >= cin) over >= 32 columns take 8 x positions too
+    let s = deconv3d::Deconv3dShape {
+        cin: 5,
+        cout: 18,
+        din: 2,
+        hin: 2,
+        win: 33,
+    };
+    assert_eq!(deconv3d::row_block(16, s.win), 8);
+    check_deconv(&g, 30, s, true, false);
 }
 
 #[test]
 fn deconv3d_one_output_channel() {
     // l37's form: one output channel, cin a multiple of 4 (vec4 over input channels); 19 columns take
-    // 8-wide rows with a ragged block, 7 columns one per invocation, and 3 KiB bindings force slabs
+    // 4-wide rows with a ragged block, 7 columns one per invocation, and 3 KiB bindings force slabs
+    assert_eq!(deconv3d::row_block(1, 19), 4);
+    assert_eq!(deconv3d::row_block(1, 7), 1);
     let s = deconv3d::Deconv3dShape {
         cin: 8,
         cout: 1,

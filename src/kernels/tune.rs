@@ -62,8 +62,9 @@ pub fn winograd_default(cin: u32, din: u32, hin: u32, win: u32) -> Option<u32> {
     }
 }
 
-/// Input columns per invocation of the one-output-channel kernel (each gives four outputs per row pair).
-pub const XB_C1: u32 = 8;
+/// Input columns per invocation of the one-output-channel kernel (each gives four outputs per row pair):
+/// l37 at 128x256 (`--tune` on lavapipe, authors' widths) took 296 ms with 8, 226 ms with 4.
+pub const XB_C1: u32 = 4;
 
 /// The row blocking (x outputs per parity class per invocation) of a transposed conv with input width
 /// `win` and weights blocked by `ocb` output channels (1: the one-channel kernel, [`XB_C1`] columns).
@@ -74,7 +75,9 @@ pub fn deconv3d_row_block(ocb: u32, win: u32) -> u32 {
         } else {
             1
         }
-    } else if ocb == 8 && win >= 32 {
+    } else if win >= 32 {
+        // l35 (64 -> 64, 16-channel blocks, 32 input columns at 128x256) 320 ms with 4, 165 ms
+        // with 8; l36 (64 -> 32, 8-channel blocks, 64 columns) 1.09 s with 4, 773 ms with 8
         8
     } else if win >= 16 {
         4
