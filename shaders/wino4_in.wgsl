@@ -40,10 +40,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let plane = p.h * p.w;
     // the 6x6x6 patch: clamped addresses, zero outside the volume
     //@unroll 6
-    let zok$0 = z0 + $0 >= 0 && z0 + $0 < i32(p.d);
-    //@unroll 6
-    let zb$0 = (u32(clamp(z0 + $0, 0, i32(p.d) - 1)) * p.cin + ci) * plane - p.in_off;
-    //@unroll 6
     let yok$0 = y0 + $0 >= 0 && y0 + $0 < i32(p.h);
     //@unroll 6
     let yo$0 = u32(clamp(y0 + $0, 0, i32(p.h) - 1)) * p.w;
@@ -51,49 +47,53 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let xok$0 = x0 + $0 >= 0 && x0 + $0 < i32(p.w);
     //@unroll 6
     let xo$0 = u32(clamp(x0 + $0, 0, i32(p.w) - 1));
-    //@unroll 6 6 6
-    let d$0_$1_$2 = select(0.0, f32(inp[zb$0 + yo$1 + xo$2]), zok$0 && yok$1 && xok$2);
-    // B^T along W
-    //@unroll 6 6
-    let a$0_$1_0 = d$0_$1_0 - 1.5 * d$0_$1_1 - 2.0 * d$0_$1_2 + 1.5 * d$0_$1_3 + d$0_$1_4;
-    //@unroll 6 6
-    let a$0_$1_1 = (2.5 * d$0_$1_3 + d$0_$1_4) + (0.5 * d$0_$1_2 - d$0_$1_1);
-    //@unroll 6 6
-    let a$0_$1_2 = (d$0_$1_1 + 0.5 * d$0_$1_3) + (d$0_$1_4 - 2.5 * d$0_$1_2);
-    //@unroll 6 6
-    let a$0_$1_3 = 2.0 * (d$0_$1_3 - d$0_$1_1) + (d$0_$1_4 - d$0_$1_2);
-    //@unroll 6 6
-    let a$0_$1_4 = 0.5 * (d$0_$1_1 - d$0_$1_3) + (d$0_$1_4 - d$0_$1_2);
-    //@unroll 6 6
-    let a$0_$1_5 = d$0_$1_1 - 1.5 * d$0_$1_2 - 2.0 * d$0_$1_3 + 1.5 * d$0_$1_4 + d$0_$1_5;
-    // along H
-    //@unroll 6 6
-    let b$0_0_$1 = a$0_0_$1 - 1.5 * a$0_1_$1 - 2.0 * a$0_2_$1 + 1.5 * a$0_3_$1 + a$0_4_$1;
-    //@unroll 6 6
-    let b$0_1_$1 = (2.5 * a$0_3_$1 + a$0_4_$1) + (0.5 * a$0_2_$1 - a$0_1_$1);
-    //@unroll 6 6
-    let b$0_2_$1 = (a$0_1_$1 + 0.5 * a$0_3_$1) + (a$0_4_$1 - 2.5 * a$0_2_$1);
-    //@unroll 6 6
-    let b$0_3_$1 = 2.0 * (a$0_3_$1 - a$0_1_$1) + (a$0_4_$1 - a$0_2_$1);
-    //@unroll 6 6
-    let b$0_4_$1 = 0.5 * (a$0_1_$1 - a$0_3_$1) + (a$0_4_$1 - a$0_2_$1);
-    //@unroll 6 6
-    let b$0_5_$1 = a$0_1_$1 - 1.5 * a$0_2_$1 - 2.0 * a$0_3_$1 + 1.5 * a$0_4_$1 + a$0_5_$1;
-    // along D
-    //@unroll 6 6
-    let c0_$0_$1 = b0_$0_$1 - 1.5 * b1_$0_$1 - 2.0 * b2_$0_$1 + 1.5 * b3_$0_$1 + b4_$0_$1;
-    //@unroll 6 6
-    let c1_$0_$1 = (2.5 * b3_$0_$1 + b4_$0_$1) + (0.5 * b2_$0_$1 - b1_$0_$1);
-    //@unroll 6 6
-    let c2_$0_$1 = (b1_$0_$1 + 0.5 * b3_$0_$1) + (b4_$0_$1 - 2.5 * b2_$0_$1);
-    //@unroll 6 6
-    let c3_$0_$1 = 2.0 * (b3_$0_$1 - b1_$0_$1) + (b4_$0_$1 - b2_$0_$1);
-    //@unroll 6 6
-    let c4_$0_$1 = 0.5 * (b1_$0_$1 - b3_$0_$1) + (b4_$0_$1 - b2_$0_$1);
-    //@unroll 6 6
-    let c5_$0_$1 = b1_$0_$1 - 1.5 * b2_$0_$1 - 2.0 * b3_$0_$1 + 1.5 * b4_$0_$1 + b5_$0_$1;
+    // The transform runs one D slice of the patch at a time (a loop, not unrolled): a fully unrolled
+    // 6x6x6 transform (216 values live at once) took llvmpipe's JIT tens of seconds per variant.
+    // hw[j * 36 + b * 6 + c]: slice j transformed along W (c) and H (b)
+    var hw: array<f32, 216>;
+    for (var j = 0; j < 6; j++) {
+        let zok = z0 + j >= 0 && z0 + j < i32(p.d);
+        let zb = (u32(clamp(z0 + j, 0, i32(p.d) - 1)) * p.cin + ci) * plane - p.in_off;
+        //@unroll 6 6
+        let d$0_$1 = select(0.0, f32(inp[zb + yo$0 + xo$1]), zok && yok$0 && xok$1);
+        // B^T along W: row y's 6 values d<y>_<x> -> a<y>_<c>
+        //@unroll 6
+        let a$0_0 = d$0_0 - 1.5 * d$0_1 - 2.0 * d$0_2 + 1.5 * d$0_3 + d$0_4;
+        //@unroll 6
+        let a$0_1 = (2.5 * d$0_3 + d$0_4) + (0.5 * d$0_2 - d$0_1);
+        //@unroll 6
+        let a$0_2 = (d$0_1 + 0.5 * d$0_3) + (d$0_4 - 2.5 * d$0_2);
+        //@unroll 6
+        let a$0_3 = 2.0 * (d$0_3 - d$0_1) + (d$0_4 - d$0_2);
+        //@unroll 6
+        let a$0_4 = 0.5 * (d$0_1 - d$0_3) + (d$0_4 - d$0_2);
+        //@unroll 6
+        let a$0_5 = d$0_1 - 1.5 * d$0_2 - 2.0 * d$0_3 + 1.5 * d$0_4 + d$0_5;
+        // along H: a<y>_<c> -> hw[j][b][c]
+        //@unroll 6
+        hw[j * 36 + [[0*6+$0]]] = a0_$0 - 1.5 * a1_$0 - 2.0 * a2_$0 + 1.5 * a3_$0 + a4_$0;
+        //@unroll 6
+        hw[j * 36 + [[1*6+$0]]] = (2.5 * a3_$0 + a4_$0) + (0.5 * a2_$0 - a1_$0);
+        //@unroll 6
+        hw[j * 36 + [[2*6+$0]]] = (a1_$0 + 0.5 * a3_$0) + (a4_$0 - 2.5 * a2_$0);
+        //@unroll 6
+        hw[j * 36 + [[3*6+$0]]] = 2.0 * (a3_$0 - a1_$0) + (a4_$0 - a2_$0);
+        //@unroll 6
+        hw[j * 36 + [[4*6+$0]]] = 0.5 * (a1_$0 - a3_$0) + (a4_$0 - a2_$0);
+        //@unroll 6
+        hw[j * 36 + [[5*6+$0]]] = a1_$0 - 1.5 * a2_$0 - 2.0 * a3_$0 + 1.5 * a4_$0 + a5_$0;
+    }
+    // along D, one (b, c) column at a time: V[a][b][c]
     let vb = ci * p.ntp + t;
     let vq = p.cin * p.ntp;
-    //@unroll 6 6 6
-    v[vb + [[$0*36+$1*6+$2]]u * vq] = c$0_$1_$2;
+    for (var q = 0u; q < 36u; q++) {
+        //@unroll 6
+        let e$0 = hw[$0u * 36u + q];
+        v[vb + (0u * 36u + q) * vq] = e0 - 1.5 * e1 - 2.0 * e2 + 1.5 * e3 + e4;
+        v[vb + (1u * 36u + q) * vq] = (2.5 * e3 + e4) + (0.5 * e2 - e1);
+        v[vb + (2u * 36u + q) * vq] = (e1 + 0.5 * e3) + (e4 - 2.5 * e2);
+        v[vb + (3u * 36u + q) * vq] = 2.0 * (e3 - e1) + (e4 - e2);
+        v[vb + (4u * 36u + q) * vq] = 0.5 * (e1 - e3) + (e4 - e2);
+        v[vb + (5u * 36u + q) * vq] = e1 - 1.5 * e2 - 2.0 * e3 + 1.5 * e4 + e5;
+    }
 }

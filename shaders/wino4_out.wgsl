@@ -34,39 +34,42 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let co = gid.y;
     let mq = p.coutp * p.ntp;
     let mb = co * p.ntp + t;
-    //@unroll 6 6 6
-    let e$0_$1_$2 = m[mb + [[$0*36+$1*6+$2]]u * mq];
-    // A^T along W: 6 -> 4
-    //@unroll 6 6
-    let s$0_$1_0 = e$0_$1_0 + e$0_$1_1 + e$0_$1_2 + e$0_$1_3 + e$0_$1_4;
-    //@unroll 6 6
-    let s$0_$1_1 = (e$0_$1_1 - e$0_$1_2) + (0.5 * e$0_$1_3 - 2.0 * e$0_$1_4);
-    //@unroll 6 6
-    let s$0_$1_2 = (e$0_$1_1 + e$0_$1_2) + (0.25 * e$0_$1_3 + 4.0 * e$0_$1_4);
-    //@unroll 6 6
-    let s$0_$1_3 = (e$0_$1_1 - e$0_$1_2) + (0.125 * e$0_$1_3 - 8.0 * e$0_$1_4) + e$0_$1_5;
-    // along H
-    //@unroll 6 4
-    let r$0_0_$1 = s$0_0_$1 + s$0_1_$1 + s$0_2_$1 + s$0_3_$1 + s$0_4_$1;
-    //@unroll 6 4
-    let r$0_1_$1 = (s$0_1_$1 - s$0_2_$1) + (0.5 * s$0_3_$1 - 2.0 * s$0_4_$1);
-    //@unroll 6 4
-    let r$0_2_$1 = (s$0_1_$1 + s$0_2_$1) + (0.25 * s$0_3_$1 + 4.0 * s$0_4_$1);
-    //@unroll 6 4
-    let r$0_3_$1 = (s$0_1_$1 - s$0_2_$1) + (0.125 * s$0_3_$1 - 8.0 * s$0_4_$1) + s$0_5_$1;
-    // along D
-    //@unroll 4 4
-    let y0_$0_$1 = r0_$0_$1 + r1_$0_$1 + r2_$0_$1 + r3_$0_$1 + r4_$0_$1;
-    //@unroll 4 4
-    let y1_$0_$1 = (r1_$0_$1 - r2_$0_$1) + (0.5 * r3_$0_$1 - 2.0 * r4_$0_$1);
-    //@unroll 4 4
-    let y2_$0_$1 = (r1_$0_$1 + r2_$0_$1) + (0.25 * r3_$0_$1 + 4.0 * r4_$0_$1);
-    //@unroll 4 4
-    let y3_$0_$1 = (r1_$0_$1 - r2_$0_$1) + (0.125 * r3_$0_$1 - 8.0 * r4_$0_$1) + r5_$0_$1;
-    // y[dz * 16 + dy * 4 + dx]: through a private array, so that the epilogue is one loop body
+    // The transform runs one D position of the products at a time (a loop, not unrolled; see
+    // wino4_in.wgsl). r[a * 16 + dy * 4 + dx]: position a transformed along W and H
+    var r: array<f32, 96>;
+    for (var a = 0u; a < 6u; a++) {
+        let ma = mb + a * 36u * mq;
+        //@unroll 6 6
+        let e$0_$1 = m[ma + [[$0*6+$1]]u * mq];
+        // A^T along W: 6 -> 4
+        //@unroll 6
+        let s$0_0 = e$0_0 + e$0_1 + e$0_2 + e$0_3 + e$0_4;
+        //@unroll 6
+        let s$0_1 = (e$0_1 - e$0_2) + (0.5 * e$0_3 - 2.0 * e$0_4);
+        //@unroll 6
+        let s$0_2 = (e$0_1 + e$0_2) + (0.25 * e$0_3 + 4.0 * e$0_4);
+        //@unroll 6
+        let s$0_3 = (e$0_1 - e$0_2) + (0.125 * e$0_3 - 8.0 * e$0_4) + e$0_5;
+        // along H
+        //@unroll 4
+        r[a * 16u + [[0*4+$0]]u] = s0_$0 + s1_$0 + s2_$0 + s3_$0 + s4_$0;
+        //@unroll 4
+        r[a * 16u + [[1*4+$0]]u] = (s1_$0 - s2_$0) + (0.5 * s3_$0 - 2.0 * s4_$0);
+        //@unroll 4
+        r[a * 16u + [[2*4+$0]]u] = (s1_$0 + s2_$0) + (0.25 * s3_$0 + 4.0 * s4_$0);
+        //@unroll 4
+        r[a * 16u + [[3*4+$0]]u] = (s1_$0 - s2_$0) + (0.125 * s3_$0 - 8.0 * s4_$0) + s5_$0;
+    }
+    // along D, one (dy, dx) column at a time: y[dz * 16 + dy * 4 + dx]
     var y: array<f32, 64>;
-    //@unroll 4 4 4
-    y[ [[$0*16+$1*4+$2]] ] = y$0_$1_$2;
+    for (var q = 0u; q < 16u; q++) {
+        //@unroll 6
+        let g$0 = r[$0u * 16u + q];
+        y[0u * 16u + q] = g0 + g1 + g2 + g3 + g4;
+        y[1u * 16u + q] = (g1 - g2) + (0.5 * g3 - 2.0 * g4);
+        y[2u * 16u + q] = (g1 + g2) + (0.25 * g3 + 4.0 * g4);
+        y[3u * 16u + q] = (g1 - g2) + (0.125 * g3 - 8.0 * g4) + g5;
+    }
     let row = p.r0 + t / p.ntx;
     let x0 = (t % p.ntx) * 4u;
     let y0 = (row % p.nty) * 4u;

@@ -1,20 +1,22 @@
-// Conv3d 3x3x3 stride 1 by Winograd F(2x2x2, 3x3x3), split form, pass 2 of 3 (kernels::winograd_split):
-// the element-wise products summed over input channels, as 64 independent matrix products (one per
-// transformed position q):  M[q][co][t] = sum over ci of U[q][ci][co] * V[q][ci][t].
+// Conv3d 3x3x3 stride 1 by Winograd F(m x m x m, 3x3x3) (m = 2 or 4), split form, pass 2 of 3
+// (kernels::winograd_split): the element-wise products summed over input channels, as n^3 independent
+// matrix products (n = m + 2: 64 or 216, one per transformed position q):
+//   M[q][co][t] = sum over ci of U[q][ci][co] * V[q][ci][t].
 //
-// U: the transformed weights of the one-pass form (winograd::transform_weights), [4 (a, along D)][cin]
-// [16 (b * 4 + c, along H and W)][cout4] vec4<f32>, so U[q][ci] is at (a * cin + ci) * 16 + q % 16 with
-// a = q / 16; output channels padded to a multiple of 16 (4 * OCB4 divides it).
-// V: [64][cin][ntp], M: [64][cout4 * 4][ntp] f32, read and written here as vec4s of 4 consecutive
-// tiles; ntp is ntile rounded up to a multiple of 4 (wino_in.wgsl).
+// U: the transformed weights (winograd::transform_weights), [n (a, along D)][cin][QA = n^2 (b * n + c,
+// along H and W)][cout4] vec4<f32>, so U[q][ci] is at (a * cin + ci) * QA + q % QA with a = q / QA;
+// output channels padded to a multiple of 16 (4 * OCB4 divides it).
+// V: [n^3][cin][ntp], M: [n^3][cout4 * 4][ntp] f32, read and written here as vec4s of 4 consecutive
+// tiles; ntp is ntile rounded up to a multiple of 4 (wino_in.wgsl, wino4_in.wgsl).
 // One invocation: TB4 vec4s of tiles (vec4 k of the invocation: tiles 4 * (g + lane + k * WG) .. + 4,
 // g the workgroup's first) times 4 * OCB4 output channels, in registers: each V vec4 loaded serves
 // 4 * OCB4 channels, each (uniform) weight vec4 4 * TB4 tiles.
-// Grid: x = chunks of 4 * TB4 * WG tiles, y = output-channel block, z = position q. Control flow
+// Grid: x = chunks of 4 * TB4 * WG tiles, y = output-channel block, z = position q (n^3 of them). Control flow
 // depends only on the workgroup; lanes past the last tile compute on a clamped vec4 and do not store.
 
 const OCB4: u32 = {{OCB4}}u;
 const TB4: u32 = {{TB4}}u;
+const QA: u32 = {{QA}}u;
 
 struct Params {
     cin: u32, cout4: u32, ntile: u32, ntp: u32,
@@ -37,7 +39,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     //@unroll {{TB4}} {{OCB}}
     var a$0_$1 = vec4<f32>(0.0);
     var vb = q * p.cin * np4;
-    var ub = ((q / 16u) * p.cin * 16u + q % 16u) * p.cout4 + ob * OCB4;
+    var ub = ((q / QA) * p.cin * QA + q % QA) * p.cout4 + ob * OCB4;
     for (var ci = 0u; ci < p.cin; ci++) {
         //@unroll {{TB4}}
         let x$0 = v[vb + t$0];
@@ -46,7 +48,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         //@unroll {{TB4}} {{OCB4}}
         a$0_[[$1*4+0]] += x$0 * w$1.x; a$0_[[$1*4+1]] += x$0 * w$1.y; a$0_[[$1*4+2]] += x$0 * w$1.z; a$0_[[$1*4+3]] += x$0 * w$1.w;
         vb += np4;
-        ub += 16u * p.cout4;
+        ub += QA * p.cout4;
     }
     let mb = q * p.cout4 * 4u + ob * OCB4 * 4u;
     // whole vec4s: the last may cover up to 3 tiles of padding (never read)
