@@ -404,7 +404,7 @@ mod tests {
             // the identity epilogue and the CCVNorm one in each mode (ccvnorm.wgsl: always CCVNorm)
             let b0 = match *name {
                 "ccvnorm.wgsl" => 1,
-                "wino_out.wgsl" => 5,
+                "wino_out.wgsl" | "wino4_out.wgsl" => 5,
                 _ => 6,
             };
             let epis: Vec<(String, u32)> = (0..3)
@@ -432,6 +432,8 @@ mod tests {
                     ("XB", format!("{xb}")),
                     ("S", format!("{st}")),
                     ("TB4", format!("{xb}")),
+                    // positions per D index of the products pass: F(2,3) or F(4,3)
+                    ("QA", format!("{}", if xb % 2 == 0 { 16 } else { 36 })),
                     ("OCB", format!("{}", 4 * ocb4)),
                     ("NL", format!("{}", (xb - 1) * st + 3)),
                     ("COST", format!("{}", xb % 2)),
