@@ -366,25 +366,36 @@ fn main() {
         if !wanted(name) {
             continue;
         }
-        let wts = deconv3d::upload(
-            &g,
-            "w",
-            &s,
-            &vec![0.001; (s.cout * s.cin * 27) as usize],
-            &vec![0.0; s.cout as usize],
-        )
-        .unwrap();
         let (i, o) = (buf(s.in_len()), buf(s.out_len()));
-        for (elem, suffix) in storages(&g) {
-            let (ti, to) = (tensor(&i, elem), tensor(&o, elem));
-            let st = deconv3d::record(&g, name, &s, &wts, ti, None, to, Epilogue::new(true, None))
-                .unwrap();
-            row(
-                &format!("{name}{suffix}"),
-                median_ms(&g, &st, reps),
-                2.0 * s.macs() as f64,
-                elem as f64 * (s.in_len() + s.out_len()) as f64,
-            );
+        // the default output-channel block, and for the multi-channel layers both blocks
+        let blocks: &[Option<u32>] = if s.cout > 4 {
+            &[None, Some(8), Some(16)]
+        } else {
+            &[None]
+        };
+        for &block in blocks {
+            let wts = deconv3d::upload_blocked(
+                &g,
+                "w",
+                &s,
+                &vec![0.001; (s.cout * s.cin * 27) as usize],
+                &vec![0.0; s.cout as usize],
+                block,
+            )
+            .unwrap();
+            let tag = block.map_or(String::new(), |b| format!(" ocb{b}"));
+            for (elem, suffix) in storages(&g) {
+                let (ti, to) = (tensor(&i, elem), tensor(&o, elem));
+                let st =
+                    deconv3d::record(&g, name, &s, &wts, ti, None, to, Epilogue::new(true, None))
+                        .unwrap();
+                row(
+                    &format!("{name}{tag}{suffix}"),
+                    median_ms(&g, &st, reps),
+                    2.0 * s.macs() as f64,
+                    elem as f64 * (s.in_len() + s.out_len()) as f64,
+                );
+            }
         }
     }
     // l37 fused with the soft-argmin (what the engine runs)

@@ -480,6 +480,17 @@ fn check_deconv_t(
     with_skip: bool,
     half: bool,
 ) {
+    check_deconv_blocked(g, seed, s, (relu, with_skip, half), None);
+}
+
+/// `block`: the output-channel block of the weights (`deconv3d::upload_blocked`), else the default.
+fn check_deconv_blocked(
+    g: &Kernels,
+    seed: u64,
+    s: deconv3d::Deconv3dShape,
+    (relu, with_skip, half): (bool, bool, bool),
+    block: Option<u32>,
+) {
     let mut rg = rng(seed);
     let x = f16_round(half, randn(&mut rg, s.in_len() as usize, 1.0));
     let w = randn(&mut rg, (s.cout * s.cin * 27) as usize, 0.3);
@@ -506,7 +517,7 @@ fn check_deconv_t(
     let xb = upload_t(g, "x", &x, half);
     let sb = upload_t(g, "skip", &skip, half);
     let ob = poisoned_t(g, "out", want.len(), half);
-    let wts = deconv3d::upload(g, "d", &s, &w, &b).unwrap();
+    let wts = deconv3d::upload_blocked(g, "d", &s, &w, &b, block).unwrap();
     let steps = deconv3d::record(
         g,
         "deconv3d",
@@ -597,8 +608,8 @@ fn deconv3d_row_blocked_wide_planes() {
 
 #[test]
 fn deconv3d_eight_wide_blocks_for_halving_layers() {
-    // cout < cin packs 8 output channels per block, and win >= 32 then takes 8 x positions per
-    // invocation; 35 leaves a ragged block, cout 10 a partial channel block
+    // win >= 32 takes 8 x positions per invocation in blocks of 16 output channels (the default) and
+    // of 8; 35 leaves a ragged block, cout 10 a partial channel block
     let g = gpu();
     let s = deconv3d::Deconv3dShape {
         cin: 12,
@@ -608,7 +619,9 @@ fn deconv3d_eight_wide_blocks_for_halving_layers() {
         win: 35,
     };
     assert_eq!(deconv3d::row_block(8, s.win), 8);
+    assert_eq!(deconv3d::row_block(16, s.win), 8);
     check_deconv(&g, 26, s, true, true);
+    check_deconv_blocked(&g, 31, s, (true, false, false), Some(8));
     // 16-channel blocks (cout >= cin) over >= 32 columns take 8 x positions too
     let s = deconv3d::Deconv3dShape {
         cin: 5,

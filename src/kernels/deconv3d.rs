@@ -49,6 +49,19 @@ pub fn upload(
     weight: &[f32],
     bias: &[f32],
 ) -> Result<DeconvWeights> {
+    upload_blocked(gpu, label, s, weight, bias, None)
+}
+
+/// [`upload`] with the output-channel block of a layer of more than one output channel chosen by
+/// the caller (8 or 16; `None`: the default below), for benches that compare the two.
+pub fn upload_blocked(
+    gpu: &Kernels,
+    label: &str,
+    s: &Deconv3dShape,
+    weight: &[f32],
+    bias: &[f32],
+    block: Option<u32>,
+) -> Result<DeconvWeights> {
     let (ci, co) = (s.cin as usize, s.cout as usize);
     assert_eq!(weight.len(), ci * co * 27, "{label}: weight size");
     if co == 1 && ci % 4 == 0 {
@@ -74,13 +87,16 @@ pub fn upload(
             }
         }
     }
-    // halving layers (l33, l36) in blocks of 8 output channels: with 8 x positions per invocation
-    // that measured fastest for l36 (64->32 at 128x256, one llvmpipe thread: 1.60 s with 16 channels
-    // x 4 positions, 1.21 s with 8 x 8); l35 (64->64) stays at 16 x 4 (171 ms vs 259 ms with 8 x 8)
-    let ocb = if s.cout < s.cin && s.cout > 4 {
-        8
-    } else {
-        super::ocb_for(s.cout)
+    // blocks of 16 output channels (8 where asked): with 8 x positions per invocation over >= 32
+    // input columns (tune::deconv3d_row_block) that measured fastest on lavapipe for the halving l36
+    // too (64->32 at 128x256, `cargo bench --bench kernels -- 128 256`, one run: 870 ms with 16
+    // channels, 1,060 ms with 8; l35 64->64: 153 ms against 263 ms)
+    let ocb = match block {
+        Some(b) if s.cout > 4 => {
+            assert!(b == 8 || b == 16, "{label}: output-channel block {b}");
+            b
+        }
+        _ => super::ocb_for(s.cout),
     };
     DeconvWeights::pack_with(gpu, label, s.cout, s.cin, 27, &t, bias, ocb)
 }

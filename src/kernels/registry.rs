@@ -210,6 +210,17 @@ impl KernelDef {
     }
 }
 
+/// A kernel of `source`'s entry point `entry` with the access of its storage bindings (see
+/// [`KernelDef::access`]); every shader's workgroup size and index arithmetic take WG from here.
+fn kernel_def(source: &'static str, entry: &'static str, access: &str) -> KernelDef {
+    KernelDef {
+        source,
+        entry,
+        access: access.to_string(),
+        defines: vec![("WG", super::WG.to_string())],
+    }
+}
+
 impl KernelKey {
     /// The WGSL text of this variant, substitutions applied.
     pub fn wgsl(self) -> String {
@@ -217,14 +228,47 @@ impl KernelKey {
         preprocess(d.source, &d.defines)
     }
 
+    /// [`Self::def`] of the three passes of the split Winograd form.
+    fn wino_def(self) -> KernelDef {
+        let d = kernel_def;
+        match self {
+            KernelKey::WinoIn { io, m } => {
+                let src = if m == 4 {
+                    source::WINO4_IN
+                } else {
+                    source::WINO_IN
+                };
+                let mut k = d(src, "main", "ww");
+                io.defines(&mut k);
+                k
+            }
+            KernelKey::WinoGemm { ocb, tb, m, wg } => {
+                let mut k = d(source::WINO_GEMM, "main", "wrw");
+                k.defines[0].1 = wg.to_string();
+                k.defines.push(("QA", ((m + 2) * (m + 2)).to_string()));
+                k.defines.push(("OCB4", (ocb / 4).to_string()));
+                k.defines.push(("OCB", ocb.to_string()));
+                k.defines.push(("TB4", (tb / 4).to_string()));
+                k
+            }
+            KernelKey::WinoOut { ccv, io, m } => {
+                let src = if m == 4 {
+                    source::WINO4_OUT
+                } else {
+                    source::WINO_OUT
+                };
+                let mut k = d(src, "main", "wrww");
+                k.epilogue(ccv, 5, true);
+                io.defines(&mut k);
+                k
+            }
+            _ => unreachable!("not a Winograd pass"),
+        }
+    }
+
     pub(crate) fn def(self) -> KernelDef {
         // every shader's workgroup size and index arithmetic take WG from here
-        let d = |source, entry, access: &str| KernelDef {
-            source,
-            entry,
-            access: access.to_string(),
-            defines: vec![("WG", super::WG.to_string())],
-        };
+        let d = kernel_def;
         match self {
             KernelKey::Conv2d => {
                 let mut k = d(source::CONV2D, "main", "wrrww");
@@ -256,35 +300,8 @@ impl KernelKey {
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k
             }
-            KernelKey::WinoIn { io, m } => {
-                let src = if m == 4 {
-                    source::WINO4_IN
-                } else {
-                    source::WINO_IN
-                };
-                let mut k = d(src, "main", "ww");
-                io.defines(&mut k);
-                k
-            }
-            KernelKey::WinoGemm { ocb, tb, m, wg } => {
-                let mut k = d(source::WINO_GEMM, "main", "wrw");
-                k.defines[0].1 = wg.to_string();
-                k.defines.push(("QA", ((m + 2) * (m + 2)).to_string()));
-                k.defines.push(("OCB4", (ocb / 4).to_string()));
-                k.defines.push(("OCB", ocb.to_string()));
-                k.defines.push(("TB4", (tb / 4).to_string()));
-                k
-            }
-            KernelKey::WinoOut { ccv, io, m } => {
-                let src = if m == 4 {
-                    source::WINO4_OUT
-                } else {
-                    source::WINO_OUT
-                };
-                let mut k = d(src, "main", "wrww");
-                k.epilogue(ccv, 5, true);
-                io.defines(&mut k);
-                k
+            KernelKey::WinoIn { .. } | KernelKey::WinoGemm { .. } | KernelKey::WinoOut { .. } => {
+                self.wino_def()
             }
             KernelKey::Deconv3d { ocb, xb, ccv, io } => {
                 let mut k = d(source::DECONV3D, "main", "wrrww");
