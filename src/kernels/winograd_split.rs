@@ -5,7 +5,7 @@
 //! weights summed over input channels (`shaders/wino_gemm.wgsl`, register-blocked over tiles and
 //! output channels, so each loaded weight serves several tiles), and the output transform with the
 //! conv3d epilogue: bias, CCVNorm, ReLU, skip add (`shaders/wino_out.wgsl`, `wino4_out.wgsl`). F(2,3)
-//! takes the one-pass form's weights ([`super::winograd::upload`]), F(4,3) its own ([`upload`]); both
+//! takes the one-pass form's weights, F(4,3) its own (both from [`Tile::upload`]); both
 //! compute the function of [`super::conv3d`] up to rounding (F(4,3)'s transforms have coefficients up
 //! to 8 and 1/24, so it rounds a few times more than F(2,3)'s 0, ±1, ±1/2).
 //!
@@ -65,7 +65,9 @@ impl Tile {
         let t = |n: u32| n.div_ceil(self.m()) as u64;
         t(s.din) * t(s.hin) * t(s.win) * self.positions() as u64 * s.cin as u64 * s.cout as u64
     }
-    /// The weights transformed for this tile (`[cout][cin][27]`, batch norm folded), on the device.
+    /// Uploads conv3d weights `[cout][cin][27]` (batch norm folded) transformed for this tile
+    /// ([`super::winograd::transform_weights`] / [`super::winograd::transform_weights4`]), and the
+    /// bias.
     pub fn upload(
         self,
         gpu: &crate::gpu::Gpu,
@@ -75,30 +77,19 @@ impl Tile {
         weight: &[f32],
         bias: &[f32],
     ) -> Result<PackedConv> {
-        match self {
-            Tile::F2 => super::winograd::upload(gpu, label, cout, cin, weight, bias),
-            Tile::F4 => upload(gpu, label, cout, cin, weight, bias),
-        }
+        let (cout, cin, ocb) = (cout as usize, cin as usize, super::winograd::OCB as usize);
+        let (u, label) = match self {
+            Tile::F2 => (
+                super::winograd::transform_weights(weight, cout, cin, ocb),
+                label.to_string(),
+            ),
+            Tile::F4 => (
+                super::winograd::transform_weights4(weight, cout, cin, ocb),
+                format!("{label}.f4"),
+            ),
+        };
+        super::winograd::upload_transformed(gpu, &label, &u, bias)
     }
-}
-
-/// Uploads conv3d weights `[cout][cin][27]` (batch norm folded) transformed for F(4,3)
-/// ([`super::winograd::transform_weights4`]), and the bias.
-pub fn upload(
-    gpu: &crate::gpu::Gpu,
-    label: &str,
-    cout: u32,
-    cin: u32,
-    weight: &[f32],
-    bias: &[f32],
-) -> Result<PackedConv> {
-    let u = super::winograd::transform_weights4(
-        weight,
-        cout as usize,
-        cin as usize,
-        super::winograd::OCB as usize,
-    );
-    super::winograd::upload_transformed(gpu, &format!("{label}.f4"), &u, bias)
 }
 
 /// Output channels per invocation of the product pass, and tiles per invocation (a multiple of 4: the

@@ -122,9 +122,10 @@ fn layers_3d(
                 wino4.push(if y.reads_cost_volume() || s.stride != 1 {
                     None
                 } else {
-                    Some(winograd_split::upload(
-                        gpu, &label, s.cout, s.cin, &fw.weight, &fw.bias,
-                    )?)
+                    Some(
+                        winograd_split::Tile::F4
+                            .upload(gpu, &label, s.cout, s.cin, &fw.weight, &fw.bias)?,
+                    )
                 });
             }
         }
