@@ -297,11 +297,10 @@ fn winograd_f4_every_tiling() {
 #[test]
 fn winograd_multiply_count() {
     let s = shape(64, 64, 48, 32, 64);
-    assert_eq!(winograd::macs(&s) * 27, s.macs() * 8);
+    assert_eq!(Tile::F2.macs(&s) * 27, s.macs() * 8);
     // odd sizes count whole tiles
     let s = shape(2, 3, 3, 3, 3);
-    assert_eq!(winograd::macs(&s), 2 * 2 * 2 * 64 * 6);
-    assert_eq!(Tile::F2.macs(&s), winograd::macs(&s));
+    assert_eq!(Tile::F2.macs(&s), 2 * 2 * 2 * 64 * 6);
     assert_eq!(Tile::F4.macs(&s), 216 * 6);
     let s = shape(64, 64, 48, 32, 64);
     assert_eq!(Tile::F4.macs(&s) * 8, s.macs());

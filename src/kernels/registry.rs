@@ -267,7 +267,6 @@ impl KernelKey {
     }
 
     pub(crate) fn def(self) -> KernelDef {
-        // every shader's workgroup size and index arithmetic take WG from here
         let d = kernel_def;
         match self {
             KernelKey::Conv2d => {

@@ -2,7 +2,7 @@
 //! (`shaders/winograd3d.wgsl`): the weights are transformed once at load ([`transform_weights`]), and one
 //! kernel does the input transform, the element-wise products summed over input channels, the output
 //! transform and the conv3d epilogue (bias, CCVNorm, ReLU, skip add). 64 multiplies per 2x2x2 output
-//! tile, input channel and output channel instead of 216 ([`macs`] against [`Conv3dShape::macs`]).
+//! tile, input channel and output channel instead of 216 ([`super::winograd_split::Tile::macs`] against [`Conv3dShape::macs`]).
 //! Tiled along D (in pairs of output slices) so that every binding stays under the storage-binding
 //! limit, like the direct kernel. The same function as [`super::conv3d`] up to rounding (the sums run
 //! in another order; F(2,3)'s transforms only use 0, ±1 and ±1/2).
@@ -53,13 +53,6 @@ pub fn select(
         }
     }
     n
-}
-
-/// Multiplies of the Winograd form (the element-wise products; the transforms are additions and
-/// the host-side weight transform): 64 per 2x2x2 tile per input and output channel.
-pub fn macs(s: &Conv3dShape) -> u64 {
-    let t = |n: u32| n.div_ceil(2) as u64;
-    t(s.din) * t(s.hin) * t(s.win) * 64 * s.cin as u64 * s.cout as u64
 }
 
 /// G of F(2,3): the 4 transformed taps of a 3-tap filter.
@@ -128,24 +121,8 @@ fn transform_with<const N: usize>(
     out
 }
 
-/// Uploads conv3d weights `[cout][cin][27]` (batch norm folded) in the Winograd layout, and the bias.
-pub fn upload(
-    gpu: &Gpu,
-    label: &str,
-    cout: u32,
-    cin: u32,
-    weight: &[f32],
-    bias: &[f32],
-) -> Result<PackedConv> {
-    upload_transformed(
-        gpu,
-        label,
-        &transform_weights(weight, cout as usize, cin as usize, OCB as usize),
-        bias,
-    )
-}
-
-/// Uploads weights transformed by [`transform_weights`] or [`transform_weights4`], and the bias.
+/// Uploads weights transformed by [`transform_weights`] or [`transform_weights4`], and the bias
+/// (padded to [`OCB`]); [`super::winograd_split::Tile::upload`] transforms and uploads in one step.
 pub fn upload_transformed(gpu: &Gpu, label: &str, u: &[f32], bias: &[f32]) -> Result<PackedConv> {
     Ok(PackedConv {
         weight: gpu.upload(&format!("{label}.winograd"), u)?,
@@ -180,7 +157,7 @@ struct Params {
 
 /// Records the dispatches of one stride-1 conv3d in the Winograd form:
 /// `out = relu?(ccv?(conv(input) + bias)) (+ skip)`, with `relu_after` as in
-/// [`super::conv3d::record_with`]. `w` from [`upload`].
+/// [`super::conv3d::record_with`]. `w` from [`super::winograd_split::Tile::upload`] with `Tile::F2`.
 #[allow(clippy::too_many_arguments)]
 pub fn record(
     gpu: &Kernels,
@@ -317,7 +294,10 @@ mod tests {
             stride: 1,
             cost: None,
         };
-        assert_eq!(s.macs() * 8, macs(&s) * 27);
+        assert_eq!(
+            s.macs() * 8,
+            super::super::winograd_split::Tile::F2.macs(&s) * 27
+        );
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! conv3d epilogue: bias, CCVNorm, ReLU, skip add (`shaders/wino_out.wgsl`, `wino4_out.wgsl`). F(2,3)
 //! takes the one-pass form's weights, F(4,3) its own (both from [`Tile::upload`]); both
 //! compute the function of [`super::conv3d`] up to rounding (F(4,3)'s transforms have coefficients up
-//! to 8 and 1/24, so it rounds a few times more than F(2,3)'s 0, ±1, ±1/2).
+//! to 8 and 16/15, so it rounds a few times more than F(2,3)'s 0, ±1, ±1/2).
 //!
 //! Multiplies per output, input and output channel: 27 direct, 64 / 8 = 8 for F(2,3), 216 / 64 = 3.375
 //! for F(4,3). The transformed input and the products of a slab live in a scratch buffer (a plan's
@@ -60,14 +60,16 @@ impl Tile {
     pub fn of_form(x: u32) -> Option<Tile> {
         [Tile::F2, Tile::F4].into_iter().find(|t| t.form() == x)
     }
-    /// Multiplies of the products pass: `positions` per tile per input and output channel.
+    /// Multiplies of the Winograd form with this tile (the element-wise products; the transforms are
+    /// additions and the host-side weight transform): `positions` per tile per input and output
+    /// channel. F(2,3)'s count is also the one-pass form's.
     pub fn macs(self, s: &Conv3dShape) -> u64 {
         let t = |n: u32| n.div_ceil(self.m()) as u64;
         t(s.din) * t(s.hin) * t(s.win) * self.positions() as u64 * s.cin as u64 * s.cout as u64
     }
     /// Uploads conv3d weights `[cout][cin][27]` (batch norm folded) transformed for this tile
     /// ([`super::winograd::transform_weights`] / [`super::winograd::transform_weights4`]), and the
-    /// bias.
+    /// bias; `Tile::F2`'s weights also serve the one-pass form ([`super::winograd`]).
     pub fn upload(
         self,
         gpu: &crate::gpu::Gpu,

@@ -4,9 +4,7 @@ use super::super::fold::HostModel;
 use super::super::plan::DeviceWeights;
 use super::super::topology::{self, Shape};
 use crate::error::GpuError;
-use crate::kernels::{
-    ccvnorm, conv2d, conv3d, costconv, deconv3d, winograd, winograd_split, Kernels,
-};
+use crate::kernels::{ccvnorm, conv2d, conv3d, costconv, deconv3d, winograd_split, Kernels};
 
 /// A buffer per CCVNorm layer, by layer number.
 type LayerTables = Vec<(u32, wgpu::Buffer)>;
@@ -114,9 +112,10 @@ fn layers_3d(
                 wino.push(if y.reads_cost_volume() {
                     None
                 } else {
-                    Some(winograd::upload(
-                        gpu, &label, s.cout, s.cin, &fw.weight, &fw.bias,
-                    )?)
+                    Some(
+                        winograd_split::Tile::F2
+                            .upload(gpu, &label, s.cout, s.cin, &fw.weight, &fw.bias)?,
+                    )
                 });
                 // F(4,3): 8x the direct weights, so only where it can run
                 wino4.push(if y.reads_cost_volume() || s.stride != 1 {
