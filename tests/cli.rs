@@ -761,6 +761,7 @@ fn eval_baselines_and_model_score_the_same_held_out_pixels() {
                 "files".as_ref(),
                 "--disparity-dir".as_ref(),
                 files.as_os_str(),
+                "--save-disparity".as_ref(),
             ],
         ),
         &tmp.path().join("fil"),
@@ -793,6 +794,16 @@ fn eval_baselines_and_model_score_the_same_held_out_pixels() {
         fil["mean"]["mae_px"].as_f64().unwrap(),
     );
     assert!((m_near - m_fil).abs() > 1e-6, "{m_near} vs {m_fil}");
+    // --save-disparity writes the scored pixels: exactly disp_valid_px of them, and the constant map's MAE
+    // recomputed from them is the one reported
+    let gt = ccvnorm::io::read_disparity(tmp.path().join("fil/ground_truth/kitti.png")).unwrap();
+    assert_eq!((gt.width, gt.height), (160, 96));
+    let scored: Vec<f32> = gt.data.iter().copied().filter(|&v| v > 0.0).collect();
+    assert_eq!(scored.len() as u64, px);
+    let mae = scored.iter().map(|&g| (12.0 - g as f64).abs()).sum::<f64>() / px as f64;
+    assert!((mae - m_fil).abs() < 2e-3, "{mae} vs {m_fil}");
+    let pred = ccvnorm::io::read_disparity(tmp.path().join("fil/disparity/kitti.png")).unwrap();
+    assert!(pred.data.iter().all(|&v| v == 12.0));
     // plain bad-N beside the authors' err_Npx
     for k in ["bad_1px", "bad_2px", "bad_3px", "err_3px", "input_bad_3px"] {
         let v = model["mean"][k].as_f64().unwrap();

@@ -60,7 +60,9 @@ pub struct EvalArgs {
     /// |error| in px shown at the top of the error maps' colour scale.
     #[arg(long, default_value_t = 5.0)]
     pub error_max: f32,
-    /// Also write each frame's predicted disparity (KITTI 16-bit PNG) to OUT/disparity/.
+    /// Also write each frame's predicted disparity (KITTI 16-bit PNG) to OUT/disparity/, and the pixels it
+    /// was scored on (the ground truth after the hold-out and the input exclusion; 0 = not scored, same
+    /// encoding) to OUT/ground_truth/.
     #[arg(long)]
     pub save_disparity: bool,
     /// What makes the disparity: the model (default); lidar-nearest, the LiDAR-only baseline (each pixel
@@ -133,8 +135,13 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     };
 
     let (guard, out) = prepare_outputs(a, model.as_ref().map(|m| &m.0), &frames)?;
-    let (csv_path, json_path, err_dir, disp_dir) =
-        (&out.csv, &out.json, &out.err_dir, &out.disp_dir);
+    let (csv_path, json_path, err_dir, disp_dir, gt_dir) = (
+        &out.csv,
+        &out.json,
+        &out.err_dir,
+        &out.disp_dir,
+        &out.gt_dir,
+    );
     let t0 = Instant::now();
     let (mut predictor, device) = make_predictor(a, model.as_ref().map(|m| &m.0))?;
     let load_s = t0.elapsed().as_secs_f64();
@@ -148,6 +155,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         guard: &guard,
         err_dir,
         disp_dir,
+        gt_dir,
         error_max: a.error_max,
         save_disparity: a.save_disparity,
     };
@@ -187,7 +195,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         seconds,
         &[csv_path, json_path],
         err_dir,
-        a.save_disparity.then_some(disp_dir),
+        a.save_disparity.then_some((disp_dir, gt_dir)),
         rows.len(),
     );
     if !failed.is_empty() {
@@ -341,6 +349,7 @@ struct OutPaths {
     json: PathBuf,
     err_dir: PathBuf,
     disp_dir: PathBuf,
+    gt_dir: PathBuf,
 }
 
 /// Checks that no output lands on an input and creates the output folders.
@@ -369,19 +378,23 @@ fn prepare_outputs(
     let json_path = a.out.join("metrics.json");
     let err_dir = a.out.join("error_maps");
     let disp_dir = a.out.join("disparity");
+    let gt_dir = a.out.join("ground_truth");
     guard.check(&csv_path)?;
     guard.check(&json_path)?;
     for f in frames {
         guard.check(err_dir.join(file_name(&f.name)))?;
         if a.save_disparity {
             guard.check(disp_dir.join(file_name(&f.name)))?;
+            guard.check(gt_dir.join(file_name(&f.name)))?;
         }
     }
     std::fs::create_dir_all(&err_dir)
         .with_context(|| format!("{}: cannot create the output folder", err_dir.display()))?;
     if a.save_disparity {
-        std::fs::create_dir_all(&disp_dir)
-            .with_context(|| format!("{}: cannot create the output folder", disp_dir.display()))?;
+        for d in [&disp_dir, &gt_dir] {
+            std::fs::create_dir_all(d)
+                .with_context(|| format!("{}: cannot create the output folder", d.display()))?;
+        }
     }
 
     Ok((
@@ -391,6 +404,7 @@ fn prepare_outputs(
             json: json_path,
             err_dir,
             disp_dir,
+            gt_dir,
         },
     ))
 }
@@ -439,7 +453,7 @@ fn print_timing_and_paths(
     seconds: &[(String, f64)],
     files: &[&Path],
     err_dir: &Path,
-    disp_dir: Option<&PathBuf>,
+    disp_dirs: Option<(&PathBuf, &PathBuf)>,
     n: usize,
 ) {
     if let Some(first) = seconds.first() {
@@ -462,7 +476,8 @@ fn print_timing_and_paths(
         println!("  {}", f.display());
     }
     println!("  {}/ ({n} error maps)", err_dir.display());
-    if let Some(d) = disp_dir {
+    if let Some((d, g)) = disp_dirs {
         println!("  {}/ ({n} disparity maps)", d.display());
+        println!("  {}/ (the scored ground truth of each frame)", g.display());
     }
 }

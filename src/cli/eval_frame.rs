@@ -33,6 +33,8 @@ pub struct FrameJob<'a> {
     pub guard: &'a OutputGuard,
     pub err_dir: &'a Path,
     pub disp_dir: &'a Path,
+    /// With save_disparity: the scored ground truth of each frame goes here.
+    pub gt_dir: &'a Path,
     /// The top of the error maps' colour scale, px.
     pub error_max: f32,
     pub save_disparity: bool,
@@ -188,6 +190,10 @@ fn eval_frame(
     if job.save_disparity {
         let p = job.disp_dir.join(file_name(&f.name));
         guard.write(&p, &io::encode_kitti_png(&pred, &p)?)?;
+        if let Some(gt) = &gt_disp {
+            let p = job.gt_dir.join(file_name(&f.name));
+            guard.write(&p, &io::encode_kitti_png(gt, &p)?)?;
+        }
     }
     let sp = match (&gt_disp, &conf) {
         (Some(gt), Some(c)) => confidence::sparsification(&pred.data, c, &gt.data),

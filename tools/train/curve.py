@@ -64,7 +64,11 @@ def read_val(run, area=False):
     if not os.path.exists(path):
         return []
     with open(path) as f:
-        return [dict(r) for r in csv.DictReader(f)]
+        rows = [dict(r) for r in csv.DictReader(f)]
+    # a step validated twice (a run resumed on a machine without its snapshot files scores it again): the
+    # last row counts, once
+    last = {r["step"]: r for r in rows}
+    return sorted(last.values(), key=lambda r: int(r["step"]))
 
 
 def score(binary, weights, ds, layout, holdout, out):

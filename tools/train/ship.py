@@ -8,6 +8,11 @@ average of the weights (<run>.val_ema.csv, step-N-ema.safetensors), optionally o
 --max-step (so that the baseline is chosen from no more iterations than the model it is compared with). The real
 frames play no part. Prints the choice and the runner-up candidates.
 
+Snapshot files are git-ignored and do not survive a move to another machine, but the weights file this rule
+shipped last time does: when DEST holds a snapshot of the same variant (within --max-step), its own recorded score
+is a candidate too, so a run resumed elsewhere never replaces a better shipped snapshot with a worse new one. A
+logged score lower than every candidate whose file is gone is reported.
+
     python3 tools/train/ship.py full weights/ccvnorm_full.safetensors
     python3 tools/train/ship.py gcnet weights/gcnet.safetensors --max-step 9000
 """
@@ -46,6 +51,36 @@ def candidates(run, max_step=None):
     return sorted(out)
 
 
+def shipped(path, variant, max_step=None):
+    """[(score, step, kind, path)]: the weights file at `path` as a candidate, if it is a validated snapshot of
+    `variant` (within max_step) with its score in its metadata; else []."""
+    if not os.path.exists(path):
+        return []
+    from safetensors import safe_open
+    with safe_open(path, "pt") as f:
+        md = f.metadata() or {}
+    if md.get("stage") != "snapshot" or md.get("variant") != variant:
+        return []
+    step = int(md.get("iterations", -1))
+    if max_step is not None and step > max_step:
+        return []
+    score = md.get("heldout_score", md.get("heldout_epe"))
+    if score is None:
+        return []
+    kind = "ema" if md.get("weights", "").startswith("ema") else "raw"
+    return [(float(score), step, kind + ", shipped", path)]
+
+
+def run_variant(run):
+    """The variant a run trains, from the metadata of any of its snapshots (None if it has none)."""
+    from safetensors import safe_open
+    for series in (run, run + "-ema"):
+        for _, p in snapshots(series):
+            with safe_open(p, "pt") as f:
+                return (f.metadata() or {}).get("variant")
+    return None
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("run")
@@ -53,13 +88,23 @@ def main(argv=None):
     ap.add_argument("--max-step", type=int, default=None)
     a = ap.parse_args(argv)
     c = candidates(a.run, a.max_step)
+    variant = run_variant(a.run)
+    if variant is not None:
+        c = sorted(c + shipped(a.dest, variant, a.max_step))
+    if c:
+        # a logged score that beats every candidate: its snapshot was made on another machine and not shipped
+        lost = [(float(r["disp_epe"]), int(r["step"])) for series in (a.run, a.run + "-ema")
+                for r in read_val(series) if (a.max_step is None or int(r["step"]) <= a.max_step)]
+        if not read_val(a.run, area=True) and lost and min(lost)[0] < c[0][0]:
+            print("note: the log's lowest held-out EPE (%.4f, step %d) has no snapshot file here" % min(lost))
     if not c:
         raise SystemExit("%s: no validated snapshot in %s" % (a.run, CK))
     for epe, step, kind, p in c[:5]:
         print("  %-4s step %6d  held-out score %.4f px  %s" % (kind, step, epe, os.path.relpath(p)))
     epe, step, kind, p = c[0]
-    shutil.copyfile(p, a.dest + ".tmp")
-    os.replace(a.dest + ".tmp", a.dest)
+    if os.path.abspath(p) != os.path.abspath(a.dest):
+        shutil.copyfile(p, a.dest + ".tmp")
+        os.replace(a.dest + ".tmp", a.dest)
     print("%s: step %d (%s), held-out score %.4f px -> %s" % (a.run, step, kind, epe, a.dest))
 
 

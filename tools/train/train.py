@@ -3,7 +3,7 @@
 
 Authors' settings (ARCHITECTURE.md §12) kept: batch 1, model.train() (batch statistics in BN and CCVNorm,
 running buffers updated with momentum 0.1), L1 loss averaged over valid GT pixels (gt > 0), RMSprop(lr=1e-3,
-alpha=0.9, other settings default), constant lr, authors' net_init. Reduced for CPU by default: narrow widths
+alpha=0.9, other settings default), constant lr (the authors'; --lr-drop adds later steps), authors' net_init. Reduced for CPU by default: narrow widths
 (F, c1, c2, c3) and small crops; maxdisp stays 192. `--device cuda` with the authors' widths is the GPU run
 (tools/train/gpu_train.sh).
 
@@ -67,6 +67,9 @@ def get_args(argv=None):
     p.add_argument("--data-offset", type=int, default=500_000,
                    help="frame seeds start at seed*1000003 + this (500000: the photo-texture data of Dec 2026)")
     p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--lr-drop", action="append", default=[], metavar="STEP:LR",
+                   help="piecewise-constant schedule: from global step STEP on, learning rate LR (repeatable; "
+                        "applied from the step count, so a resumed run follows the same schedule)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--minutes", type=float, default=55.0, help="training-time budget (accumulated over resumes)")
     p.add_argument("--max-iters", type=int, default=10 ** 9)
@@ -92,7 +95,21 @@ def get_args(argv=None):
                         "validated and snapshotted beside the raw weights (0 = off)")
     p.add_argument("--ckpt", default=None, help="the one checkpoint file (overwritten; weights + optimizer "
                                                 "state); default tools/train/checkpoints/<run>.ckpt")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    try:
+        args.lr_drop = sorted((int(a), float(b)) for a, b in (d.split(":") for d in args.lr_drop))
+    except ValueError:
+        p.error("--lr-drop takes STEP:LR, e.g. 22000:1e-4")
+    return args
+
+
+def lr_at(args, step):
+    """The learning rate of the iteration that starts at global step `step`."""
+    lr = args.lr
+    for s, v in args.lr_drop:
+        if step >= s:
+            lr = v
+    return lr
 
 
 class FrameStream:
@@ -270,6 +287,10 @@ def main(argv=None):
         train_s = float(md.get("train_minutes", 0)) * 60
         print("initialised from %s (its step %d, %.1f min)" % (args.init, step, train_s / 60), flush=True)
     model.to(device)
+    if args.lr_drop:
+        print("learning rate %g, then %s; at step %d: %g" % (
+            args.lr, ", ".join("%g from step %d" % (v, s) for s, v in args.lr_drop), step, lr_at(args, step)),
+            flush=True)
     opt = torch.optim.RMSprop(model.parameters(), lr=args.lr, alpha=0.9)
     if st is not None:
         opt.load_state_dict(st["optim"])
@@ -292,6 +313,7 @@ def main(argv=None):
             fh.flush()  # the header first, even if another process (revalidate.py) appends rows later
         logs[name] = (fh, w)
     meta = dict(variant=args.variant, widths=widths, crop=args.crop, seed=args.seed, lr=args.lr,
+                lr_drop=" ".join("%d:%g" % d for d in args.lr_drop),
                 crops_per_frame=args.crops_per_frame, data_offset=args.data_offset, amp=args.amp)
     if ema is not None:
         meta["ema_decay"] = args.ema
@@ -351,7 +373,9 @@ def main(argv=None):
     frame, frame_k = None, -1
     last_ck = time.time()
     avg = []
-    if val_frames and step > 0 and not glob.glob(os.path.join(hist, "step-%d.safetensors" % step)):
+    # a scheduled validation that a stop interrupted is made up for; a resume at any other step trains on
+    if val_frames and step > 0 and step % args.val_every == 0 and \
+            not glob.glob(os.path.join(hist, "step-%d.safetensors" % step)):
         val_and_snapshot()
     try:
         while train_s < args.minutes * 60 and step < args.max_iters and not STOP:
@@ -360,6 +384,8 @@ def main(argv=None):
             while frame_k < k:
                 frame, frame_k = stream.next(), stream.k - 1
             l, r, sl, sr, gt = crop(args, step, frame, device)
+            for g in opt.param_groups:
+                g["lr"] = lr_at(args, step)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.amp == "bf16"):
                 out = T.forward_train(model, l, r, sl, sr)
             out = out.float()
