@@ -7,7 +7,12 @@ For each real frame and hold-out it runs the project's own `ccvnorm eval` three 
   * `--method model` for each weights file;
 and prints one markdown table per metric (rows = methods, columns = frame / hold-out). `ccvnorm eval` decides
 the scored pixels (ground truth inside the held-out area, never at an input LiDAR pixel), so every row is scored
-on exactly the same pixels with the same code.
+on exactly the same pixels with the same code; each run also writes them (`--save-disparity`:
+<out>/<run>/ground_truth/), and the tool checks that they are identical, pixel for pixel, across the methods.
+
+Then, from the saved disparity maps, where the error is: for each frame / hold-out, the MAE of every method in
+bands of ground-truth disparity, and the share of its summed |error| that comes from pixels off by more than
+10 px (a metric dominated by a few gross errors, or by many small ones).
 
     python3 tools/real_eval.py [--weights weights/ccvnorm_full.safetensors weights/gcnet.safetensors]
                                [--out out/real_eval] [--bin target/release/ccvnorm] [--md FILE] [--json FILE]
@@ -22,6 +27,8 @@ import argparse
 import json
 import os
 import sys
+
+import numpy as np
 
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -53,7 +60,36 @@ def left_right(ds):
 
 
 def run_eval(binary, ds, layout, holdout, out, extra):
-    return ccvnorm_eval(binary, ["--dataset", ds, "--layout", layout, "--holdout", holdout] + extra, out)
+    return ccvnorm_eval(binary, ["--dataset", ds, "--layout", layout, "--holdout", holdout, "--save-disparity"]
+                        + extra, out)
+
+
+BANDS = [(0, 10), (10, 20), (20, 40), (40, 80), (80, None)]
+GROSS = 10.0
+
+
+def read_disp16(path):
+    """A KITTI 16-bit disparity PNG (value / 256, 0 = none) as float32."""
+    import cv2
+    im = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if im is None or im.dtype != np.uint16 or im.ndim != 2:
+        raise SystemExit("%s: not a 16-bit gray PNG" % path)
+    return im.astype(np.float32) / 256.0
+
+
+def breakdown(pred, gt):
+    """{band: (pixels, MAE)} over GT disparity bands, and the share of sum |e| from |e| > GROSS."""
+    v = gt > 0
+    e, g = np.abs(pred[v] - gt[v]), gt[v]
+    bands = {}
+    for lo, hi in BANDS:
+        s = (g >= lo) & (g < hi) if hi is not None else g >= lo
+        bands[(lo, hi)] = (int(s.sum()), float(e[s].mean()) if s.any() else None)
+    return bands, float(e[e > GROSS].sum() / max(e.sum(), 1e-12))
+
+
+def band_name(lo, hi):
+    return "%d–%d px" % (lo, hi) if hi is not None else "≥ %d px" % lo
 
 
 def main(argv=None):
@@ -71,6 +107,8 @@ def main(argv=None):
     for w in a.weights:
         methods.append((os.path.basename(w), ["--weights", w]))
     results = {}   # (method, column) -> mean row
+    scored_gt = {}  # column -> the scored ground truth (identical for every method)
+    where = {}     # (method, column) -> breakdown()
     columns = []
     for label, ds, layout, fname, ndisp, holdouts in FRAMES:
         if a.frames and label not in a.frames:
@@ -88,6 +126,13 @@ def main(argv=None):
                 tag = "%s_%s_%s" % (fname, ho.replace(":", "-"), mname.split(":")[0].replace(" ", "_"))
                 row = run_eval(a.bin, ds, layout, ho, os.path.join(a.out, tag), extra)
                 results[(mname, col)] = row
+                run_dir = os.path.join(ROOT, a.out, tag)
+                gt = read_disp16(os.path.join(run_dir, "ground_truth", fname + ".png"))
+                pred = read_disp16(os.path.join(run_dir, "disparity", fname + ".png"))
+                if col in scored_gt and not np.array_equal(scored_gt[col], gt):
+                    raise SystemExit("%s: %s was scored on other pixels than the first method" % (col, mname))
+                scored_gt.setdefault(col, gt)
+                where[(mname, col)] = breakdown(pred, gt)
                 print("%-40s %-34s bad-3 %6.2f%%  MAE %6.3f px  (%d px scored)" % (
                     mname, col, 100 * row["bad_3px"], row["mae_px"], row["disp_valid_px"]), flush=True)
     for c in columns:
@@ -108,6 +153,20 @@ def main(argv=None):
         lines.append("")
     px = ["%s: %d" % (c, results[(methods[0][0], c)]["disp_valid_px"]) for c in columns]
     lines.append("Scored pixels (the same for every row): " + "; ".join(px) + ".")
+    lines.append("")
+    lines.append("**Where the error is: MAE px by ground-truth disparity (pixels in the band), and the share of "
+                 "the summed |error| from pixels off by more than %g px**\n" % GROSS)
+    for c in columns:
+        bands = where[(methods[0][0], c)][0]
+        keep = [b for b in bands if bands[b][0] > 0]
+        lines.append("*%s*\n" % c)
+        lines.append("| method | " + " | ".join("%s (%d)" % (band_name(*b), bands[b][0]) for b in keep)
+                     + " | share from > %g px |" % GROSS)
+        lines.append("| --- |" + " --- |" * (len(keep) + 1))
+        for mname, _ in methods:
+            bd, share = where[(mname, c)]
+            lines.append("| %s | %s | %.0f%% |" % (mname, " | ".join("%.2f" % bd[b][1] for b in keep), 100 * share))
+        lines.append("")
     text = "\n".join(lines)
     print()
     print(text)
@@ -116,7 +175,10 @@ def main(argv=None):
             f.write(text + "\n")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"%s | %s" % k: v for k, v in results.items()}, f, indent=1)
+            json.dump({"%s | %s" % k: dict(v, mae_by_gt_band={band_name(*b): m for b, (_, m) in
+                                                               where[k][0].items()},
+                                           share_of_abs_error_over_10px=where[k][1])
+                       for k, v in results.items()}, f, indent=1)
 
 
 if __name__ == "__main__":
