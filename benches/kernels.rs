@@ -30,7 +30,8 @@ fn wanted_layer(name: &str) -> bool {
 }
 
 fn median_ms(g: &Gpu, steps: &[Step], reps: usize) -> f64 {
-    if !wanted(&steps[0].label) {
+    // any of its steps: a fused row starts with a helper pass (e.g. `l24.binsums`) under its own label
+    if !steps.iter().any(|s| wanted(&s.label)) {
         return f64::NAN;
     }
     g.median_run(steps, reps).unwrap() * 1e3

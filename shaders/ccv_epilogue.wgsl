@@ -71,12 +71,20 @@ fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
     return x * gamma + beta;
 }
 
-// The split form of ccv() that ccv_hier_epilogue.wgsl uses to hoist its per-cell load; here nothing is
-// hoisted.
+// The split forms of ccv() that ccv_hier_epilogue.wgsl uses to hoist its per-cell (ccv_q) and its
+// per-(channel, level) loads (ccv_t); here nothing is hoisted.
 fn ccv_q(c: u32, cell: u32, nc: u32, nw: u32) -> vec4<f32> {
     return vec4<f32>(0.0);
 }
 
 fn ccv_qx(x: f32, q: vec4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
+    return ccv(x, c, d, cell, nc, dc, nw);
+}
+
+fn ccv_t(c: u32, d: u32, dc: u32) -> mat2x4<f32> {
+    return mat2x4<f32>();
+}
+
+fn ccv_tx(x: f32, t: mat2x4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
     return ccv(x, c, d, cell, nc, dc, nw);
 }

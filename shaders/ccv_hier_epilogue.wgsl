@@ -14,14 +14,26 @@ fn ccv_q(c: u32, cell: u32, nc: u32, nw: u32) -> vec4<f32> {
     return gh[c * nw + cell];
 }
 
-fn ccv_qx(x: f32, q: vec4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
+// The per-(channel, level) part, loaded once where a kernel loops over cells at a fixed channel and level:
+// columns (phi_g, psi_g, phi_h, psi_h) and (inv_w, inv_b, 0, 0).
+fn ccv_t(c: u32, d: u32, dc: u32) -> mat2x4<f32> {
     let cd = c * dc + d;
-    let t = tab[2u * cd];
-    let inv = tab[2u * cd + 1u];
+    return mat2x4<f32>(tab[2u * cd], tab[2u * cd + 1u]);
+}
+
+fn ccv_tqx(x: f32, t: mat2x4<f32>, q: vec4<f32>) -> f32 {
     let valid = q.z != 0.0;
-    let gamma = select(inv.x, t.x * q.x + t.y, valid);
-    let beta = select(inv.y, t.z * q.y + t.w, valid);
+    let gamma = select(t[1].x, t[0].x * q.x + t[0].y, valid);
+    let beta = select(t[1].y, t[0].z * q.y + t[0].w, valid);
     return x * gamma + beta;
+}
+
+fn ccv_qx(x: f32, q: vec4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
+    return ccv_tqx(x, ccv_t(c, d, dc), q);
+}
+
+fn ccv_tx(x: f32, t: mat2x4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {
+    return ccv_tqx(x, t, ccv_q(c, cell, nc, nw));
 }
 
 fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 {

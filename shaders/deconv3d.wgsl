@@ -39,9 +39,10 @@ const FUSED: u32 = {{CCVON}}u;
 
 // FUSED: 1 with the CCVNorm lookup, 0 without. The epilogue runs in a loop over this invocation's
 // outputs (see the end of main), so its code, the lookup's included, exists once.
-fn store(o: u32, idx: u32, a: f32, cell: u32, z: u32) {
+// `t`: the per-(channel, level) part of the lookup (ccv_t), loaded once per channel by the caller.
+fn store(o: u32, idx: u32, a: f32, cell: u32, z: u32, t: mat2x4<f32>) {
     var v = a + bias[o];
-    if (FUSED == 1u) { v = ccv(v, o, z, cell, p.cout, p.dout, p.nw); }
+    if (FUSED == 1u) { v = ccv_tx(v, t, o, z, cell, p.cout, p.dout, p.nw); }
     if ((p.flags & 1u) != 0u) { v = max(v, 0.0); }
     if ((p.flags & 2u) != 0u) { v += f32(skip[idx - p.skip_off]); }
     if ((p.flags & 4u) != 0u) { v += f32(outp[idx - p.out_off]); }
@@ -112,13 +113,17 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     var acc: array<vec4<f32>, XB * OCB4>;
     //@unroll {{XB}} {{OCB4}}
     acc[$0u * OCB4 + $1u] = a$0_$1;
-    for (var xi = 0u; xi < XB; xi++) {
-        if (tx0 + xi > wl) { break; }
-        let x = 2u * (tx0 + xi) + px;
-        for (var oo = 0u; oo < 4u * OCB4; oo++) {
-            let o = ob * OCB4 * 4u + oo;
-            if (o >= p.cout) { break; }
-            store(o, obase + 2u * (tx0 + xi) + o * npos, acc[xi * OCB4 + oo / 4u][oo % 4u], (2u * ty + py) * p.wout + x, z);
+    // channels outside, positions inside (see conv3d.wgsl): the per-(channel, level) CCVNorm tables
+    // once per channel
+    for (var oo = 0u; oo < 4u * OCB4; oo++) {
+        let o = ob * OCB4 * 4u + oo;
+        if (o >= p.cout) { break; }
+        var t = mat2x4<f32>();
+        if (FUSED == 1u) { t = ccv_t(o, z, p.dout); }
+        for (var xi = 0u; xi < XB; xi++) {
+            if (tx0 + xi > wl) { break; }
+            let x = 2u * (tx0 + xi) + px;
+            store(o, obase + 2u * (tx0 + xi) + o * npos, acc[xi * OCB4 + oo / 4u][oo % 4u], (2u * ty + py) * p.wout + x, z, t);
         }
     }
 }

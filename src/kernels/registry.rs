@@ -182,7 +182,9 @@ pub(crate) struct KernelDef {
 /// The epilogue of kernels without CCVNorm (the functions of `ccv_epilogue.wgsl`, as the identity).
 const CCV_IDENTITY: &str = "fn ccv(x: f32, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }
 fn ccv_q(c: u32, cell: u32, nc: u32, nw: u32) -> vec4<f32> { return vec4<f32>(0.0); }
-fn ccv_qx(x: f32, q: vec4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }";
+fn ccv_qx(x: f32, q: vec4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }
+fn ccv_t(c: u32, d: u32, dc: u32) -> mat2x4<f32> { return mat2x4<f32>(); }
+fn ccv_tx(x: f32, t: mat2x4<f32>, c: u32, d: u32, cell: u32, nc: u32, dc: u32, nw: u32) -> f32 { return x; }";
 
 impl KernelDef {
     /// Pastes the CCVNorm epilogue function (`ccv != 0`: mode `ccv - 1`, its two bindings numbered
