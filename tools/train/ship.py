@@ -29,12 +29,13 @@ sys.path.insert(0, HERE)
 from curve import CK, read_val, snapshots  # noqa: E402  (the runs' logs and snapshot files, named once)
 
 
-def candidates(run, max_step=None):
-    """[(score, step, kind, path)] of the run's validated snapshots whose file exists, lowest score first.
+def scored(run, max_step=None):
+    """[(score, step, kind, path or None)] of every logged validation of the run (path None: its snapshot file
+    is not on this machine), lowest score first.
 
     The score is the held-out EPE; for a run that is also scored on the held-out scenes with LiDAR-free areas
     (<run>.val_area.csv, a model that takes LiDAR), it is the mean of the two EPEs, and only snapshots scored on
-    both sets are candidates."""
+    both sets count."""
     out = []
     for series, kind in ((run, "raw"), (run + "-ema", "ema")):
         files = dict(snapshots(series))
@@ -42,13 +43,11 @@ def candidates(run, max_step=None):
         area = {int(r["step"]): float(r["disp_epe"]) for r in area_log}
         for r in read_val(series):
             step = int(r["step"])
-            if step not in files or (max_step is not None and step > max_step):
-                continue
-            if area_log and step not in area:
+            if (max_step is not None and step > max_step) or (area_log and step not in area):
                 continue
             epe = float(r["disp_epe"])
-            out.append(((epe + area[step]) / 2 if area_log else epe, step, kind, files[step]))
-    return sorted(out)
+            out.append(((epe + area[step]) / 2 if area_log else epe, step, kind, files.get(step)))
+    return sorted(out, key=lambda c: c[:3])
 
 
 def shipped(path, variant, max_step=None):
@@ -87,16 +86,15 @@ def main(argv=None):
     ap.add_argument("dest")
     ap.add_argument("--max-step", type=int, default=None)
     a = ap.parse_args(argv)
-    c = candidates(a.run, a.max_step)
+    logged = scored(a.run, a.max_step)
+    c = [x for x in logged if x[3] is not None]
     variant = run_variant(a.run)
     if variant is not None:
-        c = sorted(c + shipped(a.dest, variant, a.max_step))
-    if c:
-        # a logged score that beats every candidate: its snapshot was made on another machine and not shipped
-        lost = [(float(r["disp_epe"]), int(r["step"])) for series in (a.run, a.run + "-ema")
-                for r in read_val(series) if (a.max_step is None or int(r["step"]) <= a.max_step)]
-        if not read_val(a.run, area=True) and lost and min(lost)[0] < c[0][0]:
-            print("note: the log's lowest held-out EPE (%.4f, step %d) has no snapshot file here" % min(lost))
+        c = sorted(c + shipped(a.dest, variant, a.max_step), key=lambda x: x[:3])
+    # a logged score that beats every candidate: its snapshot was made on another machine and not shipped
+    lost = [x for x in logged if x[3] is None]
+    if c and lost and lost[0][0] < c[0][0]:
+        print("note: the log's lowest held-out score (%.4f, step %d, %s) has no snapshot file here" % lost[0][:3])
     if not c:
         raise SystemExit("%s: no validated snapshot in %s" % (a.run, CK))
     for epe, step, kind, p in c[:5]:

@@ -3,9 +3,9 @@
 
 Authors' settings (ARCHITECTURE.md §12) kept: batch 1, model.train() (batch statistics in BN and CCVNorm,
 running buffers updated with momentum 0.1), L1 loss averaged over valid GT pixels (gt > 0), RMSprop(lr=1e-3,
-alpha=0.9, other settings default), constant lr (the authors'; --lr-drop adds later steps), authors' net_init. Reduced for CPU by default: narrow widths
-(F, c1, c2, c3) and small crops; maxdisp stays 192. `--device cuda` with the authors' widths is the GPU run
-(tools/train/gpu_train.sh).
+alpha=0.9, other settings default), constant lr (the authors'; --lr-drop adds later steps), authors' net_init.
+Reduced for CPU by default: narrow widths (F, c1, c2, c3) and small crops; maxdisp stays 192. `--device cuda`
+with the authors' widths is the GPU run (tools/train/gpu_train.sh).
 
 Data stream, deterministic: frame k = synth.make_frame(seed * 1000003 + data_offset + k, 256, 512), iteration i
 uses frame i // crops_per_frame and a random crop drawn from a generator seeded with (seed, i). Frames can be made
