@@ -85,9 +85,11 @@ def get_args(argv=None):
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--workers", type=int, default=0, help="processes that synthesize frames (0 = inline)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--amp", default="none", choices=["none", "bf16"],
+    p.add_argument("--amp", default="none", choices=["none", "bf16", "auto"],
                    help="bf16 autocast for the training forward (convolutions in bf16, soft-argmin and loss in "
-                        "float32; held-out validation always float32)")
+                        "float32; held-out validation always float32). auto: bf16 on CUDA and on a CPU with "
+                        "native bf16 (AVX512-BF16 or AMX-BF16), float32 elsewhere: on a CPU without them bf16 "
+                        "is emulated, and a full-model iteration took 2.5x as long as in float32")
     p.add_argument("--init", default=None, help="safetensors weights to start from when no checkpoint exists "
                                                 "(optimizer state starts fresh)")
     p.add_argument("--ema", type=float, default=0.999,
@@ -96,11 +98,27 @@ def get_args(argv=None):
     p.add_argument("--ckpt", default=None, help="the one checkpoint file (overwritten; weights + optimizer "
                                                 "state); default tools/train/checkpoints/<run>.ckpt")
     args = p.parse_args(argv)
+    if args.amp == "auto":
+        args.amp = "bf16" if native_bf16(args.device) else "none"
     try:
         args.lr_drop = sorted((int(a), float(b)) for a, b in (d.split(":") for d in args.lr_drop))
     except ValueError:
         p.error("--lr-drop takes STEP:LR, e.g. 22000:1e-4")
     return args
+
+
+def native_bf16(device):
+    """Whether bf16 autocast runs natively on `device`: CUDA, or a CPU whose flags (Linux /proc/cpuinfo)
+    list AVX512-BF16 or AMX-BF16. Elsewhere oneDNN emulates bf16 with conversions, which is slower than
+    float32 (measured on a Xeon with AVX-512 but neither: 4.5 s against 1.8 s per full-model iteration)."""
+    if str(device).startswith("cuda"):
+        return True
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = set(f.read().split())
+    except OSError:
+        return False
+    return bool(flags & {"avx512_bf16", "amx_bf16"})
 
 
 def lr_at(args, step):
