@@ -63,13 +63,19 @@ fn main() -> Result<()> {
     }
     let prof = e.profile(&f)?;
     let total: f64 = prof.iter().map(|p| p.1).sum();
-    for (l, t, m, _) in &prof {
+    let groups: u64 = prof.iter().map(|p| p.4).sum();
+    println!(
+        "{:16} {:>12} {:>13} {:>11} {:>10}",
+        "op", "ms", "GFLOP/s", "workgroups", "us/group"
+    );
+    for (l, t, m, _, g) in &prof {
         println!(
-            "{l:16} {:9.2} ms {:7.2} GFLOP/s",
+            "{l:16} {:9.2} ms {:7.2} GFLOP/s {g:11} {:10.2}",
             t * 1e3,
-            2.0 * *m as f64 / t / 1e9
+            2.0 * *m as f64 / t / 1e9,
+            t * 1e6 / *g as f64
         );
     }
-    println!("total {:.1} ms", total * 1e3);
+    println!("total {:.1} ms, {groups} workgroups", total * 1e3);
     Ok(())
 }

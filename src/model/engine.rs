@@ -386,8 +386,10 @@ impl Engine {
     }
 
     /// Runs a frame op by op, waiting after each, and returns (op label, seconds, multiply-accumulates,
-    /// bytes of the op's output). Wall-clock timing: for per-kernel benches and profiles.
-    pub fn profile(&mut self, f: &Frame) -> Result<Vec<(String, f64, u64, u64)>, ModelError> {
+    /// bytes of the op's output, workgroups dispatched). Wall-clock timing: for per-kernel benches and
+    /// profiles. The workgroup count matters on CPU adapters: lavapipe pays a fixed cost per workgroup
+    /// (about 2 µs on a 2.0 GHz Xeon), so an op of many small workgroups is slower than its bytes say.
+    pub fn profile(&mut self, f: &Frame) -> Result<Vec<(String, f64, u64, u64, u64)>, ModelError> {
         let _ = self.infer(f)?; // compiles every pipeline and plans the size
         let p = &self.plans[&(f.height, f.width, self.storage)].plan;
         self.upload(p, f)?;
@@ -396,7 +398,11 @@ impl Engine {
         let out = (p.graph.ops.iter().zip(secs).enumerate())
             .map(|(i, (op, s))| {
                 let bytes = op.writes().iter().map(|&t| p.graph.tensors[t].bytes).sum();
-                (p.op_label(i).to_string(), s, op.macs(), bytes)
+                let groups = p.steps[p.op_steps[i].clone()]
+                    .iter()
+                    .map(|st| st.groups.iter().map(|&g| g as u64).product::<u64>())
+                    .sum();
+                (p.op_label(i).to_string(), s, op.macs(), bytes, groups)
             })
             .collect();
         Ok(out)
