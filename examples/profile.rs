@@ -62,18 +62,21 @@ fn main() -> Result<()> {
         return Ok(());
     }
     let prof = e.profile(&f)?;
-    let total: f64 = prof.iter().map(|p| p.1).sum();
-    let groups: u64 = prof.iter().map(|p| p.4).sum();
+    let total: f64 = prof.iter().map(|p| p.seconds).sum();
+    let groups: u64 = prof.iter().map(|p| p.workgroups).sum();
     println!(
         "{:16} {:>12} {:>13} {:>11} {:>10}",
         "op", "ms", "GFLOP/s", "workgroups", "us/group"
     );
-    for (l, t, m, _, g) in &prof {
+    for op in &prof {
+        let t = op.seconds;
         println!(
-            "{l:16} {:9.2} ms {:7.2} GFLOP/s {g:11} {:10.2}",
+            "{:16} {:9.2} ms {:7.2} GFLOP/s {:11} {:10.2}",
+            op.label,
             t * 1e3,
-            2.0 * *m as f64 / t / 1e9,
-            t * 1e6 / *g as f64
+            2.0 * op.macs as f64 / t / 1e9,
+            op.workgroups,
+            t * 1e6 / op.workgroups as f64
         );
     }
     println!("total {:.1} ms, {groups} workgroups", total * 1e3);

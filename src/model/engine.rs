@@ -118,6 +118,23 @@ pub struct Engine {
     tuned: HashMap<(u32, u32, Storage), Vec<TuneRow>>,
 }
 
+/// One op of a frame as [`Engine::profile`] timed it.
+#[derive(Clone, Debug)]
+pub struct OpProfile {
+    /// The op's label (`l22`, `conv2d.3`, `l21.prep`, ...).
+    pub label: String,
+    /// Wall-clock seconds of its dispatches, waited for.
+    pub seconds: f64,
+    /// Multiply-accumulates of the op as a dense computation (Winograd or cost-volume forms do fewer).
+    pub macs: u64,
+    /// Bytes of the op's output tensors.
+    pub bytes: u64,
+    /// Workgroups dispatched. It matters on CPU adapters: lavapipe pays a fixed cost per workgroup
+    /// (about 2.3 µs measured on a 2.0 GHz Xeon), so an op of many small workgroups is slower than its
+    /// bytes say.
+    pub workgroups: u64,
+}
+
 impl Engine {
     /// Loads, validates and uploads a safetensors file of the authors' state_dict names.
     pub fn from_file(gpu: impl IntoKernels, path: &Path) -> Result<Engine, ModelError> {
@@ -385,11 +402,9 @@ impl Engine {
         self.collect_output(t)
     }
 
-    /// Runs a frame op by op, waiting after each, and returns (op label, seconds, multiply-accumulates,
-    /// bytes of the op's output, workgroups dispatched). Wall-clock timing: for per-kernel benches and
-    /// profiles. The workgroup count matters on CPU adapters: lavapipe pays a fixed cost per workgroup
-    /// (about 2 µs on a 2.0 GHz Xeon), so an op of many small workgroups is slower than its bytes say.
-    pub fn profile(&mut self, f: &Frame) -> Result<Vec<(String, f64, u64, u64, u64)>, ModelError> {
+    /// Runs a frame op by op, waiting after each, and returns each op's [`OpProfile`]. Wall-clock
+    /// timing: for per-kernel benches and profiles.
+    pub fn profile(&mut self, f: &Frame) -> Result<Vec<OpProfile>, ModelError> {
         let _ = self.infer(f)?; // compiles every pipeline and plans the size
         let p = &self.plans[&(f.height, f.width, self.storage)].plan;
         self.upload(p, f)?;
@@ -402,7 +417,13 @@ impl Engine {
                     .iter()
                     .map(|st| st.groups.iter().map(|&g| g as u64).product::<u64>())
                     .sum();
-                (p.op_label(i).to_string(), s, op.macs(), bytes, groups)
+                OpProfile {
+                    label: p.op_label(i).to_string(),
+                    seconds: s,
+                    macs: op.macs(),
+                    bytes,
+                    workgroups: groups,
+                }
             })
             .collect();
         Ok(out)

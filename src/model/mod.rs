@@ -8,5 +8,5 @@ pub mod plan;
 pub mod topology;
 pub mod weights;
 
-pub use engine::{tune_from_env, Dump, Engine, Frame, Output, Storage, Ticket, TuneRow};
+pub use engine::{tune_from_env, Dump, Engine, Frame, OpProfile, Output, Storage, Ticket, TuneRow};
 pub use weights::{ModelSpec, Variant};
