@@ -22,6 +22,9 @@ step-N-ema.safetensors). A model that takes LiDAR is also scored on the same hel
 two sets. <ckpt>.history/best.safetensors is the snapshot, raw or averaged, with the lowest score so far (the
 stopping rule: train until the budget is spent, ship the best on held-out; tools/train/ship.py applies it).
 
+Crops are --crop (H W) until the first --crop-from STEP:HxW, then that size (a curriculum on crop size: the
+deepest level of the 3D network is 1/32 of the crop, 2 rows at 64; the held-out frames are whole 256x512 frames).
+
 Training frames get LiDAR-free areas with probability --holes-p (synth.area_holes; from full step 12,309 on,
 before that none).
 
@@ -63,6 +66,8 @@ def get_args(argv=None):
     p.add_argument("--c3", type=int, default=32)
     p.add_argument("--maxdisp", type=int, default=192)
     p.add_argument("--crop", type=int, nargs=2, default=[64, 256], metavar=("H", "W"))
+    p.add_argument("--crop-from", action="append", default=[], metavar="STEP:HxW",
+                   help="from global step STEP on, crops of H x W (repeatable: a curriculum on crop size)")
     p.add_argument("--crops-per-frame", type=int, default=4)
     p.add_argument("--data-offset", type=int, default=500_000,
                    help="frame seeds start at seed*1000003 + this (500000: the photo-texture data of Dec 2026)")
@@ -104,6 +109,17 @@ def get_args(argv=None):
         args.lr_drop = sorted((int(a), float(b)) for a, b in (d.split(":") for d in args.lr_drop))
     except ValueError:
         p.error("--lr-drop takes STEP:LR, e.g. 22000:1e-4")
+    try:
+        args.crop_from = sorted((int(a), tuple(int(v) for v in b.lower().split("x")))
+                                for a, b in (d.split(":") for d in args.crop_from))
+        if any(len(hw) != 2 for _, hw in args.crop_from):
+            raise ValueError
+    except ValueError:
+        p.error("--crop-from takes STEP:HxW, e.g. 24000:128x256")
+    for s, (h, w) in [(0, tuple(args.crop))] + args.crop_from:
+        if not (0 < h <= FRAME_H and 0 < w <= FRAME_W) or h % 32 or w % 32:
+            p.error("crop %dx%d (from step %d): H and W must be multiples of 32, at most the %dx%d frame"
+                    % (h, w, s, FRAME_H, FRAME_W))
     return args
 
 
@@ -119,6 +135,15 @@ def native_bf16(device):
     except OSError:
         return False
     return bool(flags & {"avx512_bf16", "amx_bf16"})
+
+
+def crop_at(args, step):
+    """The crop (H, W) of the iteration that starts at global step `step`."""
+    hw = tuple(args.crop)
+    for s, v in args.crop_from:
+        if step >= s:
+            hw = v
+    return hw
 
 
 def lr_at(args, step):
@@ -165,7 +190,7 @@ class FrameStream:
 
 def crop(args, step, f, device):
     rng = np.random.default_rng([args.seed, step])
-    ch, cw = args.crop
+    ch, cw = crop_at(args, step)
     y0 = int(rng.integers(0, FRAME_H - ch + 1))
     x0 = int(rng.integers(0, FRAME_W - cw + 1))
     sl = (slice(y0, y0 + ch), slice(x0, x0 + cw))
@@ -309,6 +334,10 @@ def main(argv=None):
         print("learning rate %g, then %s; at step %d: %g" % (
             args.lr, ", ".join("%g from step %d" % (v, s) for s, v in args.lr_drop), step, lr_at(args, step)),
             flush=True)
+    if args.crop_from:
+        print("crops %dx%d, then %s; at step %d: %dx%d" % (
+            args.crop[0], args.crop[1], ", ".join("%dx%d from step %d" % (h, w, s) for s, (h, w) in args.crop_from),
+            step, *crop_at(args, step)), flush=True)
     opt = torch.optim.RMSprop(model.parameters(), lr=args.lr, alpha=0.9)
     if st is not None:
         opt.load_state_dict(st["optim"])
@@ -332,6 +361,7 @@ def main(argv=None):
         logs[name] = (fh, w)
     meta = dict(variant=args.variant, widths=widths, crop=args.crop, seed=args.seed, lr=args.lr,
                 lr_drop=" ".join("%d:%g" % d for d in args.lr_drop),
+                crop_from=" ".join("%d:%dx%d" % (s, h, w) for s, (h, w) in args.crop_from),
                 crops_per_frame=args.crops_per_frame, data_offset=args.data_offset, amp=args.amp)
     if ema is not None:
         meta["ema_decay"] = args.ema
