@@ -12,7 +12,9 @@ on exactly the same pixels with the same code; each run also writes them (`--sav
 
 Then, from the saved disparity maps, where the error is: for each frame / hold-out, the MAE of every method in
 bands of ground-truth disparity, and the share of its summed |error| that comes from pixels off by more than
-10 px (a metric dominated by a few gross errors, or by many small ones).
+10 px (a metric dominated by a few gross errors, or by many small ones); and for every method but the LiDAR-only
+fill, its MAE minus the fill's and the 64x64 image tiles that add the most to that difference (whether a loss to
+the fill is spread over the frame or sits on one object).
 
     python3 tools/real_eval.py [--weights weights/ccvnorm_full.safetensors weights/gcnet.safetensors]
                                [--out out/real_eval] [--bin target/release/ccvnorm] [--md FILE] [--json FILE]
@@ -88,6 +90,29 @@ def breakdown(pred, gt):
     return bands, float(e[e > GROSS].sum() / max(e.sum(), 1e-12))
 
 
+TILE = 64
+WORST = 3
+
+
+def excess_tiles(pred, ref, gt):
+    """Where a method's error exceeds a reference method's on the same scored pixels: the net excess
+    (sum |e| - sum |e_ref|, over the scored pixels: the MAE difference) and the WORST image tiles of TILE px by
+    their share of it, each as (x0, y0, points, excess in MAE px, mean GT, mean pred, mean ref)."""
+    v = gt > 0
+    ys, xs = np.nonzero(v)
+    d = np.abs(pred[v] - gt[v]) - np.abs(ref[v] - gt[v])
+    n = max(int(v.sum()), 1)
+    key = (ys // TILE) * (gt.shape[1] // TILE + 1) + xs // TILE
+    tiles = []
+    for k in np.unique(key):
+        s = key == k
+        tiles.append((int(xs[s][0] // TILE * TILE), int(ys[s][0] // TILE * TILE), int(s.sum()),
+                      float(d[s].sum() / n), float(gt[v][s].mean()), float(pred[v][s].mean()),
+                      float(ref[v][s].mean())))
+    tiles.sort(key=lambda t: -t[3])
+    return float(d.sum() / n), tiles[:WORST]
+
+
 def band_name(lo, hi):
     return "%d–%d px" % (lo, hi) if hi is not None else "≥ %d px" % lo
 
@@ -109,6 +134,7 @@ def main(argv=None):
     results = {}   # (method, column) -> mean row
     scored_gt = {}  # column -> the scored ground truth (identical for every method)
     where = {}     # (method, column) -> breakdown()
+    preds = {}     # (method, column) -> its disparity map
     columns = []
     for label, ds, layout, fname, ndisp, holdouts in FRAMES:
         if a.frames and label not in a.frames:
@@ -133,6 +159,7 @@ def main(argv=None):
                     raise SystemExit("%s: %s was scored on other pixels than the first method" % (col, mname))
                 scored_gt.setdefault(col, gt)
                 where[(mname, col)] = breakdown(pred, gt)
+                preds[(mname, col)] = pred
                 print("%-40s %-34s bad-3 %6.2f%%  MAE %6.3f px  (%d px scored)" % (
                     mname, col, 100 * row["bad_3px"], row["mae_px"], row["disp_valid_px"]), flush=True)
     for c in columns:
@@ -167,6 +194,20 @@ def main(argv=None):
             bd, share = where[(mname, c)]
             lines.append("| %s | %s | %.0f%% |" % (mname, " | ".join("%.2f" % bd[b][1] for b in keep), 100 * share))
         lines.append("")
+    fill = methods[0][0]
+    lines.append("**Where a method loses to the LiDAR-only fill: its MAE minus the fill's on the same pixels, "
+                 "and the %d image tiles of %d×%d px that add the most to it** (each: left, top; scored points; "
+                 "its part of the MAE difference; mean GT / method / fill disparity there)\n" % (WORST, TILE, TILE))
+    lines.append("| method | frame, hold-out | MAE − fill's | " + " | ".join("tile %d" % (i + 1) for i in range(WORST))
+                 + " |")
+    lines.append("| --- | --- | --- |" + " --- |" * WORST)
+    for mname, _ in methods[1:]:
+        for c in columns:
+            net, worst = excess_tiles(preds[(mname, c)], preds[(fill, c)], scored_gt[c])
+            cells = ["(%d, %d) %d pts %+.2f px; %.0f / %.0f / %.0f" % t for t in worst]
+            cells += [""] * (WORST - len(cells))
+            lines.append("| %s | %s | %+.3f | %s |" % (mname, c, net, " | ".join(cells)))
+    lines.append("")
     text = "\n".join(lines)
     print()
     print(text)
