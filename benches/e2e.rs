@@ -14,7 +14,9 @@
 //! the default, `:wino3` in the three-pass form (kernels::winograd_split) with F(2,3) tiles, `:wino4`
 //! in the three-pass form with F(4,3) tiles, e.g. `W W:wino3` times
 //! the two interleaved; `:direct` runs every conv3d in the direct form (by default the large, wide
-//! stride-1 layers take the three-pass form: kernels::tune::winograd_default).
+//! stride-1 layers take the three-pass form: kernels::tune::winograd_default). A last `:wino2d` runs
+//! the 2D tower's wide 3x3 convs in the F(4x4, 3x3) Winograd form (Kernels::set_winograd_2d; off by
+//! default), e.g. `W W:wino2d`.
 //! With CCVNORM_TUNE=1 the models are then tuned for the device (Engine::tune: row blocks per layer)
 //! and timed again, interleaved the same way, and the tuned / default ratio of each is printed.
 
@@ -75,6 +77,11 @@ fn main() {
     let mut engines = Vec::new();
     let mut outputs = Vec::new();
     for spec in &weights {
+        let (spec, wino2d) = match spec.strip_suffix(":wino2d") {
+            Some(p) => (p.to_string(), true),
+            None => (spec.clone(), false),
+        };
+        let spec = &spec;
         // `:wino` / `:wino3` / `:wino4`: every stride-1 conv3d in the one-pass / three-pass F(2,3) /
         // three-pass F(4,3) Winograd form (for this engine's plan only)
         // `:direct`: every conv3d in the direct form (u32::MAX here)
@@ -135,20 +142,25 @@ fn main() {
                     }
                     None => {}
                 }
+                e.kernels().set_winograd_2d(wino2d);
                 let t = Instant::now();
                 let out = e.infer(&f).unwrap();
+                let tag2d = if wino2d { " winograd2d" } else { "" };
                 engines.push((
-                    if let Some(form) = wino {
-                        let tag = match form {
-                            u32::MAX => " direct",
-                            ccvnorm::kernels::winograd_split::FORM => " winograd3",
-                            ccvnorm::kernels::winograd_split::FORM4 => " winograd4",
-                            _ => " winograd",
-                        };
-                        format!("{wpath}{tag}")
-                    } else {
-                        wpath.clone()
-                    },
+                    format!(
+                        "{}{tag2d}",
+                        if let Some(form) = wino {
+                            let tag = match form {
+                                u32::MAX => " direct",
+                                ccvnorm::kernels::winograd_split::FORM => " winograd3",
+                                ccvnorm::kernels::winograd_split::FORM4 => " winograd4",
+                                _ => " winograd",
+                            };
+                            format!("{wpath}{tag}")
+                        } else {
+                            wpath.clone()
+                        }
+                    ),
                     e,
                     t.elapsed().as_secs_f64() * 1e3,
                     Vec::new(),

@@ -151,27 +151,42 @@ fn main() {
     };
     let wts = conv2d::upload(&g, "w", &s, &vec![0.01; 32 * 32 * 9], &[0.0; 32]).unwrap();
     let (i, o) = (buf(s.out_len()), buf(s.out_len()));
-    let st = conv2d::record(
-        &g,
-        "res",
-        &s,
-        &wts,
-        (&i).into(),
-        Some((&i).into()),
-        (&o).into(),
-        conv2d::Epilogue {
-            relu: false,
-            residual: true,
-            relu_after: true,
-        },
-    )
-    .unwrap();
-    row(
-        "conv2d 3x3 32->32 +res (block)",
-        median_ms(&g, &st, reps),
-        2.0 * s.macs() as f64,
-        12.0 * s.out_len() as f64,
-    );
+    // both forms side by side: direct (the conv3d kernel over one slice) and Winograd F(4x4, 3x3),
+    // with the multiplies each performs
+    let plane_macs =
+        2 * s.cin as u64 * s.cout as u64 * 36 * (s.hin.div_ceil(4) * s.win.div_ceil(4)) as u64;
+    for (form, tag, macs) in [
+        (conv2d::Form::Direct, "direct", s.macs()),
+        (conv2d::Form::Plane, "F(4x4,3x3)", plane_macs),
+    ] {
+        let st = conv2d::record_in(
+            &g,
+            "res",
+            &s,
+            &wts,
+            (&i).into(),
+            Some((&i).into()),
+            (&o).into(),
+            conv2d::Epilogue {
+                relu: false,
+                residual: true,
+                relu_after: true,
+            },
+            form,
+            None,
+        )
+        .unwrap();
+        let ms = median_ms(&g, &st, reps);
+        row(
+            &format!(
+                "conv2d 3x3 32->32 +res (block) {tag}, {:.2} GMAC",
+                macs as f64 / 1e9
+            ),
+            ms,
+            2.0 * s.macs() as f64,
+            12.0 * s.out_len() as f64,
+        );
+    }
     // 3D
     let feat = buf((2 * 32 * (h / 2) * (w / 2)) as u64);
     // the layers' shapes from the model's table, at the authors' widths

@@ -16,6 +16,11 @@
 // product pass reads vec4s of tiles), position q = a * 36 + b * 6 + c (a along D, b along H, c along W).
 // One invocation: one tile (x, consecutive lanes take consecutive tiles) and one input channel (y).
 // The input is D-major [D][Cin][H][W], bound as a window that starts at element in_off.
+// NZ = 1 (Tile::F4Plane): a volume of one D slice whose kernel has only its middle D tap row (a 3x3
+// conv2d run as a conv3d), so F(4x4, 3x3): the 6x6 patch of that slice, transformed along H and W
+// only, 36 positions (V: [36][cin][ntp]); NZ = 6: the 3D form above.
+
+const NZ: i32 = {{NZ}};
 
 struct Params {
     cin: u32, d: u32, h: u32, w: u32,
@@ -36,7 +41,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let row = p.r0 + t / p.ntx;
     let x0 = i32((t % p.ntx) * 4u) - 1;
     let y0 = i32((row % p.nty) * 4u) - 1;
-    let z0 = i32((row / p.nty) * 4u) - 1;
+    // the 2D form's one slice is z = 0 (its only tile row along D is 0)
+    let z0 = select(i32((row / p.nty) * 4u) - 1, 0, NZ == 1);
     let plane = p.h * p.w;
     // the 6x6x6 patch: clamped addresses, zero outside the volume
     //@unroll 6
@@ -50,8 +56,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     // The transform runs one D slice of the patch at a time (a loop, not unrolled): a fully unrolled
     // 6x6x6 transform (216 values live at once) took llvmpipe's JIT tens of seconds per variant.
     // hw[j * 36 + b * 6 + c]: slice j transformed along W (c) and H (b)
-    var hw: array<f32, 216>;
-    for (var j = 0; j < 6; j++) {
+    var hw: array<f32, {{NZ36}}>;
+    for (var j = 0; j < NZ; j++) {
         let zok = z0 + j >= 0 && z0 + j < i32(p.d);
         let zb = (u32(clamp(z0 + j, 0, i32(p.d) - 1)) * p.cin + ci) * plane - p.in_off;
         //@unroll 6 6
@@ -83,9 +89,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         //@unroll 6
         hw[j * 36 + [[5*6+$0]]] = a1_$0 - 1.5 * a2_$0 - 2.0 * a3_$0 + 1.5 * a4_$0 + a5_$0;
     }
-    // along D, one (b, c) column at a time: V[a][b][c]
     let vb = ci * p.ntp + t;
     let vq = p.cin * p.ntp;
+    if (NZ == 1) {
+        for (var q = 0u; q < 36u; q++) { v[vb + q * vq] = hw[q]; }
+        return;
+    }
+    // along D, one (b, c) column at a time: V[a][b][c]
     for (var q = 0u; q < 36u; q++) {
         //@unroll 6
         let e$0 = hw[$0u * 36u + q];

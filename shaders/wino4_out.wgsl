@@ -10,6 +10,10 @@
 // M: [216][coutp][ntp] f32 (pass 2). Tiles and slabs as in wino4_in.wgsl. One invocation: one tile (x)
 // and one output channel (y). Outputs outside the volume (ragged last tiles) are not stored.
 // Output and skip are D-major [D][Cout][H][W], bound as windows from elements out_off / skip_off.
+// NZ = 1 (Tile::F4Plane, see wino4_in.wgsl): 36 products per tile (M: [36][coutp][ntp]) transformed
+// along W and H only into 4x4 outputs of the one D slice.
+
+const NZ: u32 = {{NZ}}u;
 
 struct Params {
     cout: u32, coutp: u32, d: u32, h: u32,
@@ -36,8 +40,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let mb = co * p.ntp + t;
     // The transform runs one D position of the products at a time (a loop, not unrolled; see
     // wino4_in.wgsl). r[a * 16 + dy * 4 + dx]: position a transformed along W and H
-    var r: array<f32, 96>;
-    for (var a = 0u; a < 6u; a++) {
+    var r: array<f32, {{NZ16}}>;
+    for (var a = 0u; a < NZ; a++) {
         let ma = mb + a * 36u * mq;
         //@unroll 6 6
         let e$0_$1 = m[ma + [[$0*6+$1]]u * mq];
@@ -60,9 +64,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         //@unroll 4
         r[a * 16u + [[3*4+$0]]u] = (s1_$0 - s2_$0) + (0.125 * s3_$0 - 8.0 * s4_$0) + s5_$0;
     }
-    // along D, one (dy, dx) column at a time: y[dz * 16 + dy * 4 + dx]
-    var y: array<f32, 64>;
-    for (var q = 0u; q < 16u; q++) {
+    // along D, one (dy, dx) column at a time: y[dz * 16 + dy * 4 + dx] (the 2D form: dz = 0 only)
+    var y: array<f32, {{NY}}>;
+    if (NZ == 1u) {
+        for (var q = 0u; q < 16u; q++) { y[q] = r[q]; }
+    }
+    for (var q = 0u; q < select(16u, 0u, NZ == 1u); q++) {
         //@unroll 6
         let g$0 = r[$0u * 16u + q];
         y[0u * 16u + q] = g0 + g1 + g2 + g3 + g4;
@@ -73,10 +80,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let row = p.r0 + t / p.ntx;
     let x0 = (t % p.ntx) * 4u;
     let y0 = (row % p.nty) * 4u;
-    let z0 = (row / p.nty) * 4u;
+    let z0 = select((row / p.nty) * 4u, 0u, NZ == 1u);
     let plane = p.h * p.w;
     let b = bias[co];
-    for (var k = 0u; k < 64u; k++) {
+    for (var k = 0u; k < {{NY}}u; k++) {
         let z = z0 + k / 16u;
         let yy = y0 + (k / 4u) % 4u;
         let xx = x0 + k % 4u;

@@ -14,35 +14,7 @@ use common::*;
 use rand::Rng;
 
 fn check_conv2d(g: &Kernels, seed: u64, s: conv2d::Conv2dShape, ep: conv2d::Epilogue) {
-    let mut rg = rng(seed);
-    let x = randn(&mut rg, (s.n * s.cin * s.hin * s.win) as usize, 1.0);
-    let w = randn(&mut rg, (s.cout * s.cin * s.k * s.k) as usize, 0.3);
-    let b = randn(&mut rg, s.cout as usize, 0.5);
-    let (mut want, _, _) = r::conv2d(
-        &x,
-        s.n as usize,
-        s.cin as usize,
-        s.hin as usize,
-        s.win as usize,
-        &w,
-        &b,
-        s.cout as usize,
-        s.k as usize,
-        s.stride as usize,
-        s.pad as usize,
-    );
-    let res = randn(&mut rg, want.len(), 1.0);
-    for (i, v) in want.iter_mut().enumerate() {
-        if ep.relu {
-            *v = v.max(0.0);
-        }
-        if ep.residual {
-            *v += res[i];
-        }
-        if ep.relu_after {
-            *v = v.max(0.0);
-        }
-    }
+    let Conv2dCase { x, w, b, res, want } = conv2d_case(seed, &s, ep);
     let xb = g.upload("x", &x).unwrap();
     let rb = g.upload("res", &res).unwrap();
     let ob = poisoned(g, "out", want.len());

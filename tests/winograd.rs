@@ -1,12 +1,15 @@
 //! The Winograd conv3d in its three forms, F(2x2x2, 3x3x3) in one pass (kernels::winograd) and in
-//! three (kernels::winograd_split), and F(4x4x4, 3x3x3) in three, against the plain CPU reference conv (and CCVNorm) on lavapipe or the
+//! three (kernels::winograd_split), and F(4x4x4, 3x3x3) in three (and the 2D tower's 3x3 convs in
+//! F(4x4, 3x3), kernels::conv2d's Winograd form), against the plain CPU reference conv (and CCVNorm) on lavapipe or the
 //! GPU present: seeded random inputs, odd sizes (ragged tiles in every axis), outputs poisoned with
 //! NaN, every tiling down to one tile (row) per dispatch, f16 storage, each fused epilogue.
 
 mod common;
 
 use ccvnorm::kernels::conv3d::Epilogue;
-use ccvnorm::kernels::{ccvnorm as ccv, conv3d, lidar, winograd, winograd_split, Kernels, TuneKey};
+use ccvnorm::kernels::{
+    ccvnorm as ccv, conv2d, conv3d, lidar, winograd, winograd_split, Kernels, TuneKey,
+};
 use ccvnorm::model::graph::{Graph, GraphOptions, Op};
 use ccvnorm::model::{Engine, Frame};
 use ccvnorm::reference as r;
@@ -340,6 +343,160 @@ fn tuner_form_selects_winograd_only_for_stride1_stored_inputs() {
     assert!(matches!(k, TuneKey::Conv3d { .. }));
 }
 
+/// conv2d 3x3 stride 1 in `form` against the CPU reference conv2d, both images of the batch, the
+/// epilogue `ep` (ReLU, residual add, ReLU after the add); the number of slabs per image.
+fn check_conv2d_form(
+    g: &Kernels,
+    form: conv2d::Form,
+    seed: u64,
+    s: conv2d::Conv2dShape,
+    ep: conv2d::Epilogue,
+) -> usize {
+    let Conv2dCase { x, w, b, res, want } = conv2d_case(seed, &s, ep);
+    let xb = g.upload("x", &x).unwrap();
+    let rb = g.upload("res", &res).unwrap();
+    let ob = poisoned(g, "out", want.len());
+    let wts = conv2d::upload(g, "c", &s, &w, &b).unwrap();
+    let steps = conv2d::record_in(
+        g,
+        "conv2d",
+        &s,
+        &wts,
+        (&xb).into(),
+        ep.residual.then_some((&rb).into()),
+        (&ob).into(),
+        ep,
+        form,
+        None,
+    )
+    .unwrap();
+    g.run(&steps).unwrap();
+    let got = g.read_f32(&ob, 0, want.len()).unwrap();
+    assert_close(
+        &format!("conv2d {form:?} {s:?}"),
+        &got,
+        &want,
+        1e-4,
+        1e-4,
+        1e-5,
+    );
+    steps.len() / s.n as usize
+}
+
+#[test]
+fn winograd_plane_conv2d_odd_sizes_every_epilogue() {
+    let g = gpu();
+    let sh = |cin, cout, hin, win| conv2d::Conv2dShape {
+        n: 2,
+        cin,
+        cout,
+        hin,
+        win,
+        k: 3,
+        stride: 1,
+        pad: 1,
+    };
+    let eps = [
+        conv2d::Epilogue::default(),
+        conv2d::Epilogue {
+            relu: true,
+            ..Default::default()
+        },
+        conv2d::Epilogue {
+            residual: true,
+            relu_after: true,
+            ..Default::default()
+        },
+        conv2d::Epilogue {
+            relu: true,
+            residual: true,
+            ..Default::default()
+        },
+    ];
+    // ragged last tiles along H and W (19 = 4 * 4 + 3, 23 = 5 * 4 + 3), channels not a multiple
+    // of 4 or 16, a frame of one tile, and one smaller than a tile
+    let shapes = [
+        sh(5, 13, 19, 23),
+        sh(17, 32, 9, 14),
+        sh(16, 16, 4, 4),
+        sh(3, 6, 3, 2),
+    ];
+    for (i, s) in shapes.into_iter().enumerate() {
+        for (j, ep) in eps.into_iter().enumerate() {
+            let seed = 100 + 10 * i as u64 + j as u64;
+            // three passes per image in the Winograd form, one dispatch in the direct form
+            assert_eq!(check_conv2d_form(&g, conv2d::Form::Plane, seed, s, ep), 3);
+            assert_eq!(check_conv2d_form(&g, conv2d::Form::Direct, seed, s, ep), 1);
+        }
+    }
+}
+
+#[test]
+fn winograd_plane_conv2d_every_tiling() {
+    // 19 x 23: 5 tile rows of 6 tiles; per row 36 x 7 x 8 x 4 B = 8 KiB of transformed input and
+    // 36 x 16 (13 channels padded) x 8 x 4 B = 18 KiB of products: from one slab down to one row
+    let s = conv2d::Conv2dShape {
+        n: 2,
+        cin: 7,
+        cout: 13,
+        hin: 19,
+        win: 23,
+        k: 3,
+        stride: 1,
+        pad: 1,
+    };
+    let ep = conv2d::Epilogue {
+        residual: true,
+        relu_after: true,
+        ..Default::default()
+    };
+    let slabs: Vec<usize> = [1 << 20, 48 << 10, 24 << 10]
+        .into_iter()
+        .map(|cap| check_conv2d_form(&gpu_with(Some(cap)), conv2d::Form::Plane, 7, s, ep) / 3)
+        .collect();
+    assert_eq!(slabs, [1, 2, 5], "slabs per binding limit");
+}
+
+#[test]
+fn winograd_plane_only_where_switched_on() {
+    // Form::Auto: the direct form unless the library has the 2D Winograd form on, and then only for
+    // wide convs of enough tiles
+    let g = gpu();
+    let s = |cin, hin, win| conv2d::Conv2dShape {
+        n: 2,
+        cin,
+        cout: 16,
+        hin,
+        win,
+        k: 3,
+        stride: 1,
+        pad: 1,
+    };
+    let io = Default::default();
+    for on in [false, true] {
+        g.set_winograd_2d(on);
+        for (sh, wide) in [
+            (s(16, 32, 64), true),
+            (s(8, 32, 64), false),
+            (s(16, 8, 8), false),
+        ] {
+            let n = (sh.cout * sh.cin * 9) as usize;
+            let wt = conv2d::upload(&g, "c", &sh, &vec![0.01; n], &[0.0; 16]).unwrap();
+            let need = conv2d::scratch_need(&g, &sh, &wt, conv2d::Form::Auto, io).unwrap();
+            assert_eq!(need > 0, on && wide, "{sh:?}, on {on}");
+            assert_eq!(conv2d::winograd_plane(&sh), wide, "{sh:?}");
+        }
+        // and the Auto form computes the conv either way
+        let ep = conv2d::Epilogue {
+            relu: true,
+            ..Default::default()
+        };
+        let dispatches = check_conv2d_form(&g, conv2d::Form::Auto, 3, s(16, 17, 19), ep);
+        assert_eq!(dispatches, if on { 3 } else { 1 }, "on {on}");
+    }
+    g.set_winograd_2d(false);
+}
+
 #[test]
 fn direct_kernel_runs_when_the_form_is_winograd() {
     // conv3d::record on a layer whose tuned form is Winograd takes the direct default row block
@@ -515,7 +672,19 @@ fn model_in_three_pass_f4_winograd_form_matches_fixture() {
     model_in_form(winograd_split::FORM4);
 }
 
+#[test]
+fn model_with_the_2d_winograd_form_matches_fixture() {
+    // the 2D tower's wide 3x3 convs in F(4x4, 3x3) (opt-in), the 3D layers in their defaults
+    model_in(None, true);
+}
+
 fn model_in_form(form: u32) {
+    model_in(Some(form), false);
+}
+
+/// The authors'-widths fixture (categorical_hier, 50x90) with every stride-1 conv3d in `form` (None:
+/// the defaults) and the 2D tower's convs in the Winograd form or not, within 1e-3 px.
+fn model_in(form: Option<u32>, plane: bool) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/categorical_hier");
     let src = ccvnorm::model::weights::SafetensorsFile::open(&dir.join("inputs_50x90.safetensors"))
         .unwrap();
@@ -537,6 +706,7 @@ fn model_in_form(form: u32) {
         .unwrap()
         .data;
     let g = gpu();
+    g.set_winograd_2d(plane);
     let mut e = Engine::from_file(g.clone(), &dir.join("weights.safetensors")).unwrap();
     let shapes: Vec<conv3d::Conv3dShape> = Graph::build(
         &e.spec,
@@ -556,7 +726,9 @@ fn model_in_form(form: u32) {
     })
     .collect();
     // l20, l22, l23, l25, l26, l28, l29, l31, l32 (l31 and l32 share a shape)
-    assert_eq!(winograd::select(&g, shapes, Default::default(), form), 9);
+    if let Some(form) = form {
+        assert_eq!(winograd::select(&g, shapes, Default::default(), form), 9);
+    }
     let f = Frame {
         width: 90,
         height: 50,
@@ -571,6 +743,6 @@ fn model_in_form(form: u32) {
         .zip(&want)
         .map(|(a, b)| (a - b).abs())
         .fold(0f32, f32::max);
-    eprintln!("winograd model (form {form}): max abs error {max:e} px");
+    eprintln!("winograd model (form {form:?}, 2D Winograd {plane}): max abs error {max:e} px");
     assert_close("winograd model disparity", &got, &want, 1e-3, 0.0, 1e-5);
 }

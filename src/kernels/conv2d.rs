@@ -40,11 +40,36 @@ pub struct Epilogue {
     pub relu_after: bool,
 }
 
-/// Conv2d weights on the device.
-pub type Conv2dWeights = super::PackedConv;
+/// Conv2d weights on the device: in the direct kernels' packing, and for the 3x3 stride-1 convs also
+/// transformed for the F(4x4, 3x3) Winograd form ([`Form::Plane`]).
+pub struct Conv2dWeights {
+    pub direct: super::PackedConv,
+    pub plane: Option<super::PackedConv>,
+}
+
+/// Which form a 3x3 stride-1 conv runs in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Form {
+    /// the Winograd form where [`winograd_plane`] holds and [`Kernels::winograd_2d`] is on
+    Auto,
+    /// the conv3d kernel over one slice (or this file's kernel for the other convs)
+    Direct,
+    /// the three-pass Winograd form with F(4x4, 3x3) tiles
+    /// ([`super::winograd_split::Tile::F4Plane`])
+    Plane,
+}
+
+/// Whether a conv can take the F(4x4, 3x3) Winograd form with gain: 3x3 stride-1 convs of at least
+/// 16 input channels and 16 tiles of 4x4 outputs (the rule of the 3D F(4,3) form,
+/// [`super::tune::winograd_default`]). [`Form::Auto`] takes it where this holds and the library has
+/// the form switched on ([`Kernels::winograd_2d`]).
+pub fn winograd_plane(s: &Conv2dShape) -> bool {
+    via_conv3d(s) && s.cin >= 16 && s.hin.div_ceil(4) as u64 * s.win.div_ceil(4) as u64 >= 16
+}
 
 /// Whether a conv runs on the conv3d kernel (3x3, stride 1, pad 1: a conv3d over one slice, whose
-/// register-blocked rows are ~4x faster than this file's one-position kernel on llvmpipe).
+/// register-blocked rows are ~4x faster than this file's one-position kernel on llvmpipe), or on the
+/// three-pass Winograd form of one.
 pub fn via_conv3d(s: &Conv2dShape) -> bool {
     s.k == 3 && s.stride == 1 && s.pad == 1
 }
@@ -69,9 +94,64 @@ pub fn upload(
         for oi in 0..co * ci {
             w27[oi * 27 + 9..oi * 27 + 18].copy_from_slice(&weight[oi * 9..oi * 9 + 9]);
         }
-        Conv2dWeights::pack(gpu, label, s.cout, s.cin, 27, &w27, bias)
+        Ok(Conv2dWeights {
+            direct: super::PackedConv::pack(gpu, label, s.cout, s.cin, 27, &w27, bias)?,
+            plane: Some(
+                super::winograd_split::Tile::F4Plane
+                    .upload(gpu, label, s.cout, s.cin, &w27, bias)?,
+            ),
+        })
     } else {
-        Conv2dWeights::upload(gpu, label, s, weight, bias)
+        Ok(Conv2dWeights {
+            direct: super::PackedConv::upload(gpu, label, s, weight, bias)?,
+            plane: None,
+        })
+    }
+}
+
+/// The one-slice conv3d that a 3x3 stride-1 conv2d runs as, per image.
+fn as_conv3d(s: &Conv2dShape) -> super::conv3d::Conv3dShape {
+    super::conv3d::Conv3dShape {
+        cin: s.cin,
+        cout: s.cout,
+        din: 1,
+        hin: s.hin,
+        win: s.win,
+        stride: 1,
+        cost: None,
+    }
+}
+
+/// Whether `form` puts the conv into the Winograd form, given its weights.
+fn takes_plane(gpu: &Kernels, s: &Conv2dShape, w: &Conv2dWeights, form: Form) -> bool {
+    w.plane.is_some()
+        && match form {
+            Form::Auto => gpu.winograd_2d() && winograd_plane(s),
+            Form::Direct => false,
+            Form::Plane => {
+                assert!(via_conv3d(s), "the Winograd form is for 3x3 stride-1 convs");
+                true
+            }
+        }
+}
+
+/// Scratch bytes the conv needs in `form` (0 for the direct form): see [`record_in`].
+pub fn scratch_need(
+    gpu: &Kernels,
+    s: &Conv2dShape,
+    w: &Conv2dWeights,
+    form: Form,
+    io: super::Io,
+) -> Result<u64> {
+    match &w.plane {
+        Some(p) if takes_plane(gpu, s, w, form) => super::winograd_split::scratch_need(
+            gpu,
+            &as_conv3d(s),
+            super::winograd_split::Tile::F4Plane,
+            p.ocb,
+            io.elems(),
+        ),
+        _ => Ok(0),
     }
 }
 
@@ -100,8 +180,8 @@ struct Params {
     _p: [u32; 3],
 }
 
-/// Records one conv2d. The 2D tensors are small (a few tens of MiB at KITTI size) and are bound whole.
-/// Weights from [`upload`].
+/// Records one conv2d in the form [`Form::Auto`] picks; a conv in the Winograd form allocates its
+/// own scratch (the model's plan passes its shared one to [`record_in`]). Weights from [`upload`].
 #[allow(clippy::too_many_arguments)]
 pub fn record(
     gpu: &Kernels,
@@ -113,41 +193,82 @@ pub fn record(
     out: TRef<'_>,
     ep: Epilogue,
 ) -> Result<Vec<Step>> {
+    record_in(gpu, label, s, w, input, residual, out, ep, Form::Auto, None)
+}
+
+/// Records one conv2d in `form`. The 2D tensors are small (a few tens of MiB at KITTI size) and are
+/// bound whole. `scratch`: at least [`scratch_need`] bytes for the Winograd form, shared with the
+/// plan's other layers (None: the conv allocates its own).
+#[allow(clippy::too_many_arguments)]
+pub fn record_in(
+    gpu: &Kernels,
+    label: &str,
+    s: &Conv2dShape,
+    w: &Conv2dWeights,
+    input: TRef<'_>,
+    residual: Option<TRef<'_>>,
+    out: TRef<'_>,
+    ep: Epilogue,
+    form: Form,
+    scratch: Option<&wgpu::Buffer>,
+) -> Result<Vec<Step>> {
     assert_eq!(ep.residual, residual.is_some(), "{label}: residual flag");
     let (hout, wout) = s.out_dims();
     if via_conv3d(s) {
         // each image as a one-slice conv3d: only the middle tap row is inside the volume
         assert!(!(ep.relu && ep.relu_after), "{label}: two ReLUs");
-        let s3 = super::conv3d::Conv3dShape {
-            cin: s.cin,
-            cout: s.cout,
-            din: 1,
-            hin: s.hin,
-            win: s.win,
-            stride: 1,
-            cost: None,
+        let s3 = as_conv3d(s);
+        let io = super::Io::of(&input, &out);
+        let plane = takes_plane(gpu, s, w, form);
+        // one scratch for both images (they run one after the other)
+        let need = scratch_need(gpu, s, w, form, io)?;
+        let own;
+        let scratch = match scratch {
+            None if need > 0 => {
+                own = gpu.storage(&format!("{label}.winograd.scratch"), need)?;
+                Some(&own)
+            }
+            sc => sc,
         };
         let (ni, no) = (s3.in_len(), s3.out_len());
         let mut steps = Vec::new();
         for b in 0..s.n as u64 {
+            let (lb, ib, rb, ob) = (
+                format!("{label}[{b}]"),
+                input.view(b * ni, ni),
+                residual.map(|r| r.view(b * no, no)),
+                out.view(b * no, no),
+            );
+            let relu = ep.relu || ep.relu_after;
+            if let (true, Some(pw)) = (plane, &w.plane) {
+                steps.extend(super::winograd_split::record(
+                    gpu,
+                    &lb,
+                    &s3,
+                    pw,
+                    super::winograd_split::Tile::F4Plane,
+                    ib,
+                    rb,
+                    ob,
+                    relu,
+                    None,
+                    ep.relu_after,
+                    scratch,
+                )?);
+                continue;
+            }
             let ep3 = super::conv3d::Epilogue {
-                relu: ep.relu || ep.relu_after,
+                relu,
                 relu_after: ep.relu_after,
                 ..Default::default()
             };
             steps.extend(super::conv3d::record(
-                gpu,
-                &format!("{label}[{b}]"),
-                &s3,
-                w,
-                input.view(b * ni, ni),
-                residual.map(|r| r.view(b * no, no)),
-                out.view(b * no, no),
-                ep3,
+                gpu, &lb, &s3, &w.direct, ib, rb, ob, ep3,
             )?);
         }
         return Ok(steps);
     }
+    let w = &w.direct;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     let p = Params {
         cin: s.cin,

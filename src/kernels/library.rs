@@ -15,6 +15,9 @@ pub struct Kernels {
     cache: Mutex<HashMap<KernelKey, Arc<Kernel>>>,
     /// Row blocks chosen per layer (empty: every layer takes the default heuristic).
     pub(super) tuning: Mutex<HashMap<TuneKey, u32>>,
+    /// Whether the 2D tower's wide 3x3 convs take the F(4x4, 3x3) Winograd form
+    /// ([`super::conv2d::Form::Auto`]); off unless `CCVNORM_WINOGRAD_2D=1`.
+    winograd_2d: std::sync::atomic::AtomicBool,
 }
 
 impl std::ops::Deref for Kernels {
@@ -49,7 +52,23 @@ impl Kernels {
             gpu,
             cache: Mutex::new(HashMap::new()),
             tuning: Mutex::new(HashMap::new()),
+            winograd_2d: std::sync::atomic::AtomicBool::new(
+                std::env::var("CCVNORM_WINOGRAD_2D").is_ok_and(|v| v == "1"),
+            ),
         })
+    }
+
+    /// Whether plans recorded from now on run the 2D tower's wide 3x3 convs in the F(4x4, 3x3)
+    /// Winograd form (1.7x faster per conv on lavapipe, but about 6x the rounding of the direct conv:
+    /// README.md, "Winograd"). Off by default; `CCVNORM_WINOGRAD_2D=1` turns it on.
+    pub fn winograd_2d(&self) -> bool {
+        self.winograd_2d.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Sets [`Self::winograd_2d`] for plans recorded afterwards (recorded plans keep their form).
+    pub fn set_winograd_2d(&self, on: bool) {
+        self.winograd_2d
+            .store(on, std::sync::atomic::Ordering::Relaxed)
     }
 
     pub fn gpu(&self) -> &Arc<Gpu> {

@@ -74,10 +74,12 @@ pub enum KernelKey {
     /// The three passes of the split Winograd form ([`super::winograd_split`]) F(m, 3), `m` = 2 or 4
     /// outputs per tile and axis: input transform, the products (`ocb` output channels times `tb`
     /// tiles per invocation, a multiple of 4), output transform with the conv epilogue (`ccv` as for
-    /// `Conv3d`).
+    /// `Conv3d`). `plane`: the F(4x4, 3x3) form of a one-slice volume (`m` = 4 only; the products
+    /// pass is the same).
     WinoIn {
         io: Io,
         m: u32,
+        plane: bool,
     },
     WinoGemm {
         ocb: u32,
@@ -90,6 +92,7 @@ pub enum KernelKey {
         ccv: u32,
         io: Io,
         m: u32,
+        plane: bool,
     },
     Deconv3d {
         ocb: u32,
@@ -143,6 +146,11 @@ impl Io {
             in_f16: input.elem == 2,
             out_f16: out.elem == 2,
         }
+    }
+    /// Bytes per element of the input and of the output.
+    pub fn elems(self) -> (u64, u64) {
+        let b = |f16: bool| if f16 { 2 } else { 4 };
+        (b(self.in_f16), b(self.out_f16))
     }
     fn defines(self, k: &mut KernelDef) {
         let t = |h: bool| if h { "f16" } else { "f32" }.to_string();
@@ -234,7 +242,8 @@ impl KernelKey {
     fn wino_def(self) -> KernelDef {
         let d = kernel_def;
         match self {
-            KernelKey::WinoIn { io, m } => {
+            KernelKey::WinoIn { io, m, plane } => {
+                assert!(m == 4 || !plane, "the plane form has F(4,3) tiles");
                 let src = if m == 4 {
                     source::WINO4_IN
                 } else {
@@ -242,6 +251,11 @@ impl KernelKey {
                 };
                 let mut k = d(src, "main", "ww");
                 io.defines(&mut k);
+                if m == 4 {
+                    let nz = if plane { 1 } else { 6 };
+                    k.defines.push(("NZ", nz.to_string()));
+                    k.defines.push(("NZ36", (36 * nz).to_string()));
+                }
                 k
             }
             KernelKey::WinoGemm { ocb, tb, m, wg } => {
@@ -253,7 +267,8 @@ impl KernelKey {
                 k.defines.push(("TB4", (tb / 4).to_string()));
                 k
             }
-            KernelKey::WinoOut { ccv, io, m } => {
+            KernelKey::WinoOut { ccv, io, m, plane } => {
+                assert!(m == 4 || !plane, "the plane form has F(4,3) tiles");
                 let src = if m == 4 {
                     source::WINO4_OUT
                 } else {
@@ -262,6 +277,13 @@ impl KernelKey {
                 let mut k = d(src, "main", "wrww");
                 k.epilogue(ccv, 5, true);
                 io.defines(&mut k);
+                if m == 4 {
+                    let nz = if plane { 1 } else { 6 };
+                    k.defines.push(("NZ", nz.to_string()));
+                    k.defines.push(("NZ16", (16 * nz).to_string()));
+                    k.defines
+                        .push(("NY", if plane { "16" } else { "64" }.to_string()));
+                }
                 k
             }
             _ => unreachable!("not a Winograd pass"),
@@ -455,6 +477,11 @@ mod tests {
                     ("OCB", format!("{}", 4 * ocb4)),
                     ("NL", format!("{}", (xb - 1) * st + 3)),
                     ("COST", format!("{}", xb % 2)),
+                    // F(4,3)'s transformed positions along D: 6, or 1 for the plane form (once)
+                    ("NZ", format!("{}", if st == 2 { 1 } else { 6 })),
+                    ("NZ36", format!("{}", if st == 2 { 36 } else { 216 })),
+                    ("NZ16", format!("{}", if st == 2 { 16 } else { 96 })),
+                    ("NY", format!("{}", if st == 2 { 16 } else { 64 })),
                     (
                         "ENABLE",
                         Io {

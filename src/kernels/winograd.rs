@@ -85,6 +85,33 @@ pub fn transform_weights4(w: &[f32], cout: usize, cin: usize, ocb: usize) -> Vec
     transform_with(&G4, w, cout, cin, ocb)
 }
 
+/// The F(4x4, 3x3) weights of [`super::winograd_split::Tile::F4Plane`]: of conv3d weights
+/// `[cout][cin][27]` only the middle D tap row (taps 9..18, the 3x3 kernel of a conv2d run as a
+/// one-slice conv3d) is transformed, `[1][cin][36][coutp]` in the layout of the others.
+pub fn transform_weights4_plane(w: &[f32], cout: usize, cin: usize, ocb: usize) -> Vec<f32> {
+    assert_eq!(w.len(), cout * cin * 27, "weight size");
+    const N: usize = 6;
+    let cp = cout.div_ceil(ocb) * ocb;
+    let mut out = vec![0.0f32; N * N * cin * cp];
+    for o in 0..cout {
+        for i in 0..cin {
+            let g = &w[(o * cin + i) * 27 + 9..][..9];
+            for b in 0..N {
+                for c in 0..N {
+                    let mut u = 0.0f64;
+                    for kh in 0..3 {
+                        for kw in 0..3 {
+                            u += G4[b][kh] * G4[c][kw] * g[kh * 3 + kw] as f64;
+                        }
+                    }
+                    out[(i * N * N + b * N + c) * cp + o] = u as f32;
+                }
+            }
+        }
+    }
+    out
+}
+
 fn transform_with<const N: usize>(
     g3: &[[f64; 3]; N],
     w: &[f32],

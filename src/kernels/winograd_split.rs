@@ -30,11 +30,15 @@ use crate::gpu::BufRange;
 /// tuner's side: [`super::tune`]).
 pub use super::tune::{WINOGRAD_SPLIT4_FORM as FORM4, WINOGRAD_SPLIT_FORM as FORM};
 
-/// The tile of the three-pass form: F(2x2x2, 3x3x3) or F(4x4x4, 3x3x3).
+/// The tile of the three-pass form: F(2x2x2, 3x3x3) or F(4x4x4, 3x3x3); or F(4x4, 3x3) over the one
+/// D slice of a volume whose kernel has only its middle D tap row: the 3x3 conv2d that
+/// [`super::conv2d`] runs as a one-slice conv3d (36 products per 16 outputs, against 9 multiplies per
+/// output direct).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Tile {
     F2,
     F4,
+    F4Plane,
 }
 
 impl Tile {
@@ -42,18 +46,24 @@ impl Tile {
     pub fn m(self) -> u32 {
         match self {
             Tile::F2 => 2,
-            Tile::F4 => 4,
+            Tile::F4 | Tile::F4Plane => 4,
         }
     }
-    /// Transformed values per tile (n^3, n = m + 2): the number of products of the middle pass.
-    pub fn positions(self) -> u32 {
-        (self.m() + 2).pow(3)
+    /// Whether the tile is the one-slice F(4x4, 3x3).
+    pub fn plane(self) -> bool {
+        self == Tile::F4Plane
     }
-    /// The row block value of the tuner's table that selects this tile ([`FORM`], [`FORM4`]).
+    /// Transformed values per tile (n^3, n = m + 2; n^2 for the plane tile): the number of products
+    /// of the middle pass.
+    pub fn positions(self) -> u32 {
+        (self.m() + 2).pow(if self.plane() { 2 } else { 3 })
+    }
+    /// The row block value of the tuner's table that selects this tile ([`FORM`], [`FORM4`]; the
+    /// plane tile is not tuned: [`super::conv2d::winograd_plane`] decides, and it reports as F(4,3)).
     pub fn form(self) -> u32 {
         match self {
             Tile::F2 => FORM,
-            Tile::F4 => FORM4,
+            Tile::F4 | Tile::F4Plane => FORM4,
         }
     }
     /// The tile a row block value selects, if it selects this form.
@@ -68,8 +78,9 @@ impl Tile {
         t(s.din) * t(s.hin) * t(s.win) * self.positions() as u64 * s.cin as u64 * s.cout as u64
     }
     /// Uploads conv3d weights `[cout][cin][27]` (batch norm folded) transformed for this tile
-    /// ([`super::winograd::transform_weights`] / [`super::winograd::transform_weights4`]), and the
-    /// bias; `Tile::F2`'s weights also serve the one-pass form ([`super::winograd`]).
+    /// ([`super::winograd::transform_weights`] / [`super::winograd::transform_weights4`]; the plane
+    /// tile transforms the middle D tap row only, [`super::winograd::transform_weights4_plane`]), and
+    /// the bias; `Tile::F2`'s weights also serve the one-pass form ([`super::winograd`]).
     pub fn upload(
         self,
         gpu: &crate::gpu::Gpu,
@@ -88,6 +99,10 @@ impl Tile {
             Tile::F4 => (
                 super::winograd::transform_weights4(weight, cout, cin, ocb),
                 format!("{label}.f4"),
+            ),
+            Tile::F4Plane => (
+                super::winograd::transform_weights4_plane(weight, cout, cin, ocb),
+                format!("{label}.f4plane"),
             ),
         };
         super::winograd::upload_transformed(gpu, &label, &u, bias)
@@ -312,6 +327,11 @@ pub fn record(
         super::winograd::applies(s),
         "{label}: no Winograd form for {s:?}"
     );
+    assert!(
+        !tile.plane() || s.din == 1,
+        "{label}: the plane tile takes one D slice, not {}",
+        s.din
+    );
     // weights transformed for another tile would be read out of place: their sizes differ
     let coutp = s.cout.div_ceil(w.ocb) * w.ocb;
     assert_eq!(
@@ -349,7 +369,11 @@ pub fn record(
         flags: epilogue_flags(relu, relu_after, skip.is_some()),
         tile,
         keys: [
-            KernelKey::WinoIn { io, m: tile.m() },
+            KernelKey::WinoIn {
+                io,
+                m: tile.m(),
+                plane: tile.plane(),
+            },
             KernelKey::WinoGemm {
                 ocb: OCB,
                 tb: TB,
@@ -360,6 +384,7 @@ pub fn record(
                 ccv: super::ccvnorm::Fused::key(ccv),
                 io,
                 m: tile.m(),
+                plane: tile.plane(),
             },
         ],
         scratch,
@@ -503,9 +528,9 @@ mod uniform_tests {
         use crate::kernels::registry::check_uniform;
         use crate::kernels::Io;
         let io = Io::default();
-        for m in [2, 4] {
+        for (m, plane) in [(2, false), (4, false), (4, true)] {
             check_uniform(
-                KernelKey::WinoIn { io, m },
+                KernelKey::WinoIn { io, m, plane },
                 crate::uniform_layout!(InParams {
                     cin,
                     d,
@@ -535,7 +560,12 @@ mod uniform_tests {
                 }),
             );
             check_uniform(
-                KernelKey::WinoOut { ccv: 0, io, m },
+                KernelKey::WinoOut {
+                    ccv: 0,
+                    io,
+                    m,
+                    plane,
+                },
                 crate::uniform_layout!(OutParams {
                     cout,
                     coutp,

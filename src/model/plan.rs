@@ -284,7 +284,7 @@ pub(crate) fn record_op<'b>(
             ep,
         } => {
             let label = format!("conv2d.{wi}");
-            steps.extend(conv2d::record(
+            steps.extend(conv2d::record_in(
                 gpu,
                 &label,
                 s,
@@ -293,6 +293,8 @@ pub(crate) fn record_op<'b>(
                 residual.map(buf),
                 buf(*out),
                 *ep,
+                conv2d::Form::Auto,
+                scratch,
             )?);
         }
         Op::CcvHierPrep {

@@ -127,3 +127,50 @@ pub fn rtol_t(half: bool, rtol: f32) -> f32 {
         rtol
     }
 }
+
+/// A seeded conv2d case: input, weights, bias, residual, and the CPU reference output of `s` with the
+/// epilogue `ep` (ReLU, residual add, ReLU after the add).
+pub struct Conv2dCase {
+    pub x: Vec<f32>,
+    pub w: Vec<f32>,
+    pub b: Vec<f32>,
+    pub res: Vec<f32>,
+    pub want: Vec<f32>,
+}
+
+pub fn conv2d_case(
+    seed: u64,
+    s: &ccvnorm::kernels::conv2d::Conv2dShape,
+    ep: ccvnorm::kernels::conv2d::Epilogue,
+) -> Conv2dCase {
+    let mut rg = rng(seed);
+    let x = randn(&mut rg, (s.n * s.cin * s.hin * s.win) as usize, 1.0);
+    let w = randn(&mut rg, (s.cout * s.cin * s.k * s.k) as usize, 0.3);
+    let b = randn(&mut rg, s.cout as usize, 0.5);
+    let (mut want, _, _) = ccvnorm::reference::conv2d(
+        &x,
+        s.n as usize,
+        s.cin as usize,
+        s.hin as usize,
+        s.win as usize,
+        &w,
+        &b,
+        s.cout as usize,
+        s.k as usize,
+        s.stride as usize,
+        s.pad as usize,
+    );
+    let res = randn(&mut rg, want.len(), 1.0);
+    for (i, v) in want.iter_mut().enumerate() {
+        if ep.relu {
+            *v = v.max(0.0);
+        }
+        if ep.residual {
+            *v += res[i];
+        }
+        if ep.relu_after {
+            *v = v.max(0.0);
+        }
+    }
+    Conv2dCase { x, w, b, res, want }
+}

@@ -43,32 +43,50 @@ fn form<'w>(
 }
 
 /// Bytes of the scratch buffer a plan of `graph` needs: the most that one of its layers in the
-/// three-pass Winograd form needs (they run one after the other), 0 if none takes that form.
+/// three-pass Winograd form needs (they run one after the other; the 2D tower's 3x3 convs in the
+/// F(4x4, 3x3) form too), 0 if none takes that form.
 pub fn scratch_need(gpu: &Kernels, graph: &Graph, w: &DeviceWeights) -> Result<u64> {
+    let io = |input: usize, out: usize| Io {
+        in_f16: graph.tensors[input].elem == 2,
+        out_f16: graph.tensors[out].elem == 2,
+    };
     let mut need = 0;
     for op in &graph.ops {
-        if let Op::Conv3d {
-            s,
-            w: l,
-            input,
-            out,
-            ..
-        } = op
-        {
-            let (ie, oe) = (graph.tensors[*input].elem, graph.tensors[*out].elem);
-            let io = Io {
-                in_f16: ie == 2,
-                out_f16: oe == 2,
-            };
-            if let Form::ThreePass(wino, tile) = form(gpu, w, *l, s, io) {
-                need = need.max(winograd_split::scratch_need(
+        match op {
+            Op::Conv2d {
+                s,
+                w: wi,
+                input,
+                out,
+                ..
+            } => {
+                need = need.max(crate::kernels::conv2d::scratch_need(
                     gpu,
                     s,
-                    tile,
-                    wino.ocb,
-                    (ie, oe),
+                    &w.conv2d[*wi],
+                    crate::kernels::conv2d::Form::Auto,
+                    io(*input, *out),
                 )?);
             }
+            Op::Conv3d {
+                s,
+                w: l,
+                input,
+                out,
+                ..
+            } => {
+                let io = io(*input, *out);
+                if let Form::ThreePass(wino, tile) = form(gpu, w, *l, s, io) {
+                    need = need.max(winograd_split::scratch_need(
+                        gpu,
+                        s,
+                        tile,
+                        wino.ocb,
+                        io.elems(),
+                    )?);
+                }
+            }
+            _ => {}
         }
     }
     Ok(need)
