@@ -145,22 +145,16 @@ fn main() {
                 e.kernels().set_winograd_2d(wino2d);
                 let t = Instant::now();
                 let out = e.infer(&f).unwrap();
+                let tag = match wino {
+                    None => "",
+                    Some(u32::MAX) => " direct",
+                    Some(ccvnorm::kernels::winograd_split::FORM) => " winograd3",
+                    Some(ccvnorm::kernels::winograd_split::FORM4) => " winograd4",
+                    Some(_) => " winograd",
+                };
                 let tag2d = if wino2d { " winograd2d" } else { "" };
                 engines.push((
-                    format!(
-                        "{}{tag2d}",
-                        if let Some(form) = wino {
-                            let tag = match form {
-                                u32::MAX => " direct",
-                                ccvnorm::kernels::winograd_split::FORM => " winograd3",
-                                ccvnorm::kernels::winograd_split::FORM4 => " winograd4",
-                                _ => " winograd",
-                            };
-                            format!("{wpath}{tag}")
-                        } else {
-                            wpath.clone()
-                        }
-                    ),
+                    format!("{wpath}{tag}{tag2d}"),
                     e,
                     t.elapsed().as_secs_f64() * 1e3,
                     Vec::new(),

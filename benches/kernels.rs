@@ -153,8 +153,7 @@ fn main() {
     let (i, o) = (buf(s.out_len()), buf(s.out_len()));
     // both forms side by side: direct (the conv3d kernel over one slice) and Winograd F(4x4, 3x3),
     // with the multiplies each performs
-    let plane_macs =
-        2 * s.cin as u64 * s.cout as u64 * 36 * (s.hin.div_ceil(4) * s.win.div_ceil(4)) as u64;
+    let plane_macs = s.n as u64 * Tile::F4Plane.macs(&s.as_conv3d());
     for (form, tag, macs) in [
         (conv2d::Form::Direct, "direct", s.macs()),
         (conv2d::Form::Plane, "F(4x4,3x3)", plane_macs),

@@ -56,7 +56,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     // The transform runs one D slice of the patch at a time (a loop, not unrolled): a fully unrolled
     // 6x6x6 transform (216 values live at once) took llvmpipe's JIT tens of seconds per variant.
     // hw[j * 36 + b * 6 + c]: slice j transformed along W (c) and H (b)
-    var hw: array<f32, {{NZ36}}>;
+    var hw: array<f32, 36 * NZ>;
     for (var j = 0; j < NZ; j++) {
         let zok = z0 + j >= 0 && z0 + j < i32(p.d);
         let zb = (u32(clamp(z0 + j, 0, i32(p.d) - 1)) * p.cin + ci) * plane - p.in_off;

@@ -14,6 +14,8 @@
 // along W and H only into 4x4 outputs of the one D slice.
 
 const NZ: u32 = {{NZ}}u;
+// outputs per tile along D: 4, or 1 for the plane form
+const MZ: u32 = {{MZ}}u;
 
 struct Params {
     cout: u32, coutp: u32, d: u32, h: u32,
@@ -40,7 +42,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let mb = co * p.ntp + t;
     // The transform runs one D position of the products at a time (a loop, not unrolled; see
     // wino4_in.wgsl). r[a * 16 + dy * 4 + dx]: position a transformed along W and H
-    var r: array<f32, {{NZ16}}>;
+    var r: array<f32, 16u * NZ>;
     for (var a = 0u; a < NZ; a++) {
         let ma = mb + a * 36u * mq;
         //@unroll 6 6
@@ -65,17 +67,18 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         r[a * 16u + [[3*4+$0]]u] = (s1_$0 - s2_$0) + (0.125 * s3_$0 - 8.0 * s4_$0) + s5_$0;
     }
     // along D, one (dy, dx) column at a time: y[dz * 16 + dy * 4 + dx] (the 2D form: dz = 0 only)
-    var y: array<f32, {{NY}}>;
+    var y: array<f32, 16u * MZ>;
     if (NZ == 1u) {
         for (var q = 0u; q < 16u; q++) { y[q] = r[q]; }
-    }
-    for (var q = 0u; q < select(16u, 0u, NZ == 1u); q++) {
-        //@unroll 6
-        let g$0 = r[$0u * 16u + q];
-        y[0u * 16u + q] = g0 + g1 + g2 + g3 + g4;
-        y[1u * 16u + q] = (g1 - g2) + (0.5 * g3 - 2.0 * g4);
-        y[2u * 16u + q] = (g1 + g2) + (0.25 * g3 + 4.0 * g4);
-        y[3u * 16u + q] = (g1 - g2) + (0.125 * g3 - 8.0 * g4) + g5;
+    } else {
+        for (var q = 0u; q < 16u; q++) {
+            //@unroll 6
+            let g$0 = r[$0u * 16u + q];
+            y[0u * 16u + q] = g0 + g1 + g2 + g3 + g4;
+            y[1u * 16u + q] = (g1 - g2) + (0.5 * g3 - 2.0 * g4);
+            y[2u * 16u + q] = (g1 + g2) + (0.25 * g3 + 4.0 * g4);
+            y[3u * 16u + q] = (g1 - g2) + (0.125 * g3 - 8.0 * g4) + g5;
+        }
     }
     let row = p.r0 + t / p.ntx;
     let x0 = (t % p.ntx) * 4u;
@@ -83,7 +86,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let z0 = select((row / p.nty) * 4u, 0u, NZ == 1u);
     let plane = p.h * p.w;
     let b = bias[co];
-    for (var k = 0u; k < {{NY}}u; k++) {
+    for (var k = 0u; k < 16u * MZ; k++) {
         let z = z0 + k / 16u;
         let yy = y0 + (k / 4u) % 4u;
         let xx = x0 + k % 4u;

@@ -100,15 +100,15 @@ def excess_tiles(pred, ref, gt):
     their share of it, each as (x0, y0, points, excess in MAE px, mean GT, mean pred, mean ref)."""
     v = gt > 0
     ys, xs = np.nonzero(v)
-    d = np.abs(pred[v] - gt[v]) - np.abs(ref[v] - gt[v])
+    g, p, r = gt[v], pred[v], ref[v]
+    d = np.abs(p - g) - np.abs(r - g)
     n = max(int(v.sum()), 1)
     key = (ys // TILE) * (gt.shape[1] // TILE + 1) + xs // TILE
     tiles = []
     for k in np.unique(key):
         s = key == k
         tiles.append((int(xs[s][0] // TILE * TILE), int(ys[s][0] // TILE * TILE), int(s.sum()),
-                      float(d[s].sum() / n), float(gt[v][s].mean()), float(pred[v][s].mean()),
-                      float(ref[v][s].mean())))
+                      float(d[s].sum() / n), float(g[s].mean()), float(p[s].mean()), float(r[s].mean())))
     tiles.sort(key=lambda t: -t[3])
     return float(d.sum() / n), tiles[:WORST]
 

@@ -64,7 +64,9 @@ pub enum Form {
 /// [`super::tune::winograd_default`]). [`Form::Auto`] takes it where this holds and the library has
 /// the form switched on ([`Kernels::winograd_2d`]).
 pub fn winograd_plane(s: &Conv2dShape) -> bool {
-    via_conv3d(s) && s.cin >= 16 && s.hin.div_ceil(4) as u64 * s.win.div_ceil(4) as u64 >= 16
+    via_conv3d(s)
+        && super::tune::winograd_default(s.cin, 1, s.hin, s.win)
+            == Some(super::winograd_split::FORM4)
 }
 
 /// Whether a conv runs on the conv3d kernel (3x3, stride 1, pad 1: a conv3d over one slice, whose
@@ -109,30 +111,55 @@ pub fn upload(
     }
 }
 
-/// The one-slice conv3d that a 3x3 stride-1 conv2d runs as, per image.
-fn as_conv3d(s: &Conv2dShape) -> super::conv3d::Conv3dShape {
-    super::conv3d::Conv3dShape {
-        cin: s.cin,
-        cout: s.cout,
-        din: 1,
-        hin: s.hin,
-        win: s.win,
-        stride: 1,
-        cost: None,
+impl Conv2dShape {
+    /// The one-slice conv3d that a 3x3 stride-1 conv2d runs as, per image ([`via_conv3d`]).
+    pub fn as_conv3d(&self) -> super::conv3d::Conv3dShape {
+        super::conv3d::Conv3dShape {
+            cin: self.cin,
+            cout: self.cout,
+            din: 1,
+            hin: self.hin,
+            win: self.win,
+            stride: 1,
+            cost: None,
+        }
     }
 }
 
-/// Whether `form` puts the conv into the Winograd form, given its weights.
-fn takes_plane(gpu: &Kernels, s: &Conv2dShape, w: &Conv2dWeights, form: Form) -> bool {
-    w.plane.is_some()
-        && match form {
-            Form::Auto => gpu.winograd_2d() && winograd_plane(s),
-            Form::Direct => false,
-            Form::Plane => {
-                assert!(via_conv3d(s), "the Winograd form is for 3x3 stride-1 convs");
-                true
-            }
+/// The Winograd weights `form` runs the conv with, or None for the direct form.
+fn plane_weights<'w>(
+    gpu: &Kernels,
+    s: &Conv2dShape,
+    w: &'w Conv2dWeights,
+    form: Form,
+) -> Option<&'w super::PackedConv> {
+    let on = match form {
+        Form::Auto => gpu.winograd_2d() && winograd_plane(s),
+        Form::Direct => false,
+        Form::Plane => {
+            assert!(via_conv3d(s), "the Winograd form is for 3x3 stride-1 convs");
+            true
         }
+    };
+    w.plane.as_ref().filter(|_| on)
+}
+
+/// The scratch bytes of the conv with Winograd weights `plane` (0 without).
+fn plane_scratch(
+    gpu: &Kernels,
+    s: &Conv2dShape,
+    plane: Option<&super::PackedConv>,
+    io: super::Io,
+) -> Result<u64> {
+    plane.map_or(Ok(0), |p| {
+        super::winograd_split::scratch_need(
+            gpu,
+            &s.as_conv3d(),
+            super::winograd_split::Tile::F4Plane,
+            p.ocb,
+            io.elems(),
+        )
+    })
 }
 
 /// Scratch bytes the conv needs in `form` (0 for the direct form): see [`record_in`].
@@ -143,16 +170,7 @@ pub fn scratch_need(
     form: Form,
     io: super::Io,
 ) -> Result<u64> {
-    match &w.plane {
-        Some(p) if takes_plane(gpu, s, w, form) => super::winograd_split::scratch_need(
-            gpu,
-            &as_conv3d(s),
-            super::winograd_split::Tile::F4Plane,
-            p.ocb,
-            io.elems(),
-        ),
-        _ => Ok(0),
-    }
+    plane_scratch(gpu, s, plane_weights(gpu, s, w, form), io)
 }
 
 impl super::ConvShape for Conv2dShape {
@@ -217,11 +235,10 @@ pub fn record_in(
     if via_conv3d(s) {
         // each image as a one-slice conv3d: only the middle tap row is inside the volume
         assert!(!(ep.relu && ep.relu_after), "{label}: two ReLUs");
-        let s3 = as_conv3d(s);
-        let io = super::Io::of(&input, &out);
-        let plane = takes_plane(gpu, s, w, form);
+        let s3 = s.as_conv3d();
+        let plane = plane_weights(gpu, s, w, form);
         // one scratch for both images (they run one after the other)
-        let need = scratch_need(gpu, s, w, form, io)?;
+        let need = plane_scratch(gpu, s, plane, super::Io::of(&input, &out))?;
         let own;
         let scratch = match scratch {
             None if need > 0 => {
@@ -231,6 +248,7 @@ pub fn record_in(
             sc => sc,
         };
         let (ni, no) = (s3.in_len(), s3.out_len());
+        let relu = ep.relu || ep.relu_after;
         let mut steps = Vec::new();
         for b in 0..s.n as u64 {
             let (lb, ib, rb, ob) = (
@@ -239,8 +257,7 @@ pub fn record_in(
                 residual.map(|r| r.view(b * no, no)),
                 out.view(b * no, no),
             );
-            let relu = ep.relu || ep.relu_after;
-            if let (true, Some(pw)) = (plane, &w.plane) {
+            if let Some(pw) = plane {
                 steps.extend(super::winograd_split::record(
                     gpu,
                     &lb,

@@ -252,9 +252,8 @@ impl KernelKey {
                 let mut k = d(src, "main", "ww");
                 io.defines(&mut k);
                 if m == 4 {
-                    let nz = if plane { 1 } else { 6 };
-                    k.defines.push(("NZ", nz.to_string()));
-                    k.defines.push(("NZ36", (36 * nz).to_string()));
+                    k.defines
+                        .push(("NZ", if plane { "1" } else { "6" }.to_string()));
                 }
                 k
             }
@@ -278,11 +277,9 @@ impl KernelKey {
                 k.epilogue(ccv, 5, true);
                 io.defines(&mut k);
                 if m == 4 {
-                    let nz = if plane { 1 } else { 6 };
+                    let (nz, mz) = if plane { ("1", "1") } else { ("6", "4") };
                     k.defines.push(("NZ", nz.to_string()));
-                    k.defines.push(("NZ16", (16 * nz).to_string()));
-                    k.defines
-                        .push(("NY", if plane { "16" } else { "64" }.to_string()));
+                    k.defines.push(("MZ", mz.to_string()));
                 }
                 k
             }
@@ -477,11 +474,10 @@ mod tests {
                     ("OCB", format!("{}", 4 * ocb4)),
                     ("NL", format!("{}", (xb - 1) * st + 3)),
                     ("COST", format!("{}", xb % 2)),
-                    // F(4,3)'s transformed positions along D: 6, or 1 for the plane form (once)
+                    // F(4,3)'s transformed positions and outputs along D: 6 and 4, or 1 and 1 for
+                    // the plane form (once)
                     ("NZ", format!("{}", if st == 2 { 1 } else { 6 })),
-                    ("NZ36", format!("{}", if st == 2 { 36 } else { 216 })),
-                    ("NZ16", format!("{}", if st == 2 { 16 } else { 96 })),
-                    ("NY", format!("{}", if st == 2 { 16 } else { 64 })),
+                    ("MZ", format!("{}", if st == 2 { 1 } else { 4 })),
                     (
                         "ENABLE",
                         Io {

@@ -87,29 +87,10 @@ pub fn transform_weights4(w: &[f32], cout: usize, cin: usize, ocb: usize) -> Vec
 
 /// The F(4x4, 3x3) weights of [`super::winograd_split::Tile::F4Plane`]: of conv3d weights
 /// `[cout][cin][27]` only the middle D tap row (taps 9..18, the 3x3 kernel of a conv2d run as a
-/// one-slice conv3d) is transformed, `[1][cin][36][coutp]` in the layout of the others.
+/// one-slice conv3d) is transformed, `[1][cin][36][coutp]` in the layout of the others: along D the
+/// "transform" is the one row that picks the middle tap.
 pub fn transform_weights4_plane(w: &[f32], cout: usize, cin: usize, ocb: usize) -> Vec<f32> {
-    assert_eq!(w.len(), cout * cin * 27, "weight size");
-    const N: usize = 6;
-    let cp = cout.div_ceil(ocb) * ocb;
-    let mut out = vec![0.0f32; N * N * cin * cp];
-    for o in 0..cout {
-        for i in 0..cin {
-            let g = &w[(o * cin + i) * 27 + 9..][..9];
-            for b in 0..N {
-                for c in 0..N {
-                    let mut u = 0.0f64;
-                    for kh in 0..3 {
-                        for kw in 0..3 {
-                            u += G4[b][kh] * G4[c][kw] * g[kh * 3 + kw] as f64;
-                        }
-                    }
-                    out[(i * N * N + b * N + c) * cp + o] = u as f32;
-                }
-            }
-        }
-    }
-    out
+    transform_axes(&[[0.0, 1.0, 0.0]], &G4, w, cout, cin, ocb)
 }
 
 fn transform_with<const N: usize>(
@@ -119,20 +100,33 @@ fn transform_with<const N: usize>(
     cin: usize,
     ocb: usize,
 ) -> Vec<f32> {
+    transform_axes(g3, g3, w, cout, cin, ocb)
+}
+
+/// U = G_D (G g G^T) along D with `gd` and along H and W with `g3`, laid out
+/// `[gd.len() (D)][cin][N * N (H*N+W)][cout padded to ocb]`, in f64 rounded once to f32.
+fn transform_axes<const N: usize>(
+    gd: &[[f64; 3]],
+    g3: &[[f64; 3]; N],
+    w: &[f32],
+    cout: usize,
+    cin: usize,
+    ocb: usize,
+) -> Vec<f32> {
     assert_eq!(w.len(), cout * cin * 27, "weight size");
     let cp = cout.div_ceil(ocb) * ocb;
-    let mut out = vec![0.0f32; N * N * N * cin * cp];
+    let mut out = vec![0.0f32; gd.len() * N * N * cin * cp];
     for o in 0..cout {
         for i in 0..cin {
             let g = &w[(o * cin + i) * 27..][..27];
-            for a in 0..N {
+            for (a, ga) in gd.iter().enumerate() {
                 for b in 0..N {
                     for c in 0..N {
                         let mut u = 0.0f64;
                         for kd in 0..3 {
                             for kh in 0..3 {
                                 for kw in 0..3 {
-                                    u += g3[a][kd]
+                                    u += ga[kd]
                                         * g3[b][kh]
                                         * g3[c][kw]
                                         * g[kd * 9 + kh * 3 + kw] as f64;

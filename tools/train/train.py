@@ -137,22 +137,24 @@ def native_bf16(device):
     return bool(flags & {"avx512_bf16", "amx_bf16"})
 
 
+def scheduled(start, changes, step):
+    """A piecewise-constant schedule at global step `step`: `start`, then the value of the last
+    (from_step, value) of the sorted `changes` with from_step <= step."""
+    v = start
+    for s, x in changes:
+        if step >= s:
+            v = x
+    return v
+
+
 def crop_at(args, step):
     """The crop (H, W) of the iteration that starts at global step `step`."""
-    hw = tuple(args.crop)
-    for s, v in args.crop_from:
-        if step >= s:
-            hw = v
-    return hw
+    return scheduled(tuple(args.crop), args.crop_from, step)
 
 
 def lr_at(args, step):
     """The learning rate of the iteration that starts at global step `step`."""
-    lr = args.lr
-    for s, v in args.lr_drop:
-        if step >= s:
-            lr = v
-    return lr
+    return scheduled(args.lr, args.lr_drop, step)
 
 
 class FrameStream:
