@@ -75,8 +75,8 @@ fn devices() -> Result<()> {
             "{} ({:?}, {:?}) driver: {} {}",
             i.name, i.device_type, i.backend, i.driver, i.driver_info
         );
-        println!("  max_buffer_size {} B, max_storage_buffer_binding_size {} B, storage buffers per stage {}",
-            l.max_buffer_size, l.max_storage_buffer_binding_size, l.max_storage_buffers_per_shader_stage);
+        println!("  max_buffer_size {} B, max_storage_buffer_binding_size {} B, storage buffers per stage {}, max_uniform_buffer_binding_size {} B",
+            l.max_buffer_size, l.max_storage_buffer_binding_size, l.max_storage_buffers_per_shader_stage, l.max_uniform_buffer_binding_size);
         println!("  workgroup: size x {} invocations {} storage {} B, groups per dim {}, min storage offset align {}",
             l.max_compute_workgroup_size_x, l.max_compute_invocations_per_workgroup, l.max_compute_workgroup_storage_size,
             l.max_compute_workgroups_per_dimension, l.min_storage_buffer_offset_alignment);
