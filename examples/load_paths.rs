@@ -2,6 +2,7 @@
 //! and workgroup-uniform addresses) against texture loads (r32float and rgba32float), in the access pattern
 //! of the register-blocked convs (lane i reads a window of 256 consecutive floats starting at 8 i).
 //! Prints the floats loaded per second of each. `cargo run --release --example load_paths`.
+use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
 use std::time::Instant;
 
 const W: u32 = 4096; // texture width (texels)
@@ -9,14 +10,14 @@ const H: u32 = 4096; // texture height: 16M texels
 const PER: u32 = 256; // floats each invocation reads
 
 fn main() -> anyhow::Result<()> {
-    let inst = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-    let adapter = pollster::block_on(inst.request_adapter(&wgpu::RequestAdapterOptions::default()))
-        .map_err(|e| anyhow::anyhow!("no adapter ({e}); for lavapipe set VK_DRIVER_FILES"))?;
-    println!("{}", adapter.get_info().name);
-    let (dev, q) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-        required_limits: adapter.limits(),
+    // the engine's own device: the same adapter choice (CCVNORM_DEVICE), limits, and a loud error
+    // where there is no adapter or the device is lost
+    let gpu = Gpu::new(&GpuOptions {
+        choice: DeviceChoice::from_env()?,
         ..Default::default()
-    }))?;
+    })?;
+    println!("{}", gpu.describe());
+    let (dev, q) = (&gpu.device, &gpu.queue);
     let n = (W * H) as u64; // floats (f32 paths) or texels
     let storage = |size: u64, usage| {
         dev.create_buffer(&wgpu::BufferDescriptor {
@@ -152,7 +153,7 @@ fn main() -> anyhow::Result<()> {
             }
             let t = Instant::now();
             q.submit([e.finish()]);
-            dev.poll(wgpu::PollType::wait_indefinitely())?;
+            gpu.wait()?;
             times.push(t.elapsed().as_secs_f64());
         }
         times.sort_by(f64::total_cmp);
