@@ -30,6 +30,7 @@ REAL = [("kitti", "data/kitti", "kitti-velodyne", "tiles:64:0"),
 CURVE = os.path.join(ROOT, "weights", "learning_curve.csv")
 SERIES = ["full", "full-ema", "gcnet", "gcnet-ema"]
 HOLES_FROM = 12542  # the full run's first iteration on frames with LiDAR-free areas (train.py --holes-p)
+THIN_FROM = 26200   # both runs' first iteration on frames with thin structures (train.py --thin-from)
 FIELDS = ["run", "step", "frame", "holdout", "bad_3px", "mae_px", "err_3px", "input_bad_3px"]
 
 
@@ -57,10 +58,19 @@ def snapshots(run):
     return sorted(out)
 
 
-def read_val(run, area=False):
-    """Rows of a series' held-out log; `area`: its log on the held-out scenes with LiDAR-free areas."""
+HELDOUT_SETS = [("", "heldout"), ("area", "heldout_area"), ("thin", "heldout_thin")]  # (log suffix, folder)
+
+
+def val_path(run, which=""):
+    """The held-out log of a series on the set `which` (see read_val)."""
     ck, suf = series(run)
-    path = os.path.join(CK, "%s.val%s%s.csv" % (ck, suf, "_area" if area else ""))
+    return os.path.join(CK, "%s.val%s%s.csv" % (ck, suf, "_" + which if which else ""))
+
+
+def read_val(run, which=""):
+    """Rows of a series' held-out log: `which` "" the held-out set, "area" the same scenes with LiDAR-free areas,
+    "thin" the set of other scenes with thin structures (HELDOUT_SETS)."""
+    path = val_path(run, which)
     if not os.path.exists(path):
         return []
     with open(path) as f:
@@ -132,14 +142,17 @@ def plot(runs, cached):
                        label="%s: EPE px" % run)
             ax[0].plot(st, [float(r["disp_bad3"]) / 10 for r in v], "--", color=colors.get(run),
                        label="%s: bad-3 %% / 10" % run)
-        va = read_val(run, area=True)
-        if va:
-            va = sorted(va, key=lambda r: int(r["step"]))
-            ax[0].plot([int(r["step"]) for r in va], [float(r["disp_epe"]) for r in va], ":^", ms=4,
-                       color=colors.get(run), label="%s: EPE px, same scenes with LiDAR-free areas" % run)
+        for which, style, what in (("area", ":^", "same scenes with LiDAR-free areas"),
+                                   ("thin", "-.s", "other scenes with thin structures")):
+            va = read_val(run, which)
+            if va:
+                ax[0].plot([int(r["step"]) for r in va], [float(r["disp_epe"]) for r in va], style, ms=4,
+                           color=colors.get(run), label="%s: EPE px, %s" % (run, what))
     ax[0].axvline(HOLES_FROM, color="gray", lw=0.8)
     ax[0].text(HOLES_FROM, 0.2, " LiDAR-free areas\n in training", fontsize=7, color="gray", va="bottom")
-    ax[0].set_title("synthetic held-out (8 frames, 256x512)")
+    ax[0].axvline(THIN_FROM, color="gray", lw=0.8)
+    ax[0].text(THIN_FROM, 0.2, " thin structures\n in training", fontsize=7, color="gray", va="bottom")
+    ax[0].set_title("synthetic held-out (8 frames per set, 256x512)")
     ax[0].set_xlabel("training iteration")
     ax[0].legend(fontsize=6.5, loc="upper right")
     ax[0].grid(alpha=0.3)

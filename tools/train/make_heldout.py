@@ -11,6 +11,10 @@
 `--holes` writes the same frames with LiDAR-free areas (synth.area_holes, always on) into
 tools/train/heldout_area/<frame>/, only lidar_left.png and lidar_right.png: the images and the ground truth are
 those of heldout/<frame>/ (same seed, same scene), so the two sets differ only in where the LiDAR is missing.
+
+`--thin` writes a third set, tools/train/heldout_thin/<frame>/ (all six files): other scenes (seeds
+900001000+i), each with perforated and thin structures (synth.thin_layers, always on) and, like a training frame,
+LiDAR-free areas with probability 0.5.
 """
 import argparse
 import os
@@ -24,6 +28,7 @@ from pngio import write_png  # noqa: E402
 from synth import make_frame  # noqa: E402
 
 HELDOUT_SEED0 = 900_000_000  # training uses seed*1_000_003 + k with k < 10^6
+THIN_SEED0 = HELDOUT_SEED0 + 1000
 
 
 def to16(d):
@@ -37,10 +42,16 @@ def main():
     p.add_argument("--W", type=int, default=512)
     p.add_argument("--out", default=None, help="default tools/train/heldout (heldout_area with --holes)")
     p.add_argument("--holes", action="store_true", help="LiDAR-free areas in every frame; LiDAR files only")
+    p.add_argument("--thin", action="store_true", help="the set of other scenes with thin structures")
     a = p.parse_args()
-    out = a.out or os.path.join(HERE, "heldout_area" if a.holes else "heldout")
+    if a.holes and a.thin:
+        p.error("--holes and --thin are two different sets")
+    out = a.out or os.path.join(HERE, "heldout_area" if a.holes else "heldout_thin" if a.thin else "heldout")
     for i in range(a.n):
-        f = make_frame(HELDOUT_SEED0 + i, a.H, a.W, holes_p=1.0 if a.holes else 0.0)
+        if a.thin:
+            f = make_frame(THIN_SEED0 + i, a.H, a.W, holes_p=0.5, thin_p=1.0)
+        else:
+            f = make_frame(HELDOUT_SEED0 + i, a.H, a.W, holes_p=1.0 if a.holes else 0.0)
         d = os.path.join(out, "%06d" % i)
         os.makedirs(d, exist_ok=True)
         if a.holes:

@@ -1,11 +1,15 @@
 #!/usr/bin/env python3
 """Score snapshots that train.py exported before a held-out set existed on that set, into the run's log for it.
 
-The LiDAR-free held-out set (heldout_area/, make_heldout.py --holes) came after full step 12,309; for the stopping
-rule to compare those earlier snapshots with later ones on the same score, they are scored on it here, exactly as
-train.py scores a new snapshot (train.validate, eval mode, the same frames). Rows already in the log are skipped.
+Two sets came after a run had begun: the LiDAR-free one (heldout_area/, make_heldout.py --holes) after full step
+12,309, and the thin-structure one (heldout_thin/, make_heldout.py --thin) after full step 26,119 / GC-Net step
+25,809. For the stopping rule (ship.py) to compare the earlier snapshots with later ones on the same score, they
+are scored on the new set here exactly as train.py scores a new snapshot (train.validate, eval mode, the same
+frames), and each snapshot file's metadata gets the new set's EPE, its score over every set and the sets' names
+(heldout_sets), as train.py writes them, so that a shipped copy of it carries the score of today's rule. Rows
+already in the log are skipped.
 
-    python3 tools/train/revalidate.py full [--min-step 8000] [--every 1000] [--series ema] [--threads 1]
+    python3 tools/train/revalidate.py full [--set thin] [--min-step 8000] [--every 1000] [--series ema] [--threads 1]
 """
 
 from __future__ import annotations
@@ -17,12 +21,39 @@ import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from curve import CK, read_val, snapshots  # noqa: E402
+from curve import read_val, snapshots, val_path  # noqa: E402
+from ship import run_sets  # noqa: E402
+
+
+def restamp(path, run, step, series):
+    """Rewrite the metadata of snapshot `path` with its EPE on every set of the run and their mean (the tensors
+    are unchanged); False if a set has no score for it yet."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+    sets = run_sets(run)
+    epes = {}
+    for w, name in sets:
+        rows = {int(r["step"]): float(r["disp_epe"]) for r in read_val(series, w)}
+        if step not in rows:
+            return False
+        epes[name] = rows[step]
+    with safe_open(path, "pt") as f:
+        md = dict(f.metadata() or {})
+    for name, e in epes.items():
+        md[name + "_epe"] = "%.4f" % e
+    md["heldout_score"] = "%.4f" % (sum(epes.values()) / len(epes))
+    md["heldout_sets"] = "+".join(name for _, name in sets)
+    tensors = load_file(path)
+    save_file(tensors, path + ".tmp", metadata=md)
+    os.replace(path + ".tmp", path)
+    return True
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("run")
+    ap.add_argument("--set", choices=["area", "thin"], default="thin",
+                    help="the held-out set to score on: area = heldout_area/, thin = heldout_thin/")
     ap.add_argument("--min-step", type=int, default=0)
     ap.add_argument("--series", choices=["both", "raw", "ema"], default="both",
                     help="the raw snapshots, their moving averages, or both")
@@ -35,12 +66,17 @@ def main(argv=None):
     import train
     import trainable as T
     torch.set_num_threads(a.threads)
-    frames = train.heldout_frames(os.path.join(HERE, "heldout"), os.path.join(HERE, "heldout_area"))
-    for series, log in ((a.run, "val_area"), (a.run + "-ema", "val_ema_area")):
+    if a.set == "area":
+        frames = train.heldout_frames(os.path.join(HERE, "heldout"), os.path.join(HERE, "heldout_area"))
+    else:
+        frames = train.heldout_frames(os.path.join(HERE, "heldout_thin"))
+    if not frames:
+        raise SystemExit("%s: no held-out frames for --set %s" % (HERE, a.set))
+    for series in (a.run, a.run + "-ema"):
         if a.series != "both" and (a.series == "ema") != series.endswith("-ema"):
             continue
-        path = os.path.join(CK, "%s.%s.csv" % (a.run, log))
-        done = {int(r["step"]) for r in read_val(series, area=True)} if os.path.exists(path) else set()
+        path = val_path(series, a.set)
+        done = {int(r["step"]) for r in read_val(series, a.set)}
         plain = {int(r["step"]): r for r in read_val(series)}
         todo = [(s, p) for s, p in snapshots(series) if s >= a.min_step and s % a.every == 0 and s in plain
                 and s not in done]
@@ -59,8 +95,10 @@ def main(argv=None):
                 v = train.validate(model, frames, torch.device("cpu"))
                 w.writerow([step, plain[step]["train_min"]] + ["%.4f" % v[k] for k in train.VAL_KEYS])
                 fh.flush()
-                print("%s step %d: LiDAR-free areas EPE %.4f (plain %s)" % (series, step, v["disp_epe"],
-                                                                           plain[step]["disp_epe"]), flush=True)
+                stamped = restamp(p, a.run, step, series)
+                print("%s step %d: %s EPE %.4f (heldout %s)%s" % (
+                    series, step, a.set, v["disp_epe"], plain[step]["disp_epe"],
+                    "" if stamped else "; not scored on every set yet"), flush=True)
 
 
 if __name__ == "__main__":

@@ -39,4 +39,18 @@ for seed in (900_000_003, 500_017):
     assert not (b["lidar_left"][holes] > 0).any() and np.array_equal(b["lidar_left"][~holes], a["lidar_left"][~holes])
     # right view: a subset of the same scan, so fewer points
     assert 0 < (b["lidar_right"] > 0).sum() < (a["lidar_right"] > 0).sum()
+
+# thin structures: without them a frame is unchanged; with them, extra layers only, so a pixel can only come nearer,
+# and the image changes only where the visible surface does
+from synth import thin_layers  # noqa: E402
+
+for seed in (900_001_002, 500_033):
+    a, b = make_frame(seed, 128, 256), make_frame(seed, 128, 256, thin_p=0.0)
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+    c = make_frame(seed, 128, 256, thin_p=1.0)
+    assert (c["disp"] >= a["disp"]).all()
+    same = c["disp"] == a["disp"]
+    assert (~same).any() and np.array_equal(c["left"][same], a["left"][same])
+assert thin_layers(7, 128, 256, (-40.0, 0.0, 1.0), 0.0) == []
 print("selftest ok")

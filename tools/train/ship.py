@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """The stopping rule, applied: copy the snapshot with the lowest synthetic held-out score of a training run to a
-weights file (the held-out EPE; for a model that takes LiDAR, the mean EPE over the held-out set and the same
-scenes with LiDAR-free areas).
+weights file. The score is the mean EPE over the held-out sets the run is scored on (run_sets): heldout/, for a
+model that takes LiDAR the same scenes with LiDAR-free areas (heldout_area/), and, since full step 26,119 / GC-Net
+step 25,809, eight other scenes with thin structures (heldout_thin/; the snapshots made before are scored on it by
+revalidate.py). Only snapshots scored on every set count.
 
 The candidates are every validated snapshot of the run, raw (<run>.val.csv, step-N.safetensors) and the moving
 average of the weights (<run>.val_ema.csv, step-N-ema.safetensors), optionally only those at or below
@@ -26,33 +28,38 @@ import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from curve import CK, read_val, snapshots  # noqa: E402  (the runs' logs and snapshot files, named once)
+from curve import CK, HELDOUT_SETS, read_val, snapshots, val_path  # noqa: E402  (the runs' logs and snapshot files, named once)
+
+
+def run_sets(run):
+    """The held-out sets a run is scored on: [(log suffix, folder)] of those of HELDOUT_SETS that it has a log file
+    for (the LiDAR-free one only for a model that takes LiDAR; the thin-structure one from full step 26,119 and
+    GC-Net step 25,809 on, when train.py began to score it). Their "+"-joined folder names are what train.py records
+    in a snapshot's metadata (heldout_sets)."""
+    return [(w, name) for w, name in HELDOUT_SETS if not w or os.path.exists(val_path(run, w))]
 
 
 def scored(run, max_step=None):
     """[(score, step, kind, path or None)] of every logged validation of the run (path None: its snapshot file
     is not on this machine), lowest score first.
 
-    The score is the held-out EPE; for a run that is also scored on the held-out scenes with LiDAR-free areas
-    (<run>.val_area.csv, a model that takes LiDAR), it is the mean of the two EPEs, and only snapshots scored on
-    both sets count."""
+    The score is the mean EPE over every held-out set the run is scored on (run_sets: heldout/, and where the run
+    has logs for them heldout_area/ and heldout_thin/); only snapshots scored on all of them count."""
+    sets = run_sets(run)
     out = []
     for series, kind in ((run, "raw"), (run + "-ema", "ema")):
         files = dict(snapshots(series))
-        area_log = read_val(series, area=True)
-        area = {int(r["step"]): float(r["disp_epe"]) for r in area_log}
-        for r in read_val(series):
-            step = int(r["step"])
-            if (max_step is not None and step > max_step) or (area_log and step not in area):
+        logs = [{int(r["step"]): float(r["disp_epe"]) for r in read_val(series, w)} for w, _ in sets]
+        for step in sorted(logs[0]):
+            if (max_step is not None and step > max_step) or any(step not in lg for lg in logs):
                 continue
-            epe = float(r["disp_epe"])
-            out.append(((epe + area[step]) / 2 if area_log else epe, step, kind, files.get(step)))
+            out.append((sum(lg[step] for lg in logs) / len(logs), step, kind, files.get(step)))
     return sorted(out, key=lambda c: c[:3])
 
 
-def shipped(path, variant, max_step=None):
+def shipped(path, variant, sets, max_step=None):
     """[(score, step, kind, path)]: the weights file at `path` as a candidate, if it is a validated snapshot of
-    `variant` (within max_step) with its score in its metadata; else []."""
+    `variant` (within max_step) with its score on the held-out sets `sets` (run_sets) in its metadata; else []."""
     if not os.path.exists(path):
         return []
     from safetensors import safe_open
@@ -62,6 +69,10 @@ def shipped(path, variant, max_step=None):
         return []
     step = int(md.get("iterations", -1))
     if max_step is not None and step > max_step:
+        return []
+    # before heldout_sets was recorded a snapshot was scored on heldout/ (and heldout_area/ if it has that score)
+    if md.get("heldout_sets", "heldout+heldout_area" if "heldout_score" in md else "heldout") != \
+            "+".join(name for _, name in sets):
         return []
     score = md.get("heldout_score", md.get("heldout_epe"))
     if score is None:
@@ -90,7 +101,7 @@ def main(argv=None):
     c = [x for x in logged if x[3] is not None]
     variant = run_variant(a.run)
     if variant is not None:
-        c = sorted(c + shipped(a.dest, variant, a.max_step), key=lambda x: x[:3])
+        c = sorted(c + shipped(a.dest, variant, run_sets(a.run), a.max_step), key=lambda x: x[:3])
     # a logged score that beats every candidate: its snapshot was made on another machine and not shipped
     lost = [x for x in logged if x[3] is None]
     if c and lost and lost[0][0] < c[0][0]:

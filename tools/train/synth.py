@@ -15,8 +15,10 @@ Scene model (all in left-camera pixel coordinates, KITTI-like pixel scale: dispa
     uneven elevation spacing mapped to sensor rows, azimuth step of a few px, ~4% density in the camera image,
     range noise (disparity noise grows with d^2), random and per-surface dropouts, no returns from the far
     background, 0.3% outliers, optionally LiDAR-free areas (area_holes: tiles, bands of rows,
-    rectangles); each point is projected into the left view (rounded, nearest kept) and, shifted by
-    its disparity, into the right view.
+    rectangles); each point is projected into the left view (rounded, nearest kept) and, shifted by its
+    disparity, into the right view;
+  * optionally perforated and thin structures (thin_layers: fences, rails on legs, lattices, foliage with gaps)
+    that the background shows through.
 Ground truth: dense left disparity (all pixels), plus a non-occluded version (0 where the left pixel is occluded
 in, or out of, the right view).
 
@@ -293,6 +295,77 @@ def _make_scene(rng, H, W):
     return layers
 
 
+def thin_layers(seed: int, H: int, W: int, ground, p: float = 0.5):
+    """Perforated and thin structures for frame `seed` (a list of Layers, empty with probability 1 - p).
+
+    Street scenes are full of things the background shows through: fences and railings (vertical bars with one to
+    three rails), roof rails and barriers (a thin bar on two legs, open below), lattices and window frames,
+    foliage with gaps. Solid shapes alone teach a stereo network to smear a foreground disparity over such gaps
+    (on the KITTI frame the model's largest losses to the LiDAR fill are background points seen under a car's
+    roof rails). With probability `p` a frame gets 1-4 of them, standing on the ground (`ground`: its plane
+    coefficients a, b, c) or floating, with bars 1-8 px wide at their distance. Drawn from their own generator,
+    so every other part of the frame is the same with or without them."""
+    rng = np.random.default_rng([seed, 0x7417])
+    if rng.uniform() >= p:
+        return []
+    ga, gb, gc = ground
+    X, Y = _canvas_coords(H, W)
+    out = []
+    for _ in range(int(rng.integers(1, 5))):
+        d0 = rng.uniform(100, 190) if rng.uniform() < 0.15 else float(np.exp(rng.uniform(np.log(5), np.log(120))))
+        ppm = d0 / 0.54
+        kind = rng.choice(["fence", "rail", "lattice", "foliage"])
+        if kind == "foliage":
+            w_m, h_m = rng.uniform(1, 6), rng.uniform(1, 4)
+        elif kind == "rail":
+            w_m, h_m = rng.uniform(0.8, 4), rng.uniform(0.1, 0.6)
+        else:
+            w_m, h_m = rng.uniform(1, 8), rng.uniform(0.6, 2.5)
+        if d0 > 60:
+            w_m, h_m = w_m * 60 / d0, h_m * 60 / d0 * rng.uniform(1, 2)
+        wpx = float(np.clip(w_m * ppm, 8, 0.7 * W))
+        hpx = float(np.clip(h_m * ppm, 6, 0.8 * H))
+        y_foot = (d0 - ga - gb * W / 2) / gc
+        if rng.uniform() < 0.7 and -0.2 * H < y_foot < H + 0.5 * hpx:
+            yb = y_foot + rng.uniform(-2, 2)
+        else:
+            yb = rng.uniform(0.2 * H, H + 0.3 * hpx)
+        xc = rng.uniform(-0.1 * W, 1.1 * W + 0.5 * d0)
+        x0, x1, y0, y1 = xc - wpx / 2, xc + wpx / 2, yb - hpx, yb
+        box = (X >= x0) & (X <= x1) & (Y >= y0) & (Y <= y1)
+        bar = lambda m: max(1.0, m * ppm)  # noqa: E731  (a bar of m metres, at least a pixel)
+        if kind == "fence":
+            bw, gap = bar(rng.uniform(0.02, 0.12)), bar(rng.uniform(0.08, 0.5))
+            period = bw + gap
+            m = np.mod(X - x0 + rng.uniform(0, period), period) < bw
+            for _ in range(int(rng.integers(1, 4))):
+                yr, rh = rng.uniform(y0, y1), bar(rng.uniform(0.03, 0.12))
+                m |= np.abs(Y - yr) <= rh / 2
+            m &= box
+        elif kind == "rail":
+            rh, lw = bar(rng.uniform(0.02, 0.08)), bar(rng.uniform(0.03, 0.1))
+            m = box & ((Y <= y0 + rh) | (X <= x0 + lw) | (X >= x1 - lw))
+            if rng.uniform() < 0.5:  # a middle leg
+                m |= box & (np.abs(X - rng.uniform(x0, x1)) <= lw / 2)
+        elif kind == "lattice":
+            bw = bar(rng.uniform(0.03, 0.15))
+            px, py = bw + bar(rng.uniform(0.1, 0.8)), bw + bar(rng.uniform(0.1, 0.8))
+            m = box & ((np.mod(X - x0, px) < bw) | (np.mod(Y - y0, py) < bw) | (X >= x1 - bw) | (Y >= y1 - bw))
+        else:
+            ell = ((X - xc) / (wpx / 2)) ** 2 + ((Y - (y0 + y1) / 2) / (hpx / 2)) ** 2 <= 1
+            cell = rng.uniform(2, 10)
+            n = _noise(rng, X.shape[0], X.shape[1], cell) + 0.5 * _noise(rng, X.shape[0], X.shape[1], 3 * cell)
+            m = ell & (n > rng.uniform(-0.6, 0.4))
+        b = rng.normal(0, 0.03) if rng.uniform() < 0.7 else rng.uniform(-0.25, 0.25)
+        c = rng.normal(0, 0.01)
+        a = d0 - b * xc - c * yb
+        m &= ((a + b * X + c * Y) >= 1) & ((a + b * X + c * Y) <= 190)
+        if m.sum() < 4:
+            continue
+        out.append(Layer(a, b, c, m, rng, rng.uniform(0.5, 1.0)))
+    return out
+
+
 def _render(layers, H, W, view):
     """Z-buffered rendering. view: 'left', 'right' or 'lidar' (sensor coordinates, same grid as the image).
 
@@ -433,14 +506,17 @@ def _lidar(rng, layers, H, W, yh, gt_left, holes=None):
     return left, right
 
 
-def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0) -> dict:
-    """One frame; `holes_p` is the probability of LiDAR-free areas (area_holes; 1.0 = always)."""
+def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0, thin_p: float = 0.0) -> dict:
+    """One frame; `holes_p` is the probability of LiDAR-free areas (area_holes; 1.0 = always), `thin_p` that of
+    perforated and thin structures (thin_layers). With both 0 a frame is the same as before either existed."""
     rng = np.random.default_rng(seed)
     for _ in range(20):
         layers = _make_scene(rng, H, W)
         # find the horizon used by the ground layer (third or second layer with c > 0)
         ground = [L for L in layers if L.c > 0.05][0]
         yh = -(ground.a + ground.b * W / 2) / ground.c
+        if thin_p > 0:
+            layers = layers + thin_layers(seed, H, W, (ground.a, ground.b, ground.c), thin_p)
         dL, iL, xL, yL = _render(layers, H, W, "left")
         if dL.max() <= 190.5:
             break

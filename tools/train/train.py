@@ -18,15 +18,18 @@ the model is scored in eval mode on the synthetic held-out set (tools/train/held
 <ckpt>.val.csv and exported to <ckpt>.history/step-N.safetensors. An exponential moving average of the weights and
 buffers (--ema, default decay 0.999, kept in the checkpoint) is scored and exported beside them (<ckpt>.val_ema.csv,
 step-N-ema.safetensors). A model that takes LiDAR is also scored on the same held-out scenes with LiDAR-free areas
-(tools/train/heldout_area/, <ckpt>.val_area.csv / <ckpt>.val_ema_area.csv); its score is then the mean EPE of the
-two sets. <ckpt>.history/best.safetensors is the snapshot, raw or averaged, with the lowest score so far (the
-stopping rule: train until the budget is spent, ship the best on held-out; tools/train/ship.py applies it).
+(tools/train/heldout_area/, <ckpt>.val_area.csv / <ckpt>.val_ema_area.csv), and every model, when the folder
+exists, on eight other scenes with perforated and thin structures (tools/train/heldout_thin/, <ckpt>.val_thin.csv /
+<ckpt>.val_ema_thin.csv). The score is the mean EPE over the sets scored. <ckpt>.history/best.safetensors is the
+snapshot, raw or averaged, with the lowest score so far (the stopping rule: train until the budget is spent, ship
+the best on held-out; tools/train/ship.py applies it).
 
 Crops are --crop (H W) until the first --crop-from STEP:HxW, then that size (a curriculum on crop size: the
 deepest level of the 3D network is 1/32 of the crop, 2 rows at 64; the held-out frames are whole 256x512 frames).
 
 Training frames get LiDAR-free areas with probability --holes-p (synth.area_holes; from full step 12,309 on,
-before that none).
+before that none), and with --thin-from STEP:P perforated and thin structures (synth.thin_layers: fences, rails,
+lattices, foliage) with probability P in every frame from global step STEP on (both runs: 26200:0.5).
 
     nice -n 10 python tools/train/train.py --variant categorical_hier --run full --minutes 600 \\
         --init weights/ccvnorm_full.safetensors
@@ -84,6 +87,12 @@ def get_args(argv=None):
     p.add_argument("--heldout-area", default=os.path.join(HERE, "heldout_area"),
                    help="the held-out frames again with LiDAR-free areas (LiDAR files only; make_heldout.py "
                         "--holes); scored too for every variant that takes LiDAR")
+    p.add_argument("--heldout-thin", default=os.path.join(HERE, "heldout_thin"),
+                   help="a second held-out set of whole frames with perforated and thin structures (make_heldout.py "
+                        "--thin), scored for every variant when the folder exists")
+    p.add_argument("--thin-from", default=None, metavar="STEP:P",
+                   help="from global step STEP on, training frames get perforated and thin structures with "
+                        "probability P (synth.thin_layers); before it, none")
     p.add_argument("--holes-p", type=float, default=0.5,
                    help="probability that a training frame has LiDAR-free areas (synth.area_holes)")
     p.add_argument("--export", default=None, help="also export the final weights to this safetensors path")
@@ -116,6 +125,14 @@ def get_args(argv=None):
             raise ValueError
     except ValueError:
         p.error("--crop-from takes STEP:HxW, e.g. 24000:128x256")
+    if args.thin_from is not None:
+        try:
+            s, v = args.thin_from.split(":")
+            args.thin_from = (int(s), float(v))
+            if not 0 <= args.thin_from[1] <= 1:
+                raise ValueError
+        except ValueError:
+            p.error("--thin-from takes STEP:P with 0 <= P <= 1, e.g. 26400:0.5")
     for s, (h, w) in [(0, tuple(args.crop))] + args.crop_from:
         if not (0 < h <= FRAME_H and 0 < w <= FRAME_W) or h % 32 or w % 32:
             p.error("crop %dx%d (from step %d): H and W must be multiples of 32, at most the %dx%d frame"
@@ -157,6 +174,13 @@ def lr_at(args, step):
     return scheduled(args.lr, args.lr_drop, step)
 
 
+def thin_p_at(args, k):
+    """The probability of thin structures in training frame k (its first iteration is k * crops_per_frame)."""
+    if args.thin_from is None:
+        return 0.0
+    return args.thin_from[1] if k * args.crops_per_frame >= args.thin_from[0] else 0.0
+
+
 class FrameStream:
     """Frames k, k+1, ... in order; made inline or by a pool with a bounded number of frames in flight."""
 
@@ -172,13 +196,16 @@ class FrameStream:
     def _seed(self, k):
         return self.args.seed * 1_000_003 + self.args.data_offset + k
 
+    def _frame_args(self, k):
+        return (self._seed(k), FRAME_H, FRAME_W, self.args.holes_p, thin_p_at(self.args, k))
+
     def _submit(self):
         k = self.k + len(self.q)
-        self.q.append(self.pool.apply_async(make_frame, (self._seed(k), FRAME_H, FRAME_W, self.args.holes_p)))
+        self.q.append(self.pool.apply_async(make_frame, self._frame_args(k)))
 
     def next(self):
         if self.pool is None:
-            f = make_frame(self._seed(self.k), FRAME_H, FRAME_W, self.args.holes_p)
+            f = make_frame(*self._frame_args(self.k))
         else:
             f = self.q.popleft().get()
             self._submit()
@@ -340,6 +367,10 @@ def main(argv=None):
         print("crops %dx%d, then %s; at step %d: %dx%d" % (
             args.crop[0], args.crop[1], ", ".join("%dx%d from step %d" % (h, w, s) for s, (h, w) in args.crop_from),
             step, *crop_at(args, step)), flush=True)
+    if args.thin_from is not None:
+        print("thin structures with probability %g from step %d; at step %d: %g" % (
+            args.thin_from[1], args.thin_from[0], step,
+            thin_p_at(args, step // args.crops_per_frame)), flush=True)
     opt = torch.optim.RMSprop(model.parameters(), lr=args.lr, alpha=0.9)
     if st is not None:
         opt.load_state_dict(st["optim"])
@@ -352,7 +383,9 @@ def main(argv=None):
     val_head = ["step", "train_min"] + VAL_KEYS
     for name, head in (("log", ["step", "train_min", "s_per_iter", "loss_l1", "bad3_pct", "lidar_density_pct"]),
                        ("val", val_head), ("val_ema", val_head)) + (
-                       (("val_area", val_head), ("val_ema_area", val_head)) if uses_lidar(args.variant) else ()):
+                       (("val_area", val_head), ("val_ema_area", val_head)) if uses_lidar(args.variant) else ()) + (
+                       (("val_thin", val_head), ("val_ema_thin", val_head)) if os.path.isdir(args.heldout_thin)
+                       and args.val_every > 0 else ()):
         path = "%s.%s.csv" % (base, name)
         new = not os.path.exists(path)
         fh = open(path, "a", newline="")
@@ -369,18 +402,26 @@ def main(argv=None):
         meta["ema_decay"] = args.ema
     if uses_lidar(args.variant):
         meta["holes_p"] = args.holes_p
+    if args.thin_from is not None:
+        meta["thin_from"] = "%d:%g" % args.thin_from
     val_frames = heldout_frames(args.heldout) if args.val_every > 0 else []
     # the same scenes with LiDAR-free areas; a model without LiDAR input would score the same on both
     area_frames = (heldout_frames(args.heldout, args.heldout_area)
                    if val_frames and uses_lidar(args.variant) and os.path.isdir(args.heldout_area) else [])
+    thin_frames = heldout_frames(args.heldout_thin) if val_frames and os.path.isdir(args.heldout_thin) else []
+    # the held-out sets this run is scored on (the stopping rule's score is the mean EPE over all of them)
+    sets = [("", "heldout", val_frames)] + ([("_area", "heldout_area", area_frames)] if area_frames else []) + (
+        [("_thin", "heldout_thin", thin_frames)] if thin_frames else [])
+    sets_name = "+".join(n for _, n, _ in sets)
     best_path = os.path.join(hist, "best.safetensors")
     best_epe = float("inf")
     if os.path.exists(best_path):
         from safetensors import safe_open
         with safe_open(best_path, "pt") as f:
             md = f.metadata() or {}
-        # with the LiDAR-free set the score is the mean over both sets; a best from before it does not compare
-        best_epe = float(md.get("heldout_score", "inf") if area_frames else md.get("heldout_epe", "inf"))
+        # a best scored on other sets does not compare (before heldout_sets was recorded: heldout(+heldout_area))
+        if md.get("heldout_sets", "heldout+heldout_area" if "heldout_score" in md else "heldout") == sets_name:
+            best_epe = float(md.get("heldout_score", md.get("heldout_epe", "inf")))
 
     def export(path, stage, extra=None, m=None):
         E.export_model(m if m is not None else model, path,
@@ -389,20 +430,20 @@ def main(argv=None):
     def val_one(m, log, suffix, label):
         nonlocal best_epe
         t0 = time.time()
-        v = validate(m, val_frames, device)
-        logs[log][1].writerow([step, "%.2f" % (train_s / 60)] + ["%.4f" % v[k] for k in VAL_KEYS])
-        logs[log][0].flush()
-        extra = dict(heldout_epe="%.4f" % v["disp_epe"], weights=label)
-        msg = "held-out at step %d (%s): EPE %.3f bad3 %.2f%% (noc EPE %.3f), input-LiDAR bad3 %.2f%%" % (
-            step, label, v["disp_epe"], v["disp_bad3"], v["noc_epe"], v["ll_bad3"])
-        score = v["disp_epe"]
-        if area_frames:
-            va = validate(m, area_frames, device)
-            logs[log + "_area"][1].writerow([step, "%.2f" % (train_s / 60)] + ["%.4f" % va[k] for k in VAL_KEYS])
-            logs[log + "_area"][0].flush()
-            score = (v["disp_epe"] + va["disp_epe"]) / 2  # the stopping rule's score (ship.py)
-            extra.update(heldout_area_epe="%.4f" % va["disp_epe"], heldout_score="%.4f" % score)
-            msg += "; LiDAR-free areas: EPE %.3f bad3 %.2f%%" % (va["disp_epe"], va["disp_bad3"])
+        extra = dict(weights=label, heldout_sets=sets_name)
+        msg = "held-out at step %d (%s):" % (step, label)
+        epes = []
+        for suf, name, frames in sets:
+            v = validate(m, frames, device)
+            logs[log + suf][1].writerow([step, "%.2f" % (train_s / 60)] + ["%.4f" % v[k] for k in VAL_KEYS])
+            logs[log + suf][0].flush()
+            extra[name + "_epe"] = "%.4f" % v["disp_epe"]
+            epes.append(v["disp_epe"])
+            msg += " %s EPE %.3f bad3 %.2f%% (noc EPE %.3f, input-LiDAR bad3 %.2f%%);" % (
+                name, v["disp_epe"], v["disp_bad3"], v["noc_epe"], v["ll_bad3"])
+        score = float(np.mean(epes))  # the stopping rule's score (ship.py): the mean EPE over the sets
+        extra["heldout_score"] = "%.4f" % score
+        msg += " score %.3f" % score
         snap = os.path.join(hist, "step-%d%s.safetensors" % (step, suffix))
         export(snap, "snapshot", extra, m)
         msg += "  [%.0f s]" % (time.time() - t0)
