@@ -18,6 +18,7 @@ the fill is spread over the frame or sits on one object).
 
     python3 tools/real_eval.py [--weights weights/ccvnorm_full.safetensors weights/gcnet.safetensors]
                                [--out out/real_eval] [--bin target/release/ccvnorm] [--md FILE] [--json FILE]
+                               [--into weights/README.md]
 
 SGBM: tools/baselines.py (its parameters and hole fill), numDisparities 192 for KITTI and 64 for the
 quarter-size Middlebury frame, whose ground truth spans 7-60 px.
@@ -117,6 +118,25 @@ def band_name(lo, hi):
     return "%d–%d px" % (lo, hi) if hi is not None else "≥ %d px" % lo
 
 
+MARKS = ("<!-- real_eval.py: begin -->", "<!-- real_eval.py: end -->")
+
+
+def replace_between(path, text):
+    """Replace what lies between the MARKS lines of `path` by `text` (atomically), so that a README's copy of
+    the tables is never an older run's."""
+    with open(path) as f:
+        lines = f.read().split("\n")
+    try:
+        i, j = lines.index(MARKS[0]), lines.index(MARKS[1])
+    except ValueError:
+        raise SystemExit("%s: no lines %r and %r to put the tables between" % (path, *MARKS))
+    if j < i:
+        raise SystemExit("%s: %r comes before %r" % (path, MARKS[1], MARKS[0]))
+    with open(path + ".tmp", "w") as f:
+        f.write("\n".join(lines[:i + 1] + [text.strip("\n")] + lines[j:]))
+    os.replace(path + ".tmp", path)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--weights", nargs="+", default=["weights/ccvnorm_full.safetensors", "weights/gcnet.safetensors"])
@@ -124,6 +144,8 @@ def main(argv=None):
     ap.add_argument("--bin", default="target/release/ccvnorm")
     ap.add_argument("--md", default=None, help="also write the tables to this markdown file")
     ap.add_argument("--json", default=None, help="also write every mean row to this JSON file")
+    ap.add_argument("--into", default=None, metavar="FILE",
+                    help="also replace the tables in FILE (a README), between the lines %r and %r" % MARKS)
     ap.add_argument("--frames", nargs="*", default=None, help="only these frame labels")
     a = ap.parse_args(argv)
     os.makedirs(os.path.join(ROOT, a.out), exist_ok=True)
@@ -214,6 +236,8 @@ def main(argv=None):
     if a.md:
         with open(a.md, "w") as f:
             f.write(text + "\n")
+    if a.into:
+        replace_between(a.into, text)
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"%s | %s" % k: dict(v, mae_by_gt_band={band_name(*b): m for b, (_, m) in
