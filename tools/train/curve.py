@@ -31,6 +31,7 @@ CURVE = os.path.join(ROOT, "weights", "learning_curve.csv")
 SERIES = ["full", "full-ema", "gcnet", "gcnet-ema"]
 HOLES_FROM = 12542  # the full run's first iteration on frames with LiDAR-free areas (train.py --holes-p)
 THIN_FROM = 26200   # both runs' first iteration on frames with thin structures (train.py --thin-from)
+SCORE_FROM = 22000  # the score panel starts at the lower learning rate
 FIELDS = ["run", "step", "frame", "holdout", "bad_3px", "mae_px", "err_3px", "input_bad_3px"]
 
 
@@ -132,8 +133,29 @@ def plot(runs, cached):
     if os.path.exists(rj):
         with open(rj) as f:
             base = json.load(f)
-    fig, ax = plt.subplots(1, 3, figsize=(16, 4.6))
     colors = {"full": "tab:red", "gcnet": "tab:blue", "full-ema": "darkred", "gcnet-ema": "navy"}
+    fig, axs = plt.subplots(2, 3, figsize=(16, 8.6))
+    ax = axs[0]
+    # the stopping rule's score (ship.py): mean EPE over the run's sets, only where a step has all of them;
+    # dotted, the two-set score of the full model before the thin set (heldout + heldout_area)
+    axz = axs[1, 0]
+    for run in runs:
+        logs = {w: {int(r["step"]): float(r["disp_epe"]) for r in read_val(run, w)} for w in ("", "area", "thin")}
+        sets = [w for w in ("", "area", "thin") if logs[w]]
+        for use, style, what in ((sets, "-o", "score over %s" % "+".join(w or "heldout" for w in sets)),
+                                 ([w for w in sets if w != "thin"], ":", "before the thin set")):
+            if not use or (use == sets and style == ":"):
+                continue
+            st = [k for k in sorted(logs[""]) if k >= SCORE_FROM and all(k in logs[w] for w in use)]
+            if st:
+                axz.plot(st, [sum(logs[w][k] for w in use) / len(use) for k in st], style, ms=3,
+                         color=colors.get(run), label="%s: %s" % (run, what))
+    axz.set_title("stopping-rule score (mean held-out EPE over the sets), from step %d" % SCORE_FROM, fontsize=9)
+    axz.set_xlabel("training iteration")
+    axz.set_ylabel("px")
+    axz.axvline(THIN_FROM, color="gray", lw=0.8)
+    axz.legend(fontsize=6.5)
+    axz.grid(alpha=0.3)
     for run in runs:
         v = read_val(run)
         if v:
@@ -156,13 +178,13 @@ def plot(runs, cached):
     ax[0].set_xlabel("training iteration")
     ax[0].legend(fontsize=6.5, loc="upper right")
     ax[0].grid(alpha=0.3)
-    for k, (name, title, col) in enumerate([("kitti", "KITTI frame, LiDAR held out by tiles:64:0",
-                                             "KITTI frame, hold-out tiles:64:0"),
-                                            ("motorcycle", "Motorcycle, no scored pixel in the input",
-                                             "Motorcycle, hold-out none")]):
-        axk = ax[k + 1]
+    frames = [("kitti", "KITTI frame, LiDAR held out by tiles:64:0", "KITTI frame, hold-out tiles:64:0"),
+              ("motorcycle", "Motorcycle, no scored pixel in the input", "Motorcycle, hold-out none")]
+    metrics = [(0, "bad_3px", 100.0, "bad-3 % (|e| > 3 px)"), (1, "mae_px", 1.0, "MAE px")]
+    for (k, (name, title, col)), (row, key, scale, ylabel) in [(f, m) for m in metrics for f in enumerate(frames)]:
+        axk = axs[row, k + 1]
         for run in runs:
-            pts = sorted((int(r["step"]), float(r["bad_3px"]) * 100) for (rn, s, fr), r in cached.items()
+            pts = sorted((int(r["step"]), float(r[key]) * scale) for (rn, s, fr), r in cached.items()
                          if rn == run and fr == name)
             if pts:
                 axk.plot([p[0] for p in pts], [p[1] for p in pts], "-o", ms=3, color=colors.get(run),
@@ -170,10 +192,14 @@ def plot(runs, cached):
         for label, style in (("LiDAR only: nearest input point", "k--"), ("stereo only: OpenCV SGBM", "g:")):
             r = base.get("%s | %s" % (label, col))
             if r:
-                axk.axhline(100 * r["bad_3px"], linestyle=style[1:], color=style[0], label=label)
+                axk.axhline(scale * r[key], linestyle=style[1:], color=style[0], label=label)
         axk.set_title(title)
         axk.set_xlabel("training iteration")
-        axk.set_ylabel("bad-3 % (|e| > 3 px)")
+        axk.set_ylabel(ylabel)
+        if row == 1:  # the early snapshots' errors are far above the rest: the recent ones set the scale
+            last = [float(r[key]) * scale for (rn, s, fr), r in cached.items() if fr == name and s >= 10000]
+            if last:
+                axk.set_ylim(0, 1.5 * max(last))
         axk.legend(fontsize=8)
         axk.grid(alpha=0.3)
     fig.tight_layout()
