@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Puts what tools/train/gpu_train.sh brought back (results.tar or results.tar.part-*) into
-# tools/train/checkpoints/ (gpu_<variant>.ckpt, .log.csv, .val.csv, .val_ema.csv, .best.safetensors), so that the
+# tools/train/checkpoints/ (gpu_<variant>.ckpt, .log.csv, every held-out log .val*.csv, .best.safetensors), so that the
 # next GPU run
 # resumes from it once it is committed.
 #

@@ -34,7 +34,8 @@ REPORT="$OUT/report.md"
 
 if [[ "${GPU_TRAIN_TINY:-0}" == 1 ]]; then
   DEV=cpu
-  ARGS=(--F 4 --c1 4 --c2 4 --c3 4 --crop 64 128 --crops-per-frame 2 --workers 1 --max-iters 6 --val-every 3)
+  ARGS=(--F 4 --c1 4 --c2 4 --c3 4 --crop 64 128 --crops-per-frame 2 --workers 1 --max-iters 6 --val-every 3
+        --thin-from 0:0.5 --heldout-max 2)
 else
   if ! python3 -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)"; then
     echo "- **no CUDA device: nothing trained**" >> "$REPORT"
@@ -42,7 +43,8 @@ else
     exit 1
   fi
   DEV=cuda
-  ARGS=(--F 32 --c1 32 --c2 64 --c3 128 --crop 256 512 --crops-per-frame 1 --workers 7 --val-every 200)
+  ARGS=(--F 32 --c1 32 --c2 64 --c3 128 --crop 256 512 --crops-per-frame 1 --workers 7 --val-every 200
+        --thin-from 0:0.5)
 fi
 echo "- device $DEV, $MIN min per run, args: ${ARGS[*]}" >> "$REPORT"
 
@@ -51,8 +53,8 @@ for v in categorical_hier gcnet; do
   ck="$WORK/gpu_$v.ckpt"
   if [[ -f "tools/train/checkpoints/gpu_$v.ckpt" && "${GPU_TRAIN_TINY:-0}" != 1 ]]; then
     cp "tools/train/checkpoints/gpu_$v.ckpt" "$ck"
-    for s in log.csv val.csv val_ema.csv; do
-      [[ -f "tools/train/checkpoints/gpu_$v.$s" ]] && cp "tools/train/checkpoints/gpu_$v.$s" "$WORK/gpu_$v.$s"
+    for f in tools/train/checkpoints/gpu_$v.log.csv tools/train/checkpoints/gpu_$v.val*.csv; do
+      [[ -f "$f" ]] && cp "$f" "$WORK/"
     done
   fi
   # the budget is this call's minutes on top of what the checkpoint already holds
@@ -85,8 +87,8 @@ for p in "${pids[@]}"; do wait "$p" || rc=$?; done
 # what comes back: checkpoints, logs, held-out CSVs, best weights
 files=()
 for v in categorical_hier gcnet; do
-  for f in "gpu_$v.ckpt" "gpu_$v.log.csv" "gpu_$v.val.csv" "gpu_$v.val_ema.csv" "gpu_$v.stdout"; do
-    [[ -f "$WORK/$f" ]] && files+=("$f")
+  for p in "$WORK/gpu_$v.ckpt" "$WORK/gpu_$v.log.csv" "$WORK"/gpu_$v.val*.csv "$WORK/gpu_$v.stdout"; do
+    [[ -f "$p" ]] && files+=("$(basename "$p")")
   done
   if [[ -f "$WORK/gpu_$v.history/best.safetensors" ]]; then
     cp "$WORK/gpu_$v.history/best.safetensors" "$WORK/gpu_$v.best.safetensors"

@@ -93,6 +93,9 @@ def get_args(argv=None):
     p.add_argument("--thin-from", default=None, metavar="STEP:P",
                    help="from global step STEP on, training frames get perforated and thin structures with "
                         "probability P (synth.thin_layers); before it, none")
+    p.add_argument("--heldout-max", type=int, default=None, metavar="N",
+                   help="score only the first N frames of every held-out set (a smoke test's speed; the stopping "
+                        "rule's runs use them all)")
     p.add_argument("--holes-p", type=float, default=0.5,
                    help="probability that a training frame has LiDAR-free areas (synth.area_holes)")
     p.add_argument("--export", default=None, help="also export the final weights to this safetensors path")
@@ -409,6 +412,8 @@ def main(argv=None):
     area_frames = (heldout_frames(args.heldout, args.heldout_area)
                    if val_frames and uses_lidar(args.variant) and os.path.isdir(args.heldout_area) else [])
     thin_frames = heldout_frames(args.heldout_thin) if val_frames and os.path.isdir(args.heldout_thin) else []
+    if args.heldout_max is not None:
+        val_frames, area_frames, thin_frames = (f[:args.heldout_max] for f in (val_frames, area_frames, thin_frames))
     # the held-out sets this run is scored on (the stopping rule's score is the mean EPE over all of them)
     sets = [("", "heldout", val_frames)] + ([("_area", "heldout_area", area_frames)] if area_frames else []) + (
         [("_thin", "heldout_thin", thin_frames)] if thin_frames else [])
