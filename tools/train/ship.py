@@ -33,8 +33,8 @@ from curve import CK, HELDOUT_SETS, read_val, snapshots, val_path  # noqa: E402 
 
 def run_sets(run):
     """The held-out sets a run is scored on: [(log suffix, folder)] of those of HELDOUT_SETS that it has a log file
-    for (the LiDAR-free one only for a model that takes LiDAR; the thin-structure one from full step 26,119 and
-    GC-Net step 25,809 on, when train.py began to score it). Their "+"-joined folder names are what train.py records
+    for (the LiDAR-free one only for a model that takes LiDAR; the thin-structure one since the runs' restart at
+    full step 26,119 / GC-Net step 25,809; earlier snapshots were scored on it by revalidate.py). Their "+"-joined folder names are what train.py records
     in a snapshot's metadata (heldout_sets)."""
     return [(w, name) for w, name in HELDOUT_SETS if not w or os.path.exists(val_path(run, w))]
 
