@@ -196,6 +196,35 @@ def _mask_lookup(mask, x, y):
 # scene
 # --------------------------------------------------------------------------------------------------------------
 
+def _place(rng, H, W, ground, d0, w_m, h_m, wclip, hmin, p_ground, y_float):
+    """Size and position in the image of a w_m x h_m metre object at disparity d0: near ones (d0 > 60) shrunk
+    so that they do not fill the frame (parts of things seen close up), the size clipped to wclip (min, max px)
+    and at least hmin px high (at most 0.8 H); with probability p_ground it stands on the ground plane `ground`
+    (a, b, c) where its disparity equals d0, else it floats with its foot between y_float * H and below the
+    image. Returns (x centre, y foot, width, height) in px."""
+    ga, gb, gc = ground
+    ppm = d0 / 0.54  # px per metre at this disparity
+    if d0 > 60:
+        w_m, h_m = w_m * 60 / d0, h_m * 60 / d0 * rng.uniform(1, 2)
+    wpx = float(np.clip(w_m * ppm, *wclip))
+    hpx = float(np.clip(h_m * ppm, hmin, 0.8 * H))
+    y_foot = (d0 - ga - gb * W / 2) / gc
+    if rng.uniform() < p_ground and -0.2 * H < y_foot < H + 0.5 * hpx:
+        yb = y_foot + rng.uniform(-2, 2)
+    else:
+        yb = rng.uniform(y_float * H, H + 0.3 * hpx)
+    xc = rng.uniform(-0.1 * W, 1.1 * W + 0.5 * d0)
+    return xc, yb, wpx, hpx
+
+
+def _slant(rng, d0, xc, yb, sb, bmax, sc):
+    """Plane coefficients (a, b, c) through disparity d0 at (xc, yb): mostly fronto-parallel (x slope ~N(0, sb)),
+    with probability 0.3 yawed (slope uniform in +-bmax), tilted ~N(0, sc) in y."""
+    b = rng.normal(0, sb) if rng.uniform() < 0.7 else rng.uniform(-bmax, bmax)
+    c = rng.normal(0, sc)
+    return d0 - b * xc - c * yb, b, c
+
+
 def _make_scene(rng, H, W):
     X, Y = _canvas_coords(H, W)
     ch, cw = X.shape
@@ -247,24 +276,13 @@ def _make_scene(rng, H, W):
         else:
             d0 = float(np.exp(rng.uniform(np.log(3), np.log(120))))
         kind = rng.choice(["box", "box", "ellipse", "pole", "poly"])
-        ppm = d0 / 0.54  # px per metre at this disparity
         if kind == "pole":
             w_m, h_m = rng.uniform(0.1, 0.5), rng.uniform(1.5, 5)
         elif kind == "box":
             w_m, h_m = rng.uniform(0.6, 5), rng.uniform(0.5, 3)
         else:
             w_m, h_m = rng.uniform(0.5, 3), rng.uniform(0.5, 2.5)
-        if d0 > 60:  # near objects: keep them from filling the frame (parts of things seen close up)
-            w_m, h_m = w_m * 60 / d0, h_m * 60 / d0 * rng.uniform(1, 2)
-        wpx = float(np.clip(w_m * ppm, 4, 0.5 * W))
-        hpx = float(np.clip(h_m * ppm, 4, 0.8 * H))
-        # stand on the ground where the ground disparity equals d0, else float
-        y_foot = (d0 - ga - gb * W / 2) / gc
-        if rng.uniform() < 0.8 and -0.2 * H < y_foot < H + 0.5 * hpx:
-            yb = y_foot + rng.uniform(-2, 2)
-        else:
-            yb = rng.uniform(0.3 * H, H + 0.3 * hpx)
-        xc = rng.uniform(-0.1 * W, 1.1 * W + 0.5 * d0)
+        xc, yb, wpx, hpx = _place(rng, H, W, (ga, gb, gc), d0, w_m, h_m, (4, 0.5 * W), 4, 0.8, 0.3)
         x0, x1, y0, y1 = xc - wpx / 2, xc + wpx / 2, yb - hpx, yb
         if kind == "ellipse":
             mask = ((X - xc) / (wpx / 2)) ** 2 + ((Y - (y0 + y1) / 2) / (hpx / 2)) ** 2 <= 1
@@ -283,10 +301,7 @@ def _make_scene(rng, H, W):
             if kind == "box" and rng.uniform() < 0.4:  # car-like: narrower cabin on top
                 cab = (Y < y0 + 0.4 * hpx) & ((X < x0 + 0.2 * wpx) | (X > x1 - 0.25 * wpx))
                 mask &= ~cab
-        # slant: mostly fronto-parallel, some yawed (x-slant) or tilted
-        b = rng.normal(0, 0.04) if rng.uniform() < 0.7 else rng.uniform(-0.3, 0.3)
-        c = rng.normal(0, 0.02)
-        a = d0 - b * xc - c * yb
+        a, b, c = _slant(rng, d0, xc, yb, 0.04, 0.3, 0.02)
         d_here = a + b * X + c * Y
         mask &= (d_here >= 1) & (d_here <= 190)
         if not mask.any():
@@ -308,7 +323,6 @@ def thin_layers(seed: int, H: int, W: int, ground, p: float = 0.5):
     rng = np.random.default_rng([seed, 0x7417])
     if rng.uniform() >= p:
         return []
-    ga, gb, gc = ground
     X, Y = _canvas_coords(H, W)
     out = []
     for _ in range(int(rng.integers(1, 5))):
@@ -321,16 +335,7 @@ def thin_layers(seed: int, H: int, W: int, ground, p: float = 0.5):
             w_m, h_m = rng.uniform(0.8, 4), rng.uniform(0.1, 0.6)
         else:
             w_m, h_m = rng.uniform(1, 8), rng.uniform(0.6, 2.5)
-        if d0 > 60:
-            w_m, h_m = w_m * 60 / d0, h_m * 60 / d0 * rng.uniform(1, 2)
-        wpx = float(np.clip(w_m * ppm, 8, 0.7 * W))
-        hpx = float(np.clip(h_m * ppm, 6, 0.8 * H))
-        y_foot = (d0 - ga - gb * W / 2) / gc
-        if rng.uniform() < 0.7 and -0.2 * H < y_foot < H + 0.5 * hpx:
-            yb = y_foot + rng.uniform(-2, 2)
-        else:
-            yb = rng.uniform(0.2 * H, H + 0.3 * hpx)
-        xc = rng.uniform(-0.1 * W, 1.1 * W + 0.5 * d0)
+        xc, yb, wpx, hpx = _place(rng, H, W, ground, d0, w_m, h_m, (8, 0.7 * W), 6, 0.7, 0.2)
         x0, x1, y0, y1 = xc - wpx / 2, xc + wpx / 2, yb - hpx, yb
         box = (X >= x0) & (X <= x1) & (Y >= y0) & (Y <= y1)
         bar = lambda m: max(1.0, m * ppm)  # noqa: E731  (a bar of m metres, at least a pixel)
@@ -356,9 +361,7 @@ def thin_layers(seed: int, H: int, W: int, ground, p: float = 0.5):
             cell = rng.uniform(2, 10)
             n = _noise(rng, X.shape[0], X.shape[1], cell) + 0.5 * _noise(rng, X.shape[0], X.shape[1], 3 * cell)
             m = ell & (n > rng.uniform(-0.6, 0.4))
-        b = rng.normal(0, 0.03) if rng.uniform() < 0.7 else rng.uniform(-0.25, 0.25)
-        c = rng.normal(0, 0.01)
-        a = d0 - b * xc - c * yb
+        a, b, c = _slant(rng, d0, xc, yb, 0.03, 0.25, 0.01)
         m &= ((a + b * X + c * Y) >= 1) & ((a + b * X + c * Y) <= 190)
         if m.sum() < 4:
             continue
