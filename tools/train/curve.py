@@ -62,6 +62,12 @@ def snapshots(run):
 HELDOUT_SETS = [("", "heldout"), ("area", "heldout_area"), ("thin", "heldout_thin")]  # (log suffix, folder)
 
 
+def recorded_sets(md):
+    """The held-out sets a snapshot's score (its metadata `md`) is over, as train.py records them (heldout_sets);
+    snapshots from before that was recorded: heldout/, plus heldout_area/ if they have a two-set heldout_score."""
+    return md.get("heldout_sets", "heldout+heldout_area" if "heldout_score" in md else "heldout")
+
+
 def val_path(run, which=""):
     """The held-out log of a series on the set `which` (see read_val)."""
     ck, suf = series(run)
@@ -138,18 +144,18 @@ def plot(runs, cached):
     ax = axs[0]
     # the stopping rule's score (ship.py): mean EPE over the run's sets, only where a step has all of them;
     # dotted, the two-set score of the full model before the thin set (heldout + heldout_area)
+    from ship import run_sets, series_scores  # ship imports this module
     axz = axs[1, 0]
     for run in runs:
-        logs = {w: {int(r["step"]): float(r["disp_epe"]) for r in read_val(run, w)} for w in ("", "area", "thin")}
-        sets = [w for w in ("", "area", "thin") if logs[w]]
-        for use, style, what in ((sets, "-o", "score over %s" % "+".join(w or "heldout" for w in sets)),
-                                 ([w for w in sets if w != "thin"], ":", "before the thin set")):
-            if not use or (use == sets and style == ":"):
+        sets = run_sets(series(run)[0])
+        for use, style, what in ((sets, "-o", "score over %s" % "+".join(n for _, n in sets)),
+                                 ([s for s in sets if s[0] != "thin"], ":", "before the thin set")):
+            if style == ":" and use == sets:
                 continue
-            st = [k for k in sorted(logs[""]) if k >= SCORE_FROM and all(k in logs[w] for w in use)]
-            if st:
-                axz.plot(st, [sum(logs[w][k] for w in use) / len(use) for k in st], style, ms=3,
-                         color=colors.get(run), label="%s: %s" % (run, what))
+            pts = sorted((k, v) for k, v in series_scores(run, use).items() if k >= SCORE_FROM)
+            if pts:
+                axz.plot([p[0] for p in pts], [p[1] for p in pts], style, ms=3, color=colors.get(run),
+                         label="%s: %s" % (run, what))
     axz.set_title("stopping-rule score (mean held-out EPE over the sets), from step %d" % SCORE_FROM, fontsize=9)
     axz.set_xlabel("training iteration")
     axz.set_ylabel("px")

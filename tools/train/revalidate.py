@@ -22,7 +22,7 @@ import sys
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 from curve import read_val, snapshots, val_path  # noqa: E402
-from ship import run_sets  # noqa: E402
+from ship import run_sets, series_scores  # noqa: E402
 
 
 def restamp(path, run, step, series):
@@ -31,17 +31,14 @@ def restamp(path, run, step, series):
     from safetensors import safe_open
     from safetensors.torch import load_file, save_file
     sets = run_sets(run)
-    epes = {}
-    for w, name in sets:
-        rows = {int(r["step"]): float(r["disp_epe"]) for r in read_val(series, w)}
-        if step not in rows:
-            return False
-        epes[name] = rows[step]
+    scores = series_scores(series, sets)
+    if step not in scores:
+        return False
     with safe_open(path, "pt") as f:
         md = dict(f.metadata() or {})
-    for name, e in epes.items():
-        md[name + "_epe"] = "%.4f" % e
-    md["heldout_score"] = "%.4f" % (sum(epes.values()) / len(epes))
+    for w, name in sets:
+        md[name + "_epe"] = "%.4f" % series_scores(series, [(w, name)])[step]
+    md["heldout_score"] = "%.4f" % scores[step]
     md["heldout_sets"] = "+".join(name for _, name in sets)
     tensors = load_file(path)
     save_file(tensors, path + ".tmp", metadata=md)

@@ -28,7 +28,7 @@ import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from curve import CK, HELDOUT_SETS, read_val, snapshots, val_path  # noqa: E402  (the runs' logs and snapshot files, named once)
+from curve import CK, HELDOUT_SETS, read_val, recorded_sets, snapshots, val_path  # noqa: E402  (logs, snapshots)
 
 
 def run_sets(run):
@@ -37,6 +37,13 @@ def run_sets(run):
     full step 26,119 / GC-Net step 25,809; earlier snapshots were scored on it by revalidate.py). Their "+"-joined folder names are what train.py records
     in a snapshot's metadata (heldout_sets)."""
     return [(w, name) for w, name in HELDOUT_SETS if not w or os.path.exists(val_path(run, w))]
+
+
+def series_scores(series, sets):
+    """{step: score} of a series (a run or its "-ema" average): the mean EPE over the held-out sets `sets`
+    (run_sets), for every step scored on all of them."""
+    logs = [{int(r["step"]): float(r["disp_epe"]) for r in read_val(series, w)} for w, _ in sets]
+    return {step: sum(lg[step] for lg in logs) / len(logs) for step in logs[0] if all(step in lg for lg in logs)}
 
 
 def scored(run, max_step=None):
@@ -49,11 +56,9 @@ def scored(run, max_step=None):
     out = []
     for series, kind in ((run, "raw"), (run + "-ema", "ema")):
         files = dict(snapshots(series))
-        logs = [{int(r["step"]): float(r["disp_epe"]) for r in read_val(series, w)} for w, _ in sets]
-        for step in sorted(logs[0]):
-            if (max_step is not None and step > max_step) or any(step not in lg for lg in logs):
-                continue
-            out.append((sum(lg[step] for lg in logs) / len(logs), step, kind, files.get(step)))
+        for step, score in series_scores(series, sets).items():
+            if max_step is None or step <= max_step:
+                out.append((score, step, kind, files.get(step)))
     return sorted(out, key=lambda c: c[:3])
 
 
@@ -70,9 +75,7 @@ def shipped(path, variant, sets, max_step=None):
     step = int(md.get("iterations", -1))
     if max_step is not None and step > max_step:
         return []
-    # before heldout_sets was recorded a snapshot was scored on heldout/ (and heldout_area/ if it has that score)
-    if md.get("heldout_sets", "heldout+heldout_area" if "heldout_score" in md else "heldout") != \
-            "+".join(name for _, name in sets):
+    if recorded_sets(md) != "+".join(name for _, name in sets):
         return []
     score = md.get("heldout_score", md.get("heldout_epe"))
     if score is None:

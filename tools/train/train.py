@@ -54,6 +54,7 @@ sys.path.insert(0, HERE)
 import trainable as T  # noqa: E402
 from synth import make_frame  # noqa: E402
 import export as E  # noqa: E402
+from curve import HELDOUT_SETS, recorded_sets  # noqa: E402
 
 FRAME_H, FRAME_W = 256, 512
 
@@ -414,9 +415,10 @@ def main(argv=None):
     thin_frames = heldout_frames(args.heldout_thin) if val_frames and os.path.isdir(args.heldout_thin) else []
     if args.heldout_max is not None:
         val_frames, area_frames, thin_frames = (f[:args.heldout_max] for f in (val_frames, area_frames, thin_frames))
-    # the held-out sets this run is scored on (the stopping rule's score is the mean EPE over all of them)
-    sets = [("", "heldout", val_frames)] + ([("_area", "heldout_area", area_frames)] if area_frames else []) + (
-        [("_thin", "heldout_thin", thin_frames)] if thin_frames else [])
+    # the held-out sets this run is scored on (the stopping rule's score is the mean EPE over all of them):
+    # (log suffix, folder name, frames), in curve.HELDOUT_SETS's order and names, which ship.py reads them by
+    scored_frames = {"": val_frames, "area": area_frames, "thin": thin_frames}
+    sets = [("_" + w if w else "", name, scored_frames[w]) for w, name in HELDOUT_SETS if scored_frames[w]]
     sets_name = "+".join(n for _, n, _ in sets)
     best_path = os.path.join(hist, "best.safetensors")
     best_epe = float("inf")
@@ -424,8 +426,7 @@ def main(argv=None):
         from safetensors import safe_open
         with safe_open(best_path, "pt") as f:
             md = f.metadata() or {}
-        # a best scored on other sets does not compare (before heldout_sets was recorded: heldout(+heldout_area))
-        if md.get("heldout_sets", "heldout+heldout_area" if "heldout_score" in md else "heldout") == sets_name:
+        if recorded_sets(md) == sets_name:  # a best scored on other sets does not compare
             best_epe = float(md.get("heldout_score", md.get("heldout_epe", "inf")))
 
     def export(path, stage, extra=None, m=None):
