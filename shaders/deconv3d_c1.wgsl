@@ -3,17 +3,23 @@
 // gather form of deconv3d.wgsl (parity classes, no zero taps). With one output channel the general
 // kernel would fill a quarter of its vec4 accumulators; here the vec4 runs over four input channels
 // instead (a dot product per tap). Each invocation computes all four (y, x) parity classes of XB input
-// columns: rows ty and ty+1 of the input, loaded once per channel group, feed all of them (the taps of
-// class (py, px) are ky in {1} or {2, 0} and kx likewise). Requires cin % 4 == 0. Bias and ReLU epilogue.
+// columns in BOTH output slices 2t and 2t+1 of one input slice pair: rows ty and ty+1 of input slice
+// t, loaded once per channel group, feed the even slice (tap kz = 1) and the odd one (kz = 2); the
+// same rows of slice t+1 feed the odd slice only (kz = 0). Per output slice that is 1.5 input rows
+// loaded instead of 1 (even) and 2 (odd) when each slice was its own workgroup: the kernel is bound
+// by its per-lane loads on lavapipe, so a third fewer of them. The taps of class (py, px) are ky in
+// {1} or {2, 0} and kx likewise. Requires cin % 4 == 0. Bias and ReLU epilogue.
 //
-// Grid: x = chunks of 64 blocks of (ty, tx) input positions, y = output slice. Tensors are D-major: [D][C][H][W] f32; bindings may be windows starting at element *_off.
+// Grid: x = chunks of WG blocks of (ty, tx) input positions, y = output slice pair (z0 even, so the
+// pair is input slice z0 / 2 + wid.y). Tensors are D-major: [D][C][H][W] f32; bindings may be windows
+// starting at element *_off.
 
 const XB: u32 = {{XB}}u;
 
 struct Params {
     cin: u32, cout: u32, din: u32, hin: u32,
     win: u32, dout: u32, hout: u32, wout: u32,
-    z0: u32, nz: u32, flags: u32, in_off: u32,      // flags: bit0 ReLU
+    z0: u32, nz: u32, flags: u32, in_off: u32,      // flags: bit0 ReLU; z0 even, nz even
     out_off: u32, skip_off: u32, cout4: u32, nw: u32,  // nw: unused (no CCVNorm here), the Params of deconv3d.rs
 }
 
@@ -35,52 +41,69 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let blk = min(wid.x * {{WG}}u + lid, nblk - 1u);
     let ty = blk / nxb;
     let tx0 = (blk % nxb) * XB;
-    let z = p.z0 + wid.y;
+    let iz = p.z0 / 2u + wid.y;
+    let z = 2u * iz; // the even output slice; z + 1 the odd one
+    let next = iz + 1u < p.din; // uniform: the odd slice's second input slice exists
     let plane = p.hin * p.win;
     let wl = p.win - 1u;
+    let v1 = ty + 1u < p.hin;
 
-    // accumulators per class: e = (py 0, px 0), f = (0, 1), g = (1, 0), h = (1, 1)
+    // accumulators per class: e = (py 0, px 0), f = (0, 1), g = (1, 0), h = (1, 1); E* the even
+    // output slice, O* the odd one
     //@unroll {{XB}}
-    var e$0 = vec4<f32>(0.0); var f$0 = vec4<f32>(0.0); var g$0 = vec4<f32>(0.0); var h$0 = vec4<f32>(0.0);
-    for (var az = 0u; az < 1u + (z & 1u); az++) {
-        let iz = z / 2u + az;
-        if (iz >= p.din) { continue; } // uniform: z is the workgroup's slice
-        var kz = 1u;
-        if ((z & 1u) == 1u) { kz = select(0u, 2u, az == 0u); }
-        let v1 = ty + 1u < p.hin;
-        let row0 = (iz * p.cin * p.hin + ty) * p.win - p.in_off;
-        let row1 = row0 + select(0u, p.win, v1);
+    var Ee$0 = vec4<f32>(0.0); var Ef$0 = vec4<f32>(0.0); var Eg$0 = vec4<f32>(0.0); var Eh$0 = vec4<f32>(0.0);
+    //@unroll {{XB}}
+    var Oe$0 = vec4<f32>(0.0); var Of$0 = vec4<f32>(0.0); var Og$0 = vec4<f32>(0.0); var Oh$0 = vec4<f32>(0.0);
+    let row0 = (iz * p.cin * p.hin + ty) * p.win - p.in_off;
+    let d1 = select(0u, p.win, v1);
+    let dz = p.cin * plane; // from slice iz to iz + 1
+    //@unroll {{NL}}
+    let ok$0 = tx0 + $0u <= wl;
+    //@unroll {{NL}}
+    let okb$0 = v1 && tx0 + $0u <= wl;
+    // the two input slices in a loop (not unrolled: every per-lane load is a loop over the lanes in
+    // lavapipe's code, so unrolling both slices doubled the JIT time for no gain)
+    for (var az = 0u; az < select(1u, 2u, next); az++) {
+        // slice iz: tap kz = 1 for the even slice, kz = 2 for the odd one; slice iz + 1: kz = 0 for
+        // the odd slice only
+        let ko = select(18u, 0u, az == 1u);
+        var wb = 0u;
         //@unroll {{NL}}
-        let ok$0 = tx0 + $0u <= wl;
-        //@unroll {{NL}}
-        let okb$0 = v1 && tx0 + $0u <= wl;
-        //@unroll {{NL}}
-        var ix$0 = row0 + min(tx0 + $0u, wl);
-        let d1 = row1 - row0;
-        var wb = kz * 9u;
+        var ix$0 = row0 + az * dz + min(tx0 + $0u, wl);
         for (var ci = 0u; ci < p.cin; ci += 4u) {
             //@unroll {{NL}}
             let r$0 = select(vec4<f32>(0.0), vec4<f32>(f32(inp[ix$0]), f32(inp[ix$0 + plane]), f32(inp[ix$0 + 2u * plane]), f32(inp[ix$0 + 3u * plane])), ok$0);
             //@unroll {{NL}}
             let s$0 = select(vec4<f32>(0.0), vec4<f32>(f32(inp[ix$0 + d1]), f32(inp[ix$0 + d1 + plane]), f32(inp[ix$0 + d1 + 2u * plane]), f32(inp[ix$0 + d1 + 3u * plane])), okb$0);
-            // w<ky><kx>
-            let w00 = wt[wb]; let w01 = wt[wb + 1u]; let w02 = wt[wb + 2u];
-            let w10 = wt[wb + 3u]; let w11 = wt[wb + 4u]; let w12 = wt[wb + 5u];
-            let w20 = wt[wb + 6u]; let w21 = wt[wb + 7u]; let w22 = wt[wb + 8u];
+            if (az == 0u) {
+                // w<ky><kx> of kz = 1
+                let w00 = wt[wb + 9u]; let w01 = wt[wb + 10u]; let w02 = wt[wb + 11u];
+                let w10 = wt[wb + 12u]; let w11 = wt[wb + 13u]; let w12 = wt[wb + 14u];
+                let w20 = wt[wb + 15u]; let w21 = wt[wb + 16u]; let w22 = wt[wb + 17u];
+                //@unroll {{XB}}
+                Ee$0 += w11 * r$0; Ef$0 += w12 * r$0 + w10 * r[[$0 + 1]]; Eg$0 += w21 * r$0 + w01 * s$0; Eh$0 += w22 * r$0 + w20 * r[[$0 + 1]] + w02 * s$0 + w00 * s[[$0 + 1]];
+            }
+            let wo = wb + ko;
+            let u00 = wt[wo]; let u01 = wt[wo + 1u]; let u02 = wt[wo + 2u];
+            let u10 = wt[wo + 3u]; let u11 = wt[wo + 4u]; let u12 = wt[wo + 5u];
+            let u20 = wt[wo + 6u]; let u21 = wt[wo + 7u]; let u22 = wt[wo + 8u];
             //@unroll {{XB}}
-            e$0 += w11 * r$0; f$0 += w12 * r$0 + w10 * r[[$0 + 1]]; g$0 += w21 * r$0 + w01 * s$0; h$0 += w22 * r$0 + w20 * r[[$0 + 1]] + w02 * s$0 + w00 * s[[$0 + 1]];
+            Oe$0 += u11 * r$0; Of$0 += u12 * r$0 + u10 * r[[$0 + 1]]; Og$0 += u21 * r$0 + u01 * s$0; Oh$0 += u22 * r$0 + u20 * r[[$0 + 1]] + u02 * s$0 + u00 * s[[$0 + 1]];
             //@unroll {{NL}}
             ix$0 += 4u * plane;
             wb += 27u;
         }
     }
     if (!live) { return; }
-    let ob0 = z * p.hout * p.wout + 2u * ty * p.wout;
-    let ob1 = ob0 + p.wout;
     let b = bias[0];
     let relu = (p.flags & 1u) != 0u;
+    let npos = p.hout * p.wout;
+    let ob0 = z * npos + 2u * ty * p.wout - p.out_off;
+    let ob1 = ob0 + p.wout;
     //@unroll {{XB}}
-    if (tx0 + $0u <= wl) { let xo = 2u * (tx0 + $0u) - p.out_off; outp[ob0 + xo] = to_out(act(e$0, b, relu)); outp[ob0 + xo + 1u] = to_out(act(f$0, b, relu)); outp[ob1 + xo] = to_out(act(g$0, b, relu)); outp[ob1 + xo + 1u] = to_out(act(h$0, b, relu)); }
+    if (tx0 + $0u <= wl) { let xo = 2u * (tx0 + $0u); outp[ob0 + xo] = to_out(act(Ee$0, b, relu)); outp[ob0 + xo + 1u] = to_out(act(Ef$0, b, relu)); outp[ob1 + xo] = to_out(act(Eg$0, b, relu)); outp[ob1 + xo + 1u] = to_out(act(Eh$0, b, relu)); }
+    //@unroll {{XB}}
+    if (tx0 + $0u <= wl) { let xo = 2u * (tx0 + $0u) + npos; outp[ob0 + xo] = to_out(act(Oe$0, b, relu)); outp[ob0 + xo + 1u] = to_out(act(Of$0, b, relu)); outp[ob1 + xo] = to_out(act(Og$0, b, relu)); outp[ob1 + xo + 1u] = to_out(act(Oh$0, b, relu)); }
 }
 
 fn act(a: vec4<f32>, b: f32, relu: bool) -> f32 {

@@ -234,8 +234,8 @@ fn conv3d_stride2_odd_sizes() {
 
 #[test]
 fn conv3d_row_blocked_wide_planes() {
-    // stride 1 over >= 32 columns: 8 x positions per invocation (37: ragged last block);
-    // stride 2 with 20 output columns: 4 per invocation
+    // stride 1 over 37 columns: 8 x positions per invocation (ragged last block); stride 2 with 20
+    // output columns: 8 per invocation too (ragged: 8, 8, 4)
     let g = gpu();
     let s = conv3d::Conv3dShape {
         cin: 5,
@@ -253,8 +253,55 @@ fn conv3d_row_blocked_wide_planes() {
         stride: 2,
         ..s
     };
-    assert_eq!(conv3d::row_block(2, 20), 4);
+    assert_eq!(conv3d::row_block(2, 20), 8);
     check_conv3d(&g, 41, s, true, false);
+}
+
+/// Planes with fewer blocks than one 64-lane workgroup run in workgroups of 8 to 32 lanes
+/// (`kernels::plane_wg`): every output of such planes is written and right, for conv3d of both strides
+/// and the transposed conv, at plane block counts of 1 to 33 (row blocks 1 to 8, ragged rows), into
+/// poisoned outputs.
+#[test]
+fn small_planes_in_small_workgroups() {
+    let g = gpu();
+    for (i, &(hin, win)) in [
+        (1u32, 1u32),
+        (1, 2),
+        (2, 5),
+        (3, 7),
+        (5, 9),
+        (4, 16),
+        (9, 11),
+        (2, 33),
+    ]
+    .iter()
+    .enumerate()
+    {
+        for stride in [1u32, 2] {
+            let s = conv3d::Conv3dShape {
+                cin: 5,
+                cout: 7,
+                din: 3,
+                hin,
+                win,
+                stride,
+                cost: None,
+            };
+            check_conv3d(&g, 700 + 10 * i as u64 + stride as u64, s, true, true);
+        }
+        let s = deconv3d::Deconv3dShape {
+            cin: 6,
+            cout: 5,
+            din: 2,
+            hin,
+            win,
+        };
+        check_deconv(&g, 800 + i as u64, s, true, true);
+    }
+    assert_eq!(ccvnorm::kernels::plane_wg(1), 8);
+    assert_eq!(ccvnorm::kernels::plane_wg(9), 16);
+    assert_eq!(ccvnorm::kernels::plane_wg(33), 64);
+    assert_eq!(ccvnorm::kernels::plane_wg(5000), 64);
 }
 
 #[test]
@@ -548,7 +595,7 @@ fn deconv3d_gather_matches_scatter() {
 
 #[test]
 fn deconv3d_row_blocked_wide_planes() {
-    // win >= 16 takes the 4-wide row blocking; 18 and 21 leave ragged blocks at the right edge
+    // win >= 16 takes the 8-wide row blocking; 18 and 21 leave ragged blocks at the right edge
     let g = gpu();
     check_deconv(
         &g,

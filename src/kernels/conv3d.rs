@@ -171,6 +171,8 @@ pub fn record(
         x if super::tune::is_winograd_form(x) => row_block(s.stride, wout),
         x => x,
     };
+    let nblk = hout * wout.div_ceil(xb);
+    let wg = super::plane_wg(nblk);
     let key = KernelKey::Conv3d {
         cost: s.cost.is_some(),
         ocb: w.ocb,
@@ -178,6 +180,7 @@ pub fn record(
         stride: s.stride,
         ccv: super::ccvnorm::Fused::key(ccv),
         io,
+        wg,
     };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
@@ -210,11 +213,7 @@ pub fn record(
             bytemuck::bytes_of(&p),
             &slab.reads(w),
             &slab.writes(ccv),
-            [
-                (hout * wout.div_ceil(xb)).div_ceil(super::WG),
-                nz,
-                cout4 / (w.ocb / 4),
-            ],
+            [nblk.div_ceil(wg), nz, cout4 / (w.ocb / 4)],
         )?);
     }
     Ok(steps)
@@ -257,6 +256,7 @@ mod uniform_tests {
                 stride: 1,
                 ccv: 0,
                 io: Io::default(),
+                wg: 64,
             };
             check_uniform(key, p.clone());
         }

@@ -174,11 +174,13 @@ pub fn record(
         out_plane,
         in_range,
         tiles,
-    } = slab_plan(gpu, label, s, s.cout, (input.elem, out.elem))?;
+    } = slab_plan(gpu, label, s, s.cout, (input.elem, out.elem), false)?;
     let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     // outputs per invocation along x (within one parity class): tuned, else row_block
     let io = super::Io::of(&input, &out);
     let xb = gpu.row_block(&tune_key(s, w.ocb, io));
+    let nblk = s.hin * s.win.div_ceil(xb);
+    let wg = super::plane_wg(nblk);
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let outs = (z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
@@ -207,16 +209,13 @@ pub fn record(
                 xb,
                 ccv: super::ccvnorm::Fused::key(ccv),
                 io,
+                wg,
             },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
             &slab.reads(w),
             &slab.writes(ccv),
-            [
-                (s.hin * s.win.div_ceil(xb)).div_ceil(super::WG),
-                nz,
-                4 * (cout4 / (w.ocb / 4)),
-            ],
+            [nblk.div_ceil(wg), nz, 4 * (cout4 / (w.ocb / 4))],
         )?);
     }
     Ok(steps)
@@ -230,13 +229,15 @@ struct Slabs {
     tiles: Vec<(u32, u32)>,
 }
 
-/// `elems`: bytes per element of the input and of the output.
+/// `elems`: bytes per element of the input and of the output. `pairs`: slabs of whole output slice
+/// pairs (2t, 2t + 1), as the one-channel kernel computes them.
 fn slab_plan(
     gpu: &Kernels,
     label: &str,
     s: &Deconv3dShape,
     cout: u32,
     elems: (u64, u64),
+    pairs: bool,
 ) -> Result<Slabs> {
     let (ie, oe) = elems;
     let (dout, hout, wout) = s.out_dims();
@@ -255,13 +256,24 @@ fn slab_plan(
             <= gpu.max_binding
             && window_bytes(gpu, a, b, ie) <= gpu.max_binding
     };
-    let tiles = slabs(dout, fits).ok_or_else(|| {
+    let err = || {
         binding_error(
             gpu,
             label,
-            window_bytes(gpu, 0, out_plane, oe) + window_bytes(gpu, 0, 2 * in_plane, ie),
+            window_bytes(gpu, 0, (1 + pairs as u64) * out_plane, oe)
+                + window_bytes(gpu, 0, 2 * in_plane, ie),
         )
-    })?;
+    };
+    let tiles = if pairs {
+        // dout = 2 din: slabs of input slices, each the output pair it feeds
+        slabs(s.din, |t0, nt| fits(2 * t0, 2 * nt))
+            .ok_or_else(err)?
+            .into_iter()
+            .map(|(t0, nt)| (2 * t0, 2 * nt))
+            .collect()
+    } else {
+        slabs(dout, fits).ok_or_else(err)?
+    };
     Ok(Slabs {
         out_plane,
         in_range: Box::new(in_range),
@@ -284,7 +296,7 @@ fn record_c1(
         out_plane,
         in_range,
         tiles,
-    } = slab_plan(gpu, label, s, 1, (input.elem, out.elem))?;
+    } = slab_plan(gpu, label, s, 1, (input.elem, out.elem), true)?;
     let io = super::Io::of(&input, &out);
     let xb = gpu.row_block(&tune_key(s, w.ocb, io));
     let mut steps = Vec::new();
@@ -320,7 +332,7 @@ fn record_c1(
                 BufRange::whole(&w.bias),
             ],
             &[out.bind(ow)],
-            [(s.hin * s.win.div_ceil(xb)).div_ceil(super::WG), nz, 1],
+            [(s.hin * s.win.div_ceil(xb)).div_ceil(super::WG), nz / 2, 1],
         )?);
     }
     Ok(steps)
@@ -359,6 +371,7 @@ mod uniform_tests {
                 xb: 2,
                 ccv: 0,
                 io,
+                wg: 64,
             },
             p.clone(),
         );

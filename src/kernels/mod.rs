@@ -59,5 +59,15 @@ macro_rules! uniform_layout {
     }};
 }
 
-/// Invocations per workgroup, for every kernel.
+/// Invocations per workgroup, for every kernel (the register-blocked convs take fewer over small
+/// planes, [`plane_wg`]).
 pub const WG: u32 = 64;
+
+/// The workgroup size of a register-blocked conv whose workgroups cover `nblk` blocks of one output
+/// plane: [`WG`], or the smallest power of two from 8 (lavapipe's SIMD width) that covers a smaller
+/// plane. Every lane of a workgroup runs the whole loop nest, the idle ones on a clamped block, so
+/// a 64-lane workgroup over the 32 blocks of l30's 4x8 plane (128x256 frame) did twice the work it
+/// needed.
+pub fn plane_wg(nblk: u32) -> u32 {
+    nblk.next_power_of_two().clamp(8, WG)
+}

@@ -64,6 +64,8 @@ pub enum KernelKey {
         stride: u32,
         ccv: u32,
         io: Io,
+        /// workgroup size ([`super::plane_wg`])
+        wg: u32,
     },
     /// Stride-1 conv3d in the Winograd form ([`super::winograd`]), `ccv` as for `Conv3d`.
     Winograd3d {
@@ -99,6 +101,8 @@ pub enum KernelKey {
         xb: u32,
         ccv: u32,
         io: Io,
+        /// workgroup size ([`super::plane_wg`])
+        wg: u32,
     },
     /// Transposed conv to one output channel (l37), vec4s over input channels.
     Deconv3dC1 {
@@ -302,8 +306,10 @@ impl KernelKey {
                 stride,
                 ccv,
                 io,
+                wg,
             } => {
                 let mut k = d(source::CONV3D, "main", "wrrww");
+                k.defines[0].1 = wg.to_string();
                 k.epilogue(ccv, 6, true);
                 io.defines(&mut k);
                 k.defines.push(("COST", (cost as u32).to_string()));
@@ -323,8 +329,15 @@ impl KernelKey {
             KernelKey::WinoIn { .. } | KernelKey::WinoGemm { .. } | KernelKey::WinoOut { .. } => {
                 self.wino_def()
             }
-            KernelKey::Deconv3d { ocb, xb, ccv, io } => {
+            KernelKey::Deconv3d {
+                ocb,
+                xb,
+                ccv,
+                io,
+                wg,
+            } => {
                 let mut k = d(source::DECONV3D, "main", "wrrww");
+                k.defines[0].1 = wg.to_string();
                 k.epilogue(ccv, 6, true);
                 io.defines(&mut k);
                 k.defines.push(("OCB4", (ocb / 4).to_string()));

@@ -14,15 +14,25 @@ pub const XB: u32 = 4;
 /// thread: 8.4 GFLOP/s with 4, 12.3 with 8, 4.3 with 16 positions; 8 channels x 8 positions 11.9).
 pub const XB_WIDE: u32 = 8;
 
-/// The row blocking a conv3d of output width `wout` runs with.
-pub fn conv3d_row_block(stride: u32, wout: u32) -> u32 {
-    if stride == 1 && wout >= 4 * XB_WIDE {
-        XB_WIDE
-    } else if wout >= 4 * XB {
-        XB
-    } else {
-        1
-    }
+/// The largest row block of 8, 4 and 2 that leaves at least two blocks per row of `width`, else 1
+/// (the tuner's candidates are the same, [`TuneKey::candidates`]).
+fn widest_block(width: u32) -> u32 {
+    [XB_WIDE, XB, 2]
+        .into_iter()
+        .find(|&xb| width >= 2 * xb)
+        .unwrap_or(1)
+}
+
+/// The row blocking a conv3d of output width `wout` runs with: [`widest_block`], for both strides.
+/// Narrow planes used to take 1 (and stride 2 took 4) so that a 64-lane workgroup had enough
+/// blocks; since small planes run in smaller workgroups ([`super::plane_wg`]) the wider blocks
+/// measured faster everywhere (this 2-core VM, lavapipe, `examples/profile` and `cargo bench --bench
+/// kernels -- 128 256` at the authors' widths, training running; ms with 1 / 2 / 4 / 8): l24 (stride
+/// 2, 32 wide) - / 592 / 370 / 290, l27 (stride 2, 16 wide) 123 / 73 / 43 / 37, l30 (stride 2, 8
+/// wide) 31 / 17 / 14 / 16, l28 direct (stride 1, 16 wide) 125 / 65 / 38 / 30, l31 direct (8 wide)
+/// 59 / 31 / 20 / 28.
+pub fn conv3d_row_block(_stride: u32, wout: u32) -> u32 {
+    widest_block(wout)
 }
 
 /// The row block value that selects the Winograd form of a stride-1 conv3d ([`super::winograd`]).
@@ -62,8 +72,12 @@ pub fn winograd_default(cin: u32, din: u32, hin: u32, win: u32) -> Option<u32> {
     }
 }
 
-/// Input columns per invocation of the one-output-channel kernel (each gives four outputs per row pair):
-/// l37 at 128x256 (`--tune` on lavapipe, authors' widths) took 296 ms with 8, 226 ms with 4.
+/// Input columns per invocation of the one-output-channel kernel (each gives four outputs per row pair
+/// in each of its two output slices): l37 at 128x256 (`examples/profile` on lavapipe, authors'
+/// widths, 2-core VM, training running) took 328 ms with 4 and 257 ms with 8, but its first dispatch
+/// (LLVM's JIT, `--first-use` on an empty Mesa cache) 2.2 s with 4 and 5.9 s with 8: 4, so that a
+/// cold first frame stays near twice a warm one (`--tune` picks 8 where it pays). The one-slice kernel
+/// before it: 407 ms, JIT 1.1 s.
 pub const XB_C1: u32 = 4;
 
 /// The row blocking (x outputs per parity class per invocation) of a transposed conv with input width
@@ -75,14 +89,12 @@ pub fn deconv3d_row_block(ocb: u32, win: u32) -> u32 {
         } else {
             1
         }
-    } else if win >= 32 {
-        // l35 (64 -> 64, 16-channel blocks, 32 input columns at 128x256) 320 ms with 4, 165 ms
-        // with 8; l36 (64 -> 32, 8-channel blocks, 64 columns) 1.09 s with 4, 773 ms with 8
-        8
-    } else if win >= 16 {
-        4
     } else {
-        1
+        // l35 (64 -> 64, 16-channel blocks, 32 input columns at 128x256) 320 ms with 4, 165 ms
+        // with 8; l36 (64 -> 32, 8-channel blocks, 64 columns) 1.09 s with 4, 773 ms with 8; with
+        // workgroups sized to small planes (super::plane_wg; ms with 1 / 2 / 4 / 8): l34 (16
+        // columns) 99 / 63 / 42 / 35, l33 (8 columns) 25 / 12 / 13 / 18
+        widest_block(win)
     }
 }
 
