@@ -246,14 +246,14 @@ fn conv3d_row_blocked_wide_planes() {
         stride: 1,
         cost: None,
     };
-    assert_eq!(conv3d::row_block(1, 37), 8);
+    assert_eq!(conv3d::row_block(37), 8);
     check_conv3d(&g, 40, s, true, true);
     let s = conv3d::Conv3dShape {
         win: 39,
         stride: 2,
         ..s
     };
-    assert_eq!(conv3d::row_block(2, 20), 8);
+    assert_eq!(conv3d::row_block(20), 8);
     check_conv3d(&g, 41, s, true, false);
 }
 

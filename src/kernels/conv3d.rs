@@ -168,7 +168,7 @@ pub fn record(
     // tuned for the device, else row_block (narrow planes take 1)
     // (a layer tuned to the Winograd form that runs here anyway takes the default row block)
     let xb = match gpu.row_block(&tune_key(s, w.ocb, io)) {
-        x if super::tune::is_winograd_form(x) => row_block(s.stride, wout),
+        x if super::tune::is_winograd_form(x) => row_block(wout),
         x => x,
     };
     let nblk = hout * wout.div_ceil(xb);

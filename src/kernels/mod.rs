@@ -63,8 +63,8 @@ macro_rules! uniform_layout {
 /// planes, [`plane_wg`]).
 pub const WG: u32 = 64;
 
-/// The workgroup size of a register-blocked conv whose workgroups cover `nblk` blocks of one output
-/// plane: [`WG`], or the smallest power of two from 8 (lavapipe's SIMD width) that covers a smaller
+/// The workgroup size of a register-blocked kernel whose workgroups cover `nblk` blocks of one output
+/// plane (conv3d, the transposed conv, the Winograd products pass): [`WG`], or the smallest power of two from 8 (lavapipe's SIMD width) that covers a smaller
 /// plane. Every lane of a workgroup runs the whole loop nest, the idle ones on a clamped block, so
 /// a 64-lane workgroup over the 32 blocks of l30's 4x8 plane (128x256 frame) did twice the work it
 /// needed.

@@ -9,9 +9,9 @@ use super::Kernels;
 /// Consecutive x positions per invocation (register blocking along the row).
 pub const XB: u32 = 4;
 
-/// x positions per invocation of stride-1 convs over planes at least 32 wide: with 16 output channels
-/// that is 128 accumulators per invocation, which measured fastest on llvmpipe (l22 at 64x128, one
-/// thread: 8.4 GFLOP/s with 4, 12.3 with 8, 4.3 with 16 positions; 8 channels x 8 positions 11.9).
+/// The widest row block ([`widest_block`]): with 16 output channels that is 128 accumulators per
+/// invocation, which measured fastest on llvmpipe (l22 at 64x128, one thread: 8.4 GFLOP/s with 4, 12.3
+/// with 8, 4.3 with 16 positions; 8 channels x 8 positions 11.9).
 pub const XB_WIDE: u32 = 8;
 
 /// The largest row block of 8, 4 and 2 that leaves at least two blocks per row of `width`, else 1
@@ -23,7 +23,7 @@ fn widest_block(width: u32) -> u32 {
         .unwrap_or(1)
 }
 
-/// The row blocking a conv3d of output width `wout` runs with: [`widest_block`], for both strides.
+/// The row blocking a conv3d of output width `wout` runs with, either stride: [`widest_block`].
 /// Narrow planes used to take 1 (and stride 2 took 4) so that a 64-lane workgroup had enough
 /// blocks; since small planes run in smaller workgroups ([`super::plane_wg`]) the wider blocks
 /// measured faster everywhere (this 2-core VM, lavapipe, `examples/profile` and `cargo bench --bench
@@ -31,7 +31,7 @@ fn widest_block(width: u32) -> u32 {
 /// 2, 32 wide) - / 592 / 370 / 290, l27 (stride 2, 16 wide) 123 / 73 / 43 / 37, l30 (stride 2, 8
 /// wide) 31 / 17 / 14 / 16, l28 direct (stride 1, 16 wide) 125 / 65 / 38 / 30, l31 direct (8 wide)
 /// 59 / 31 / 20 / 28.
-pub fn conv3d_row_block(_stride: u32, wout: u32) -> u32 {
+pub fn conv3d_row_block(wout: u32) -> u32 {
     widest_block(wout)
 }
 
@@ -173,7 +173,7 @@ impl TuneKey {
     /// The direct form's untuned row block (the heuristic measured on lavapipe).
     pub fn direct_row_block(&self) -> u32 {
         match *self {
-            TuneKey::Conv3d { stride, .. } => conv3d_row_block(stride, self.width()),
+            TuneKey::Conv3d { .. } => conv3d_row_block(self.width()),
             TuneKey::Deconv3d { ocb, .. } => deconv3d_row_block(ocb, self.width()),
         }
     }

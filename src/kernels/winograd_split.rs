@@ -230,12 +230,11 @@ fn slab_plan(
 /// Tiles one workgroup of the products pass covers.
 const GEMM_TILES: u32 = super::WG * TB;
 
-/// The workgroup size of the products pass for slabs of at most `ntile` tiles: the smallest power of
-/// two from 8 (lavapipe's SIMD width) to [`super::WG`] whose workgroup covers them, so that a layer of
-/// few tiles (the 1/16 and 1/32 resolution layers, and F(4,3) tiles) does not leave most lanes of its
-/// one workgroup per position and channel block idle.
+/// The workgroup size of the products pass for slabs of at most `ntile` tiles ([`super::plane_wg`] of
+/// its blocks of TB tiles), so that a layer of few tiles (the 1/16 and 1/32 resolution layers, and
+/// F(4,3) tiles) does not leave most lanes of its one workgroup per position and channel block idle.
 fn gemm_wg(ntile: u32) -> u32 {
-    ntile.div_ceil(TB).next_power_of_two().clamp(8, super::WG)
+    super::plane_wg(ntile.div_ceil(TB))
 }
 
 /// Slabs of `n` tile rows of `ntx` tiles whose tile count fills whole workgroups of the products pass
