@@ -1,7 +1,8 @@
 //! Per-op wall-clock profile of one frame: cargo run --release --example profile -- WEIGHTS [H] [W]
 //! [--first-use]. With `--first-use` each op is timed on its first dispatch and again on its second
 //! (`Engine::profile_first_use`); run it on an empty driver cache (lavapipe:
-//! `MESA_SHADER_CACHE_DISABLE=true CCVNORM_PIPELINE_CACHE=0`) to see where a cold start goes.
+//! `MESA_SHADER_CACHE_DISABLE=true CCVNORM_PIPELINE_CACHE=0`) to see where a cold start goes. With
+//! `--steps` each op's dispatches are timed one by one and shown per kernel (the passes of an op).
 use anyhow::Result;
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
 use ccvnorm::model::{Engine, Frame};
@@ -59,6 +60,19 @@ fn main() -> Result<()> {
             first - second,
             wall
         );
+        return Ok(());
+    }
+    if a.iter().any(|s| s == "--steps") {
+        let rows = e.profile_steps(&f)?;
+        println!(
+            "{:16} {:40} {:>12} {:>10}",
+            "op", "kernel", "ms", "dispatches"
+        );
+        for (op, k, t, n) in &rows {
+            println!("{op:16} {k:40} {:9.2} ms {n:10}", t * 1e3);
+        }
+        let total: f64 = rows.iter().map(|r| r.2).sum();
+        println!("total {:.1} ms", total * 1e3);
         return Ok(());
     }
     let prof = e.profile(&f)?;

@@ -127,3 +127,45 @@ fn debug_run_with_auto_tune_dumps_its_own_plan() {
     );
     assert_close("production after debug", &prod, &want_disp, 1e-3, 0.0, 1e-5);
 }
+
+/// `profile_steps` times every dispatch of the plan once: each op of `profile` appears, in plan
+/// order, with its dispatches grouped by kernel, every time positive; a Winograd op shows its three
+/// passes; and the engine's next frame is unchanged by it.
+#[test]
+fn profile_steps_shows_every_op_and_the_winograd_passes() {
+    let g = gpu();
+    let a = owned(32, 64, 4);
+    let mut e = Engine::from_file(g, &weights()).unwrap();
+    let want = e.infer(&a.frame()).unwrap();
+    let ops: Vec<String> = e
+        .profile(&a.frame())
+        .unwrap()
+        .into_iter()
+        .map(|p| p.label)
+        .collect();
+    let rows = e.profile_steps(&a.frame()).unwrap();
+    let mut seen: Vec<String> = Vec::new();
+    for (op, kernel, secs, n) in &rows {
+        assert!(
+            *secs > 0.0 && *n >= 1,
+            "{op} {kernel}: {secs} s, {n} dispatches"
+        );
+        if seen.last() != Some(op) {
+            seen.push(op.clone());
+        }
+    }
+    assert_eq!(seen, ops, "every op once, in plan order");
+    let kernels = |op: &str| -> Vec<&str> {
+        rows.iter()
+            .filter(|r| r.0 == op)
+            .map(|r| r.1.split(' ').next().unwrap())
+            .collect()
+    };
+    let wino = ops
+        .iter()
+        .filter(|op| kernels(op) == ["WinoIn", "WinoGemm", "WinoOut"])
+        .count();
+    assert!(wino >= 1, "no op with the three Winograd passes: {rows:?}");
+    let after = e.infer(&a.frame()).unwrap();
+    assert_close("frame after profile_steps", &after, &want, 0.0, 0.0, 0.0);
+}

@@ -429,6 +429,24 @@ impl Engine {
         Ok(out)
     }
 
+    /// Like [`Engine::profile`], but each op's dispatches timed one by one and grouped by kernel:
+    /// (op label, kernel label, seconds, dispatches), so that a multi-pass op (the Winograd forms'
+    /// transforms and products) shows each pass.
+    pub fn profile_steps(
+        &mut self,
+        f: &Frame,
+    ) -> Result<Vec<(String, String, f64, usize)>, ModelError> {
+        let _ = self.infer(f)?;
+        let p = &self.plans[&(f.height, f.width, self.storage)].plan;
+        self.upload(p, f)?;
+        self.gpu.wait()?;
+        let rows = p.time_steps(&self.gpu)?;
+        Ok(rows
+            .into_iter()
+            .map(|(i, k, s, n)| (p.op_label(i).to_string(), k, s, n))
+            .collect())
+    }
+
     /// Where a cold start goes: records the frame's plan afresh (pipelines created, nothing dispatched
     /// yet) and runs it op by op twice, waiting after each op. Returns (op label, seconds of the first
     /// pass, seconds of the second): the difference is what the driver does at a pipeline's first

@@ -163,6 +163,33 @@ impl Plan {
         Ok(out)
     }
 
+    /// Runs the plan once dispatch by dispatch, waiting after each, and returns for every op its
+    /// steps grouped by kernel: (op index, kernel label, seconds, dispatches), in plan order. The
+    /// waits add a little to each step; it is for seeing where an op's time goes (its passes).
+    pub fn time_steps(
+        &self,
+        gpu: &crate::gpu::Gpu,
+    ) -> Result<Vec<(usize, String, f64, usize)>, GpuError> {
+        let mut out: Vec<(usize, String, f64, usize)> = Vec::new();
+        for (i, r) in self.op_steps.iter().enumerate() {
+            let first = out.len();
+            for st in &self.steps[r.clone()] {
+                let t = std::time::Instant::now();
+                gpu.run(std::slice::from_ref(st))?;
+                gpu.wait()?;
+                let s = t.elapsed().as_secs_f64();
+                match out[first..].iter_mut().find(|e| e.1 == st.kernel.label) {
+                    Some(e) => {
+                        e.2 += s;
+                        e.3 += 1;
+                    }
+                    None => out.push((i, st.kernel.label.clone(), s, 1)),
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// The buffer and byte offset of tensor `t`.
     pub fn tensor(&self, t: usize) -> TRef<'_> {
         let (a, base) = self.memory.assign[t];
