@@ -23,6 +23,8 @@ pub struct Kernel {
     pipeline_layout: wgpu::PipelineLayout,
     /// Storage bindings after the uniform.
     bindings: u32,
+    /// Whether naga guards the shader's loops ([`Gpu::prepare`]).
+    loop_guard: bool,
 }
 
 impl Kernel {
@@ -36,6 +38,13 @@ impl Kernel {
     pub fn compiled(&self) -> bool {
         self.pipeline.get().is_some()
     }
+}
+
+/// `CCVNORM_LOOP_GUARD=1`: every kernel keeps naga's loop guard (for a driver that misbehaves without
+/// it, and for measuring what leaving it out buys).
+fn loop_guard_everywhere() -> bool {
+    static ON: OnceLock<bool> = OnceLock::new();
+    *ON.get_or_init(|| std::env::var_os("CCVNORM_LOOP_GUARD").is_some_and(|v| v == "1"))
 }
 
 /// The driver's pipeline cache (wgpu's `PipelineCache`, Vulkan only) persisted in a file:
@@ -123,6 +132,7 @@ impl Gpu {
         source: String,
         entry: &str,
         access: &str,
+        loop_guard: bool,
     ) -> Result<Arc<Kernel>> {
         self.scoped(&format!("layout {label}"), || {
             let mut entries = vec![wgpu::BindGroupLayoutEntry {
@@ -170,6 +180,7 @@ impl Gpu {
                 layout,
                 pipeline_layout: pl,
                 bindings: access.len() as u32,
+                loop_guard,
             })
         })
     }
@@ -226,12 +237,23 @@ impl Gpu {
     fn compile_one(&self, k: &Kernel) -> Result<()> {
         let label = &k.label;
         let pipeline = self.scoped(&format!("compile {label}"), || {
-            let module = self
-                .device
-                .create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(label),
-                    source: wgpu::ShaderSource::Wgsl(k.source.as_str().into()),
-                });
+            let desc = wgpu::ShaderModuleDescriptor {
+                label: Some(label),
+                source: wgpu::ShaderSource::Wgsl(k.source.as_str().into()),
+            };
+            // wgpu's bounds checks stay as it decides. naga's loop guard (a 64-bit iteration
+            // counter and a branch in every loop, so that a driver may not treat an infinite loop as
+            // unreachable) is left out where the kernel asks (`loop_guard` false: the Winograd
+            // passes): without it lavapipe ran l20 at 128x256 in 830-855 ms instead of 990, l22 and
+            // l23 5-10% faster (`examples/profile`, authors' widths); in the direct convs and the
+            // transposed convs it bought nothing and doubled their JIT time at the first dispatch.
+            let mut checks = wgpu::ShaderRuntimeChecks::checked();
+            checks.force_loop_bounding = k.loop_guard || loop_guard_everywhere();
+            // SAFETY: the shaders are the engine's own (shaders/*.wgsl with the variant's constants
+            // substituted), never user input, and every loop in them ends: each `for` counts to a
+            // bound taken from its constants or from the dispatch's parameters (channel counts, tile
+            // counts, sizes), and each `while` clears one bit of a 32-bit word per iteration.
+            let module = unsafe { self.device.create_shader_module_trusted(desc, checks) };
             self.device
                 .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                     label: Some(label),

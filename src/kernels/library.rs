@@ -84,7 +84,7 @@ impl Kernels {
         let label = format!("{key:?}");
         let k = self
             .gpu
-            .prepare(&label, key.wgsl(), def.entry, &def.access)?;
+            .prepare(&label, key.wgsl(), def.entry, &def.access, key.loop_guard())?;
         let mut cache = self.cache.lock().unwrap();
         Ok(cache.entry(key).or_insert(k).clone())
     }

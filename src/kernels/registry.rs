@@ -242,6 +242,16 @@ impl KernelKey {
         preprocess(d.source, &d.defines)
     }
 
+    /// Whether the kernel's loops keep naga's loop guard ([`crate::gpu::Gpu::prepare`]): all but the
+    /// three passes of the split Winograd form, which measured faster without it on lavapipe at the
+    /// same JIT time (the direct and transposed convs did not, and compiled twice as long).
+    pub fn loop_guard(self) -> bool {
+        !matches!(
+            self,
+            KernelKey::WinoIn { .. } | KernelKey::WinoGemm { .. } | KernelKey::WinoOut { .. }
+        )
+    }
+
     /// [`Self::def`] of the three passes of the split Winograd form.
     fn wino_def(self) -> KernelDef {
         let d = kernel_def;
