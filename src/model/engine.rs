@@ -402,14 +402,22 @@ impl Engine {
         self.collect_output(t)
     }
 
-    /// Runs a frame op by op, waiting after each, and returns each op's [`OpProfile`]. Wall-clock
-    /// timing: for per-kernel benches and profiles.
-    pub fn profile(&mut self, f: &Frame) -> Result<Vec<OpProfile>, ModelError> {
-        let _ = self.infer(f)?; // compiles every pipeline and plans the size
+    /// The production plan of `f`'s size with `f` uploaded and the device idle, ready for timing
+    /// ([`Engine::profile`], [`Engine::profile_steps`]): one frame through `infer` first compiles
+    /// every pipeline and plans the size. Returns the device beside it, borrowed alike.
+    fn plan_to_time(&mut self, f: &Frame) -> Result<(&Plan, &Kernels), ModelError> {
+        let _ = self.infer(f)?;
         let p = &self.plans[&(f.height, f.width, self.storage)].plan;
         self.upload(p, f)?;
         self.gpu.wait()?;
-        let secs = p.time_ops(&self.gpu)?;
+        Ok((p, &self.gpu))
+    }
+
+    /// Runs a frame op by op, waiting after each, and returns each op's [`OpProfile`]. Wall-clock
+    /// timing: for per-kernel benches and profiles.
+    pub fn profile(&mut self, f: &Frame) -> Result<Vec<OpProfile>, ModelError> {
+        let (p, gpu) = self.plan_to_time(f)?;
+        let secs = p.time_ops(gpu)?;
         let out = (p.graph.ops.iter().zip(secs).enumerate())
             .map(|(i, (op, s))| {
                 let bytes = op.writes().iter().map(|&t| p.graph.tensors[t].bytes).sum();
@@ -436,11 +444,8 @@ impl Engine {
         &mut self,
         f: &Frame,
     ) -> Result<Vec<(String, String, f64, usize)>, ModelError> {
-        let _ = self.infer(f)?;
-        let p = &self.plans[&(f.height, f.width, self.storage)].plan;
-        self.upload(p, f)?;
-        self.gpu.wait()?;
-        let rows = p.time_steps(&self.gpu)?;
+        let (p, gpu) = self.plan_to_time(f)?;
+        let rows = p.time_steps(gpu)?;
         Ok(rows
             .into_iter()
             .map(|(i, k, s, n)| (p.op_label(i).to_string(), k, s, n))
