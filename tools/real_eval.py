@@ -20,8 +20,8 @@ the fill is spread over the frame or sits on one object).
                                [--out out/real_eval] [--bin target/release/ccvnorm] [--md FILE] [--json FILE]
                                [--into weights/README.md]
 
-SGBM: tools/baselines.py (its parameters and hole fill), numDisparities 192 for KITTI and 64 for the
-quarter-size Middlebury frame, whose ground truth spans 7-60 px.
+SGBM: tools/baselines.py (its parameters and hole fill), numDisparities 192 for KITTI, 64 for the
+quarter-size Motorcycle (ground truth 7-60 px) and 128 for the half-size Aloe (21.5-105.5 px).
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ FRAMES = [
     ("KITTI frame", "data/kitti", "kitti-velodyne", "kitti", 192, ["tiles:64:0", "tiles:64:1", "bands:32:0"]),
     ("Motorcycle", "data/middlebury-motorcycle", "middlebury", "middlebury-motorcycle", 64,
      ["none", "tiles:64:0"]),
+    ("Aloe", "data/middlebury-aloe", "middlebury", "middlebury-aloe", 128, ["none", "tiles:64:0"]),
 ]
 
 METRICS = [("bad_3px", "bad-3 % (|e| > 3 px)", 100.0), ("mae_px", "MAE px", 1.0),
