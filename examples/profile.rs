@@ -68,10 +68,11 @@ fn main() -> Result<()> {
             "{:16} {:40} {:>12} {:>10}",
             "op", "kernel", "ms", "dispatches"
         );
-        for (op, k, t, n) in &rows {
-            println!("{op:16} {k:40} {:9.2} ms {n:10}", t * 1e3);
+        for r in &rows {
+            let (op, k, n) = (&r.op, &r.kernel, r.dispatches);
+            println!("{op:16} {k:40} {:9.2} ms {n:10}", r.seconds * 1e3);
         }
-        let total: f64 = rows.iter().map(|r| r.2).sum();
+        let total: f64 = rows.iter().map(|r| r.seconds).sum();
         println!("total {:.1} ms", total * 1e3);
         return Ok(());
     }

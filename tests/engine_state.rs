@@ -145,20 +145,24 @@ fn profile_steps_shows_every_op_and_the_winograd_passes() {
         .collect();
     let rows = e.profile_steps(&a.frame()).unwrap();
     let mut seen: Vec<String> = Vec::new();
-    for (op, kernel, secs, n) in &rows {
+    for r in &rows {
         assert!(
-            *secs > 0.0 && *n >= 1,
-            "{op} {kernel}: {secs} s, {n} dispatches"
+            r.seconds > 0.0 && r.dispatches >= 1,
+            "{} {}: {} s, {} dispatches",
+            r.op,
+            r.kernel,
+            r.seconds,
+            r.dispatches
         );
-        if seen.last() != Some(op) {
-            seen.push(op.clone());
+        if seen.last() != Some(&r.op) {
+            seen.push(r.op.clone());
         }
     }
     assert_eq!(seen, ops, "every op once, in plan order");
     let kernels = |op: &str| -> Vec<&str> {
         rows.iter()
-            .filter(|r| r.0 == op)
-            .map(|r| r.1.split(' ').next().unwrap())
+            .filter(|r| r.op == op)
+            .map(|r| r.kernel.split(' ').next().unwrap())
             .collect()
     };
     let wino = ops

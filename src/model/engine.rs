@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use super::fold::HostModel;
 use super::graph::{Graph, GraphOptions};
-use super::plan::{DeviceWeights, MemoryPlan, Plan};
+use super::plan::{DeviceWeights, MemoryPlan, Plan, StepProfile};
 use super::weights::{self, ModelSpec, SafetensorsFile, StateDict, WeightSource};
 use crate::error::{GpuError, ModelError};
 use crate::gpu::Gpu;
@@ -437,19 +437,11 @@ impl Engine {
         Ok(out)
     }
 
-    /// Like [`Engine::profile`], but each op's dispatches timed one by one and grouped by kernel:
-    /// (op label, kernel label, seconds, dispatches), so that a multi-pass op (the Winograd forms'
-    /// transforms and products) shows each pass.
-    pub fn profile_steps(
-        &mut self,
-        f: &Frame,
-    ) -> Result<Vec<(String, String, f64, usize)>, ModelError> {
+    /// Like [`Engine::profile`], but each op's dispatches timed one by one and grouped by kernel, so
+    /// that a multi-pass op (the Winograd forms' transforms and products) shows each pass.
+    pub fn profile_steps(&mut self, f: &Frame) -> Result<Vec<StepProfile>, ModelError> {
         let (p, gpu) = self.plan_to_time(f)?;
-        let rows = p.time_steps(gpu)?;
-        Ok(rows
-            .into_iter()
-            .map(|(i, k, s, n)| (p.op_label(i).to_string(), k, s, n))
-            .collect())
+        Ok(p.time_steps(gpu)?)
     }
 
     /// Where a cold start goes: records the frame's plan afresh (pipelines created, nothing dispatched

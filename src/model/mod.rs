@@ -9,4 +9,5 @@ pub mod topology;
 pub mod weights;
 
 pub use engine::{tune_from_env, Dump, Engine, Frame, OpProfile, Output, Storage, Ticket, TuneRow};
+pub use plan::StepProfile;
 pub use weights::{ModelSpec, Variant};

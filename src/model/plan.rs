@@ -144,6 +144,20 @@ pub struct Plan {
     pub scratch: Option<wgpu::Buffer>,
 }
 
+/// One kernel of one op as [`Plan::time_steps`] timed it: the dispatches of that op that run that
+/// kernel (a Winograd op has three: its transforms and its products), summed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepProfile {
+    /// The op's label (`l22`, `conv2d.3`, ...), as in [`super::OpProfile`].
+    pub op: String,
+    /// The kernel's label (its `KernelKey` as text, e.g. `WinoGemm { ocb: 16, tb: 8, m: 4, wg: 64 }`).
+    pub kernel: String,
+    /// Wall-clock seconds of those dispatches, each waited for.
+    pub seconds: f64,
+    /// How many dispatches of the op ran the kernel (one per slab where the op is tiled).
+    pub dispatches: usize,
+}
+
 impl Plan {
     /// The label of op `i` (its first step's label without the slab suffix `[..]`).
     pub fn op_label(&self, i: usize) -> &str {
@@ -164,13 +178,10 @@ impl Plan {
     }
 
     /// Runs the plan once dispatch by dispatch, waiting after each, and returns for every op its
-    /// steps grouped by kernel: (op index, kernel label, seconds, dispatches), in plan order. The
-    /// waits add a little to each step; it is for seeing where an op's time goes (its passes).
-    pub fn time_steps(
-        &self,
-        gpu: &crate::gpu::Gpu,
-    ) -> Result<Vec<(usize, String, f64, usize)>, GpuError> {
-        let mut out: Vec<(usize, String, f64, usize)> = Vec::new();
+    /// steps grouped by kernel, in plan order. The waits add a little to each step; it is for seeing
+    /// where an op's time goes (its passes).
+    pub fn time_steps(&self, gpu: &crate::gpu::Gpu) -> Result<Vec<StepProfile>, GpuError> {
+        let mut out: Vec<StepProfile> = Vec::new();
         for (i, r) in self.op_steps.iter().enumerate() {
             let first = out.len();
             for st in &self.steps[r.clone()] {
@@ -178,12 +189,20 @@ impl Plan {
                 gpu.run(std::slice::from_ref(st))?;
                 gpu.wait()?;
                 let s = t.elapsed().as_secs_f64();
-                match out[first..].iter_mut().find(|e| e.1 == st.kernel.label) {
+                match out[first..]
+                    .iter_mut()
+                    .find(|e| e.kernel == st.kernel.label)
+                {
                     Some(e) => {
-                        e.2 += s;
-                        e.3 += 1;
+                        e.seconds += s;
+                        e.dispatches += 1;
                     }
-                    None => out.push((i, st.kernel.label.clone(), s, 1)),
+                    None => out.push(StepProfile {
+                        op: self.op_label(i).to_string(),
+                        kernel: st.kernel.label.clone(),
+                        seconds: s,
+                        dispatches: 1,
+                    }),
                 }
             }
         }
