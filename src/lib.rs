@@ -15,4 +15,5 @@ pub mod kernels;
 pub mod metrics;
 pub mod model;
 pub mod reference;
+pub mod resample;
 pub mod tensorfile;

@@ -14,6 +14,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("io", &[]),
     ("metrics", &["io"]),
     ("holdout", &["io"]),
+    ("resample", &["io"]),
     ("confidence", &["io", "kernels"]),
     ("model", &["error", "gpu", "kernels"]),
     ("tensorfile", &["error", "io", "model"]),

@@ -173,6 +173,44 @@ fn infer_velodyne_and_calib_end_to_end() {
         );
     }
     check_outputs(&out, 96, 64, true, true);
+    // --scale: the model runs at 48x32, the outputs are still 96x64
+    let half = tmp.path().join("half");
+    let mut a: Vec<std::ffi::OsString> = Vec::new();
+    for s in [
+        "infer",
+        "--left",
+        "L",
+        "--right",
+        "R",
+        "--velodyne",
+        "V",
+        "--calib",
+        "C",
+        "--crop",
+        "96x64",
+        "--scale",
+        "0.5",
+        "--weights",
+        "W",
+        "--out",
+        "O",
+    ] {
+        a.push(match s {
+            "L" => data("kitti/left.png").into(),
+            "R" => data("kitti/right.png").into(),
+            "V" => data("kitti/velodyne.bin").into(),
+            "C" => data("kitti/calib.txt").into(),
+            "W" => fixture("categorical").into(),
+            "O" => half.clone().into(),
+            s => s.into(),
+        });
+    }
+    let (stdout, _) = assert_ok(&run(&a));
+    assert!(
+        stdout.contains("the model runs at 48x32"),
+        "scale described:\n{stdout}"
+    );
+    check_outputs(&half, 96, 64, true, true);
     // depth.png is f*B / disparity with the calibration's f*B
     let calib = read_object_calib(data("kitti/calib.txt")).unwrap();
     let disp = read_pfm(out.join("disparity.pfm")).unwrap();
@@ -887,6 +925,85 @@ fn eval_method_and_holdout_errors_are_clear() {
         &base(&["--method", "lidar-nearest", "--disparity-dir", &e]),
         &["only used with --method files"],
     );
+    for bad in ["0", "1.5", "-0.5", "half"] {
+        let arg = format!("--scale={bad}");
+        assert_fails(&base(&[&arg]), &[&format!("--scale {bad}:")]);
+    }
+    assert_fails(
+        &base(&["--method", "lidar-nearest", "--scale", "0.5"]),
+        &["--scale is only used with --method model"],
+    );
+}
+
+/// `eval --scale`: the model runs on a shrunk frame and is scored at the frame's size, on exactly the
+/// pixels a full-size run scores; ground truth beyond the model's 192 px gets a note that names a
+/// scale which brings it within reach.
+#[test]
+fn eval_scale_scores_the_same_pixels_and_flags_out_of_reach_ground_truth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("far");
+    // a Motorcycle crop with its ground truth times 4: disparities up to about 240 px
+    middlebury_scene(&ds, 300, 200, 128, 64);
+    let mut gt = read_pfm(ds.join("disp0GT.pfm")).unwrap();
+    for d in gt.data.iter_mut().filter(|d| d.is_finite()) {
+        *d *= 4.0;
+    }
+    write_pfm(ds.join("disp0GT.pfm"), &gt).unwrap();
+    let over = gt
+        .data
+        .iter()
+        .filter(|d| d.is_finite() && **d >= 192.0)
+        .count();
+    assert!(
+        over * 100 > gt.data.len(),
+        "the test needs GT beyond 192 px: {over}"
+    );
+    let eval = |extra: &[&str], out: &Path| -> (Output, serde_json::Value) {
+        let mut a: Vec<std::ffi::OsString> = vec![
+            "eval".into(),
+            "--dataset".into(),
+            ds.clone().into(),
+            "--layout".into(),
+            "middlebury".into(),
+            "--weights".into(),
+            fixture("categorical").into(),
+            "--save-disparity".into(),
+            "--out".into(),
+            out.into(),
+        ];
+        a.extend(extra.iter().map(|s| s.into()));
+        let o = run(&a);
+        assert_ok(&o);
+        let json = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap());
+        (o, json.unwrap())
+    };
+    let (full, jf) = eval(&[], &tmp.path().join("full"));
+    let (_, stderr) = text(&full);
+    assert!(
+        stderr.contains("beyond the model's 192 px") && stderr.contains("--scale 0.5"),
+        "note on out-of-reach ground truth:\n{stderr}"
+    );
+    let (half, jh) = eval(&["--scale", "0.5"], &tmp.path().join("half"));
+    let (stdout, stderr) = text(&half);
+    assert!(!stderr.contains("beyond the model's"), "{stderr}");
+    assert_eq!(jh["scale"], 0.5);
+    assert_eq!(jf["scale"], 1.0);
+    let px = |j: &serde_json::Value| j["frames"][0]["disp_valid_px"].as_u64().unwrap();
+    assert_eq!(px(&jf), px(&jh), "the same scored pixels:\n{stdout}");
+    // the saved disparity is at the frame's size, and its scored ground truth is the same file
+    let d = read_kitti_png(tmp.path().join("half/disparity/far.png")).unwrap();
+    assert_eq!((d.width, d.height), (128, 64));
+    assert_eq!(
+        std::fs::read(tmp.path().join("half/ground_truth/far.png")).unwrap(),
+        std::fs::read(tmp.path().join("full/ground_truth/far.png")).unwrap()
+    );
+    // the shrunk run's disparity is in the frame's pixels: it reaches past 192 px where the
+    // full-size run cannot (its soft-argmin ends at 191)
+    let dmax = d.data.iter().copied().fold(0.0f32, f32::max);
+    let f = read_kitti_png(tmp.path().join("full/disparity/far.png")).unwrap();
+    let fmax = f.data.iter().copied().fold(0.0f32, f32::max);
+    assert!(fmax < 192.0, "full size: {fmax}");
+    assert!(dmax > 192.0, "at --scale 0.5 the output reaches {dmax} px");
 }
 
 #[test]

@@ -14,6 +14,7 @@ use ccvnorm::io::{
 use ccvnorm::metrics::MAX_EVAL_DEPTH_M;
 use ccvnorm::model::weights::{self, SafetensorsFile};
 use ccvnorm::model::{Engine, Frame, ModelSpec};
+use ccvnorm::resample;
 
 pub use super::device::{print_tune_report, DeviceArgs};
 
@@ -320,6 +321,9 @@ pub struct StereoInput {
     pub offset: (u32, u32),
     /// The left image's path (names the frame in errors).
     pub left_path: PathBuf,
+    /// The model runs at this fraction of the working size (`--scale`, in (0, 1]; see
+    /// [`ccvnorm::resample`]); its outputs come back at the working size.
+    pub scale: f64,
 }
 
 impl StereoInput {
@@ -369,19 +373,20 @@ impl StereoInput {
     /// [`ccvnorm::confidence`]) at the working size.
     pub fn run_output(&self, engine: &mut Engine) -> Result<(DispMap, Vec<f32>)> {
         let t = self.submit(engine)?;
-        let out = engine.collect_output(t)?;
-        Ok((
-            DispMap {
-                width: self.width(),
-                height: self.height(),
-                data: out.disparity,
-            },
-            out.confidence,
-        ))
+        self.collect(engine, t)
     }
 
-    /// Uploads the frame and queues its work ([`Engine::submit`]); collect it with
-    /// [`Engine::collect_output`].
+    /// The size the model runs at: the working size times [`Self::scale`].
+    pub fn model_size(&self) -> (u32, u32) {
+        if self.scale == 1.0 {
+            (self.width(), self.height())
+        } else {
+            resample::scaled_size(self.width(), self.height(), self.scale)
+        }
+    }
+
+    /// Uploads the frame (shrunk to [`Self::model_size`] first where `scale` < 1) and queues its work
+    /// ([`Engine::submit`]); collect it with [`Self::collect`].
     pub fn submit(&self, engine: &mut Engine) -> Result<ccvnorm::model::Ticket> {
         let lidar = engine.spec.variant.uses_lidar();
         if lidar && (self.left_sd.is_none() || self.right_sd.is_none()) {
@@ -390,23 +395,54 @@ impl StereoInput {
                 engine.spec.variant.name()
             );
         }
+        let (w, h) = self.model_size();
+        let small = ((w, h) != (self.width(), self.height())).then(|| {
+            let l = self.left_sd.as_ref().filter(|_| lidar);
+            let r = self.right_sd.as_ref().filter(|_| lidar);
+            resample::shrink_frame(&self.left, &self.right, l.zip(r), w, h)
+        });
+        let (left, right, left_sd, right_sd) = match &small {
+            Some(s) => (&s.left, &s.right, &s.left_sd, &s.right_sd),
+            None => (&self.left, &self.right, &self.left_sd, &self.right_sd),
+        };
+        let (left_sd, right_sd) = match lidar {
+            true => (left_sd.as_ref(), right_sd.as_ref()),
+            false => (None, None),
+        };
         let frame = Frame {
-            width: self.width(),
-            height: self.height(),
-            left_rgb: &self.left.data,
-            right_rgb: &self.right.data,
-            left_sd: if lidar {
-                self.left_sd.as_ref().map(|m| m.data.as_slice())
-            } else {
-                None
-            },
-            right_sd: if lidar {
-                self.right_sd.as_ref().map(|m| m.data.as_slice())
-            } else {
-                None
-            },
+            width: w,
+            height: h,
+            left_rgb: &left.data,
+            right_rgb: &right.data,
+            left_sd: left_sd.map(|m| m.data.as_slice()),
+            right_sd: right_sd.map(|m| m.data.as_slice()),
         };
         Ok(engine.submit(&frame)?)
+    }
+
+    /// Waits for a frame queued by [`Self::submit`]: its disparity (px of the working size) and
+    /// confidence, at the working size (grown back from [`Self::model_size`] where `scale` < 1).
+    pub fn collect(
+        &self,
+        engine: &mut Engine,
+        t: ccvnorm::model::Ticket,
+    ) -> Result<(DispMap, Vec<f32>)> {
+        let out = engine.collect_output(t)?;
+        let (width, height) = (self.width(), self.height());
+        let small = self.model_size();
+        let (data, conf) = if small == (width, height) {
+            (out.disparity, out.confidence)
+        } else {
+            resample::grow_output(&out.disparity, &out.confidence, small, (width, height))
+        };
+        Ok((
+            DispMap {
+                width,
+                height,
+                data,
+            },
+            conf,
+        ))
     }
 }
 

@@ -58,6 +58,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         calib: Some(dir.join("calib.txt")),
         focal: args.focal_convention,
         crop,
+        scale: 1.0,
         weights: args.weights.clone(),
         dev: args.dev.clone(),
         min_confidence: None,

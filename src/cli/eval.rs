@@ -41,6 +41,11 @@ pub struct EvalArgs {
     /// kitti-depth-completion (the authors' crops), full for middlebury.
     #[arg(long)]
     pub crop: Option<CropArg>,
+    /// Run the model at S times the size of the (cropped) frame, 0 < S <= 1 (see `infer --scale`):
+    /// its disparity comes back at the frame's size and is scored there, on the same pixels as
+    /// without. With `--method model` only (the fill and the files are not resampled).
+    #[arg(long, value_name = "S", default_value_t = 1.0, value_parser = ccvnorm::resample::parse_scale)]
+    pub scale: f64,
     /// Output folder: metrics.csv, metrics.json, error_maps/ (created if missing).
     #[arg(long)]
     pub out: PathBuf,
@@ -157,6 +162,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         disp_dir,
         gt_dir,
         error_max: a.error_max,
+        scale: a.scale,
         save_disparity: a.save_disparity,
     };
     let done = evaluate_frames(&frames, &job, &mut predictor);
@@ -290,6 +296,7 @@ fn write_json(
         "score_input_pixels": a.score_input_pixels,
         "input_fraction": a.input_fraction,
         "crop": run.crop.to_string(),
+        "scale": a.scale,
         "device": run.device,
         "frames": rows,
         "mean": mean,
@@ -444,6 +451,11 @@ fn select_method(a: &EvalArgs) -> Result<Option<(PathBuf, ModelSpec)>> {
     }
     if a.method != Method::Files && a.disparity_dir.is_some() {
         bail!("--disparity-dir is only used with --method files");
+    }
+    if a.method != Method::Model && a.scale != 1.0 {
+        bail!(
+            "--scale is only used with --method model (the fill and the files are not resampled)"
+        );
     }
     Ok(model)
 }

@@ -37,6 +37,8 @@ pub struct FrameJob<'a> {
     pub gt_dir: &'a Path,
     /// The top of the error maps' colour scale, px.
     pub error_max: f32,
+    /// `--scale`: the model runs at this fraction of the (cropped) frame's size.
+    pub scale: f64,
     pub save_disparity: bool,
 }
 
@@ -128,10 +130,34 @@ fn eval_frame(
             }
         });
     }
-    let input: StereoInput = match rect {
+    let mut input: StereoInput = match rect {
         Some(r) => input.crop(&r)?,
         None => input,
     };
+    input.scale = job.scale;
+    if let (Predictor::Engine(e), Some(g)) = (&*predictor, &input.gt_disp) {
+        // the network's cost volume ends at maxdisp px of the size it runs at
+        let maxdisp = e.spec.maxdisp as f64;
+        let reach = maxdisp / job.scale;
+        let valid = g.data.iter().filter(|&&d| is_valid(d)).count();
+        let beyond = g
+            .data
+            .iter()
+            .filter(|&&d| is_valid(d) && d as f64 >= reach)
+            .count();
+        if valid > 0 && beyond * 100 > valid {
+            pb.suspend(|| {
+                eprintln!(
+                    "note: frame {}: the ground truth reaches beyond the model's {reach:.0} px at {:.1}% of its \
+                     pixels (up to {:.1} px); --scale {} would bring it within reach",
+                    f.name,
+                    100.0 * beyond as f64 / valid as f64,
+                    g.data.iter().copied().filter(|&d| is_valid(d)).fold(0.0f32, f32::max),
+                    suggest_scale(g, job.scale, maxdisp)
+                )
+            });
+        }
+    }
     // the engine's confidence ranks its pixels for the sparsification curve; the other methods have none
     let (pred, conf) = match predictor {
         Predictor::Engine(engine) => {
@@ -200,6 +226,19 @@ fn eval_frame(
         _ => None,
     };
     Ok((row, sp))
+}
+
+/// A `--scale` that brings 99% of the valid ground truth under the model's reach (`maxdisp` px at
+/// the size it runs at): the current scale halved until it does.
+fn suggest_scale(g: &DispMap, scale: f64, maxdisp: f64) -> f64 {
+    let mut v: Vec<f32> = g.data.iter().copied().filter(|&d| is_valid(d)).collect();
+    v.sort_by(f32::total_cmp);
+    let p99 = v[(v.len() * 99 / 100).min(v.len() - 1)] as f64;
+    let mut s = scale;
+    while s > 1.0 / 64.0 && p99 * s >= maxdisp {
+        s /= 2.0;
+    }
+    s
 }
 
 /// |pred − gt| colour-coded over 0..`max` px (turbo, with scale bar); black where the GT is invalid.

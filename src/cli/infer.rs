@@ -56,6 +56,12 @@ pub struct InferArgs {
     /// W x H window, as the authors crop (e.g. 1216x256).
     #[arg(long, default_value = "full")]
     pub crop: CropArg,
+    /// Run the model at S times the size of the (cropped) frame, 0 < S <= 1: the images resampled
+    /// (anti-aliased), each LiDAR point moved to the smaller grid with its disparity scaled; the
+    /// disparity comes back bilinearly at the frame's size and in its pixels. For pairs whose
+    /// disparities exceed the model's 192 px (0.5 doubles its reach), or for speed.
+    #[arg(long, value_name = "S", default_value_t = 1.0, value_parser = ccvnorm::resample::parse_scale)]
+    pub scale: f64,
     /// Weights (safetensors). Default: weights/ccvnorm_full.safetensors.
     #[arg(long)]
     pub weights: Option<PathBuf>,
@@ -98,6 +104,7 @@ pub struct InferJob {
     pub calib: Option<PathBuf>,
     pub focal: FocalConvention,
     pub crop: CropArg,
+    pub scale: f64,
     pub weights: Option<PathBuf>,
     pub dev: DeviceArgs,
     pub min_confidence: Option<f32>,
@@ -128,6 +135,7 @@ impl InferArgs {
             calib: self.calib.clone(),
             focal: self.focal_convention,
             crop: self.crop,
+            scale: self.scale,
             weights: self.weights.clone(),
             dev: self.dev.clone(),
             min_confidence: self.min_confidence,
@@ -152,15 +160,19 @@ pub fn run_job(job: &InferJob) -> Result<()> {
     let input = load_input(job, spec.variant.uses_lidar())?;
     check_outputs(&job.out, &guard)?;
 
-    let (w, h) = (input.width(), input.height());
+    let (w, h) = input.model_size();
     if w < MIN_SIDE || h < MIN_SIDE {
         bail!(
             "{}: the frame is {w}x{h}{}; the network needs at least {MIN_SIDE}x{MIN_SIDE}",
             job.left.display(),
-            if input.offset != (0, 0) || job.crop != CropArg::Full {
-                " after the crop"
-            } else {
-                ""
+            match (
+                input.offset != (0, 0) || job.crop != CropArg::Full,
+                job.scale != 1.0
+            ) {
+                (false, false) => "",
+                (true, false) => " after the crop",
+                (false, true) => " at --scale",
+                (true, true) => " after the crop, at --scale",
             }
         );
     }
@@ -337,6 +349,7 @@ fn load_input(job: &InferJob, uses_lidar: bool) -> Result<StereoInput> {
         gt_disp: None,
         gt_depth: None,
         offset: (0, 0),
+        scale: 1.0,
         left_path: job.left.clone(),
     };
     let rect = job.crop.rect(w, h, &job.left)?;
@@ -359,7 +372,18 @@ fn load_input(job: &InferJob, uses_lidar: bool) -> Result<StereoInput> {
             );
         }
     }
-    Ok(input)
+    Ok(scaled(input, job.scale))
+}
+
+/// `input` to run at `scale` (`--scale`), said when it is not 1.
+fn scaled(mut input: StereoInput, scale: f64) -> StereoInput {
+    input.scale = scale;
+    if scale != 1.0 {
+        let (w, h) = input.model_size();
+        let (fw, fh) = (input.width(), input.height());
+        println!("scale: the model runs at {w}x{h} ({scale} of {fw}x{fh}); outputs at {fw}x{fh}");
+    }
+    input
 }
 
 /// A guard over every input a job names, also those the model ignores.

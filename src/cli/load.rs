@@ -105,6 +105,7 @@ pub fn load(f: &FrameFiles, opts: &LoadOptions) -> Result<(StereoInput, Option<S
         gt_disp,
         gt_depth,
         offset: (0, 0),
+        scale: 1.0,
         left_path: f.left.clone(),
     };
     Ok((input, conv_what))

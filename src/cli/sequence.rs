@@ -137,6 +137,7 @@ fn load_frame(
         gt_disp: None,
         gt_depth: None,
         offset: (0, 0),
+        scale: 1.0,
         left_path: f.left.clone(),
     };
     Ok(match crop.rect(w, h, &f.left)? {
@@ -257,10 +258,14 @@ type Loaded = (String, Result<StereoInput>);
 fn spawn_loader(a: &InferArgs, s: &Setup) -> (mpsc::Receiver<Loaded>, std::thread::JoinHandle<()>) {
     let (tx, rx) = mpsc::sync_channel::<Loaded>(1);
     let frames = s.frames.clone();
-    let (calib, conv, uses_lidar, crop) = (s.calib, s.conv, s.uses_lidar, a.crop);
+    let (calib, conv, uses_lidar, crop, scale) = (s.calib, s.conv, s.uses_lidar, a.crop, a.scale);
     let handle = std::thread::spawn(move || {
         for f in &frames {
             let r = load_frame(f, calib.as_ref(), conv, uses_lidar, crop)
+                .map(|mut i| {
+                    i.scale = scale;
+                    i
+                })
                 .with_context(|| format!("frame {}", f.name));
             if tx.send((f.name.clone(), r)).is_err() {
                 break;
@@ -340,18 +345,11 @@ impl<'a> Stream<'a> {
     }
 
     fn finish(&mut self, f: InFlight, engine: &mut Engine) -> Result<()> {
-        let out = engine.collect_output(f.ticket)?;
+        let (disp, conf) = f.input.collect(engine, f.ticket)?;
         let now = Instant::now();
         self.latency.push((now - f.submitted).as_secs_f64());
         self.done.push(now);
-        write_frame(
-            self.a,
-            self.guard,
-            &f.name,
-            &f.input,
-            out.disparity,
-            &out.confidence,
-        )?;
+        write_frame(self.a, self.guard, &f.name, &f.input, disp.data, &conf)?;
         self.pb.inc(1);
         let n = self.done.len();
         self.pb.set_message(format!(
