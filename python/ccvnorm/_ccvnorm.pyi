@@ -52,12 +52,16 @@ class Engine:
         right: _Image,
         lidar_left: Optional[_F32] = None,
         lidar_right: Optional[_F32] = None,
+        scale: float = 1.0,
     ) -> Tuple[_F32, _F32]:
         """Runs one frame; returns (disparity px, confidence in [0, 1]), both (H, W) float32.
 
         left, right: (H, W, 3) uint8 or float32 in [0, 1]. lidar_left, lidar_right: (H, W) float32
         disparity in px, 0 = no point (the right map in right-image pixels); needed by every model but
-        GC-Net. Raises ValueError naming the argument for a wrong shape, dtype, NaN or size mismatch.
+        GC-Net. scale in (0, 1]: the model runs at that fraction of the size, as the CLI's --scale (the
+        model sees at most 192 px of disparity; 0.5 doubles that); the outputs keep the frame's size
+        and pixels. Raises ValueError naming the argument for a wrong shape, dtype, NaN, size mismatch
+        or scale.
         """
     def submit(
         self,
@@ -65,6 +69,7 @@ class Engine:
         right: _Image,
         lidar_left: Optional[_F32] = None,
         lidar_right: Optional[_F32] = None,
+        scale: float = 1.0,
     ) -> Ticket:
         """Uploads a frame and queues its work; returns at once (up to two frames of a size in flight)."""
     def collect(self, ticket: Ticket) -> Tuple[_F32, _F32]:

@@ -12,6 +12,7 @@ use ccvnorm::io::{
     self, DepthToDisparity, DispMap, IoError, ProjectionOptions, StereoCalib, VeloPoint,
 };
 use ccvnorm::model::{Engine as RsEngine, Frame, Storage, Ticket as RsTicket};
+use ccvnorm::resample;
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
@@ -144,6 +145,46 @@ struct Inputs {
 }
 
 impl Inputs {
+    /// The frame the model runs at for `scale` (`ccvnorm::resample`, as the CLI's `--scale`): itself
+    /// at 1, else both images and LiDAR maps shrunk to `scaled_size`.
+    fn scaled(self, scale: f64) -> PyResult<Inputs> {
+        if !(scale > 0.0 && scale <= 1.0) {
+            return Err(value_err(format!(
+                "scale: {scale}; must be in (0, 1] (the model runs at that fraction of the frame's size)"
+            )));
+        }
+        let (w, h) = (self.w as u32, self.h as u32);
+        let (w2, h2) = resample::scaled_size(w, h, scale);
+        if (w2, h2) == (w, h) {
+            return Ok(self);
+        }
+        let img = |data| io::RgbImage {
+            width: w,
+            height: h,
+            data,
+        };
+        let map = |data| DispMap {
+            width: w,
+            height: h,
+            data,
+        };
+        let lidar = self.lidar.map(|(a, b)| (map(a), map(b)));
+        let s = resample::shrink_frame(
+            &img(self.left),
+            &img(self.right),
+            lidar.as_ref().map(|(a, b)| (a, b)),
+            w2,
+            h2,
+        );
+        Ok(Inputs {
+            h: h2 as usize,
+            w: w2 as usize,
+            left: s.left.data,
+            right: s.right.data,
+            lidar: s.left_sd.zip(s.right_sd).map(|(a, b)| (a.data, b.data)),
+        })
+    }
+
     fn frame(&self) -> Frame<'_> {
         Frame {
             width: self.w as u32,
@@ -226,6 +267,28 @@ struct Ticket {
     ticket: Option<RsTicket>,
     h: usize,
     w: usize,
+    /// The size the model runs at (the frame's own unless `scale` < 1).
+    model: (usize, usize),
+}
+
+/// The model's (disparity, confidence) at `model` = (h, w) as (H, W) arrays of the frame's size
+/// `(h, w)`, grown back where the frame was shrunk.
+fn outputs<'py>(
+    py: Python<'py>,
+    (h, w): (usize, usize),
+    model: (usize, usize),
+    disparity: Vec<f32>,
+    confidence: Vec<f32>,
+) -> PyResult<Bound<'py, PyTuple>> {
+    let (d, c) = if model == (h, w) {
+        (disparity, confidence)
+    } else {
+        let small = (model.1 as u32, model.0 as u32);
+        resample::grow_output(&disparity, &confidence, small, (w as u32, h as u32))
+    };
+    let d = to_2d(py, h, w, d);
+    let c = to_2d(py, h, w, c);
+    PyTuple::new(py, [d.into_any(), c.into_any()])
 }
 
 #[pymethods]
@@ -276,8 +339,10 @@ impl Engine {
         self.engine.storage().name()
     }
 
-    /// Runs one frame: returns (disparity, confidence), both (H, W) float32.
-    #[pyo3(signature = (left, right, lidar_left = None, lidar_right = None))]
+    /// Runs one frame: returns (disparity, confidence), both (H, W) float32. `scale` < 1 runs the
+    /// model at that fraction of the size (as the CLI's `--scale`); the outputs keep the frame's size
+    /// and pixels.
+    #[pyo3(signature = (left, right, lidar_left = None, lidar_right = None, scale = 1.0))]
     fn infer<'py>(
         &mut self,
         py: Python<'py>,
@@ -285,6 +350,7 @@ impl Engine {
         right: &Bound<'py, PyAny>,
         lidar_left: Option<&Bound<'py, PyAny>>,
         lidar_right: Option<&Bound<'py, PyAny>>,
+        scale: f64,
     ) -> PyResult<Bound<'py, PyTuple>> {
         let inp = inputs(
             self.engine.spec.variant.uses_lidar(),
@@ -293,18 +359,18 @@ impl Engine {
             lidar_left,
             lidar_right,
         )?;
+        let size = (inp.h, inp.w);
+        let inp = py.detach(|| inp.scaled(scale))?;
         let engine = &mut self.engine;
         let out = py
             .detach(|| engine.infer_output(&inp.frame()))
             .map_err(model_err)?;
-        let d = to_2d(py, inp.h, inp.w, out.disparity);
-        let c = to_2d(py, inp.h, inp.w, out.confidence);
-        PyTuple::new(py, [d.into_any(), c.into_any()])
+        outputs(py, size, (inp.h, inp.w), out.disparity, out.confidence)
     }
 
     /// Uploads a frame and queues its work; returns a Ticket at once. Up to two frames of one size can
     /// be in flight, so the next frame can be prepared and uploaded while the device runs this one.
-    #[pyo3(signature = (left, right, lidar_left = None, lidar_right = None))]
+    #[pyo3(signature = (left, right, lidar_left = None, lidar_right = None, scale = 1.0))]
     fn submit<'py>(
         &mut self,
         py: Python<'py>,
@@ -312,6 +378,7 @@ impl Engine {
         right: &Bound<'py, PyAny>,
         lidar_left: Option<&Bound<'py, PyAny>>,
         lidar_right: Option<&Bound<'py, PyAny>>,
+        scale: f64,
     ) -> PyResult<Ticket> {
         let inp = inputs(
             self.engine.spec.variant.uses_lidar(),
@@ -320,14 +387,17 @@ impl Engine {
             lidar_left,
             lidar_right,
         )?;
+        let (h, w) = (inp.h, inp.w);
+        let inp = py.detach(|| inp.scaled(scale))?;
         let engine = &mut self.engine;
         let t = py
             .detach(|| engine.submit(&inp.frame()))
             .map_err(model_err)?;
         Ok(Ticket {
             ticket: Some(t),
-            h: inp.h,
-            w: inp.w,
+            h,
+            w,
+            model: (inp.h, inp.w),
         })
     }
 
@@ -337,19 +407,17 @@ impl Engine {
         py: Python<'py>,
         ticket: &Bound<'py, Ticket>,
     ) -> PyResult<Bound<'py, PyTuple>> {
-        let (t, h, w) = {
+        let (t, h, w, model) = {
             let mut tk = ticket.borrow_mut();
             let t = tk
                 .ticket
                 .take()
                 .ok_or_else(|| value_err("ticket: already collected"))?;
-            (t, tk.h, tk.w)
+            (t, tk.h, tk.w, tk.model)
         };
         let engine = &mut self.engine;
         let out = py.detach(|| engine.collect_output(t)).map_err(model_err)?;
-        let d = to_2d(py, h, w, out.disparity);
-        let c = to_2d(py, h, w, out.confidence);
-        PyTuple::new(py, [d.into_any(), c.into_any()])
+        outputs(py, (h, w), model, out.disparity, out.confidence)
     }
 
     fn __repr__(&self) -> String {

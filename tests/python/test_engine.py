@@ -11,9 +11,7 @@ import ccvnorm
 from conftest import CROP_H, CROP_W, KITTI, WEIGHTS, cli_binary, read_pfm
 
 
-@pytest.fixture(scope="module")
-def cli_out(tmp_path_factory):
-    out = tmp_path_factory.mktemp("cli")
+def run_cli(out, *extra):
     cmd = [
         str(cli_binary()),
         "infer",
@@ -24,10 +22,16 @@ def cli_out(tmp_path_factory):
         "--crop", f"{CROP_W}x{CROP_H}",
         "--weights", str(WEIGHTS),
         "--out", str(out),
+        *extra,
     ]
     r = subprocess.run(cmd, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     return out
+
+
+@pytest.fixture(scope="module")
+def cli_out(tmp_path_factory):
+    return run_cli(tmp_path_factory.mktemp("cli"))
 
 
 def test_same_disparity_as_the_cli_bit_for_bit(engine, kitti, cli_out):
@@ -42,6 +46,26 @@ def test_same_disparity_as_the_cli_bit_for_bit(engine, kitti, cli_out):
     cpng = ccvnorm.read_kitti_png(cli_out / "confidence.png") * 256.0
     assert np.array_equal(np.round(c.astype(np.float64) * 65535.0), cpng.astype(np.float64))
     assert 0.0 <= c.min() and c.max() <= 1.0 and 0.05 < c.mean() < 0.99
+
+
+def test_scale_matches_the_cli_bit_for_bit_and_keeps_the_size(engine, kitti, tmp_path):
+    out = run_cli(tmp_path, "--scale", "0.5")
+    args = (kitti["left"], kitti["right"], kitti["lidar_left"], kitti["lidar_right"])
+    d, c = engine.infer(*args, scale=0.5)
+    assert d.shape == (CROP_H, CROP_W) and c.shape == (CROP_H, CROP_W)
+    want = read_pfm(out / "disparity.pfm")
+    got = np.where(np.isfinite(d) & (d > 0), d, np.float32(np.inf)).astype(np.float32)
+    assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
+    assert 0.0 <= c.min() and c.max() <= 1.0
+    # the same frame through submit/collect, and not the full-size result
+    t = engine.submit(*args, scale=0.5)
+    assert t.shape == (CROP_H, CROP_W)
+    a = engine.collect(t)
+    assert np.array_equal(a[0], d) and np.array_equal(a[1], c)
+    assert not np.array_equal(d, engine.infer(*args)[0])
+    for bad in (0.0, -0.5, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="scale"):
+            engine.infer(*args, scale=bad)
 
 
 def test_uint8_images_equal_float_images(engine, kitti):
