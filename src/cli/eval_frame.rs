@@ -229,12 +229,12 @@ fn eval_frame(
 }
 
 /// A `--scale` that brings 99% of the valid ground truth under the model's reach (`maxdisp` px at
-/// the size it runs at): the current scale halved until it does.
+/// the size it runs at): the current scale halved, and halved again until it does.
 fn suggest_scale(g: &DispMap, scale: f64, maxdisp: f64) -> f64 {
     let mut v: Vec<f32> = g.data.iter().copied().filter(|&d| is_valid(d)).collect();
     v.sort_by(f32::total_cmp);
     let p99 = v[(v.len() * 99 / 100).min(v.len() - 1)] as f64;
-    let mut s = scale;
+    let mut s = scale / 2.0;
     while s > 1.0 / 64.0 && p99 * s >= maxdisp {
         s /= 2.0;
     }
