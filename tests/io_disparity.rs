@@ -369,3 +369,24 @@ proptest! {
         prop_assert_eq!(decode_kitti_png(&bytes, Path::new("p")).unwrap(), m);
     }
 }
+
+/// `data/middlebury-aloe` as `tools/make_aloe.py` wrote it and its README states: 641×555, left-referenced
+/// ground truth on 94.76 % of pixels, 21.5 … 105.5 px in multiples of 1/8 px (means of four integer
+/// full-size disparities, halved), images of the same size.
+#[test]
+fn aloe_ground_truth_is_what_its_readme_says() {
+    let gt = read_kitti_png(data("middlebury-aloe/disp_gt.png")).unwrap();
+    assert_eq!((gt.width, gt.height), (641, 555));
+    let valid: Vec<f32> = gt.data.iter().copied().filter(|&d| d > 0.0).collect();
+    let share = valid.len() as f64 / gt.data.len() as f64;
+    assert!((share - 0.9476).abs() < 5e-5, "GT on {share}");
+    let (lo, hi) = valid
+        .iter()
+        .fold((f32::MAX, 0.0f32), |(a, b), &d| (a.min(d), b.max(d)));
+    assert_eq!((lo, hi), (21.5, 105.5));
+    assert!(valid.iter().all(|d| (d * 8.0).fract() == 0.0));
+    for f in ["left.png", "right.png"] {
+        let im = ccvnorm::io::read_rgb(data(&format!("middlebury-aloe/{f}"))).unwrap();
+        assert_eq!((im.width, im.height), (641, 555), "{f}");
+    }
+}
