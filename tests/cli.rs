@@ -1402,7 +1402,8 @@ fn infer_sequence_kitti_raw_drive() {
         std::fs::copy(&half_path, num.join(format!("velodyne/{n}.bin"))).unwrap();
     }
     let nout = tmp.path().join("nout");
-    let mut a: Vec<std::ffi::OsString> = vec!["infer".into(), "--sequence".into(), num.into()];
+    let mut a: Vec<std::ffi::OsString> =
+        vec!["infer".into(), "--sequence".into(), num.clone().into()];
     common(&mut a);
     a.extend(["--out".into(), nout.clone().into()]);
     let (stdout, _) = assert_ok(&run(&a));
@@ -1414,6 +1415,49 @@ fn infer_sequence_kitti_raw_drive() {
     assert_eq!(
         std::fs::read(nout.join("disparity/000001.png")).unwrap(),
         std::fs::read(out.join("disparity/0000000001.png")).unwrap()
+    );
+    // --scale in a sequence: the same outputs as a single-frame run at the same scale, at the crop's size
+    let sout = tmp.path().join("sout");
+    let mut a: Vec<std::ffi::OsString> =
+        vec!["infer".into(), "--sequence".into(), num.clone().into()];
+    common(&mut a);
+    a.extend([
+        "--scale".into(),
+        "0.5".into(),
+        "--out".into(),
+        sout.clone().into(),
+    ]);
+    assert_ok(&run(&a));
+    let s1 = tmp.path().join("scaled_single");
+    let mut a: Vec<std::ffi::OsString> = vec![
+        "infer".into(),
+        "--left".into(),
+        data("kitti/left.png").into(),
+        "--right".into(),
+        data("kitti/right.png").into(),
+        "--velodyne".into(),
+        half_path.clone().into(),
+        "--calib".into(),
+        num.join("calib.txt").into(),
+    ];
+    common(&mut a);
+    a.extend([
+        "--scale".into(),
+        "0.5".into(),
+        "--out".into(),
+        s1.clone().into(),
+    ]);
+    assert_ok(&run(&a));
+    let d = read_kitti_png(sout.join("disparity/000001.png")).unwrap();
+    assert_eq!((d.width, d.height), (64, 64));
+    assert_eq!(
+        std::fs::read(sout.join("disparity/000001.png")).unwrap(),
+        std::fs::read(s1.join("disparity.png")).unwrap()
+    );
+    assert_ne!(
+        std::fs::read(sout.join("disparity/000001.png")).unwrap(),
+        std::fs::read(nout.join("disparity/000001.png")).unwrap(),
+        "the scale changes the result"
     );
     // not a sequence folder
     let mut a: Vec<std::ffi::OsString> =
