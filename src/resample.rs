@@ -18,15 +18,24 @@ use image::{ImageBuffer, Rgb};
 
 use crate::io::{is_valid, DispMap, RgbImage};
 
-/// `--scale`: a number in (0, 1].
-pub fn parse_scale(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v > 0.0 && v <= 1.0 => Ok(v),
-        Ok(v) => Err(format!(
-            "--scale {v}: must be in (0, 1] (the model runs at that fraction of the frame's size)"
-        )),
-        Err(_) => Err(format!("--scale {s}: not a number")),
+/// A scale in (0, 1] (NaN is not); the error is the reason, for the caller to prefix with the
+/// argument's name.
+pub fn check_scale(v: f64) -> Result<f64, String> {
+    if v > 0.0 && v <= 1.0 {
+        Ok(v)
+    } else {
+        Err(format!(
+            "{v}: must be in (0, 1] (the model runs at that fraction of the frame's size)"
+        ))
     }
+}
+
+/// `--scale`: a number in (0, 1] ([`check_scale`]).
+pub fn parse_scale(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("--scale {s}: not a number"))?;
+    check_scale(v).map_err(|e| format!("--scale {e}"))
 }
 
 /// The frame size the model runs at for `scale` (each side rounded, at least 1 px).
@@ -148,16 +157,20 @@ pub fn shrink_frame(
 }
 
 /// The model's disparity and confidence at `w × h` back at `width × height`: the disparity in the
-/// large frame's pixels (times `width / w`), the confidence kept in [0, 1].
+/// large frame's pixels (times `width / w`), the confidence kept in [0, 1]. At the same size, both
+/// as they are.
 pub fn grow_output(
-    disparity: &[f32],
-    confidence: &[f32],
+    disparity: Vec<f32>,
+    confidence: Vec<f32>,
     (w, h): (u32, u32),
     (width, height): (u32, u32),
 ) -> (Vec<f32>, Vec<f32>) {
+    if (w, h) == (width, height) {
+        return (disparity, confidence);
+    }
     let gain = width as f32 / w as f32;
-    let d = grow_dense(disparity, w, h, width, height, gain);
-    let c = grow_dense(confidence, w, h, width, height, 1.0);
+    let d = grow_dense(&disparity, w, h, width, height, gain);
+    let c = grow_dense(&confidence, w, h, width, height, 1.0);
     (d, c.into_iter().map(|v| v.clamp(0.0, 1.0)).collect())
 }
 

@@ -1314,17 +1314,39 @@ fn infer_sequence_kitti_raw_drive() {
         std::fs::write(drive.join(format!("velodyne_points/data/{n}.bin")), v).unwrap();
     }
     let out = tmp.path().join("out");
-    let common = |a: &mut Vec<std::ffi::OsString>| {
+    // `infer` with the test's crop and weights: a sequence folder, or one frame (left/right of the
+    // shipped pair, a sweep, a calibration); `extra` before `--out`
+    let common = |mut a: Vec<std::ffi::OsString>, extra: &[&str], out: &Path| {
         for s in ["--crop", "64x64", "--weights"] {
             a.push(s.into());
         }
         a.push(fixture("categorical").into());
+        a.extend(extra.iter().map(|s| s.into()));
+        a.extend(["--out".into(), out.into()]);
+        a
     };
-    let mut a: Vec<std::ffi::OsString> =
-        vec!["infer".into(), "--sequence".into(), drive.clone().into()];
-    common(&mut a);
-    a.extend(["--out".into(), out.clone().into()]);
-    let o = run(&a);
+    let sequence = |dir: &Path, extra: &[&str], out: &Path| {
+        run(&common(
+            vec!["infer".into(), "--sequence".into(), dir.into()],
+            extra,
+            out,
+        ))
+    };
+    let single = |velodyne: &Path, calib: &Path, extra: &[&str], out: &Path| {
+        let a = vec![
+            "infer".into(),
+            "--left".into(),
+            data("kitti/left.png").into(),
+            "--right".into(),
+            data("kitti/right.png").into(),
+            "--velodyne".into(),
+            velodyne.into(),
+            "--calib".into(),
+            calib.into(),
+        ];
+        run(&common(a, extra, out))
+    };
+    let o = sequence(&drive, &[], &out);
     let err = assert_fails(
         &o,
         &[
@@ -1356,21 +1378,8 @@ fn infer_sequence_kitti_raw_drive() {
     }
     // frames 0 (whole sweep) and 1 (half) against single-frame runs of the same inputs
     for (i, v) in [(0, data("kitti/velodyne.bin")), (1, half_path.clone())] {
-        let single = tmp.path().join(format!("single{i}"));
-        let mut a: Vec<std::ffi::OsString> = vec![
-            "infer".into(),
-            "--left".into(),
-            data("kitti/left.png").into(),
-            "--right".into(),
-            data("kitti/right.png").into(),
-            "--velodyne".into(),
-            v.into(),
-            "--calib".into(),
-            date.clone().into(),
-        ];
-        common(&mut a);
-        a.extend(["--out".into(), single.clone().into()]);
-        assert_ok(&run(&a));
+        let one_out = tmp.path().join(format!("single{i}"));
+        assert_ok(&single(&v, &date, &[], &one_out));
         let n = format!("{i:010}.png");
         for (seq, one) in [
             ("disparity", "disparity.png"),
@@ -1379,7 +1388,7 @@ fn infer_sequence_kitti_raw_drive() {
         ] {
             assert_eq!(
                 std::fs::read(out.join(seq).join(&n)).unwrap(),
-                std::fs::read(single.join(one)).unwrap(),
+                std::fs::read(one_out.join(one)).unwrap(),
                 "frame {i} {seq}"
             );
         }
@@ -1402,11 +1411,7 @@ fn infer_sequence_kitti_raw_drive() {
         std::fs::copy(&half_path, num.join(format!("velodyne/{n}.bin"))).unwrap();
     }
     let nout = tmp.path().join("nout");
-    let mut a: Vec<std::ffi::OsString> =
-        vec!["infer".into(), "--sequence".into(), num.clone().into()];
-    common(&mut a);
-    a.extend(["--out".into(), nout.clone().into()]);
-    let (stdout, _) = assert_ok(&run(&a));
+    let (stdout, _) = assert_ok(&sequence(&num, &[], &nout));
     assert!(
         stdout.contains("numbered frames") && stdout.contains("3 of 3 frames"),
         "{stdout}"
@@ -1418,36 +1423,14 @@ fn infer_sequence_kitti_raw_drive() {
     );
     // --scale in a sequence: the same outputs as a single-frame run at the same scale, at the crop's size
     let sout = tmp.path().join("sout");
-    let mut a: Vec<std::ffi::OsString> =
-        vec!["infer".into(), "--sequence".into(), num.clone().into()];
-    common(&mut a);
-    a.extend([
-        "--scale".into(),
-        "0.5".into(),
-        "--out".into(),
-        sout.clone().into(),
-    ]);
-    assert_ok(&run(&a));
+    assert_ok(&sequence(&num, &["--scale", "0.5"], &sout));
     let s1 = tmp.path().join("scaled_single");
-    let mut a: Vec<std::ffi::OsString> = vec![
-        "infer".into(),
-        "--left".into(),
-        data("kitti/left.png").into(),
-        "--right".into(),
-        data("kitti/right.png").into(),
-        "--velodyne".into(),
-        half_path.clone().into(),
-        "--calib".into(),
-        num.join("calib.txt").into(),
-    ];
-    common(&mut a);
-    a.extend([
-        "--scale".into(),
-        "0.5".into(),
-        "--out".into(),
-        s1.clone().into(),
-    ]);
-    assert_ok(&run(&a));
+    assert_ok(&single(
+        &half_path,
+        &num.join("calib.txt"),
+        &["--scale", "0.5"],
+        &s1,
+    ));
     let d = read_kitti_png(sout.join("disparity/000001.png")).unwrap();
     assert_eq!((d.width, d.height), (64, 64));
     assert_eq!(
@@ -1460,11 +1443,7 @@ fn infer_sequence_kitti_raw_drive() {
         "the scale changes the result"
     );
     // not a sequence folder
-    let mut a: Vec<std::ffi::OsString> =
-        vec!["infer".into(), "--sequence".into(), tmp.path().into()];
-    common(&mut a);
-    a.extend(["--out".into(), out.into()]);
-    assert_fails(&run(&a), &["not a sequence folder"]);
+    assert_fails(&sequence(tmp.path(), &[], &out), &["not a sequence folder"]);
 }
 
 /// `run-tensors` writes the confidence beside the disparity: `[1,1,H,W]`, in [0, 1], and the same

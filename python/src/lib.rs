@@ -148,11 +148,7 @@ impl Inputs {
     /// The frame the model runs at for `scale` (`ccvnorm::resample`, as the CLI's `--scale`): itself
     /// at 1, else both images and LiDAR maps shrunk to `scaled_size`.
     fn scaled(self, scale: f64) -> PyResult<Inputs> {
-        if !(scale > 0.0 && scale <= 1.0) {
-            return Err(value_err(format!(
-                "scale: {scale}; must be in (0, 1] (the model runs at that fraction of the frame's size)"
-            )));
-        }
+        resample::check_scale(scale).map_err(|e| value_err(format!("scale: {e}")))?;
         let (w, h) = (self.w as u32, self.h as u32);
         let (w2, h2) = resample::scaled_size(w, h, scale);
         if (w2, h2) == (w, h) {
@@ -280,12 +276,8 @@ fn outputs<'py>(
     disparity: Vec<f32>,
     confidence: Vec<f32>,
 ) -> PyResult<Bound<'py, PyTuple>> {
-    let (d, c) = if model == (h, w) {
-        (disparity, confidence)
-    } else {
-        let small = (model.1 as u32, model.0 as u32);
-        resample::grow_output(&disparity, &confidence, small, (w as u32, h as u32))
-    };
+    let small = (model.1 as u32, model.0 as u32);
+    let (d, c) = resample::grow_output(disparity, confidence, small, (w as u32, h as u32));
     let d = to_2d(py, h, w, d);
     let c = to_2d(py, h, w, c);
     PyTuple::new(py, [d.into_any(), c.into_any()])

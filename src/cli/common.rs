@@ -378,11 +378,7 @@ impl StereoInput {
 
     /// The size the model runs at: the working size times [`Self::scale`].
     pub fn model_size(&self) -> (u32, u32) {
-        if self.scale == 1.0 {
-            (self.width(), self.height())
-        } else {
-            resample::scaled_size(self.width(), self.height(), self.scale)
-        }
+        resample::scaled_size(self.width(), self.height(), self.scale)
     }
 
     /// Uploads the frame (shrunk to [`Self::model_size`] first where `scale` < 1) and queues its work
@@ -429,12 +425,12 @@ impl StereoInput {
     ) -> Result<(DispMap, Vec<f32>)> {
         let out = engine.collect_output(t)?;
         let (width, height) = (self.width(), self.height());
-        let small = self.model_size();
-        let (data, conf) = if small == (width, height) {
-            (out.disparity, out.confidence)
-        } else {
-            resample::grow_output(&out.disparity, &out.confidence, small, (width, height))
-        };
+        let (data, conf) = resample::grow_output(
+            out.disparity,
+            out.confidence,
+            self.model_size(),
+            (width, height),
+        );
         Ok((
             DispMap {
                 width,

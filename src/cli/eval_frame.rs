@@ -139,20 +139,21 @@ fn eval_frame(
         // the network's cost volume ends at maxdisp px of the size it runs at
         let maxdisp = e.spec.maxdisp as f64;
         let reach = maxdisp / job.scale;
-        let valid = g.data.iter().filter(|&&d| is_valid(d)).count();
-        let beyond = g
+        // one pass: valid pixels, those beyond reach, the largest value
+        let (valid, beyond, top) = g
             .data
             .iter()
-            .filter(|&&d| is_valid(d) && d as f64 >= reach)
-            .count();
+            .filter(|&&d| is_valid(d))
+            .fold((0usize, 0usize, 0.0f32), |(n, b, m), &d| {
+                (n + 1, b + usize::from(d as f64 >= reach), m.max(d))
+            });
         if valid > 0 && beyond * 100 > valid {
             pb.suspend(|| {
                 eprintln!(
                     "note: frame {}: the ground truth reaches beyond the model's {reach:.0} px at {:.1}% of its \
-                     pixels (up to {:.1} px); --scale {} would bring it within reach",
+                     pixels (up to {top:.1} px); --scale {} would bring it within reach",
                     f.name,
                     100.0 * beyond as f64 / valid as f64,
-                    g.data.iter().copied().filter(|&d| is_valid(d)).fold(0.0f32, f32::max),
                     suggest_scale(g, job.scale, maxdisp)
                 )
             });
