@@ -53,4 +53,19 @@ for seed in (900_001_002, 500_033):
     same = c["disp"] == a["disp"]
     assert (~same).any() and np.array_equal(c["left"][same], a["left"][same])
 assert thin_layers(7, 128, 256, (-40.0, 0.0, 1.0), 0.0) == []
+
+# a resumed run keeps its schedule: the same flags resume, another --lr-drop stops unless --new-schedule
+from train import check_schedule, get_args, schedule_of  # noqa: E402
+
+flags = ["--run", "x", "--lr-drop", "22000:1e-4", "--crop-from", "24000:128x256", "--thin-from", "26200:0.5"]
+st = {"global_step": 30000, "schedule": schedule_of(get_args(flags))}
+check_schedule("x.ckpt", st, get_args(flags))
+check_schedule("x.ckpt", {"global_step": 30000}, get_args(flags[:2]))  # checkpoints from before the guard
+for other in (flags[:2], flags + ["--lr-drop", "30500:3e-5"], flags + ["--holes-p", "0.3"]):
+    try:
+        check_schedule("x.ckpt", st, get_args(other))
+        raise AssertionError("resumed with another schedule: %s" % other)
+    except SystemExit as e:
+        assert "x.ckpt" in str(e) and "step 30000" in str(e), e
+check_schedule("x.ckpt", st, get_args(flags[:2] + ["--new-schedule"]))
 print("selftest ok")

@@ -113,6 +113,9 @@ def get_args(argv=None):
     p.add_argument("--ema", type=float, default=0.999,
                    help="decay of the exponential moving average of the weights (and BN/CCVNorm buffers) that is "
                         "validated and snapshotted beside the raw weights (0 = off)")
+    p.add_argument("--new-schedule", action="store_true",
+                   help="resume a checkpoint with other schedule flags (--lr, --lr-drop, --crop, --crop-from, "
+                        "--thin-from, --holes-p) than it was trained with; without it such a resume stops")
     p.add_argument("--ckpt", default=None, help="the one checkpoint file (overwritten; weights + optimizer "
                                                 "state); default tools/train/checkpoints/<run>.ckpt")
     args = p.parse_args(argv)
@@ -260,10 +263,33 @@ class Ema:
         return model
 
 
-def save_ckpt(path, model, opt, step, train_s, ema=None):
+def schedule_of(args):
+    """What a run applies by its global step (learning rate, crops, thin structures, LiDAR-free areas), as
+    text: kept in the checkpoint, so that a resumed run that was started without one of its flags stops
+    instead of quietly training on another schedule."""
+    return dict(lr="%g" % args.lr, lr_drop=" ".join("%d:%g" % d for d in args.lr_drop),
+                crop="%dx%d" % tuple(args.crop),
+                crop_from=" ".join("%d:%dx%d" % (s, h, w) for s, (h, w) in args.crop_from),
+                thin_from="" if args.thin_from is None else "%d:%g" % args.thin_from,
+                holes_p="%g" % args.holes_p)
+
+
+def check_schedule(ck, st, args):
+    """Refuse to resume `ck` with another schedule than the one it was trained with, unless asked."""
+    old, new = st.get("schedule"), schedule_of(args)
+    if old is None or old == new or args.new_schedule:
+        return
+    diff = ["%s: checkpoint %r, command %r" % (k, old.get(k), new[k]) for k in new if old.get(k) != new[k]]
+    raise SystemExit("%s was trained with another schedule (%s); give the same flags, or --new-schedule to "
+                     "apply this one from step %d on" % (ck, "; ".join(diff), int(st["global_step"])))
+
+
+def save_ckpt(path, model, opt, step, train_s, ema=None, schedule=None):
     """One checkpoint file, replaced atomically (write to .tmp, then rename)."""
     st = {"model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
           "optim": opt.state_dict(), "epoch": 0, "global_step": step, "train_seconds": train_s}
+    if schedule is not None:
+        st["schedule"] = schedule
     if ema is not None:
         st["ema"] = {k: v.detach().cpu() for k, v in ema.state.items()}
         st["ema_decay"] = ema.decay
@@ -352,6 +378,7 @@ def main(argv=None):
         st = torch.load(ck, map_location="cpu", weights_only=True)
         model.load_state_dict(st["model"])
         step, train_s = int(st["global_step"]), float(st["train_seconds"])
+        check_schedule(ck, st, args)
         print("resumed from %s (step %d, %.1f min)" % (ck, step, train_s / 60), flush=True)
     elif args.init:
         from safetensors import safe_open
@@ -513,15 +540,15 @@ def main(argv=None):
                 avg = []
             if val_frames and step % args.val_every == 0:
                 # the checkpoint first: a run killed during the (slow) validation loses nothing
-                save_ckpt(ck, model, opt, step, train_s, ema)
+                save_ckpt(ck, model, opt, step, train_s, ema, schedule_of(args))
                 last_ck = time.time()
                 val_and_snapshot()
             if time.time() - last_ck > args.ckpt_min * 60:
-                save_ckpt(ck, model, opt, step, train_s, ema)
+                save_ckpt(ck, model, opt, step, train_s, ema, schedule_of(args))
                 last_ck = time.time()
     finally:
         stream.close()
-        path = save_ckpt(ck, model, opt, step, train_s, ema)
+        path = save_ckpt(ck, model, opt, step, train_s, ema, schedule_of(args))
         print("checkpoint %s (step %d)" % (path, step), flush=True)
     if val_frames and step % args.val_every != 0:
         val_and_snapshot()
