@@ -4,28 +4,33 @@
 // tap 2 and input t+1 through tap 0 (when t+1 < n). No multiply-by-zero taps. Bias and a fused epilogue
 // (CCVNorm where the layer has it, ReLU, then skip add; or the skip read from the output itself, for in-place accumulation).
 //
-// Grid: x = chunks of 64 blocks of (ty, tx) input positions, y = output slice, z = output-channel
-// block * 4 + the (y, x) parity class of the outputs. Every tap choice depends only on the workgroup,
-// and each invocation computes XB outputs of one class along x (x = 2 (tx0 + j) + px) times 4*OCB4
-// channels, loading XB+1 inputs per channel and tap row: register blocking unrolled by the host.
+// One dispatch per output-channel block (p.ob), parity of the output slice (z) and (y, x) parity
+// class (p.cls): grid x = chunks of blocks of (ty, tx) input positions, y = the slab's output
+// slices of that parity. Every tap choice depends only on the dispatch, and each invocation computes
+// XB outputs of the class along x (x = 2 (tx0 + j) + px) times 4*OCB4 channels, loading XB+1 inputs per
+// channel and tap row: register blocking unrolled by the host.
+//
+// The weights of one dispatch are its own block, [cin][z taps][y taps][x taps][OCB4] vec4s (taps in the
+// order: tap 1 for an even output, taps 2 then 0 for an odd one), bound as a uniform buffer where it
+// fits one (llvmpipe loads a uniform-buffer element with one scalar load where a storage-buffer load
+// takes a bounds-checked branch per component: the kernel ran 1.6-2x as fast), else as storage.
 //
 // Tensors are D-major: [D][C][H][W] f32; bindings may be windows starting at element *_off.
-
 const OCB4: u32 = {{OCB4}}u;
 const XB: u32 = {{XB}}u;
 
 struct Params {
     cin: u32, cout: u32, din: u32, hin: u32,
     win: u32, dout: u32, hout: u32, wout: u32,
-    z0: u32, nz: u32, flags: u32, in_off: u32,      // flags: bit0 ReLU, bit1 skip add, bit2 skip add from outp itself
-    out_off: u32, skip_off: u32, cout4: u32, nw: u32, // nw: CCVNorm mask words
-}
+    z0: u32, ob: u32, flags: u32, in_off: u32,      // z0: the dispatch's first output slice; ob: its channel block
+    out_off: u32, skip_off: u32, cls: u32, nw: u32, // flags: bit0 ReLU, bit1 skip add, bit2 skip add from outp
+}                                                   // itself; cls: 2 py + px; nw: CCVNorm mask words
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [Din][Cin][Hin][Win] f32, window from element in_off
 @group(0) @binding(1) var<storage, read_write> inp: array<{{TI}}>;
-// [Cin][27][cout4] vec4<f32>: weight[i][o][kd][kh][kw] packed, output channels padded
-@group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
+// the dispatch's weight block (see above): `var<uniform> wt: array<vec4<f32>, 4096>` or a storage array
+{{WDECL}}
 // [cout padded] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from skip_off
@@ -57,11 +62,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let blk = min(wid.x * {{WG}}u + lid, nblk - 1u);
     let ty = blk / nxb;
     let tx0 = (blk % nxb) * XB;
-    let cls = wid.z % 4u;
-    let ob = wid.z / 4u;
-    let py = cls / 2u;
-    let px = cls % 2u;
-    let z = p.z0 + wid.y;
+    let ob = p.ob;
+    let py = p.cls / 2u;
+    let px = p.cls % 2u;
+    let z = p.z0 + 2u * wid.y;
     let plane = p.hin * p.win;
     let wl = p.win - 1u;
 
@@ -70,33 +74,30 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     for (var az = 0u; az < 1u + (z & 1u); az++) {
         let iz = z / 2u + az;
         if (iz >= p.din) { continue; } // uniform: z is the workgroup's slice
-        var kz = 1u;
-        if ((z & 1u) == 1u) { kz = select(0u, 2u, az == 0u); }
         for (var ay = 0u; ay < 1u + py; ay++) {
             let iy = ty + ay;
             let vy = iy < p.hin;
-            var ky = 1u;
-            if (py == 1u) { ky = select(0u, 2u, ay == 0u); }
             let row = (iz * p.cin * p.hin + min(iy, p.hin - 1u)) * p.win - p.in_off;
             //@unroll {{NL}}
             let ok$0 = vy && tx0 + $0u <= wl;
             //@unroll {{NL}}
             var ix$0 = row + min(tx0 + $0u, wl);
-            var wb = (kz * 9u + ky * 3u) * p.cout4 + ob * OCB4;
-            let wstep = 27u * p.cout4;
+            // the block's taps per input channel: (1 + z odd) (1 + py) (1 + px), OCB4 vec4s each
+            var wb = (az * (1u + py) + ay) * (1u + px) * OCB4;
+            let wstep = (1u + (z & 1u)) * (1u + py) * (1u + px) * OCB4;
             for (var ci = 0u; ci < p.cin; ci++) {
                 //@unroll {{NL}}
                 let r$0 = select(0.0, f32(inp[ix$0]), ok$0);
                 if (px == 0u) {
                     //@unroll {{OCB4}}
-                    let w$0 = wt[wb + p.cout4 + $0u];
+                    let w$0 = wt[wb + $0u];
                     //@unroll {{XB}} {{OCB4}}
                     a$0_$1 += w$1 * r$0;
                 } else {
                     //@unroll {{OCB4}}
-                    let u$0 = wt[wb + 2u * p.cout4 + $0u];
+                    let u$0 = wt[wb + $0u];
                     //@unroll {{OCB4}}
-                    let v$0 = wt[wb + $0u];
+                    let v$0 = wt[wb + OCB4 + $0u];
                     //@unroll {{XB}} {{OCB4}}
                     a$0_$1 += u$1 * r$0 + v$1 * r[[$0 + 1]];
                 }

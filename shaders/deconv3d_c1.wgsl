@@ -26,8 +26,9 @@ struct Params {
 @group(0) @binding(0) var<uniform> p: Params;
 // [Din][Cin][Hin][Win] f32, window from element in_off
 @group(0) @binding(1) var<storage, read_write> inp: array<{{TI}}>;
-// [Cin/4][27] vec4<f32>: weight[i][0][kd][kh][kw] with four consecutive input channels per vec4
-@group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
+// [Cin/4][27] vec4<f32>: weight[i][0][kd][kh][kw] with four consecutive input channels per vec4; a
+// uniform buffer where they fit one (see deconv3d.wgsl), else storage
+{{WDECL}}
 // [1] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 // [Dout][1][Hout][Wout] f32, window from out_off

@@ -654,6 +654,45 @@ fn deconv3d_eight_wide_blocks_for_halving_layers() {
 }
 
 #[test]
+fn deconv3d_weight_blocks_as_uniform_and_as_storage() {
+    // weight blocks of up to 64 KiB are bound as uniform buffers (16-channel blocks: cin <= 128);
+    // beyond that, as storage windows of the same packing; both against the CPU reference
+    let g = gpu();
+    assert!(deconv3d::uniform_weights(&g, 128, 16));
+    assert!(!deconv3d::uniform_weights(&g, 129, 16));
+    assert!(deconv3d::uniform_weights(&g, 256, 8));
+    let s = deconv3d::Deconv3dShape {
+        cin: 131,
+        cout: 20,
+        din: 2,
+        hin: 3,
+        win: 5,
+    };
+    check_deconv(&g, 32, s, true, true);
+    check_deconv(
+        &g,
+        33,
+        deconv3d::Deconv3dShape { cin: 128, ..s },
+        false,
+        true,
+    );
+    check_deconv_blocked(&g, 34, s, (true, false, false), Some(8));
+    // the one-output-channel kernel: all its weights in one window, up to 604 input channels
+    assert!(deconv3d::c1_uniform(&g, 604));
+    assert!(!deconv3d::c1_uniform(&g, 608));
+    for (seed, cin) in [(35, 604), (36, 608)] {
+        let s = deconv3d::Deconv3dShape {
+            cin,
+            cout: 1,
+            din: 1,
+            hin: 2,
+            win: 9,
+        };
+        check_deconv(&g, seed, s, false, false);
+    }
+}
+
+#[test]
 fn deconv3d_one_output_channel() {
     // l37's form: one output channel, cin a multiple of 4 (vec4 over input channels); 19 columns take
     // 4-wide rows with a ragged block, 7 columns one per invocation, and 3 KiB bindings force slabs

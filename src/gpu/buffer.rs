@@ -28,6 +28,11 @@ const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
 impl Gpu {
     /// A storage buffer of `bytes` (rounded up to 16), uninitialised contents.
     pub fn storage(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer> {
+        self.buffer(label, bytes, STORAGE)
+    }
+
+    /// A buffer of `bytes` (rounded up to 16) with `usage`, uninitialised contents.
+    fn buffer(&self, label: &str, bytes: u64, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
         let size = bytes.max(16).div_ceil(16) * 16;
         if size > self.limits.max_buffer_size {
             return Err(GpuError::BufferTooLarge {
@@ -40,10 +45,27 @@ impl Gpu {
             self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
                 size,
-                usage: STORAGE,
+                usage,
                 mapped_at_creation: false,
             })
         })
+    }
+
+    /// A buffer holding `data` that kernels bind as storage or, in windows, as uniform buffers
+    /// (weights).
+    pub fn upload_weights<T: bytemuck::Pod>(
+        &self,
+        label: &str,
+        data: &[T],
+    ) -> Result<wgpu::Buffer> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        let buf = self.buffer(
+            label,
+            bytes.len() as u64,
+            STORAGE | wgpu::BufferUsages::UNIFORM,
+        )?;
+        self.write(&buf, 0, bytes)?;
+        Ok(buf)
     }
 
     /// A storage buffer holding `data`.

@@ -124,7 +124,8 @@ impl PipelineCacheFile {
 
 impl Gpu {
     /// A kernel for `source` (WGSL) with entry point `entry` and an explicit layout: binding 0 is a
-    /// uniform, then one storage buffer per character of `access` (`r` read-only, `w` read-write).
+    /// uniform, then one buffer per character of `access` (`r` read-only storage, `w` read-write
+    /// storage, `u` uniform).
     /// The layouts are made here; the pipeline is compiled by [`Gpu::compile`].
     pub fn prepare(
         &self,
@@ -150,8 +151,11 @@ impl Gpu {
                     binding: 1 + i,
                     visibility: wgpu::ShaderStages::COMPUTE,
                     ty: wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Storage {
-                            read_only: access.as_bytes()[i as usize] == b'r',
+                        ty: match access.as_bytes()[i as usize] {
+                            b'u' => wgpu::BufferBindingType::Uniform,
+                            a => wgpu::BufferBindingType::Storage {
+                                read_only: a == b'r',
+                            },
                         },
                         has_dynamic_offset: false,
                         min_binding_size: None,

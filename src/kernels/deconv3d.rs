@@ -2,7 +2,7 @@
 //! skip add. Tiled along the output D so that every binding fits the storage-binding limit.
 
 use super::conv3d::Epilogue;
-use super::pack::ConvSlab;
+use super::pack::{fits_uniform, ConvSlab, BLOCK_ALIGN, UNIFORM_WINDOW};
 use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
 use crate::gpu::BufRange;
@@ -72,8 +72,11 @@ pub fn upload_blocked(
                 t[((i / 4) * 27 + k) * 4 + i % 4] = weight[i * 27 + k];
             }
         }
+        if c1_uniform(gpu, s.cin) {
+            t.resize(UNIFORM_WINDOW as usize / 4, 0.0);
+        }
         return Ok(DeconvWeights {
-            weight: gpu.upload(&format!("{label}.weight"), &t)?,
+            weight: gpu.upload_weights(&format!("{label}.weight"), &t)?,
             bias: gpu.upload(&format!("{label}.bias"), bias)?,
             ocb: 1,
         });
@@ -98,7 +101,93 @@ pub fn upload_blocked(
         }
         _ => super::ocb_for(s.cout),
     };
-    DeconvWeights::pack_with(gpu, label, s.cout, s.cin, 27, &t, bias, ocb)
+    let mut packed = pack_class_blocks(&t, s.cout as usize, s.cin as usize, ocb as usize);
+    if uniform_weights(gpu, s.cin, ocb) {
+        // every block is bound as a whole uniform window from its start
+        packed.resize(packed.len() + UNIFORM_WINDOW as usize / 4, 0.0);
+    }
+    Ok(DeconvWeights {
+        weight: gpu.upload_weights(&format!("{label}.weight"), &packed)?,
+        bias: gpu.upload(
+            &format!("{label}.bias"),
+            &super::pack::pad_bias(bias, ocb as usize),
+        )?,
+        ocb,
+    })
+}
+
+/// Whether the weight blocks of a layer with `cin` input channels and `ocb`-channel blocks are bound
+/// as uniform buffers ([`fits_uniform`] of the largest block, odd in every axis: 8 taps); else as
+/// storage.
+pub fn uniform_weights(gpu: &crate::gpu::Gpu, cin: u32, ocb: u32) -> bool {
+    fits_uniform(gpu, cin as u64 * 8 * ocb as u64 * 4)
+}
+
+/// Whether the one-output-channel kernel's weights (`cin / 4 * 27` vec4s) are bound as a uniform
+/// buffer ([`uniform_weights`]).
+pub fn c1_uniform(gpu: &crate::gpu::Gpu, cin: u32) -> bool {
+    fits_uniform(gpu, (cin as u64).div_ceil(4) * 27 * 16)
+}
+
+/// The taps of one parity along an axis, in the kernel's order: tap 1 for an even output, taps 2
+/// (input t) then 0 (input t + 1) for an odd one.
+fn parity_taps(odd: usize) -> &'static [usize] {
+    if odd == 1 {
+        &[2, 0]
+    } else {
+        &[1]
+    }
+}
+
+/// The weight blocks of a transposed conv, one per (output-channel block, z parity, y parity, x
+/// parity) in that order: (first f32, f32s), each starting at a multiple of [`BLOCK_ALIGN`] bytes.
+pub fn class_blocks(cin: usize, ocb: usize, nob: usize) -> Vec<(usize, usize)> {
+    let align = BLOCK_ALIGN as usize / 4;
+    let mut at = 0;
+    let mut v = Vec::with_capacity(nob * 8);
+    for _ in 0..nob {
+        for b in 0..8 {
+            let taps = (1 + (b >> 2)) * (1 + (b >> 1 & 1)) * (1 + (b & 1));
+            let len = cin * taps * ocb;
+            v.push((at, len));
+            at = (at + len).div_ceil(align) * align;
+        }
+    }
+    v
+}
+
+/// Packs weights `[cout][cin][27]` (taps kd, kh, kw) into [`class_blocks`]: block (ob, zpar, py, px)
+/// holds `[cin][z taps][y taps][x taps][ocb]`, the output channels of block ob, zero past `cout`.
+pub fn pack_class_blocks(t: &[f32], cout: usize, cin: usize, ocb: usize) -> Vec<f32> {
+    assert_eq!(t.len(), cout * cin * 27, "weight size");
+    let nob = cout.div_ceil(ocb);
+    let blocks = class_blocks(cin, ocb, nob);
+    let mut out = vec![0.0f32; blocks.last().map_or(0, |&(a, n)| a + n)];
+    for (bi, &(start, _)) in blocks.iter().enumerate() {
+        let (ob, b) = (bi / 8, bi % 8);
+        let (tz, ty, tx) = (
+            parity_taps(b >> 2),
+            parity_taps(b >> 1 & 1),
+            parity_taps(b & 1),
+        );
+        let mut at = start;
+        for i in 0..cin {
+            for &kz in tz {
+                for &ky in ty {
+                    for &kx in tx {
+                        for j in 0..ocb {
+                            let o = ob * ocb + j;
+                            if o < cout {
+                                out[at] = t[(o * cin + i) * 27 + kz * 9 + ky * 3 + kx];
+                            }
+                            at += 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out
 }
 
 /// The tuner's key of a transposed conv with weights blocked by `ocb` output channels (1: the
@@ -135,6 +224,28 @@ struct Params {
     out_off: u32,
     skip_off: u32,
     cout4: u32,
+    nw: u32,
+}
+
+/// The uniform of `shaders/deconv3d.wgsl` (one parity class of one channel block per dispatch).
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ClassParams {
+    cin: u32,
+    cout: u32,
+    din: u32,
+    hin: u32,
+    win: u32,
+    dout: u32,
+    hout: u32,
+    wout: u32,
+    z0: u32,
+    ob: u32,
+    flags: u32,
+    in_off: u32,
+    out_off: u32,
+    skip_off: u32,
+    cls: u32,
     nw: u32,
 }
 
@@ -175,48 +286,72 @@ pub fn record(
         in_range,
         tiles,
     } = slab_plan(gpu, label, s, s.cout, (input.elem, out.elem), false)?;
-    let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
+    let nob = s.cout.div_ceil(w.ocb);
+    let blocks = class_blocks(s.cin as usize, w.ocb as usize, nob as usize);
+    let uniform = uniform_weights(gpu, s.cin, w.ocb);
     // outputs per invocation along x (within one parity class): tuned, else row_block
     let io = super::Io::of(&input, &out);
     let xb = gpu.row_block(&tune_key(s, w.ocb, io));
     let nblk = s.hin * s.win.div_ceil(xb);
     let wg = super::plane_wg(nblk);
+    let key = KernelKey::Deconv3d {
+        ocb: w.ocb,
+        xb,
+        ccv: super::ccvnorm::Fused::key(ccv),
+        io,
+        wg,
+        uniform,
+    };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let outs = (z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
         let slab = ConvSlab::new(gpu, input, in_range(z0, nz), out, outs, skip);
-        let p = Params {
-            cin: s.cin,
-            cout: s.cout,
-            din: s.din,
-            hin: s.hin,
-            win: s.win,
-            dout,
-            hout,
-            wout,
-            z0,
-            nz,
-            flags: relu as u32 | (skip.is_some() as u32) << 1 | (in_place_skip as u32) << 2,
-            in_off: slab.iw.elem_off,
-            out_off: slab.ow.elem_off,
-            skip_off: slab.sw.elem_off,
-            cout4,
-            nw: super::ccvnorm::Fused::words(ccv),
-        };
-        steps.push(gpu.step_grid(
-            KernelKey::Deconv3d {
-                ocb: w.ocb,
-                xb,
-                ccv: super::ccvnorm::Fused::key(ccv),
-                io,
-                wg,
-            },
-            &format!("{label}[{t}]"),
-            bytemuck::bytes_of(&p),
-            &slab.reads(w),
-            &slab.writes(ccv),
-            [nblk.div_ceil(wg), nz, 4 * (cout4 / (w.ocb / 4))],
-        )?);
+        let mut reads = slab.reads(w);
+        for (bi, &(start, len)) in blocks.iter().enumerate() {
+            let (ob, b) = (bi as u32 / 8, bi as u32 % 8);
+            // the slab's output slices of this parity: zf, zf + 2, ... below z0 + nz
+            let zf = z0 + ((b >> 2) + z0) % 2;
+            if zf >= z0 + nz {
+                continue;
+            }
+            let offset = start as u64 * 4;
+            let size = if uniform {
+                UNIFORM_WINDOW
+            } else {
+                len as u64 * 4
+            };
+            reads[1] = BufRange {
+                buffer: &w.weight,
+                offset,
+                size,
+            };
+            let p = ClassParams {
+                cin: s.cin,
+                cout: s.cout,
+                din: s.din,
+                hin: s.hin,
+                win: s.win,
+                dout,
+                hout,
+                wout,
+                z0: zf,
+                ob,
+                flags: relu as u32 | (skip.is_some() as u32) << 1 | (in_place_skip as u32) << 2,
+                in_off: slab.iw.elem_off,
+                out_off: slab.ow.elem_off,
+                skip_off: slab.sw.elem_off,
+                cls: b & 3,
+                nw: super::ccvnorm::Fused::words(ccv),
+            };
+            steps.push(gpu.step_grid(
+                key,
+                &format!("{label}[{t}]"),
+                bytemuck::bytes_of(&p),
+                &reads,
+                &slab.writes(ccv),
+                [nblk.div_ceil(wg), (z0 + nz - zf).div_ceil(2), 1],
+            )?);
+        }
     }
     Ok(steps)
 }
@@ -299,6 +434,16 @@ fn record_c1(
     } = slab_plan(gpu, label, s, 1, (input.elem, out.elem), true)?;
     let io = super::Io::of(&input, &out);
     let xb = gpu.row_block(&tune_key(s, w.ocb, io));
+    let uniform = c1_uniform(gpu, s.cin);
+    let weights = BufRange {
+        buffer: &w.weight,
+        offset: 0,
+        size: if uniform {
+            UNIFORM_WINDOW
+        } else {
+            w.weight.size()
+        },
+    };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
@@ -323,14 +468,10 @@ fn record_c1(
             nw: 0,
         };
         steps.push(gpu.step_grid(
-            KernelKey::Deconv3dC1 { xb, io },
+            KernelKey::Deconv3dC1 { xb, io, uniform },
             &format!("{label}[{t}]"),
             bytemuck::bytes_of(&p),
-            &[
-                input.bind(iw),
-                BufRange::whole(&w.weight),
-                BufRange::whole(&w.bias),
-            ],
+            &[input.bind(iw), weights, BufRange::whole(&w.bias)],
             &[out.bind(ow)],
             [(s.hin * s.win.div_ceil(xb)).div_ceil(super::WG), nz / 2, 1],
         )?);
@@ -346,6 +487,37 @@ mod uniform_tests {
     fn uniforms_match_the_shaders() {
         use crate::kernels::registry::check_uniform;
         use crate::kernels::{Io, KernelKey};
+        let io = Io::default();
+        for uniform in [false, true] {
+            check_uniform(
+                KernelKey::Deconv3d {
+                    ocb: 16,
+                    xb: 2,
+                    ccv: 0,
+                    io,
+                    wg: 64,
+                    uniform,
+                },
+                crate::uniform_layout!(ClassParams {
+                    cin,
+                    cout,
+                    din,
+                    hin,
+                    win,
+                    dout,
+                    hout,
+                    wout,
+                    z0,
+                    ob,
+                    flags,
+                    in_off,
+                    out_off,
+                    skip_off,
+                    cls,
+                    nw
+                }),
+            );
+        }
         let p = crate::uniform_layout!(Params {
             cin,
             cout,
@@ -364,17 +536,43 @@ mod uniform_tests {
             cout4,
             nw
         });
-        let io = Io::default();
-        check_uniform(
-            KernelKey::Deconv3d {
-                ocb: 16,
-                xb: 2,
-                ccv: 0,
-                io,
-                wg: 64,
-            },
-            p.clone(),
-        );
-        check_uniform(KernelKey::Deconv3dC1 { xb: 2, io }, p);
+        for uniform in [false, true] {
+            check_uniform(KernelKey::Deconv3dC1 { xb: 2, io, uniform }, p.clone());
+        }
+    }
+
+    #[test]
+    fn class_blocks_hold_each_tap_of_each_parity_once() {
+        // cout 5 in blocks of 4: every (o, i, tap) lands in exactly one block, the one whose parities
+        // use the tap (tap 1 of an axis: even; taps 0 and 2: odd), each block 256-byte aligned
+        let (cout, cin, ocb) = (5usize, 3usize, 4usize);
+        let t: Vec<f32> = (0..cout * cin * 27).map(|v| v as f32 + 1.0).collect();
+        let packed = pack_class_blocks(&t, cout, cin, ocb);
+        let blocks = class_blocks(cin, ocb, 2);
+        assert_eq!(blocks.len(), 16);
+        assert!(blocks.iter().all(|&(a, _)| a % 64 == 0));
+        let mut seen = vec![0u32; t.len()];
+        for &v in &packed {
+            if v != 0.0 {
+                seen[v as usize - 1] += 1;
+            }
+        }
+        for (idx, &n) in seen.iter().enumerate() {
+            assert_eq!(n, 1, "weight {idx} placed {n} times");
+        }
+        // block (ob 0, z odd, y even, x odd): [cin][z taps 2, 0][y tap 1][x taps 2, 0][ocb]
+        let (start, len) = blocks[0b101];
+        assert_eq!(len, cin * 4 * ocb);
+        let at = |i: usize, zt: usize, xt: usize, j: usize| {
+            packed[start + ((i * 2 + zt) * 2 + xt) * ocb + j]
+        };
+        let want =
+            |o: usize, i: usize, kz: usize, kx: usize| t[(o * cin + i) * 27 + kz * 9 + 3 + kx];
+        assert_eq!(at(2, 0, 1, 3), want(3, 2, 2, 0));
+        assert_eq!(at(1, 1, 0, 0), want(0, 1, 0, 2));
+        // block of ob 1: channel 4, then zeros for 5..7
+        let (s1, _) = blocks[8];
+        assert_eq!(packed[s1], t[(4 * cin) * 27 + 13]);
+        assert_eq!(packed[s1 + 1], 0.0);
     }
 }

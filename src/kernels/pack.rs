@@ -8,6 +8,25 @@ use crate::gpu::{BufRange, Gpu};
 /// Output channels per invocation of the register-blocked conv kernels (a multiple of 4).
 pub const OCB: u32 = 16;
 
+/// Bytes of the uniform window through which a dispatch binds its weights (the shaders'
+/// `array<vec4<f32>, 4096>`; 64 KiB, WebGPU's default uniform-binding limit). llvmpipe loads a uniform
+/// buffer's element with one scalar load and a broadcast where a storage-buffer load takes a
+/// bounds-checked branch per component: the transposed conv at l36 ran 1.5-1.9x as fast with its
+/// weights bound as uniform buffers (`examples/profile`, authors' widths, 128x256).
+pub const UNIFORM_WINDOW: u64 = 65536;
+
+/// Byte alignment of every weight block (the largest binding-offset alignment WebGPU allows).
+pub const BLOCK_ALIGN: u64 = 256;
+
+/// Whether weights of `bytes` (one dispatch's block) are bound as one uniform window: where the device
+/// takes a 64 KiB uniform binding at [`BLOCK_ALIGN`]ed offsets and the block fits it; else they are
+/// bound as storage.
+pub fn fits_uniform(gpu: &Gpu, bytes: u64) -> bool {
+    gpu.limits.max_uniform_buffer_binding_size >= UNIFORM_WINDOW
+        && gpu.limits.min_uniform_buffer_offset_alignment as u64 <= BLOCK_ALIGN
+        && bytes <= UNIFORM_WINDOW
+}
+
 /// Output-channel block for a layer width: 4 for tiny layers (l37), else [`OCB`].
 pub fn ocb_for(cout: u32) -> u32 {
     if cout <= 4 {

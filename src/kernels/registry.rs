@@ -103,11 +103,16 @@ pub enum KernelKey {
         io: Io,
         /// workgroup size ([`super::plane_wg`])
         wg: u32,
+        /// the weight block is bound as a uniform buffer ([`super::deconv3d::uniform_weights`]),
+        /// else as storage
+        uniform: bool,
     },
-    /// Transposed conv to one output channel (l37), vec4s over input channels.
+    /// Transposed conv to one output channel (l37), vec4s over input channels; `uniform` as for
+    /// `Deconv3d`.
     Deconv3dC1 {
         xb: u32,
         io: Io,
+        uniform: bool,
     },
     /// The 2D per-view maps of the factored cost-volume conv (l19, l21).
     CostPrep {
@@ -182,7 +187,8 @@ impl Io {
 pub(crate) struct KernelDef {
     pub(crate) source: &'static str,
     pub(crate) entry: &'static str,
-    /// Access of each storage binding in order: `r` read-only (weights), `w` read-write. Activations
+    /// Access of each buffer binding after the parameters, in order: `r` read-only storage
+    /// (weights), `w` read-write storage, `u` a uniform buffer (weight blocks). Activations
     /// are bound read-write even when only read: the memory plan packs several tensors into one
     /// buffer, and wgpu tracks usage per buffer, so one dispatch may not mix read-only and
     /// read-write bindings of the same buffer.
@@ -221,6 +227,22 @@ impl KernelDef {
         self.defines.push(("CCVB0", binding.to_string()));
         self.defines.push(("CCVB1", (binding + 1).to_string()));
         self.access.push_str("wr");
+    }
+}
+
+/// The access string (input, weights, bias, skip, output) and the declaration of the weights at
+/// binding 2 of a kernel whose weights are bound as a uniform window of 64 KiB or as storage.
+fn weight_binding(uniform: bool) -> (&'static str, &'static str) {
+    if uniform {
+        (
+            "wurww",
+            "@group(0) @binding(2) var<uniform> wt: array<vec4<f32>, 4096>;",
+        )
+    } else {
+        (
+            "wrrww",
+            "@group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;",
+        )
     }
 }
 
@@ -345,8 +367,11 @@ impl KernelKey {
                 ccv,
                 io,
                 wg,
+                uniform,
             } => {
-                let mut k = d(source::DECONV3D, "main", "wrrww");
+                let (access, wdecl) = weight_binding(uniform);
+                let mut k = d(source::DECONV3D, "main", access);
+                k.defines.push(("WDECL", wdecl.to_string()));
                 k.defines[0].1 = wg.to_string();
                 k.epilogue(ccv, 6, true);
                 io.defines(&mut k);
@@ -355,8 +380,10 @@ impl KernelKey {
                 k.defines.push(("NL", (xb + 1).to_string()));
                 k
             }
-            KernelKey::Deconv3dC1 { xb, io } => {
-                let mut k = d(source::DECONV3D_C1, "main", "wrrw");
+            KernelKey::Deconv3dC1 { xb, io, uniform } => {
+                let (access, wdecl) = weight_binding(uniform);
+                let mut k = d(source::DECONV3D_C1, "main", &access[..4]);
+                k.defines.push(("WDECL", wdecl.to_string()));
                 io.defines(&mut k);
                 k.defines.push(("XB", xb.to_string()));
                 k.defines.push(("NL", (xb + 1).to_string()));
