@@ -8,9 +8,10 @@
 // vectors, and does 3*XB*4*OCB4 multiply-adds. Loops over x, taps and channels are unrolled by the
 // host's preprocessor (`//@unroll`), so accumulators stay in registers.
 //
-// Grid: x = chunks of 64 blocks of the output (y, x) plane, y = output slice of the dispatch,
-// z = output-channel block. Control flow depends only on the workgroup (per-lane conditions are
-// selects on clamped addresses), so weight loads are uniform.
+// Grid: x = chunks of 64 blocks of the output (y, x) plane, y = output slice of the dispatch; one
+// dispatch per output-channel block (p.ob). Control flow depends only on the workgroup (per-lane
+// conditions are selects on clamped addresses), so weight loads are uniform. The dispatch's weights
+// are its block, bound as a uniform buffer where it fits one (see deconv3d.wgsl), else as storage.
 //
 // Tensors are D-major: [D][C][H][W] f32. A dispatch covers output slices z0 .. z0+nz; every binding may
 // be a window of its tensor that starts at element *_off.
@@ -25,14 +26,15 @@ struct Params {
     win: u32, dout: u32, hout: u32, wout: u32,
     stride: u32, z0: u32, nz: u32, flags: u32,     // flags: bit0 ReLU, bit1 skip add, bit2 ReLU after the add
     in_off: u32, out_off: u32, skip_off: u32, feat: u32, // feat: channels per view (COST only)
-    cout4: u32, nw: u32, _p1: u32, _p2: u32,      // nw: CCVNorm mask words
+    ob: u32, nw: u32, _p1: u32, _p2: u32,         // ob: output-channel block; nw: CCVNorm mask words
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [Din][Cin][Hin][Win] f32, window from element in_off; COST: features [2][feat][Hin][Win], left then right
 @group(0) @binding(1) var<storage, read_write> inp: array<{{TI}}>;
-// [Cin][27][cout4] vec4<f32>: packed weights, output channels padded to 4*OCB4
-@group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
+// the block's weights, [Cin][27][OCB4] vec4<f32> (output channels past cout zero):
+// `var<uniform> wt: array<vec4<f32>, 4096>` or a storage array
+{{WDECL}}
 // [cout padded] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 // [Dout][Cout][Hout][Wout] f32, window from element skip_off (read only when flags bit1)
@@ -65,7 +67,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let x0 = (blk % nxb) * XB;
     let y = blk / nxb;
     let z = p.z0 + wid.y;
-    let ob = wid.z;
+    let ob = p.ob;
     let plane = p.hin * p.win;
     let wl = i32(p.win) - 1;
 
@@ -85,14 +87,14 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
             let ix$0 = row + u32(clamp(xs0 + $0, 0, wl));
             var base = 0u;
             if (COST == 0u) { base = u32(zi) * p.cin * plane - p.in_off; }
-            var wb = u32(kd * 9 + kh * 3) * p.cout4 + ob * OCB4;
-            let wstep = 27u * p.cout4;
+            var wb = u32(kd * 9 + kh * 3) * OCB4;
+            let wstep = 27u * OCB4;
             let nleft = select(p.cin, p.feat, COST == 1u);
             for (var ci = 0u; ci < nleft; ci++) {
                 //@unroll {{NL}}
                 let r$0 = select(0.0, f32(inp[base + ix$0]), ok$0);
                 //@unroll 3 {{OCB4}}
-                let w$0_$1 = wt[wb + $0u * p.cout4 + $1u];
+                let w$0_$1 = wt[wb + $0u * OCB4 + $1u];
                 //@unroll 3 {{XB}} {{OCB4}}
                 a$1_$2 += w$0_$2 * r[[$1 * {{S}} + $0]];
                 base += plane;
@@ -109,7 +111,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
                     //@unroll {{NL}}
                     let r$0 = select(0.0, f32(inp[base + ixr$0]), okr$0);
                     //@unroll 3 {{OCB4}}
-                    let w$0_$1 = wt[wb + $0u * p.cout4 + $1u];
+                    let w$0_$1 = wt[wb + $0u * OCB4 + $1u];
                     //@unroll 3 {{XB}} {{OCB4}}
                     a$1_$2 += w$0_$2 * r[[$1 * {{S}} + $0]];
                     base += plane;

@@ -13,8 +13,9 @@
 // border: there the cost volume is zero padding, but the shifted right view it stands for is not.
 //
 // Register blocking: each invocation computes XB consecutive map columns times 4*OCB4 output channels;
-// weights for excluded taps are packed as zeros. Grid: x = chunks of 64 blocks of the (y, j) plane,
-// y = sub-map, z = output-channel block.
+// weights for excluded taps are packed as zeros. Grid: x = chunks of 64 blocks of the (y, j) plane;
+// one dispatch per (kd, sub-map, output-channel block), its weights that block, bound as a uniform
+// buffer where it fits one (see deconv3d.wgsl), else as storage.
 
 const OCB4: u32 = {{OCB4}}u;
 const XB: u32 = {{XB}}u;
@@ -22,15 +23,16 @@ const S: i32 = {{S}};
 
 struct Params {
     feat: u32, cout: u32, hin: u32, win: u32,  // channels per view, output channels, feature map size
-    hm: u32, wm: u32, kd: u32, cout4: u32,     // map height and width, tap row kd (0..2), padded cout / 4
-    out_off: u32, _p0: u32, _p1: u32, _p2: u32,
+    hm: u32, wm: u32, kd: u32, m: u32,         // map height and width, tap row kd (0..2), sub-map
+    out_off: u32, ob: u32, _p0: u32, _p1: u32, // ob: output-channel block
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [2][feat][hin][win] f32: left then right features
 @group(0) @binding(1) var<storage, read_write> fin: array<f32>;
-// [3 kd][3 sub][feat][9 taps][cout4] vec4<f32>
-@group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
+// the dispatch's block [feat][9 taps][OCB4] vec4<f32>: `var<uniform> wt: array<vec4<f32>, 4096>` or
+// a storage array
+{{WDECL}}
 // [3 sub][cout][hm][wm] f32 of this kd, window from element out_off
 @group(0) @binding(3) var<storage, read_write> maps: array<f32>;
 
@@ -48,8 +50,8 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let live = wid.x * {{WG}}u + lid < nblk;
     let x0 = (blk % nxb) * XB;
     let y = blk / nxb;
-    let m = wid.y;
-    let ob = wid.z;
+    let m = p.m;
+    let ob = p.ob;
     let plane = p.hin * p.win;
     let wl = i32(p.win) - 1;
     // sub-map 0 reads the left view in place; 1 and 2 the right view, shifted (see above)
@@ -68,13 +70,13 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         //@unroll {{NL}}
         let ix$0 = row + u32(clamp(xs0 + $0, 0, wl));
         var base = side * p.feat * plane;
-        var wb = (((p.kd * 3u + m) * p.feat) * 9u + u32(ky) * 3u) * p.cout4 + ob * OCB4;
-        let wstep = 9u * p.cout4;
+        var wb = u32(ky) * 3u * OCB4;
+        let wstep = 9u * OCB4;
         for (var ci = 0u; ci < p.feat; ci++) {
             //@unroll {{NL}}
             let r$0 = select(0.0, fin[base + ix$0], ok$0);
             //@unroll 3 {{OCB4}}
-            let w$0_$1 = wt[wb + $0u * p.cout4 + $1u];
+            let w$0_$1 = wt[wb + $0u * OCB4 + $1u];
             //@unroll 3 {{XB}} {{OCB4}}
             a$1_$2 += w$0_$2 * r[[$1 * {{S}} + $0]];
             base += plane;

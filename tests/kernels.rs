@@ -332,6 +332,66 @@ fn conv3d_cost_volume_gather() {
 }
 
 #[test]
+fn conv3d_weight_blocks_as_uniform_and_as_storage() {
+    // one dispatch per block of 16 output channels; a block of up to 64 KiB (cin <= 37) is bound as
+    // a uniform buffer, a larger one as a storage window of the same packing: both strides, both
+    // against the CPU reference, the cost-volume gather too (cin = 2 feat)
+    let g = gpu();
+    let blk = |cin: u32| {
+        conv3d::Conv3dWeights::upload(
+            &g,
+            "w",
+            &conv3d::Conv3dShape {
+                cin,
+                cout: 20,
+                din: 1,
+                hin: 1,
+                win: 1,
+                stride: 1,
+                cost: None,
+            },
+            &vec![0.5; (cin * 20 * 27) as usize],
+            &[0.0; 20],
+        )
+        .unwrap()
+        .block(&g, cin, 27, 1)
+        .1
+    };
+    assert!(blk(37));
+    assert!(!blk(38));
+    for (i, cin) in [37u32, 38, 41].into_iter().enumerate() {
+        for stride in [1u32, 2] {
+            let s = conv3d::Conv3dShape {
+                cin,
+                cout: 20,
+                din: 3,
+                hin: 4,
+                win: 6,
+                stride,
+                cost: None,
+            };
+            check_conv3d(
+                &g,
+                900 + 10 * i as u64 + stride as u64,
+                s,
+                stride == 1,
+                true,
+            );
+        }
+    }
+    let s = conv3d::Conv3dShape {
+        cin: 40,
+        cout: 18,
+        din: 7,
+        hin: 3,
+        win: 9,
+        stride: 1,
+        cost: Some(20),
+    };
+    check_conv3d(&g, 950, s, true, false);
+}
+
+#[test]
 fn conv3d_tiled_under_small_binding_limit() {
     // 4 KiB bindings force many D slabs with unaligned starts
     let g = gpu_with(Some(4096));
@@ -467,6 +527,27 @@ fn costconv_matches_dense_conv_over_cost_volume() {
         },
         true,
     );
+}
+
+#[test]
+fn costconv_weight_blocks_as_uniform_and_as_storage() {
+    // one prep dispatch per (tap row, sub-map, block of 16 output channels): its weights as a
+    // uniform window up to 113 channels per view, as a storage window beyond
+    let g = gpu();
+    assert!(costconv::uniform_blocks(&g, 113, 16));
+    assert!(!costconv::uniform_blocks(&g, 114, 16));
+    for (seed, f) in [(36, 113u32), (37, 114)] {
+        let s = conv3d::Conv3dShape {
+            cin: 2 * f,
+            cout: 20,
+            din: 6,
+            hin: 3,
+            win: 5,
+            stride: 1,
+            cost: Some(f),
+        };
+        check_costconv(&g, seed, s, true);
+    }
 }
 
 #[test]

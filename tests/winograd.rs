@@ -424,9 +424,14 @@ fn winograd_plane_conv2d_odd_sizes_every_epilogue() {
     for (i, s) in shapes.into_iter().enumerate() {
         for (j, ep) in eps.into_iter().enumerate() {
             let seed = 100 + 10 * i as u64 + j as u64;
-            // three passes per image in the Winograd form, one dispatch in the direct form
+            // three passes per image in the Winograd form, one dispatch per block of 16 output
+            // channels in the direct form
             assert_eq!(check_conv2d_form(&g, conv2d::Form::Plane, seed, s, ep), 3);
-            assert_eq!(check_conv2d_form(&g, conv2d::Form::Direct, seed, s, ep), 1);
+            let blocks = s.cout.div_ceil(16) as usize;
+            assert_eq!(
+                check_conv2d_form(&g, conv2d::Form::Direct, seed, s, ep),
+                blocks
+            );
         }
     }
 }

@@ -97,7 +97,16 @@ pub fn upload(
             w27[oi * 27 + 9..oi * 27 + 18].copy_from_slice(&weight[oi * 9..oi * 9 + 9]);
         }
         Ok(Conv2dWeights {
-            direct: super::PackedConv::pack(gpu, label, s.cout, s.cin, 27, &w27, bias)?,
+            direct: super::PackedConv::pack_blocked(
+                gpu,
+                label,
+                s.cout,
+                s.cin,
+                27,
+                &w27,
+                bias,
+                super::ocb_for(s.cout),
+            )?,
             plane: Some(
                 super::winograd_split::Tile::F4Plane
                     .upload(gpu, label, s.cout, s.cin, &w27, bias)?,

@@ -65,6 +65,10 @@ impl super::ConvShape for Conv3dShape {
     fn conv_dims(&self) -> (u32, u32, u32) {
         (self.cout, self.cin, 27)
     }
+    /// One dispatch per output-channel block, its weights bound as that block's window.
+    fn blocked(&self) -> bool {
+        true
+    }
 }
 
 #[repr(C)]
@@ -86,7 +90,7 @@ struct Params {
     out_off: u32,
     skip_off: u32,
     feat: u32,
-    cout4: u32,
+    ob: u32,
     nw: u32,
     _p: [u32; 2],
 }
@@ -163,7 +167,6 @@ pub fn record(
                 + window_bytes(gpu, 0, 3 * in_plane, input.elem),
         )
     })?;
-    let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
     let io = super::Io::of(&input, &out);
     // tuned for the device, else row_block (narrow planes take 1)
     // (a layer tuned to the Winograd form that runs here anyway takes the default row block)
@@ -173,6 +176,7 @@ pub fn record(
     };
     let nblk = hout * wout.div_ceil(xb);
     let wg = super::plane_wg(nblk);
+    let uniform = w.block(gpu, s.cin, 27, 0).1;
     let key = KernelKey::Conv3d {
         cost: s.cost.is_some(),
         ocb: w.ocb,
@@ -181,40 +185,45 @@ pub fn record(
         ccv: super::ccvnorm::Fused::key(ccv),
         io,
         wg,
+        uniform,
     };
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let outs = (z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
         let slab = ConvSlab::new(gpu, input, in_range(z0, nz), out, outs, skip);
-        let p = Params {
-            cin: s.cin,
-            cout: s.cout,
-            din: s.din,
-            hin: s.hin,
-            win: s.win,
-            dout,
-            hout,
-            wout,
-            stride: s.stride,
-            z0,
-            nz,
-            flags: epilogue_flags(relu, relu_after, skip.is_some()),
-            in_off: slab.iw.elem_off,
-            out_off: slab.ow.elem_off,
-            skip_off: slab.sw.elem_off,
-            feat: s.cost.unwrap_or(0),
-            cout4,
-            nw: super::ccvnorm::Fused::words(ccv),
-            _p: [0; 2],
-        };
-        steps.push(gpu.step_grid(
-            key,
-            &format!("{label}[{t}]"),
-            bytemuck::bytes_of(&p),
-            &slab.reads(w),
-            &slab.writes(ccv),
-            [nblk.div_ceil(wg), nz, cout4 / (w.ocb / 4)],
-        )?);
+        let mut reads = slab.reads(w);
+        for ob in 0..s.cout.div_ceil(w.ocb) {
+            reads[1] = w.block(gpu, s.cin, 27, ob).0;
+            let p = Params {
+                cin: s.cin,
+                cout: s.cout,
+                din: s.din,
+                hin: s.hin,
+                win: s.win,
+                dout,
+                hout,
+                wout,
+                stride: s.stride,
+                z0,
+                nz,
+                flags: epilogue_flags(relu, relu_after, skip.is_some()),
+                in_off: slab.iw.elem_off,
+                out_off: slab.ow.elem_off,
+                skip_off: slab.sw.elem_off,
+                feat: s.cost.unwrap_or(0),
+                ob,
+                nw: super::ccvnorm::Fused::words(ccv),
+                _p: [0; 2],
+            };
+            steps.push(gpu.step_grid(
+                key,
+                &format!("{label}[{t}]"),
+                bytemuck::bytes_of(&p),
+                &reads,
+                &slab.writes(ccv),
+                [nblk.div_ceil(wg), nz, 1],
+            )?);
+        }
     }
     Ok(steps)
 }
@@ -244,11 +253,11 @@ mod uniform_tests {
             out_off,
             skip_off,
             feat,
-            cout4,
+            ob,
             nw,
             _p
         });
-        for cost in [false, true] {
+        for (cost, uniform) in [(false, false), (true, false), (false, true), (true, true)] {
             let key = KernelKey::Conv3d {
                 cost,
                 ocb: 16,
@@ -257,6 +266,7 @@ mod uniform_tests {
                 ccv: 0,
                 io: Io::default(),
                 wg: 64,
+                uniform,
             };
             check_uniform(key, p.clone());
         }

@@ -20,7 +20,8 @@ pub const NSUB: u32 = 3;
 /// Map columns per invocation of the prep kernel.
 pub const XB: u32 = 4;
 
-/// Prep weights, packed `[3 kd][NSUB][feat][9 taps][cout padded]`, and the bias (padded).
+/// Prep weights, one block per (kd, sub-map, output-channel block) in that order, each
+/// `[feat][9 taps][ocb]` ([`pack`]), and the bias (padded).
 pub struct CostWeights {
     pub weight: wgpu::Buffer,
     pub bias: wgpu::Buffer,
@@ -51,32 +52,28 @@ pub fn macs(s: &Conv3dShape) -> u64 {
 }
 
 /// Packs a cost-volume conv's weights (PyTorch `[cout][2 feat][3][3][3]`, batch norm folded) for
-/// `cost_prep.wgsl`.
+/// `cost_prep.wgsl`: for each tap row kd and sub-map m, the sub-map's 2D taps `[cout][feat][9]`
+/// (sub-map 0 the left-view channels, 1 the right-view channels, 2 their kx = 2 taps only, zero
+/// elsewhere) in output-channel blocks ([`super::pack::pack_blocks`]); one dispatch binds one block.
 pub fn pack(cout: u32, feat: u32, weight: &[f32]) -> (Vec<f32>, u32) {
     let (co, f) = (cout as usize, feat as usize);
     assert_eq!(weight.len(), co * 2 * f * 27, "cost conv weight size");
     let ocb = ocb_for(cout) as usize;
-    let cp = co.div_ceil(ocb) * ocb;
-    let mut out = vec![0.0f32; 3 * NSUB as usize * f * 9 * cp];
+    let mut out = Vec::new();
     for kd in 0..3 {
         for m in 0..NSUB as usize {
-            for c in 0..f {
-                let ch = if m == 0 { c } else { f + c };
-                for ky in 0..3 {
-                    for kx in 0..3 {
-                        let keep = m < 2 || kx == 2;
-                        if !keep {
-                            continue;
-                        }
-                        for o in 0..co {
-                            let src = (o * 2 * f + ch) * 27 + kd * 9 + ky * 3 + kx;
-                            let dst =
-                                (((kd * NSUB as usize + m) * f + c) * 9 + ky * 3 + kx) * cp + o;
-                            out[dst] = weight[src];
+            let mut sub = vec![0.0f32; co * f * 9];
+            for o in 0..co {
+                for c in 0..f {
+                    let ch = if m == 0 { c } else { f + c };
+                    for t in 0..9 {
+                        if m < 2 || t % 3 == 2 {
+                            sub[(o * f + c) * 9 + t] = weight[(o * 2 * f + ch) * 27 + kd * 9 + t];
                         }
                     }
                 }
             }
+            out.extend(super::pack::pack_blocks(&sub, co, f, 9, ocb));
         }
     }
     (out, ocb as u32)
@@ -91,13 +88,39 @@ impl CostWeights {
         weight: &[f32],
         bias: &[f32],
     ) -> Result<Self> {
-        let (w, ocb) = pack(cout, feat, weight);
+        let (mut w, ocb) = pack(cout, feat, weight);
+        if uniform_blocks(gpu, feat, ocb) {
+            // the last block's window reaches 64 KiB past its start
+            w.resize(w.len() + super::pack::UNIFORM_WINDOW as usize / 4, 0.0);
+        }
         Ok(CostWeights {
-            weight: gpu.upload(&format!("{label}.prep"), &w)?,
+            weight: gpu.upload_weights(&format!("{label}.prep"), &w)?,
             bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
             ocb,
         })
     }
+
+    /// The binding of block (kd, sub-map m, output-channel block ob) for `feat` channels per view:
+    /// a uniform window from its start where blocks fit one ([`uniform_blocks`]), else the block.
+    fn block(&self, gpu: &Kernels, feat: u32, kd: u32, m: u32, ob: u32, nob: u32) -> BufRange<'_> {
+        let len = feat as u64 * 9 * self.ocb as u64 * 4;
+        let stride = super::pack::block_stride(feat as usize, 9, self.ocb as usize) as u64 * 4;
+        BufRange {
+            buffer: &self.weight,
+            offset: ((kd * NSUB + m) * nob + ob) as u64 * stride,
+            size: if uniform_blocks(gpu, feat, self.ocb) {
+                super::pack::UNIFORM_WINDOW
+            } else {
+                len
+            },
+        }
+    }
+}
+
+/// Whether the prep kernel's weight blocks (`feat * 9 * ocb` f32s) are bound as uniform buffers
+/// ([`super::pack::fits_uniform`]), else as storage.
+pub fn uniform_blocks(gpu: &crate::gpu::Gpu, feat: u32, ocb: u32) -> bool {
+    super::pack::fits_uniform(gpu, feat as u64 * 9 * ocb as u64 * 4)
 }
 
 #[repr(C)]
@@ -110,9 +133,10 @@ struct PrepParams {
     hm: u32,
     wm: u32,
     kd: u32,
-    cout4: u32,
+    m: u32,
     out_off: u32,
-    _p: [u32; 3],
+    ob: u32,
+    _p: [u32; 2],
 }
 
 #[repr(C)]
@@ -168,41 +192,44 @@ pub fn record(
     let (dout, hout, wout) = s.out_dims();
     let (hm, wm) = map_dims(s);
     let per = maps_per_kd(s);
-    let cout4 = s.cout.div_ceil(w.ocb) * w.ocb / 4;
+    let nob = s.cout.div_ceil(w.ocb);
     let fw = feat.window(gpu, 0, s.in_len());
     let mut steps = Vec::new();
     let mwin: Vec<_> = (0..3u64)
         .map(|kd| maps.window(gpu, kd * per, (kd + 1) * per))
         .collect();
+    let key = KernelKey::CostPrep {
+        ocb: w.ocb,
+        xb: XB,
+        stride: s.stride,
+        uniform: uniform_blocks(gpu, f, w.ocb),
+    };
     for (kd, mw) in mwin.iter().enumerate() {
-        let p = PrepParams {
-            feat: f,
-            cout: s.cout,
-            hin: s.hin,
-            win: s.win,
-            hm,
-            wm,
-            kd: kd as u32,
-            cout4,
-            out_off: mw.elem_off.wrapping_sub((kd as u64 * per) as u32),
-            _p: [0; 3],
-        };
-        steps.push(gpu.step_grid(
-            KernelKey::CostPrep {
-                ocb: w.ocb,
-                xb: XB,
-                stride: s.stride,
-            },
-            &format!("{label}.prep[{kd}]"),
-            bytemuck::bytes_of(&p),
-            &[feat.bind(fw), BufRange::whole(&w.weight)],
-            &[maps.bind(*mw)],
-            [
-                (hm * wm.div_ceil(XB)).div_ceil(super::WG),
-                NSUB,
-                cout4 / (w.ocb / 4),
-            ],
-        )?);
+        for m in 0..NSUB {
+            for ob in 0..nob {
+                let p = PrepParams {
+                    feat: f,
+                    cout: s.cout,
+                    hin: s.hin,
+                    win: s.win,
+                    hm,
+                    wm,
+                    kd: kd as u32,
+                    m,
+                    out_off: mw.elem_off.wrapping_sub((kd as u64 * per) as u32),
+                    ob,
+                    _p: [0; 2],
+                };
+                steps.push(gpu.step_grid(
+                    key,
+                    &format!("{label}.prep[{kd}]"),
+                    bytemuck::bytes_of(&p),
+                    &[feat.bind(fw), w.block(gpu, f, kd as u32, m, ob, nob)],
+                    &[maps.bind(*mw)],
+                    [(hm * wm.div_ceil(XB)).div_ceil(super::WG), 1, 1],
+                )?);
+            }
+        }
     }
     let plane = s.cout as u64 * hout as u64 * wout as u64;
     let fits_slab = |z0: u32, nz: u32| {
@@ -269,18 +296,22 @@ mod uniform_tests {
             hm,
             wm,
             kd,
-            cout4,
+            m,
             out_off,
+            ob,
             _p
         });
-        check_uniform(
-            KernelKey::CostPrep {
-                ocb: 16,
-                xb: 2,
-                stride: 1,
-            },
-            prep,
-        );
+        for uniform in [false, true] {
+            check_uniform(
+                KernelKey::CostPrep {
+                    ocb: 16,
+                    xb: 2,
+                    stride: 1,
+                    uniform,
+                },
+                prep.clone(),
+            );
+        }
         let comb = crate::uniform_layout!(CombineParams {
             cout,
             dsrc,

@@ -44,9 +44,13 @@ pub struct PackedConv {
     pub ocb: u32,
 }
 
-/// A conv shape's (output channels, input channels, kernel taps).
+/// A conv shape's (output channels, input channels, kernel taps), and whether its kernel reads the
+/// weights in output-channel blocks ([`pack_blocks`]) instead of [`pack_weights`]'s one array.
 pub trait ConvShape {
     fn conv_dims(&self) -> (u32, u32, u32);
+    fn blocked(&self) -> bool {
+        false
+    }
 }
 
 impl PackedConv {
@@ -60,7 +64,52 @@ impl PackedConv {
         bias: &[f32],
     ) -> Result<Self> {
         let (cout, cin, taps) = s.conv_dims();
+        if s.blocked() {
+            return Self::pack_blocked(gpu, label, cout, cin, taps, weight, bias, ocb_for(cout));
+        }
         Self::pack(gpu, label, cout, cin, taps, weight, bias)
+    }
+
+    /// `weight` `[cout][cin][taps]` in output-channel blocks of `ocb` ([`pack_blocks`]), uploaded so
+    /// that each block binds as a uniform window where it fits one ([`PackedConv::block`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn pack_blocked(
+        gpu: &Gpu,
+        label: &str,
+        cout: u32,
+        cin: u32,
+        taps: u32,
+        weight: &[f32],
+        bias: &[f32],
+        ocb: u32,
+    ) -> Result<Self> {
+        assert!(ocb.is_multiple_of(4) && ocb > 0, "{label}: ocb {ocb}");
+        let (co, ci, t, ob) = (cout as usize, cin as usize, taps as usize, ocb as usize);
+        let mut w = pack_blocks(weight, co, ci, t, ob);
+        if fits_uniform(gpu, (ci * t * ob * 4) as u64) {
+            // the last block's window reaches 64 KiB past its start
+            w.resize(w.len() + UNIFORM_WINDOW as usize / 4, 0.0);
+        }
+        Ok(PackedConv {
+            weight: gpu.upload_weights(&format!("{label}.weight"), &w)?,
+            bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ob))?,
+            ocb,
+        })
+    }
+
+    /// The binding of output-channel block `ob` of weights packed by [`PackedConv::pack_blocked`]
+    /// for `cin` input channels and `taps` taps: a 64 KiB uniform window from its start where the
+    /// block fits one ([`fits_uniform`]; the returned flag), else a storage window of the block.
+    pub fn block(&self, gpu: &Gpu, cin: u32, taps: u32, ob: u32) -> (BufRange<'_>, bool) {
+        let len = (cin * taps * self.ocb) as u64 * 4;
+        let uniform = fits_uniform(gpu, len);
+        let stride = block_stride(cin as usize, taps as usize, self.ocb as usize) as u64 * 4;
+        let range = BufRange {
+            buffer: &self.weight,
+            offset: ob as u64 * stride,
+            size: if uniform { UNIFORM_WINDOW } else { len },
+        };
+        (range, uniform)
     }
 
     /// `weight` in PyTorch conv layout `[cout][cin][taps]`, `bias` `[cout]`.
@@ -113,6 +162,30 @@ pub fn pack_weights(w: &[f32], cout: usize, cin: usize, taps: usize, ocb: usize)
         for i in 0..cin {
             for t in 0..taps {
                 out[(i * taps + t) * cp + o] = w[(o * cin + i) * taps + t];
+            }
+        }
+    }
+    out
+}
+
+/// f32s between the starts of consecutive blocks of [`pack_blocks`]: one block's, rounded up to
+/// [`BLOCK_ALIGN`] bytes.
+pub fn block_stride(cin: usize, taps: usize, ocb: usize) -> usize {
+    let align = BLOCK_ALIGN as usize / 4;
+    (cin * taps * ocb).div_ceil(align) * align
+}
+
+/// Repacks conv weights `[Cout][Cin][taps]` into blocks of `ocb` output channels, block `b` holding
+/// `[Cin][taps][ocb]` (channels `b * ocb ..`, zero past `cout`) from f32 `b * block_stride`.
+pub fn pack_blocks(w: &[f32], cout: usize, cin: usize, taps: usize, ocb: usize) -> Vec<f32> {
+    assert_eq!(w.len(), cout * cin * taps, "weight size");
+    let stride = block_stride(cin, taps, ocb);
+    let mut out = vec![0.0f32; cout.div_ceil(ocb) * stride];
+    for o in 0..cout {
+        let base = (o / ocb) * stride + o % ocb;
+        for i in 0..cin {
+            for t in 0..taps {
+                out[base + (i * taps + t) * ocb] = w[(o * cin + i) * taps + t];
             }
         }
     }
@@ -187,6 +260,24 @@ pub fn pad_bias(b: &[f32], ocb: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pack_blocks_layout() {
+        // cout 5 in blocks of 4, cin 2, taps 3: block 1 holds channel 4 and zeros, 256-byte aligned
+        let w: Vec<f32> = (0..30).map(|x| x as f32 + 1.0).collect();
+        let p = pack_blocks(&w, 5, 2, 3, 4);
+        assert_eq!(block_stride(2, 3, 4), 64);
+        assert_eq!(p.len(), 128);
+        // w[o=2][i=1][t=0] at block 0, (1 * 3 + 0) * 4 + 2
+        assert_eq!(p[14], w[2 * 6 + 3]);
+        // w[o=4][i=0][t=2] at block 1, (0 * 3 + 2) * 4 + 0
+        assert_eq!(p[64 + 8], w[4 * 6 + 2]);
+        assert_eq!(p[64 + 9], 0.0);
+        assert_eq!(p[24..64].iter().filter(|v| **v != 0.0).count(), 0);
+        let mut all: Vec<f32> = p.iter().copied().filter(|v| *v != 0.0).collect();
+        all.sort_by(f32::total_cmp);
+        assert_eq!(all, w);
+    }
 
     #[test]
     fn pack_weights_layout() {

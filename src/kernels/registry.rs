@@ -66,6 +66,9 @@ pub enum KernelKey {
         io: Io,
         /// workgroup size ([`super::plane_wg`])
         wg: u32,
+        /// the weight block is bound as a uniform buffer ([`super::pack::fits_uniform`]), else as
+        /// storage
+        uniform: bool,
     },
     /// Stride-1 conv3d in the Winograd form ([`super::winograd`]), `ccv` as for `Conv3d`.
     Winograd3d {
@@ -119,6 +122,8 @@ pub enum KernelKey {
         ocb: u32,
         xb: u32,
         stride: u32,
+        /// the weight block is bound as a uniform buffer, else as storage
+        uniform: bool,
     },
     /// Per-(cell, channel) bin sums of a hierarchical CCVNorm layer.
     CcvHierPrep,
@@ -339,8 +344,11 @@ impl KernelKey {
                 ccv,
                 io,
                 wg,
+                uniform,
             } => {
-                let mut k = d(source::CONV3D, "main", "wrrww");
+                let (access, wdecl) = weight_binding(uniform);
+                let mut k = d(source::CONV3D, "main", access);
+                k.defines.push(("WDECL", wdecl.to_string()));
                 k.defines[0].1 = wg.to_string();
                 k.epilogue(ccv, 6, true);
                 io.defines(&mut k);
@@ -389,8 +397,15 @@ impl KernelKey {
                 k.defines.push(("NL", (xb + 1).to_string()));
                 k
             }
-            KernelKey::CostPrep { ocb, xb, stride } => {
-                let mut k = d(source::COST_PREP, "main", "wrw");
+            KernelKey::CostPrep {
+                ocb,
+                xb,
+                stride,
+                uniform,
+            } => {
+                let (access, wdecl) = weight_binding(uniform);
+                let mut k = d(source::COST_PREP, "main", &format!("{}w", &access[..2]));
+                k.defines.push(("WDECL", wdecl.to_string()));
                 k.defines.push(("OCB4", (ocb / 4).to_string()));
                 k.defines.push(("XB", xb.to_string()));
                 k.defines.push(("S", stride.to_string()));
@@ -522,6 +537,8 @@ mod tests {
                     // positions per D index of the products pass: F(2,3) or F(4,3)
                     ("QA", format!("{}", if xb % 2 == 0 { 16 } else { 36 })),
                     ("OCB", format!("{}", 4 * ocb4)),
+                    // the weights as a uniform window (odd xb) or as storage
+                    ("WDECL", weight_binding(xb % 2 == 1).1.to_string()),
                     ("NL", format!("{}", (xb - 1) * st + 3)),
                     ("COST", format!("{}", xb % 2)),
                     // F(4,3)'s transformed positions and outputs along D: 6 and 4, or 1 and 1 for
