@@ -29,14 +29,13 @@ struct Params {
     cin: u32, cout: u32, d: u32, h: u32,
     w: u32, t0: u32, nt: u32, flags: u32,       // flags: bit0 ReLU, bit1 skip add, bit2 ReLU after the add
     in_off: u32, out_off: u32, skip_off: u32, cout4: u32,
-    nw: u32, ntx: u32, nty: u32, bs: u32,       // nw: CCVNorm mask words; tiles along x and y; bs below
+    nw: u32, ntx: u32, nty: u32, _p: u32,       // nw: CCVNorm mask words; tiles along x and y
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 // [D][Cin][H][W], window from element in_off
 @group(0) @binding(1) var<storage, read_write> inp: array<{{TI}}>;
-// transformed weights (winograd::gemm_blocks): per (output-channel block, position q = a * 16 + b * 4 + c)
-// a block [Cin][OCB4] vec4<f32>, p.bs vec4s apart
+// [4][Cin][16][cout4] vec4<f32>: transformed weights U[a][ci][b*4+c][co], output channels padded to 4*OCB4
 @group(0) @binding(2) var<storage, read> wt: array<vec4<f32>>;
 // [cout padded] f32
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
@@ -95,7 +94,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
 
     //@unroll 8 {{OCB4}}
     var y$0_$1 = vec4<f32>(0.0);
-    let wstep = OCB4;
+    let wstep = 16u * p.cout4;
     for (var a = 0u; a < 4u; a++) {
         // row a of B^T along D: c0 * slice i0 + c1 * slice i1 (input slice i is z0 - 1 + i)
         var i0 = 0u; var i1 = 2u; var c0 = 1.0; var c1 = -1.0;
@@ -109,7 +108,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         if (zi1 < 0 || zi1 >= i32(p.d)) { c1 = 0.0; }
         var b0 = u32(clamp(zi0, 0, i32(p.d) - 1)) * p.cin * plane - p.in_off;
         var b1 = u32(clamp(zi1, 0, i32(p.d) - 1)) * p.cin * plane - p.in_off;
-        var wb = (ob * 64u + a * 16u) * p.bs;
+        var wb = a * p.cin * wstep + ob * OCB4;
         //@unroll 16 {{OCB4}}
         var m$0_$1 = vec4<f32>(0.0);
         for (var ci = 0u; ci < p.cin; ci++) {
@@ -133,7 +132,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
             //@unroll 4
             let v$0_3 = t$0_1 - t$0_3;
             //@unroll 4 4 {{OCB4}}
-            m[[$0*4+$1]]_$2 += wt[wb + [[$0*4+$1]]u * p.bs + $2u] * v$0_$1;
+            m[[$0*4+$1]]_$2 += wt[wb + [[$0*4+$1]]u * p.cout4 + $2u] * v$0_$1;
             b0 += plane;
             b1 += plane;
             wb += wstep;

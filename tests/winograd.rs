@@ -73,14 +73,11 @@ fn record_form(
 }
 
 /// Dispatches per slab of a form.
-/// Slabs of a layer's steps: one dispatch each in the one-pass form; in the three-pass form one
-/// input transform each (then the products, one dispatch per output-channel block and window of
-/// positions, and the output transform).
-fn slabs_of(form: u32, steps: &[ccvnorm::kernels::Step]) -> usize {
+fn passes(form: u32) -> usize {
     if form == winograd::FORM {
-        steps.len()
+        1
     } else {
-        steps.iter().filter(|s| s.label.contains(".in[")).count()
+        3
     }
 }
 
@@ -154,7 +151,7 @@ fn check(
     .unwrap();
     g.run(&steps).unwrap();
     let got = read_t(g, &ob, want.len(), half);
-    let slabs = slabs_of(form, &steps);
+    let slabs = steps.len() / passes(form);
     assert_close(
         &format!("winograd form {form} {s:?} f16 {half} ({slabs} slabs)"),
         &got,
@@ -427,14 +424,10 @@ fn winograd_plane_conv2d_odd_sizes_every_epilogue() {
     for (i, s) in shapes.into_iter().enumerate() {
         for (j, ep) in eps.into_iter().enumerate() {
             let seed = 100 + 10 * i as u64 + j as u64;
-            // per image: in the Winograd form the two transforms and one products dispatch per
-            // block of 16 output channels (all 36 positions in one window at these widths); in the
-            // direct form one dispatch per block
+            // three passes per image in the Winograd form, one dispatch per block of 16 output
+            // channels in the direct form
+            assert_eq!(check_conv2d_form(&g, conv2d::Form::Plane, seed, s, ep), 3);
             let blocks = s.cout.div_ceil(16) as usize;
-            assert_eq!(
-                check_conv2d_form(&g, conv2d::Form::Plane, seed, s, ep),
-                2 + blocks
-            );
             assert_eq!(
                 check_conv2d_form(&g, conv2d::Form::Direct, seed, s, ep),
                 blocks
@@ -757,26 +750,4 @@ fn model_in(form: Option<u32>, plane: bool) {
         .fold(0f32, f32::max);
     eprintln!("winograd model (form {form:?}, 2D Winograd {plane}): max abs error {max:e} px");
     assert_close("winograd model disparity", &got, &want, 1e-3, 0.0, 1e-5);
-}
-
-#[test]
-fn winograd_weights_in_uniform_windows_and_as_storage() {
-    // the products pass binds the transformed weights of one output-channel block and a window of
-    // positions per dispatch: 4096 / (cin * 4) positions per 64 KiB uniform window (4 at cin 256,
-    // so F(2,3)'s 64 positions in 16 windows), all positions in one storage window once one
-    // position's block (cin * 64 B) exceeds 64 KiB (cin 1025); every form against the reference
-    let g = gpu();
-    assert_eq!(winograd::gemm_positions_per_window(&g, 256, 64), (4, true));
-    assert_eq!(winograd::gemm_positions_per_window(&g, 1024, 64), (1, true));
-    assert_eq!(
-        winograd::gemm_positions_per_window(&g, 1025, 216),
-        (216, false)
-    );
-    check_both(&g, 60, shape(256, 20, 2, 3, 5), (true, true, false, false));
-    check_both(
-        &g,
-        61,
-        shape(1025, 5, 2, 2, 3),
-        (false, false, false, false),
-    );
 }

@@ -92,9 +92,6 @@ pub enum KernelKey {
         m: u32,
         /// workgroup size (a power of two up to [`super::WG`]: smaller for slabs of few tiles)
         wg: u32,
-        /// the weights are bound as a uniform window ([`super::winograd::gemm_positions_per_window`]),
-        /// else as storage
-        uniform: bool,
     },
     WinoOut {
         ccv: u32,
@@ -301,16 +298,8 @@ impl KernelKey {
                 }
                 k
             }
-            KernelKey::WinoGemm {
-                ocb,
-                tb,
-                m,
-                wg,
-                uniform,
-            } => {
-                let (access, wdecl) = weight_binding(uniform);
-                let mut k = d(source::WINO_GEMM, "main", &format!("w{}w", &access[1..2]));
-                k.defines.push(("WDECL", wdecl.to_string()));
+            KernelKey::WinoGemm { ocb, tb, m, wg } => {
+                let mut k = d(source::WINO_GEMM, "main", "wrw");
                 k.defines[0].1 = wg.to_string();
                 k.defines.push(("QA", ((m + 2) * (m + 2)).to_string()));
                 k.defines.push(("OCB4", (ocb / 4).to_string()));

@@ -142,65 +142,11 @@ fn transform_axes<const N: usize>(
     out
 }
 
-/// vec4s between the starts of consecutive (channel block, position) blocks of [`gemm_blocks`]: one
-/// block's `cin * OCB / 4`, rounded up to [`super::pack::BLOCK_ALIGN`] bytes.
-pub fn gemm_block_vec4s(cin: u32) -> u32 {
-    super::pack::block_stride(cin as usize, 1, OCB as usize) as u32 / 4
-}
-
-/// Transformed positions per uniform window of the products pass (all of them where one position's
-/// block does not fit a window: then the weights are bound as storage).
-pub fn gemm_positions_per_window(gpu: &Gpu, cin: u32, nq: u32) -> (u32, bool) {
-    let bs = gemm_block_vec4s(cin) as u64 * 16;
-    if super::pack::fits_uniform(gpu, bs) {
-        (((super::pack::UNIFORM_WINDOW / bs) as u32).min(nq), true)
-    } else {
-        (nq, false)
-    }
-}
-
-/// Reblocks transformed weights from [`transform_weights`]' layout `[a][cin][qa][coutp]` (position
-/// q = a * qa + r) into one block per (output-channel block of [`OCB`], position q), in that order,
-/// each `[cin][OCB]` and [`gemm_block_vec4s`] vec4s apart, so that the positions a dispatch of the
-/// products pass reads are one window.
-pub fn gemm_blocks(u: &[f32], (na, qa): (usize, usize), cin: usize) -> Vec<f32> {
-    let ocb = OCB as usize;
-    let coutp = u.len() / (na * qa * cin);
-    assert_eq!(u.len(), na * qa * cin * coutp, "transformed weight size");
-    let nq = na * qa;
-    let bs = gemm_block_vec4s(cin as u32) as usize * 4;
-    let mut out = vec![0.0f32; coutp / ocb * nq * bs];
-    for ob in 0..coutp / ocb {
-        for q in 0..nq {
-            let (a, r) = (q / qa, q % qa);
-            let dst = (ob * nq + q) * bs;
-            for ci in 0..cin {
-                let src = ((a * cin + ci) * qa + r) * coutp + ob * ocb;
-                out[dst + ci * ocb..][..ocb].copy_from_slice(&u[src..src + ocb]);
-            }
-        }
-    }
-    out
-}
-
-/// Uploads weights transformed by [`transform_weights`] or [`transform_weights4`] (`[na][cin][qa]
-/// [coutp]`), reblocked by [`gemm_blocks`] (with room for the last block's uniform window where
-/// blocks are bound as uniform windows), and the bias (padded to [`OCB`]);
-/// [`super::winograd_split::Tile::upload`] transforms and uploads in one step.
-pub fn upload_transformed(
-    gpu: &Gpu,
-    label: &str,
-    u: &[f32],
-    shape: (usize, usize),
-    cin: usize,
-    bias: &[f32],
-) -> Result<PackedConv> {
-    let mut b = gemm_blocks(u, shape, cin);
-    if gemm_positions_per_window(gpu, cin as u32, 1).1 {
-        b.resize(b.len() + super::pack::UNIFORM_WINDOW as usize / 4, 0.0);
-    }
+/// Uploads weights transformed by [`transform_weights`] or [`transform_weights4`], and the bias
+/// (padded to [`OCB`]); [`super::winograd_split::Tile::upload`] transforms and uploads in one step.
+pub fn upload_transformed(gpu: &Gpu, label: &str, u: &[f32], bias: &[f32]) -> Result<PackedConv> {
     Ok(PackedConv {
-        weight: gpu.upload_weights(&format!("{label}.winograd"), &b)?,
+        weight: gpu.upload(&format!("{label}.winograd"), u)?,
         bias: gpu.upload(
             &format!("{label}.winograd.bias"),
             &super::pad_bias(bias, OCB as usize),
@@ -227,7 +173,7 @@ struct Params {
     nw: u32,
     ntx: u32,
     nty: u32,
-    bs: u32,
+    _p: u32,
 }
 
 /// Records the dispatches of one stride-1 conv3d in the Winograd form:
@@ -302,7 +248,7 @@ pub fn record(
             nw: super::ccvnorm::Fused::words(ccv),
             ntx,
             nty,
-            bs: gemm_block_vec4s(s.cin),
+            _p: 0,
         };
         steps.push(gpu.step_grid(
             key,
@@ -394,7 +340,7 @@ mod tests {
             nw,
             ntx,
             nty,
-            bs
+            _p
         });
         for ccv in [0, 1] {
             let key = KernelKey::Winograd3d {

@@ -91,11 +91,6 @@ impl Tile {
         bias: &[f32],
     ) -> Result<PackedConv> {
         let (cout, cin, ocb) = (cout as usize, cin as usize, super::winograd::OCB as usize);
-        let shape = match self {
-            Tile::F2 => (4, 16),
-            Tile::F4 => (6, 36),
-            Tile::F4Plane => (1, 36),
-        };
         let (u, label) = match self {
             Tile::F2 => (
                 super::winograd::transform_weights(weight, cout, cin, ocb),
@@ -110,7 +105,7 @@ impl Tile {
                 format!("{label}.f4plane"),
             ),
         };
-        super::winograd::upload_transformed(gpu, &label, &u, shape, cin, bias)
+        super::winograd::upload_transformed(gpu, &label, &u, bias)
     }
 }
 
@@ -146,10 +141,6 @@ struct GemmParams {
     cout4: u32,
     ntile: u32,
     ntp: u32,
-    q0: u32,
-    ob: u32,
-    bs: u32,
-    _p: u32,
 }
 
 #[repr(C)]
@@ -342,14 +333,9 @@ pub fn record(
     );
     // weights transformed for another tile would be read out of place: their sizes differ
     let coutp = s.cout.div_ceil(w.ocb) * w.ocb;
-    let blocks = (coutp / w.ocb * tile.positions()) as u64
-        * super::winograd::gemm_block_vec4s(s.cin) as u64
-        * 16;
-    let pad = super::winograd::gemm_positions_per_window(gpu, s.cin, 1).1 as u64
-        * super::pack::UNIFORM_WINDOW;
     assert_eq!(
         w.weight.size(),
-        blocks + pad,
+        tile.positions() as u64 * s.cin as u64 * coutp as u64 * 4,
         "{label}: weights not transformed for {tile:?}"
     );
     let plan = slab_plan(gpu, label, s, tile, w.ocb, (input.elem, out.elem))?;
@@ -392,7 +378,6 @@ pub fn record(
                 tb: TB,
                 m: tile.m(),
                 wg: gemm_wg(plan.most),
-                uniform: super::winograd::gemm_positions_per_window(gpu, s.cin, 1).1,
             },
             KernelKey::WinoOut {
                 ccv: super::ccvnorm::Fused::key(ccv),
@@ -431,9 +416,8 @@ struct Layer<'a> {
 }
 
 impl Layer<'_> {
-    /// The dispatches of slab `t` (tile rows `r0 .. r0 + nr`): the input transform, the products
-    /// (one dispatch per output-channel block and window of positions), the output transform.
-    fn slab(&self, t: usize, r0: u32, nr: u32) -> Result<Vec<Step>> {
+    /// The three dispatches of slab `t`: tile rows `r0 .. r0 + nr`.
+    fn slab(&self, t: usize, r0: u32, nr: u32) -> Result<[Step; 3]> {
         let (gpu, s, label) = (self.gpu, self.s, self.label);
         let m = self.tile.m();
         let (ntx, nty) = (s.win.div_ceil(m), s.hin.div_ceil(m));
@@ -473,6 +457,12 @@ impl Layer<'_> {
             ntp,
             _p: [0; 2],
         };
+        let pgemm = GemmParams {
+            cin: s.cin,
+            cout4,
+            ntile,
+            ntp,
+        };
         let pout = OutParams {
             cout: s.cout,
             coutp: 4 * cout4,
@@ -495,59 +485,36 @@ impl Layer<'_> {
         let KernelKey::WinoGemm { wg, .. } = kgemm else {
             unreachable!("the products pass")
         };
-        let mut steps = vec![gpu.step_grid(
-            kin,
-            &format!("{label}.in[{t}]"),
-            bytemuck::bytes_of(&pin),
-            &reads[..1],
-            &[vr],
-            [ntile.div_ceil(super::WG), s.cin, 1],
-        )?];
-        // the products: weights of one output-channel block and a window of positions per dispatch
-        let nq = self.tile.positions();
-        let (per, uniform) = super::winograd::gemm_positions_per_window(gpu, s.cin, nq);
-        let bs = super::winograd::gemm_block_vec4s(s.cin) as u64 * 16;
-        for ob in 0..cout4 / (OCB / 4) {
-            for q0 in (0..nq).step_by(per as usize) {
-                let nqw = per.min(nq - q0);
-                let pgemm = GemmParams {
-                    cin: s.cin,
-                    cout4,
-                    ntile,
-                    ntp,
-                    q0,
-                    ob,
-                    bs: (bs / 16) as u32,
-                    _p: 0,
-                };
-                let weights = BufRange {
-                    buffer: &self.w.weight,
-                    offset: (ob * nq + q0) as u64 * bs,
-                    size: if uniform {
-                        super::pack::UNIFORM_WINDOW
-                    } else {
-                        nqw as u64 * bs
-                    },
-                };
-                steps.push(gpu.step_grid(
-                    kgemm,
-                    &format!("{label}.gemm[{t}]"),
-                    bytemuck::bytes_of(&pgemm),
-                    &[vr, weights],
-                    &[mr],
-                    [ntile.div_ceil(wg * TB), 1, nqw],
-                )?);
-            }
-        }
-        steps.push(gpu.step_grid(
-            kout,
-            &format!("{label}.out[{t}]"),
-            bytemuck::bytes_of(&pout),
-            &[mr, reads[2], reads[3]],
-            &slab.writes(self.ccv),
-            [ntile.div_ceil(super::WG), s.cout, 1],
-        )?);
-        Ok(steps)
+        Ok([
+            gpu.step_grid(
+                kin,
+                &format!("{label}.in[{t}]"),
+                bytemuck::bytes_of(&pin),
+                &reads[..1],
+                &[vr],
+                [ntile.div_ceil(super::WG), s.cin, 1],
+            )?,
+            gpu.step_grid(
+                kgemm,
+                &format!("{label}.gemm[{t}]"),
+                bytemuck::bytes_of(&pgemm),
+                &[vr, reads[1]],
+                &[mr],
+                [
+                    ntile.div_ceil(wg * TB),
+                    cout4 / (OCB / 4),
+                    self.tile.positions(),
+                ],
+            )?,
+            gpu.step_grid(
+                kout,
+                &format!("{label}.out[{t}]"),
+                bytemuck::bytes_of(&pout),
+                &[mr, reads[2], reads[3]],
+                &slab.writes(self.ccv),
+                [ntile.div_ceil(super::WG), s.cout, 1],
+            )?,
+        ])
     }
 }
 
@@ -583,17 +550,12 @@ mod uniform_tests {
                     tb: TB,
                     m,
                     wg: 8,
-                    uniform: m == 4,
                 },
                 crate::uniform_layout!(GemmParams {
                     cin,
                     cout4,
                     ntile,
-                    ntp,
-                    q0,
-                    ob,
-                    bs,
-                    _p
+                    ntp
                 }),
             );
             check_uniform(
