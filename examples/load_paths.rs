@@ -1,5 +1,6 @@
 //! How fast each way of reading a tensor is on this adapter: storage-buffer loads (f32 and vec4, per-lane
-//! and workgroup-uniform addresses) against texture loads (r32float and rgba32float), in the access pattern
+//! and workgroup-uniform addresses), uniform-buffer loads (vec4 from a 64 KiB binding, per-lane and
+//! uniform; index wrapped) and texture loads (r32float and rgba32float), in the access pattern
 //! of the register-blocked convs (lane i reads a window of 256 consecutive floats starting at 8 i).
 //! Prints the floats loaded per second of each. `cargo run --release --example load_paths`.
 use ccvnorm::gpu::{DeviceChoice, Gpu, GpuOptions};
@@ -29,6 +30,8 @@ fn main() -> anyhow::Result<()> {
     };
     let src = storage(n * 4, wgpu::BufferUsages::STORAGE);
     let src4 = storage(n * 4, wgpu::BufferUsages::STORAGE);
+    // 64 KiB, the largest uniform binding WebGPU guarantees (the engine binds its weights so)
+    let ubo = storage(65536, wgpu::BufferUsages::UNIFORM);
     let dst = storage(n / 8 * 4 * 4, wgpu::BufferUsages::STORAGE);
     let tex = |fmt| {
         dev.create_texture(&wgpu::TextureDescriptor {
@@ -51,7 +54,7 @@ fn main() -> anyhow::Result<()> {
     let t4 = tex(wgpu::TextureFormat::Rgba32Float);
     let head = "@group(0) @binding(1) var<storage, read_write> dst: array<f32>;\n";
     // (name, source binding declaration, load expression of float index i, floats per load, lane-divergent)
-    let cases: [(&str, &str, &str, u32, bool); 6] = [
+    let cases: [(&str, &str, &str, u32, bool); 8] = [
         (
             "storage f32, per-lane address",
             "@group(0) @binding(0) var<storage, read> s: array<f32>;",
@@ -70,6 +73,20 @@ fn main() -> anyhow::Result<()> {
             "storage vec4, uniform address",
             "@group(0) @binding(0) var<storage, read> s: array<vec4<f32>>;",
             "dot(s[i / 4u], vec4(1.0))",
+            4,
+            false,
+        ),
+        (
+            "uniform buffer vec4, per-lane",
+            "@group(0) @binding(0) var<uniform> s: array<vec4<f32>, 4096>;",
+            "dot(s[(i / 4u) % 4096u], vec4(1.0))",
+            4,
+            true,
+        ),
+        (
+            "uniform buffer vec4, uniform",
+            "@group(0) @binding(0) var<uniform> s: array<vec4<f32>, 4096>;",
+            "dot(s[(i / 4u) % 4096u], vec4(1.0))",
             4,
             false,
         ),
@@ -121,7 +138,9 @@ fn main() -> anyhow::Result<()> {
             compilation_options: Default::default(),
             cache: None,
         });
-        let s0 = if name.starts_with("texture") {
+        let s0 = if name.starts_with("uniform") {
+            ubo.as_entire_binding()
+        } else if name.starts_with("texture") {
             wgpu::BindingResource::TextureView(if per_load == 1 { &t1 } else { &t4 })
         } else if per_load == 1 {
             src.as_entire_binding()
