@@ -19,8 +19,8 @@ const XB: u32 = {{XB}}u;
 struct Params {
     cin: u32, cout: u32, din: u32, hin: u32,
     win: u32, dout: u32, hout: u32, wout: u32,
-    z0: u32, nz: u32, flags: u32, in_off: u32,      // flags: bit0 ReLU; z0 even, nz even
-    out_off: u32, skip_off: u32, cout4: u32, nw: u32,  // nw: unused (no CCVNorm here), the Params of deconv3d.rs
+    z0: u32, ob: u32, flags: u32, in_off: u32,      // flags: bit0 ReLU; z0 even (the slab's slice count: the grid)
+    out_off: u32, skip_off: u32, cls: u32, nw: u32, // ob, skip_off, cls, nw: unused here (the Params of deconv3d.rs)
 }
 
 @group(0) @binding(0) var<uniform> p: Params;

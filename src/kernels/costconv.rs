@@ -88,13 +88,10 @@ impl CostWeights {
         weight: &[f32],
         bias: &[f32],
     ) -> Result<Self> {
-        let (mut w, ocb) = pack(cout, feat, weight);
-        if uniform_blocks(gpu, feat, ocb) {
-            // the last block's window reaches 64 KiB past its start
-            w.resize(w.len() + super::pack::UNIFORM_WINDOW as usize / 4, 0.0);
-        }
+        let (w, ocb) = pack(cout, feat, weight);
+        let uniform = uniform_blocks(gpu, feat, ocb);
         Ok(CostWeights {
-            weight: gpu.upload_weights(&format!("{label}.prep"), &w)?,
+            weight: super::pack::upload_windowed(gpu, &format!("{label}.prep"), w, uniform)?,
             bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ocb as usize))?,
             ocb,
         })
@@ -105,15 +102,12 @@ impl CostWeights {
     fn block(&self, gpu: &Kernels, feat: u32, kd: u32, m: u32, ob: u32, nob: u32) -> BufRange<'_> {
         let len = feat as u64 * 9 * self.ocb as u64 * 4;
         let stride = super::pack::block_stride(feat as usize, 9, self.ocb as usize) as u64 * 4;
-        BufRange {
-            buffer: &self.weight,
-            offset: ((kd * NSUB + m) * nob + ob) as u64 * stride,
-            size: if uniform_blocks(gpu, feat, self.ocb) {
-                super::pack::UNIFORM_WINDOW
-            } else {
-                len
-            },
-        }
+        super::pack::weight_window(
+            &self.weight,
+            ((kd * NSUB + m) * nob + ob) as u64 * stride,
+            len,
+            uniform_blocks(gpu, feat, self.ocb),
+        )
     }
 }
 

@@ -2,7 +2,7 @@
 //! skip add. Tiled along the output D so that every binding fits the storage-binding limit.
 
 use super::conv3d::Epilogue;
-use super::pack::{fits_uniform, ConvSlab, BLOCK_ALIGN, UNIFORM_WINDOW};
+use super::pack::{fits_uniform, upload_windowed, weight_window, ConvSlab, BLOCK_ALIGN};
 use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, Step, TRef};
 use crate::error::Result;
 use crate::gpu::BufRange;
@@ -72,11 +72,8 @@ pub fn upload_blocked(
                 t[((i / 4) * 27 + k) * 4 + i % 4] = weight[i * 27 + k];
             }
         }
-        if c1_uniform(gpu, s.cin) {
-            t.resize(UNIFORM_WINDOW as usize / 4, 0.0);
-        }
         return Ok(DeconvWeights {
-            weight: gpu.upload_weights(&format!("{label}.weight"), &t)?,
+            weight: upload_windowed(gpu, &format!("{label}.weight"), t, c1_uniform(gpu, s.cin))?,
             bias: gpu.upload(&format!("{label}.bias"), bias)?,
             ocb: 1,
         });
@@ -101,13 +98,14 @@ pub fn upload_blocked(
         }
         _ => super::ocb_for(s.cout),
     };
-    let mut packed = pack_class_blocks(&t, s.cout as usize, s.cin as usize, ocb as usize);
-    if uniform_weights(gpu, s.cin, ocb) {
-        // every block is bound as a whole uniform window from its start
-        packed.resize(packed.len() + UNIFORM_WINDOW as usize / 4, 0.0);
-    }
+    let packed = pack_class_blocks(&t, s.cout as usize, s.cin as usize, ocb as usize);
     Ok(DeconvWeights {
-        weight: gpu.upload_weights(&format!("{label}.weight"), &packed)?,
+        weight: upload_windowed(
+            gpu,
+            &format!("{label}.weight"),
+            packed,
+            uniform_weights(gpu, s.cin, ocb),
+        )?,
         bias: gpu.upload(
             &format!("{label}.bias"),
             &super::pack::pad_bias(bias, ocb as usize),
@@ -206,31 +204,11 @@ pub fn tune_key(s: &Deconv3dShape, ocb: u32, io: super::Io) -> super::TuneKey {
 
 pub use super::tune::{deconv3d_row_block as row_block, XB_C1};
 
+/// The uniform of `shaders/deconv3d.wgsl` (one parity class of one channel block per dispatch) and of
+/// `shaders/deconv3d_c1.wgsl` (which leaves `ob`, `skip_off`, `cls` and `nw` unused).
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
-    cin: u32,
-    cout: u32,
-    din: u32,
-    hin: u32,
-    win: u32,
-    dout: u32,
-    hout: u32,
-    wout: u32,
-    z0: u32,
-    nz: u32,
-    flags: u32,
-    in_off: u32,
-    out_off: u32,
-    skip_off: u32,
-    cout4: u32,
-    nw: u32,
-}
-
-/// The uniform of `shaders/deconv3d.wgsl` (one parity class of one channel block per dispatch).
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ClassParams {
     cin: u32,
     cout: u32,
     din: u32,
@@ -314,18 +292,8 @@ pub fn record(
             if zf >= z0 + nz {
                 continue;
             }
-            let offset = start as u64 * 4;
-            let size = if uniform {
-                UNIFORM_WINDOW
-            } else {
-                len as u64 * 4
-            };
-            reads[1] = BufRange {
-                buffer: &w.weight,
-                offset,
-                size,
-            };
-            let p = ClassParams {
+            reads[1] = weight_window(&w.weight, start as u64 * 4, len as u64 * 4, uniform);
+            let p = Params {
                 cin: s.cin,
                 cout: s.cout,
                 din: s.din,
@@ -435,15 +403,7 @@ fn record_c1(
     let io = super::Io::of(&input, &out);
     let xb = gpu.row_block(&tune_key(s, w.ocb, io));
     let uniform = c1_uniform(gpu, s.cin);
-    let weights = BufRange {
-        buffer: &w.weight,
-        offset: 0,
-        size: if uniform {
-            UNIFORM_WINDOW
-        } else {
-            w.weight.size()
-        },
-    };
+    let weights = weight_window(&w.weight, 0, w.weight.size(), uniform);
     let mut steps = Vec::new();
     for (t, &(z0, nz)) in tiles.iter().enumerate() {
         let ow = out.window(gpu, z0 as u64 * out_plane, (z0 + nz) as u64 * out_plane);
@@ -459,12 +419,12 @@ fn record_c1(
             hout,
             wout,
             z0,
-            nz,
+            ob: 0,
             flags: relu as u32,
             in_off: iw.elem_off,
             out_off: ow.elem_off,
             skip_off: 0,
-            cout4: 0,
+            cls: 0,
             nw: 0,
         };
         steps.push(gpu.step_grid(
@@ -488,36 +448,6 @@ mod uniform_tests {
         use crate::kernels::registry::check_uniform;
         use crate::kernels::{Io, KernelKey};
         let io = Io::default();
-        for uniform in [false, true] {
-            check_uniform(
-                KernelKey::Deconv3d {
-                    ocb: 16,
-                    xb: 2,
-                    ccv: 0,
-                    io,
-                    wg: 64,
-                    uniform,
-                },
-                crate::uniform_layout!(ClassParams {
-                    cin,
-                    cout,
-                    din,
-                    hin,
-                    win,
-                    dout,
-                    hout,
-                    wout,
-                    z0,
-                    ob,
-                    flags,
-                    in_off,
-                    out_off,
-                    skip_off,
-                    cls,
-                    nw
-                }),
-            );
-        }
         let p = crate::uniform_layout!(Params {
             cin,
             cout,
@@ -528,15 +458,24 @@ mod uniform_tests {
             hout,
             wout,
             z0,
-            nz,
+            ob,
             flags,
             in_off,
             out_off,
             skip_off,
-            cout4,
+            cls,
             nw
         });
         for uniform in [false, true] {
+            let key = KernelKey::Deconv3d {
+                ocb: 16,
+                xb: 2,
+                ccv: 0,
+                io,
+                wg: 64,
+                uniform,
+            };
+            check_uniform(key, p.clone());
             check_uniform(KernelKey::Deconv3dC1 { xb: 2, io, uniform }, p.clone());
         }
     }

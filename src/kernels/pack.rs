@@ -27,6 +27,31 @@ pub fn fits_uniform(gpu: &Gpu, bytes: u64) -> bool {
         && bytes <= UNIFORM_WINDOW
 }
 
+/// Uploads packed weights that kernels bind in windows ([`weight_window`]); where the windows are
+/// uniform, one window's worth of zeros is appended, so that the window from the last block's start
+/// stays inside the buffer.
+pub fn upload_windowed(
+    gpu: &Gpu,
+    label: &str,
+    mut w: Vec<f32>,
+    uniform: bool,
+) -> Result<wgpu::Buffer> {
+    if uniform {
+        w.resize(w.len() + UNIFORM_WINDOW as usize / 4, 0.0);
+    }
+    gpu.upload_weights(label, &w)
+}
+
+/// The binding of a weight block of `len` bytes at byte `offset` of a buffer from
+/// [`upload_windowed`]: a 64 KiB uniform window from its start, or the block itself as storage.
+pub fn weight_window(buffer: &wgpu::Buffer, offset: u64, len: u64, uniform: bool) -> BufRange<'_> {
+    BufRange {
+        buffer,
+        offset,
+        size: if uniform { UNIFORM_WINDOW } else { len },
+    }
+}
+
 /// Output-channel block for a layer width: 4 for tiny layers (l37), else [`OCB`].
 pub fn ocb_for(cout: u32) -> u32 {
     if cout <= 4 {
@@ -85,13 +110,10 @@ impl PackedConv {
     ) -> Result<Self> {
         assert!(ocb.is_multiple_of(4) && ocb > 0, "{label}: ocb {ocb}");
         let (co, ci, t, ob) = (cout as usize, cin as usize, taps as usize, ocb as usize);
-        let mut w = pack_blocks(weight, co, ci, t, ob);
-        if fits_uniform(gpu, (ci * t * ob * 4) as u64) {
-            // the last block's window reaches 64 KiB past its start
-            w.resize(w.len() + UNIFORM_WINDOW as usize / 4, 0.0);
-        }
+        let w = pack_blocks(weight, co, ci, t, ob);
+        let uniform = fits_uniform(gpu, (ci * t * ob * 4) as u64);
         Ok(PackedConv {
-            weight: gpu.upload_weights(&format!("{label}.weight"), &w)?,
+            weight: upload_windowed(gpu, &format!("{label}.weight"), w, uniform)?,
             bias: gpu.upload(&format!("{label}.bias"), &pad_bias(bias, ob))?,
             ocb,
         })
@@ -104,12 +126,10 @@ impl PackedConv {
         let len = (cin * taps * self.ocb) as u64 * 4;
         let uniform = fits_uniform(gpu, len);
         let stride = block_stride(cin as usize, taps as usize, self.ocb as usize) as u64 * 4;
-        let range = BufRange {
-            buffer: &self.weight,
-            offset: ob as u64 * stride,
-            size: if uniform { UNIFORM_WINDOW } else { len },
-        };
-        (range, uniform)
+        (
+            weight_window(&self.weight, ob as u64 * stride, len, uniform),
+            uniform,
+        )
     }
 
     /// `weight` in PyTorch conv layout `[cout][cin][taps]`, `bias` `[cout]`.
