@@ -1,4 +1,4 @@
-"""Checks: training cost volume == reference cost volume; training forward (eval mode) == reference forward."""
+"""Checks: training cost volume == reference cost volume; factored l19 / l21 == 3D conv of it; training forward (eval mode) == reference forward."""
 import os
 import sys
 
@@ -6,12 +6,27 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import factored as FC  # noqa: E402
 import trainable as T  # noqa: E402
 
 R = T.R
 torch.manual_seed(0)
 fl, fr = torch.randn(1, 8, 4, 40), torch.randn(1, 8, 4, 40)
 assert torch.equal(T.cost_volume(fl, fr, 48), R.build_cost_volume(fl, fr, 48))
+# l19 / l21 from the 2D features (factored.py) == the 3D convolution of the reference volume, values and gradients,
+# in float64: both strides, odd sizes, D above w, D = 1
+for (C, co, h, w, D, s) in [(3, 5, 7, 11, 6, 1), (3, 5, 7, 11, 6, 2), (4, 6, 9, 13, 7, 1), (4, 6, 8, 12, 7, 2),
+                            (2, 3, 5, 4, 9, 1), (2, 3, 5, 4, 9, 2), (8, 4, 16, 40, 48, 1), (5, 3, 6, 9, 1, 2)]:
+    a = torch.randn(1, C, h, w, dtype=torch.float64, requires_grad=True)
+    b = torch.randn(1, C, h, w, dtype=torch.float64, requires_grad=True)
+    conv = torch.nn.Conv3d(2 * C, co, 3, s, 1).double()
+    ref = conv(R.build_cost_volume(a, b, D))
+    got = FC.conv_factored(conv, FC.Cost(a, b, D))
+    assert got.shape == ref.shape and (got - ref).abs().max() < 1e-12, (C, co, h, w, D, s)
+    g = torch.randn_like(ref)
+    for x, y in zip(torch.autograd.grad((ref * g).sum(), [a, b, conv.weight, conv.bias]),
+                    torch.autograd.grad((got * g).sum(), [a, b, conv.weight, conv.bias])):
+        assert (x - y).abs().max() < 1e-10 * max(1.0, x.abs().max().item()), (C, co, h, w, D, s)
 for variant in ("categorical_hier", "gcnet"):
     m = T.build(variant, dict(F=8, c1=8, c2=16, c3=16, maxdisp=192))
     for mod in m.modules():  # non-trivial running stats
@@ -21,11 +36,20 @@ for variant in ("categorical_hier", "gcnet"):
     m.eval()
     l, r = torch.rand(1, 3, 64, 128), torch.rand(1, 3, 64, 128)
     sd = (torch.rand(1, 1, 64, 128) < 0.05) * torch.rand(1, 1, 64, 128) * 150
-    with torch.no_grad():
-        a = T.forward_train(m, l, r, sd, sd)
+    # float64: the training forward (factored l19 / l21) equals the reference; float32: both round, by about as much
+    m.double()
     b = R.forward(m, l, r, sd, sd)
-    print(variant, "max |diff| %.2e" % (a - b).abs().max().item())
-    assert (a - b).abs().max() < 1e-4
+    with torch.no_grad():
+        a = T.forward_train(m, l.double(), r.double(), sd.double(), sd.double())
+    assert a.dtype == b.dtype == torch.float64
+    print(variant, "float64 max |diff| %.2e" % (a - b).abs().max().item())
+    assert (a - b).abs().max() < 1e-9
+    m.float()
+    with torch.no_grad():
+        a32 = T.forward_train(m, l, r, sd, sd)
+    e_train, e_ref = ((x.double() - b).abs().max().item() for x in (a32, R.forward(m, l, r, sd, sd)))
+    print(variant, "float32 against float64: training forward %.2e, reference %.2e" % (e_train, e_ref))
+    assert e_train < 1e-2 and e_train < 1.5 * e_ref + 1e-5
 
 # LiDAR-free areas: the same frame otherwise, a subset of its points, removed from both views consistently
 from synth import area_holes, make_frame  # noqa: E402

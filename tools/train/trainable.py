@@ -20,6 +20,8 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tools" / "reference"))
 import ccvnorm_ref as R  # noqa: E402
 
+import factored as FC  # noqa: E402
+
 MOMENTUM = 0.1
 
 _soft_argmin_ref = R.soft_argmin
@@ -27,13 +29,14 @@ _soft_argmin_ref = R.soft_argmin
 
 def _soft_argmin_fp32(cost37):
     """The reference soft-argmin, always in float32: under bf16 autocast its sum over 192 levels would round the
-    disparity to 0.5-1 px. Value-identical in float32 runs."""
+    disparity to 0.5-1 px. Value-identical in float32 runs; float64 stays float64."""
     with torch.autocast(cost37.device.type, enabled=False):
-        return _soft_argmin_ref(cost37.float())
+        return _soft_argmin_ref(cost37 if cost37.dtype == torch.float64 else cost37.float())
 
 
 R.soft_argmin = _soft_argmin_fp32
 CL = False  # channels_last_3d cost volume (faster mkldnn 3D convs on CPU)
+FACTORED = True  # l19 / l21 from the 2D features without the 5D volume (factored.py)
 
 
 def _bn_forward(self, x):
@@ -82,6 +85,7 @@ def build(variant, widths, seed=0):
     m = R.build_model(variant, **widths)
     net_init(m)
     make_trainable(m)
+    FC.make_factored(m)
     return m
 
 
@@ -107,7 +111,8 @@ def forward_train(model: R.CCVNormRef, left_rgb, right_rgb, left_sd, right_sd):
         xl, xr = left_rgb, right_rgb
     fl = model.layer2d(xl)
     fr = model.layer2d(xr)
-    cost = cost_volume(fl, fr, model.D)
+    # l19 and l21 read the volume in factored form (factored.py); cost_volume(fl, fr, model.D) is the same input
+    cost = FC.Cost(fl, fr, model.D, CL) if FACTORED else cost_volume(fl, fr, model.D)
     if model.variant in ("categorical_hier", "categorical"):
         cond = R.categorical_condition_maps(left_sd, model.maxdisp)
     elif model.variant == "continuous":
