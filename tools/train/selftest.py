@@ -1,4 +1,4 @@
-"""Checks: training cost volume == reference cost volume; factored l19 / l21 == 3D conv of it; training forward (eval mode) == reference forward."""
+"""Checks: training cost volume == reference cost volume; factored l19 / l21 == 3D conv of it; small convs via oneDNN == PyTorch's; training forward (eval mode) == reference forward."""
 import os
 import sys
 
@@ -7,6 +7,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import factored as FC  # noqa: E402
+import smallconv as SC  # noqa: E402
 import trainable as T  # noqa: E402
 
 R = T.R
@@ -27,6 +28,24 @@ for (C, co, h, w, D, s) in [(3, 5, 7, 11, 6, 1), (3, 5, 7, 11, 6, 2), (4, 6, 9, 
     for x, y in zip(torch.autograd.grad((ref * g).sum(), [a, b, conv.weight, conv.bias]),
                     torch.autograd.grad((got * g).sum(), [a, b, conv.weight, conv.bias])):
         assert (x - y).abs().max() < 1e-10 * max(1.0, x.abs().max().item()), (C, co, h, w, D, s)
+# small stride-1 convolutions through oneDNN (smallconv.py): the weight gradient in float64 exactly, the Function
+# against PyTorch's own path in float32 (values and the three gradients)
+for shape, co in [((1, 5, 3, 4, 7), 6), ((1, 32, 24, 16, 32), 32), ((1, 9, 7, 9, 5), 3)]:
+    x = torch.randn(*shape, dtype=torch.float64)
+    gy = torch.randn(1, co, *shape[2:], dtype=torch.float64)
+    w = torch.randn(co, shape[1], 3, 3, 3, dtype=torch.float64)
+    ref = torch.ops.aten.convolution_backward(gy, x, w, [co], [1] * 3, [1] * 3, [1] * 3, False, [0] * 3, 1,
+                                              [False, True, False])[1]
+    assert (SC.weight_grad(gy, x) - ref).abs().max() < 1e-12 * ref.abs().max(), shape
+    conv = torch.nn.Conv3d(shape[1], co, 3, 1, 1).to(memory_format=torch.channels_last_3d)
+    x = x.float().requires_grad_()
+    want = SC.applies(conv, x)
+    assert want == (shape[1] * shape[2] * shape[3] >= SC.MIN), shape
+    got, ref = SC.conv(conv, x), conv._conv_forward(x, conv.weight, conv.bias)
+    g = gy.float()
+    for p, q in zip((got,) + torch.autograd.grad((got * g).sum(), [x, conv.weight, conv.bias]),
+                    (ref,) + torch.autograd.grad((ref * g).sum(), [x, conv.weight, conv.bias])):
+        assert (p - q).abs().max() < 1e-5 * q.abs().max(), shape
 for variant in ("categorical_hier", "gcnet"):
     m = T.build(variant, dict(F=8, c1=8, c2=16, c3=16, maxdisp=192))
     for mod in m.modules():  # non-trivial running stats

@@ -21,6 +21,7 @@ sys.path.insert(0, str(ROOT / "tools" / "reference"))
 import ccvnorm_ref as R  # noqa: E402
 
 import factored as FC  # noqa: E402
+import smallconv as SC  # noqa: E402
 
 MOMENTUM = 0.1
 
@@ -86,6 +87,7 @@ def build(variant, widths, seed=0):
     net_init(m)
     make_trainable(m)
     FC.make_factored(m)
+    SC.make_small(m)
     return m
 
 
