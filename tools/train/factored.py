@@ -20,6 +20,17 @@ import torch
 import torch.nn.functional as TF
 
 
+def volume_columns(fl: torch.Tensor, fr: torch.Tensor, D: int, x0: int = 0, x1: int | None = None) -> torch.Tensor:
+    """Columns [x0, x1) of the cost volume (§4: fL(x) at every d, then fR(x - d), 0 for x < d); the whole volume
+    by default (trainable.cost_volume). Built without per-d in-place slice assignment."""
+    n, c, h, w = fl.shape
+    x1 = w if x1 is None else x1
+    left = fl[..., x0:x1].unsqueeze(2).expand(n, c, D, h, x1 - x0)
+    frp = TF.pad(fr, (D, 0))  # D zero columns on the left
+    right = torch.stack([frp[..., D - d + x0: D - d + x1] for d in range(D)], dim=2)
+    return torch.cat([left, right], dim=1)
+
+
 class Cost:
     """The cost volume in factored form: what `l19` and `l21` receive in training instead of the 5D tensor."""
 
@@ -27,12 +38,8 @@ class Cost:
         self.fl, self.fr, self.D, self.cl = fl, fr, D, channels_last
 
     def columns(self, x0: int, x1: int) -> torch.Tensor:
-        """The volume's columns [x0, x1), built as the reference builds them (for the exact border column)."""
-        n, c, h, w = self.fl.shape
-        left = self.fl[..., x0:x1].unsqueeze(2).expand(n, c, self.D, h, x1 - x0)
-        frp = TF.pad(self.fr, (self.D, 0))
-        right = torch.stack([frp[..., self.D - d + x0: self.D - d + x1] for d in range(self.D)], dim=2)
-        return torch.cat([left, right], dim=1)
+        """The volume's columns [x0, x1) (for the exact border column)."""
+        return volume_columns(self.fl, self.fr, self.D, x0, x1)
 
 
 def _taps(s: int, d_out: int, D: int):

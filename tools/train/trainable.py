@@ -94,11 +94,7 @@ def build(variant, widths, seed=0):
 def cost_volume(fl: torch.Tensor, fr: torch.Tensor, D: int) -> torch.Tensor:
     """Same values as R.build_cost_volume (§4), built without per-d in-place slice assignment: the reference's
     96 CopySlices make the backward pass quadratic in D (6 s of a 10 s iteration). Checked equal in selftest."""
-    n, c, h, w = fl.shape
-    left = fl.unsqueeze(2).expand(n, c, D, h, w)
-    frp = TF.pad(fr, (D, 0))                       # D zero columns on the left
-    right = torch.stack([frp[:, :, :, D - d: D - d + w] for d in range(D)], dim=2)
-    cost = torch.cat([left, right], dim=1)
+    cost = FC.volume_columns(fl, fr, D)
     if CL:
         cost = cost.contiguous(memory_format=torch.channels_last_3d)
     return cost
