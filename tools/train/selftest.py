@@ -97,6 +97,35 @@ for seed in (900_001_002, 500_033):
     assert (~same).any() and np.array_equal(c["left"][same], a["left"][same])
 assert thin_layers(7, 128, 256, (-40.0, 0.0, 1.0), 0.0) == []
 
+# glass and gloss: off leaves a frame unchanged; on, the ground truth moves by at most the panes' 0.02 px, some
+# pixels look different, and a pure mirror's image moves between the views with its virtual plane, not the surface
+import synth  # noqa: E402
+from synth import specular_layers  # noqa: E402
+
+for seed in (900_002_005, 500_041):
+    a, b = make_frame(seed, 128, 256, thin_p=0.5), make_frame(seed, 128, 256, thin_p=0.5, spec_p=0.0)
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+    c = make_frame(seed, 128, 256, thin_p=0.5, spec_p=1.0)
+    assert np.abs(c["disp"] - a["disp"]).max() <= 0.02 + 1e-4
+    assert (np.abs(c["left"] - a["left"]).max(2) > 3).mean() > 0.02, "no visible glass or gloss"
+assert specular_layers(7, 128, 256, [], None, 0.0) == []
+H_, W_ = 64, 128
+X_, Y_ = synth._canvas_coords(H_, W_)
+rng_ = np.random.default_rng(3)
+wall = synth.Layer(40.0, 0.0, 0.0, (X_ >= 20) & (X_ <= 110) & (Y_ >= 5) & (Y_ <= 60), rng_, 1.0)
+wall.refl = synth._reflection(rng_, wall, wall.mask, X_, Y_, 1.0)
+wall.refl.b = wall.refl.c = 0.0
+wall.refl.a = 7.0  # exactly 7 px, so that both views sample the reflection at whole texel offsets
+views = {}
+for view in ("left", "right"):
+    _, idx_, xl_, yl_ = synth._render([wall], H_, W_, view)
+    views[view] = (synth._shade([wall], idx_, xl_, yl_, view), idx_)
+(lv, li), (rv, ri) = views["left"], views["right"]
+# right pixel u shows the reflection's point x = u + 7, which the left view shows at x
+both = (li[:, 7:] == 0) & (ri[:, :-7] == 0)
+assert both.sum() > 1000 and np.abs(lv[:, 7:][both] - rv[:, :-7][both]).max() < 1e-3
+
 # a resumed run keeps its schedule: the same flags resume, another --lr-drop stops unless --new-schedule
 from train import check_schedule, get_args, schedule_of  # noqa: E402
 
@@ -104,7 +133,8 @@ flags = ["--run", "x", "--lr-drop", "22000:1e-4", "--crop-from", "24000:128x256"
 st = {"global_step": 30000, "schedule": schedule_of(get_args(flags))}
 check_schedule("x.ckpt", st, get_args(flags))
 check_schedule("x.ckpt", {"global_step": 30000}, get_args(flags[:2]))  # checkpoints from before the guard
-for other in (flags[:2], flags + ["--lr-drop", "30500:3e-5"], flags + ["--holes-p", "0.3"]):
+for other in (flags[:2], flags + ["--lr-drop", "30500:3e-5"], flags + ["--holes-p", "0.3"],
+              flags + ["--spec-from", "33600:0.5"]):
     try:
         check_schedule("x.ckpt", st, get_args(other))
         raise AssertionError("resumed with another schedule: %s" % other)

@@ -18,7 +18,10 @@ Scene model (all in left-camera pixel coordinates, KITTI-like pixel scale: dispa
     rectangles); each point is projected into the left view (rounded, nearest kept) and, shifted by its
     disparity, into the right view;
   * optionally perforated and thin structures (thin_layers: fences, rails on legs, lattices, foliage with gaps)
-    that the background shows through.
+    that the background shows through;
+  * optionally glass and gloss (specular_layers): window panes and glossy surfaces whose texture mixes in a
+    reflection that moves between the views with the disparity of a virtual plane behind the surface, not the
+    surface's, while the ground truth stays the surface.
 Ground truth: dense left disparity (all pixels), plus a non-occluded version (0 where the left pixel is occluded
 in, or out of, the right view).
 
@@ -162,7 +165,7 @@ def _texture(rng, h, w, weak=False):
 
 
 class Layer:
-    __slots__ = ("a", "b", "c", "mask", "tex", "lidar_keep", "ox", "oy")
+    __slots__ = ("a", "b", "c", "mask", "tex", "lidar_keep", "ox", "oy", "refl")
 
     def __init__(self, a, b, c, mask, rng, lidar_keep, weak=False):
         """tex: texture generated over the mask's bounding box only (offset ox, oy in canvas cells)."""
@@ -173,6 +176,7 @@ class Layer:
         x0, x1 = max(0, xs[0] - 2), min(mask.shape[1], xs[-1] + 3)
         self.ox, self.oy = x0, y0
         self.tex = _texture(rng, y1 - y0, x1 - x0, weak=weak)
+        self.refl = None  # a Reflection (specular_layers) mixed into the texture, or None
 
     def disp(self, x, y):
         return self.a + self.b * x + self.c * y
@@ -369,6 +373,92 @@ def thin_layers(seed: int, H: int, W: int, ground, p: float = 0.5):
     return out
 
 
+class Reflection:
+    """A mirror image mixed into a layer's own texture with weight `alpha`: the texture `tex` (offset ox, oy in
+    canvas cells) of a virtual plane d_r(x, y) = a + b*x + c*y (left-image coordinates) that lies behind the
+    surface. It moves between the views with d_r, not with the surface; the ground truth stays the surface's."""
+    __slots__ = ("alpha", "a", "b", "c", "tex", "ox", "oy")
+
+
+def _reflection(rng, L, mask, X, Y, alpha):
+    """A Reflection for the part `mask` of layer L: the virtual plane anywhere from far behind the surface (the sky,
+    the street behind the camera: d_r ~ 0.5) to just behind it (a convex car body: d_r up to 0.85 of the
+    surface's least disparity), nearly fronto-parallel; its texture bright and often weak, like sky and facades
+    seen in glass, and wide enough for both views (the right view sees it up to the surface's disparity further
+    left)."""
+    d = (L.a + L.b * X + L.c * Y)[mask]
+    dmin, dmax = float(d.min()), float(d.max())
+    ys, xs = np.nonzero(mask.any(1))[0], np.nonzero(mask.any(0))[0]
+    R = Reflection()
+    R.alpha = float(alpha)
+    xc, yc = float(X[0, xs].mean()), float(Y[ys, 0].mean())
+    dr = float(np.exp(rng.uniform(np.log(0.5), np.log(max(0.6, 0.85 * dmin)))))
+    R.b, R.c = float(rng.normal(0, 0.003)), float(rng.normal(0, 0.003))
+    corners = [dr + R.b * (X[0, x] - xc) + R.c * (Y[y, 0] - yc) for x in (xs[0], xs[-1]) for y in (ys[0], ys[-1])]
+    if min(corners) < 0.3 or max(corners) > 0.9 * dmin:
+        R.b = R.c = 0.0
+    R.a = dr - R.b * xc - R.c * yc
+    pad = int(np.ceil(dmax)) + 3
+    R.ox, R.oy = int(xs[0]) - pad, int(ys[0]) - 2
+    tex = _texture(rng, int(ys[-1] - ys[0]) + 5, int(xs[-1] - xs[0]) + pad + 3, weak=rng.uniform() < 0.5)
+    R.tex = np.clip(tex * rng.uniform(0.6, 1.0) + rng.uniform(0, 100), 0, 255).astype(np.float32)
+    return R
+
+
+def specular_layers(seed: int, H: int, W: int, layers, ground, p: float = 0.5):
+    """Glass and gloss for frame `seed`: new window Layers (returned) and reflections set on some of `layers`
+    (in place); nothing with probability 1 - p.
+
+    Cars and buildings mirror their surroundings: on the KITTI frame the model's largest losses to the LiDAR fill
+    are the near car's windows and roof, where stereo matches the reflected sky and trees (far behind the
+    surface) instead of the glass. Every object or wall layer nearer than 3 px (not the far background, not the
+    `ground` layer) becomes, independently, glossy with probability 0.35 (a reflection of weight 0.15-0.5 over
+    all of it: paint, polished stone) and gets windows with probability 0.4: one or two panes in its upper part
+    (a car; a large layer, a car seen close up or a facade, gets them or, half the time, a grid of panes). A pane is a layer on the same plane (0.02 px
+    nearer, so it is what is seen), with a dark interior texture, a reflection of weight 0.45-0.95 and few LiDAR
+    returns (keep 0-0.4). Drawn from their own generator, so the rest of the frame is the same with or without
+    them, and the ground truth changes by at most 0.02 px."""
+    rng = np.random.default_rng([seed, 0x5BEC])
+    if rng.uniform() >= p:
+        return []
+    X, Y = _canvas_coords(H, W)
+    out = []
+    for L in list(layers):
+        if L is ground or L is layers[0]:
+            continue
+        d = L.a + L.b * X + L.c * Y
+        if float(d[L.mask].min()) < 3:
+            continue
+        if rng.uniform() < 0.35:
+            L.refl = _reflection(rng, L, L.mask, X, Y, rng.uniform(0.15, 0.5))
+        if rng.uniform() >= 0.4:
+            continue
+        ys, xs = np.nonzero(L.mask.any(1))[0], np.nonzero(L.mask.any(0))[0]
+        x0, x1, y0, y1 = float(X[0, xs[0]]), float(X[0, xs[-1]]), float(Y[ys[0], 0]), float(Y[ys[-1], 0])
+        w, h = x1 - x0, y1 - y0
+        if w < 16 or h < 12:
+            continue
+        if (w < 0.35 * W and h < 0.5 * H) or rng.uniform() < 0.5:  # car-like: one or two panes in the upper part
+            px0, px1 = x0 + w * rng.uniform(0.05, 0.3), x1 - w * rng.uniform(0.05, 0.3)
+            py0, py1 = y0 + h * rng.uniform(0.0, 0.15), y0 + h * rng.uniform(0.3, 0.55)
+            m = (X >= px0) & (X <= px1) & (Y >= py0) & (Y <= py1)
+            if rng.uniform() < 0.6:  # a pillar between two panes
+                xp, pw = rng.uniform(px0 + 0.3 * (px1 - px0), px1 - 0.3 * (px1 - px0)), max(1.0, 0.04 * w)
+                m &= np.abs(X - xp) > pw / 2
+        else:  # a facade: a grid of panes
+            sx, sy = rng.uniform(12, 60), rng.uniform(12, 50)
+            fx, fy = rng.uniform(0.4, 0.75), rng.uniform(0.4, 0.75)
+            m = (np.mod(X - x0 + rng.uniform(0, sx), sx) < fx * sx) & (np.mod(Y - y0 + rng.uniform(0, sy), sy) < fy * sy)
+        m &= L.mask
+        if m.sum() < 16:
+            continue
+        P = Layer(L.a + 0.02, L.b, L.c, m, rng, rng.uniform(0.0, 0.4), weak=True)
+        P.tex *= rng.uniform(0.2, 0.7)
+        P.refl = _reflection(rng, P, m, X, Y, rng.uniform(0.45, 0.95))
+        out.append(P)
+    return out
+
+
 def _render(layers, H, W, view):
     """Z-buffered rendering. view: 'left', 'right' or 'lidar' (sensor coordinates, same grid as the image).
 
@@ -405,13 +495,23 @@ def _render(layers, H, W, view):
     return zbuf.astype(np.float32), idx, xl, yl
 
 
-def _shade(layers, idx, xl, yl):
+def _shade(layers, idx, xl, yl, view="left"):
+    """The image of a view ('left' or 'right') from _render's layer index and left-image coordinates; a layer's
+    reflection is looked up where its virtual plane is seen from that view: at the pixel itself in the left view,
+    at x with x - d_r(x, y) = u in the right one."""
     H, W = idx.shape
     img = np.zeros((H, W, 3), np.float32)
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     for i, L in enumerate(layers):
         sel = idx == i
         if sel.any():
-            img[sel] = _bilinear(L.tex, xl[sel] + MX0 - L.ox, yl[sel] + MY - L.oy)
+            col = _bilinear(L.tex, xl[sel] + MX0 - L.ox, yl[sel] + MY - L.oy)
+            R = L.refl
+            if R is not None:
+                us, vs = u[sel], v[sel]
+                xr = us if view == "left" else (us + R.a + R.c * vs) / (1 - R.b)
+                col = (1 - R.alpha) * col + R.alpha * _bilinear(R.tex, xr + MX0 - R.ox, vs + MY - R.oy)
+            img[sel] = col
     return img
 
 
@@ -509,23 +609,27 @@ def _lidar(rng, layers, H, W, yh, gt_left, holes=None):
     return left, right
 
 
-def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0, thin_p: float = 0.0) -> dict:
+def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0, thin_p: float = 0.0,
+               spec_p: float = 0.0) -> dict:
     """One frame; `holes_p` is the probability of LiDAR-free areas (area_holes; 1.0 = always), `thin_p` that of
-    perforated and thin structures (thin_layers). With both 0 a frame is the same as before either existed."""
+    perforated and thin structures (thin_layers), `spec_p` that of glass and gloss (specular_layers). With all
+    three 0 a frame is the same as before any of them existed."""
     rng = np.random.default_rng(seed)
     for _ in range(20):
         layers = _make_scene(rng, H, W)
         # find the horizon used by the ground layer (third or second layer with c > 0)
         ground = [L for L in layers if L.c > 0.05][0]
         yh = -(ground.a + ground.b * W / 2) / ground.c
+        if spec_p > 0:
+            layers = layers + specular_layers(seed, H, W, layers, ground, spec_p)
         if thin_p > 0:
             layers = layers + thin_layers(seed, H, W, (ground.a, ground.b, ground.c), thin_p)
         dL, iL, xL, yL = _render(layers, H, W, "left")
         if dL.max() <= 190.5:
             break
     dR, iR, xR, yR = _render(layers, H, W, "right")
-    left = _shade(layers, iL, xL, yL)
-    right = _shade(layers, iR, xR, yR)
+    left = _shade(layers, iL, xL, yL, "left")
+    right = _shade(layers, iR, xR, yR, "right")
     # scene tone, the same in both views: street scenes are far less saturated than random textures
     sat = rng.uniform(0.15, 1.0)
     cast = rng.uniform(0.9, 1.1, 3).astype(np.float32)

@@ -29,7 +29,9 @@ deepest level of the 3D network is 1/32 of the crop, 2 rows at 64; the held-out 
 
 Training frames get LiDAR-free areas with probability --holes-p (synth.area_holes; from full step 12,309 on,
 before that none), and with --thin-from STEP:P perforated and thin structures (synth.thin_layers: fences, rails,
-lattices, foliage) with probability P in every frame from global step STEP on (both runs: 26200:0.5).
+lattices, foliage) with probability P in every frame from global step STEP on (both runs: 26200:0.5), and with
+--spec-from STEP:P glass and gloss (synth.specular_layers: window panes and glossy surfaces mirroring their
+surroundings) likewise (both runs: 33600:0.5). None of the held-out sets has glass or gloss.
 
     nice -n 10 python tools/train/train.py --variant categorical_hier --run full --minutes 600 \\
         --init weights/ccvnorm_full.safetensors
@@ -94,6 +96,10 @@ def get_args(argv=None):
     p.add_argument("--thin-from", default=None, metavar="STEP:P",
                    help="from global step STEP on, training frames get perforated and thin structures with "
                         "probability P (synth.thin_layers); before it, none")
+    p.add_argument("--spec-from", default=None, metavar="STEP:P",
+                   help="from global step STEP on, training frames get glass and gloss (window panes and glossy "
+                        "surfaces that mirror their surroundings) with probability P (synth.specular_layers); "
+                        "before it, none")
     p.add_argument("--heldout-max", type=int, default=None, metavar="N",
                    help="score only the first N frames of every held-out set (a smoke test's speed; the stopping "
                         "rule's runs use them all)")
@@ -115,7 +121,7 @@ def get_args(argv=None):
                         "validated and snapshotted beside the raw weights (0 = off)")
     p.add_argument("--new-schedule", action="store_true",
                    help="resume a checkpoint with other schedule flags (--lr, --lr-drop, --crop, --crop-from, "
-                        "--thin-from, --holes-p) than it was trained with; without it such a resume stops")
+                        "--thin-from, --spec-from, --holes-p) than it was trained with; without it such a resume stops")
     p.add_argument("--ckpt", default=None, help="the one checkpoint file (overwritten; weights + optimizer "
                                                 "state); default tools/train/checkpoints/<run>.ckpt")
     args = p.parse_args(argv)
@@ -132,14 +138,15 @@ def get_args(argv=None):
             raise ValueError
     except ValueError:
         p.error("--crop-from takes STEP:HxW, e.g. 24000:128x256")
-    if args.thin_from is not None:
-        try:
-            s, v = args.thin_from.split(":")
-            args.thin_from = (int(s), float(v))
-            if not 0 <= args.thin_from[1] <= 1:
-                raise ValueError
-        except ValueError:
-            p.error("--thin-from takes STEP:P with 0 <= P <= 1, e.g. 26400:0.5")
+    for name in ("thin_from", "spec_from"):
+        if getattr(args, name) is not None:
+            try:
+                s, v = getattr(args, name).split(":")
+                setattr(args, name, (int(s), float(v)))
+                if not 0 <= getattr(args, name)[1] <= 1:
+                    raise ValueError
+            except ValueError:
+                p.error("--%s takes STEP:P with 0 <= P <= 1, e.g. 26400:0.5" % name.replace("_", "-"))
     for s, (h, w) in [(0, tuple(args.crop))] + args.crop_from:
         if not (0 < h <= FRAME_H and 0 < w <= FRAME_W) or h % 32 or w % 32:
             p.error("crop %dx%d (from step %d): H and W must be multiples of 32, at most the %dx%d frame"
@@ -181,11 +188,22 @@ def lr_at(args, step):
     return scheduled(args.lr, args.lr_drop, step)
 
 
-def thin_p_at(args, k):
-    """The probability of thin structures in training frame k (its first iteration is k * crops_per_frame)."""
-    if args.thin_from is None:
+def p_from_at(p_from, args, k):
+    """The probability that a (STEP, P) switch (--thin-from, --spec-from) gives training frame k (its first
+    iteration is k * crops_per_frame): P from STEP on, 0 before it and without the switch."""
+    if p_from is None:
         return 0.0
-    return args.thin_from[1] if k * args.crops_per_frame >= args.thin_from[0] else 0.0
+    return p_from[1] if k * args.crops_per_frame >= p_from[0] else 0.0
+
+
+def thin_p_at(args, k):
+    """The probability of thin structures in training frame k."""
+    return p_from_at(args.thin_from, args, k)
+
+
+def spec_p_at(args, k):
+    """The probability of glass and gloss in training frame k."""
+    return p_from_at(args.spec_from, args, k)
 
 
 class FrameStream:
@@ -204,7 +222,8 @@ class FrameStream:
         return self.args.seed * 1_000_003 + self.args.data_offset + k
 
     def _frame_args(self, k):
-        return (self._seed(k), FRAME_H, FRAME_W, self.args.holes_p, thin_p_at(self.args, k))
+        return (self._seed(k), FRAME_H, FRAME_W, self.args.holes_p, thin_p_at(self.args, k),
+                spec_p_at(self.args, k))
 
     def _submit(self):
         k = self.k + len(self.q)
@@ -266,12 +285,16 @@ class Ema:
 def schedule_of(args):
     """What a run applies by its global step (learning rate, crops, thin structures, LiDAR-free areas), as
     text: kept in the checkpoint, so that a resumed run that was started without one of its flags stops
-    instead of quietly training on another schedule."""
-    return dict(lr="%g" % args.lr, lr_drop=" ".join("%d:%g" % d for d in args.lr_drop),
+    instead of quietly training on another schedule. spec_from is there only when given (checkpoints from
+    before it existed have no such key)."""
+    out = dict(lr="%g" % args.lr, lr_drop=" ".join("%d:%g" % d for d in args.lr_drop),
                 crop="%dx%d" % tuple(args.crop),
                 crop_from=" ".join("%d:%dx%d" % (s, h, w) for s, (h, w) in args.crop_from),
                 thin_from="" if args.thin_from is None else "%d:%g" % args.thin_from,
                 holes_p="%g" % args.holes_p)
+    if args.spec_from is not None:
+        out["spec_from"] = "%d:%g" % args.spec_from
+    return out
 
 
 def check_schedule(ck, st, args):
@@ -279,7 +302,8 @@ def check_schedule(ck, st, args):
     old, new = st.get("schedule"), schedule_of(args)
     if old is None or old == new or args.new_schedule:
         return
-    diff = ["%s: checkpoint %r, command %r" % (k, old.get(k), new[k]) for k in new if old.get(k) != new[k]]
+    diff = ["%s: checkpoint %r, command %r" % (k, old.get(k), new.get(k))
+            for k in sorted(set(new) | set(old)) if old.get(k) != new.get(k)]
     raise SystemExit("%s was trained with another schedule (%s); give the same flags, or --new-schedule to "
                      "apply this one from step %d on" % (ck, "; ".join(diff), int(st["global_step"])))
 
@@ -402,6 +426,10 @@ def main(argv=None):
         print("thin structures with probability %g from step %d; at step %d: %g" % (
             args.thin_from[1], args.thin_from[0], step,
             thin_p_at(args, step // args.crops_per_frame)), flush=True)
+    if args.spec_from is not None:
+        print("glass and gloss with probability %g from step %d; at step %d: %g" % (
+            args.spec_from[1], args.spec_from[0], step,
+            spec_p_at(args, step // args.crops_per_frame)), flush=True)
     opt = torch.optim.RMSprop(model.parameters(), lr=args.lr, alpha=0.9)
     if st is not None:
         opt.load_state_dict(st["optim"])
@@ -435,6 +463,8 @@ def main(argv=None):
         meta["holes_p"] = args.holes_p
     if args.thin_from is not None:
         meta["thin_from"] = "%d:%g" % args.thin_from
+    if args.spec_from is not None:
+        meta["spec_from"] = "%d:%g" % args.spec_from
     val_frames = heldout_frames(args.heldout) if args.val_every > 0 else []
     # the same scenes with LiDAR-free areas; a model without LiDAR input would score the same on both
     area_frames = (heldout_frames(args.heldout, args.heldout_area)
