@@ -97,19 +97,26 @@ for seed in (900_001_002, 500_033):
     assert (~same).any() and np.array_equal(c["left"][same], a["left"][same])
 assert thin_layers(7, 128, 256, (-40.0, 0.0, 1.0), 0.0) == []
 
-# glass and gloss: off leaves a frame unchanged; on, the ground truth moves by at most the panes' 0.02 px, some
-# pixels look different, and a pure mirror's image moves between the views with its virtual plane, not the surface
+# gloss and glass: off leaves a frame unchanged; on, panes are cut out of surfaces, so a pixel can only get
+# further (what is behind shows through), some pixels look different; a pane only glazes what is behind it; a
+# pure mirror's image moves between the views with its virtual plane, not the surface.
+# Blown-out highlights: the same scene, ground truth and LiDAR, only the images brighter (more white pixels).
 import synth  # noqa: E402
-from synth import specular_layers  # noqa: E402
+from synth import overexpose, specular_layers  # noqa: E402
 
 for seed in (900_002_005, 500_041):
-    a, b = make_frame(seed, 128, 256, thin_p=0.5), make_frame(seed, 128, 256, thin_p=0.5, spec_p=0.0)
+    a, b = make_frame(seed, 128, 256, thin_p=0.5), make_frame(seed, 128, 256, thin_p=0.5, spec_p=0.0, expose_p=0.0)
     for k in a:
         assert np.array_equal(a[k], b[k]), k
     c = make_frame(seed, 128, 256, thin_p=0.5, spec_p=1.0)
-    assert np.abs(c["disp"] - a["disp"]).max() <= 0.02 + 1e-4
+    assert (c["disp"] <= a["disp"] + 1e-6).all()
     assert (np.abs(c["left"] - a["left"]).max(2) > 3).mean() > 0.02, "no visible glass or gloss"
-assert specular_layers(7, 128, 256, [], None, 0.0) == []
+    e = make_frame(seed, 128, 256, thin_p=0.5, expose_p=1.0)
+    for k in ("disp", "disp_noc", "lidar_left", "lidar_right"):
+        assert np.array_equal(a[k], e[k]), k
+    assert (e["left"].min(2) >= 250).sum() > (a["left"].min(2) >= 250).sum()
+assert specular_layers(7, 128, 256, [], None, 0.0) == ([], [])
+assert overexpose(7, [], None, 0.0) is None
 H_, W_ = 64, 128
 X_, Y_ = synth._canvas_coords(H_, W_)
 rng_ = np.random.default_rng(3)
@@ -125,6 +132,19 @@ for view in ("left", "right"):
 # right pixel u shows the reflection's point x = u + 7, which the left view shows at x
 both = (li[:, 7:] == 0) & (ri[:, :-7] == 0)
 assert both.sum() > 1000 and np.abs(lv[:, 7:][both] - rv[:, :-7][both]).max() < 1e-3
+# a pane over part of a far wall: glazes exactly where it is in front; a nearer pole in front of it is not glazed
+far = synth.Layer(10.0, 0.0, 0.0, np.ones_like(X_, bool), rng_, 1.0)
+pole = synth.Layer(60.0, 0.0, 0.0, (X_ >= 60) & (X_ <= 64), rng_, 1.0)
+pane = synth.Layer(30.0, 0.0, 0.0, (X_ >= 40) & (X_ <= 90) & (Y_ >= 10) & (Y_ <= 40), rng_, 0.5)
+pane.refl = synth._reflection(rng_, pane, pane.mask, X_, Y_, 0.5)
+pane.refl.tint = 0.5
+dv, iv, xv, yv = synth._render([far, pole], H_, W_, "left")
+img_ = synth._shade([far, pole], iv, xv, yv, "left")
+before = img_.copy()
+glazed = synth._glaze(img_, [pane], dv, "left")
+_, ip_, _, _ = synth._render([pane], H_, W_, "left")
+assert np.array_equal(glazed, (ip_ >= 0) & (iv == 0)) and glazed.sum() > 500
+assert np.array_equal(img_[~glazed], before[~glazed]) and (np.abs(img_ - before).max(2)[glazed] > 0).mean() > 0.9
 
 # a resumed run keeps its schedule: the same flags resume, another --lr-drop stops unless --new-schedule
 from train import check_schedule, get_args, schedule_of  # noqa: E402
@@ -134,11 +154,13 @@ st = {"global_step": 30000, "schedule": schedule_of(get_args(flags))}
 check_schedule("x.ckpt", st, get_args(flags))
 check_schedule("x.ckpt", {"global_step": 30000}, get_args(flags[:2]))  # checkpoints from before the guard
 for other in (flags[:2], flags + ["--lr-drop", "30500:3e-5"], flags + ["--holes-p", "0.3"],
-              flags + ["--spec-from", "33600:0.5"]):
+              flags + ["--spec-from", "33600:0.5"], flags + ["--expose-from", "33600:0.5"]):
     try:
         check_schedule("x.ckpt", st, get_args(other))
         raise AssertionError("resumed with another schedule: %s" % other)
     except SystemExit as e:
         assert "x.ckpt" in str(e) and "step 30000" in str(e), e
 check_schedule("x.ckpt", st, get_args(flags[:2] + ["--new-schedule"]))
+more = flags + ["--spec-from", "33600:0.5", "--expose-from", "33600:0.5"]
+check_schedule("x.ckpt", {"global_step": 34000, "schedule": schedule_of(get_args(more))}, get_args(more))
 print("selftest ok")

@@ -19,9 +19,11 @@ Scene model (all in left-camera pixel coordinates, KITTI-like pixel scale: dispa
     disparity, into the right view;
   * optionally perforated and thin structures (thin_layers: fences, rails on legs, lattices, foliage with gaps)
     that the background shows through;
-  * optionally glass and gloss (specular_layers): window panes and glossy surfaces whose texture mixes in a
-    reflection that moves between the views with the disparity of a virtual plane behind the surface, not the
-    surface's, while the ground truth stays the surface.
+  * optionally gloss and glass (specular_layers): glossy surfaces whose texture mixes in a reflection that moves
+    between the views with the disparity of a virtual plane behind the surface, not the surface's (the ground
+    truth stays the surface), and window panes cut out of surfaces: what is behind shows through, darkened,
+    under such a reflection, and is the ground truth (as it is for a LiDAR, which mostly passes clear glass);
+  * optionally blown-out highlights (overexpose): sky and some surfaces clip at white, textureless in both views.
 Ground truth: dense left disparity (all pixels), plus a non-occluded version (0 where the left pixel is occluded
 in, or out of, the right view).
 
@@ -376,8 +378,9 @@ def thin_layers(seed: int, H: int, W: int, ground, p: float = 0.5):
 class Reflection:
     """A mirror image mixed into a layer's own texture with weight `alpha`: the texture `tex` (offset ox, oy in
     canvas cells) of a virtual plane d_r(x, y) = a + b*x + c*y (left-image coordinates) that lies behind the
-    surface. It moves between the views with d_r, not with the surface; the ground truth stays the surface's."""
-    __slots__ = ("alpha", "a", "b", "c", "tex", "ox", "oy")
+    surface. It moves between the views with d_r, not with the surface; the ground truth stays the surface's.
+    `tint`: for a window pane, the transmission of what is seen through it (None on an opaque surface)."""
+    __slots__ = ("alpha", "a", "b", "c", "tex", "ox", "oy", "tint")
 
 
 def _reflection(rng, L, mask, X, Y, alpha):
@@ -390,7 +393,7 @@ def _reflection(rng, L, mask, X, Y, alpha):
     dmin, dmax = float(d.min()), float(d.max())
     ys, xs = np.nonzero(mask.any(1))[0], np.nonzero(mask.any(0))[0]
     R = Reflection()
-    R.alpha = float(alpha)
+    R.alpha, R.tint = float(alpha), None
     xc, yc = float(X[0, xs].mean()), float(Y[ys, 0].mean())
     dr = float(np.exp(rng.uniform(np.log(0.5), np.log(max(0.6, 0.85 * dmin)))))
     R.b, R.c = float(rng.normal(0, 0.003)), float(rng.normal(0, 0.003))
@@ -406,23 +409,29 @@ def _reflection(rng, L, mask, X, Y, alpha):
 
 
 def specular_layers(seed: int, H: int, W: int, layers, ground, p: float = 0.5):
-    """Glass and gloss for frame `seed`: new window Layers (returned) and reflections set on some of `layers`
-    (in place); nothing with probability 1 - p.
+    """Gloss and glass for frame `seed`: reflections set on some of `layers` and window panes cut out of some of
+    them (both in place), plus new interior layers; returns (new layers, panes). Nothing with probability 1 - p.
 
-    Cars and buildings mirror their surroundings: on the KITTI frame the model's largest losses to the LiDAR fill
-    are the near car's windows and roof, where stereo matches the reflected sky and trees (far behind the
-    surface) instead of the glass. Every object or wall layer nearer than 3 px (not the far background, not the
-    `ground` layer) becomes, independently, glossy with probability 0.35 (a reflection of weight 0.15-0.5 over
-    all of it: paint, polished stone) and gets windows with probability 0.4: one or two panes in its upper part
-    (a car; a large layer, a car seen close up or a facade, gets them or, half the time, a grid of panes). A pane is a layer on the same plane (0.02 px
-    nearer, so it is what is seen), with a dark interior texture, a reflection of weight 0.45-0.95 and few LiDAR
-    returns (keep 0-0.4). Drawn from their own generator, so the rest of the frame is the same with or without
-    them, and the ground truth changes by at most 0.02 px."""
+    Paint, polished stone and glass mirror their surroundings: on the KITTI frame the model's stereo sinks below
+    the near car's glossy doors (it matches what they reflect), and its windows show trees and sky. Every object
+    or wall layer nearer than 3 px (not the far background, not the `ground` layer) independently
+    * becomes glossy with probability 0.35: a reflection of weight 0.15-0.5 over all of it; the ground truth and
+      the LiDAR stay the surface's;
+    * gets windows with probability 0.4: one or two panes in its upper part (a car; a large layer, a car seen
+      close up or a facade, gets them or, half the time, a grid of panes). A pane is cut out of the layer, so
+      what is behind it shows through and is the ground truth there (as for the LiDAR, which mostly passes clear
+      glass: that is what a LiDAR-scored frame scores), seen darkened (transmission 0.15-0.8 of what passes the
+      reflection) under a reflection of weight 0.2-0.8; in half of them an interior (seats: a dark layer 3-15%
+      further than the surface) fills the lower part. LiDAR returns through a pane are kept with probability
+      0.3-0.9 (make_frame).
+    Panes are rendered as Layers that are not part of the scene (no ground truth), only a glaze over whatever is
+    behind them (_glaze). Drawn from their own generator, so the rest of the frame is the same with or without
+    them."""
     rng = np.random.default_rng([seed, 0x5BEC])
     if rng.uniform() >= p:
-        return []
+        return [], []
     X, Y = _canvas_coords(H, W)
-    out = []
+    new, panes = [], []
     for L in list(layers):
         if L is ground or L is layers[0]:
             continue
@@ -450,13 +459,61 @@ def specular_layers(seed: int, H: int, W: int, layers, ground, p: float = 0.5):
             fx, fy = rng.uniform(0.4, 0.75), rng.uniform(0.4, 0.75)
             m = (np.mod(X - x0 + rng.uniform(0, sx), sx) < fx * sx) & (np.mod(Y - y0 + rng.uniform(0, sy), sy) < fy * sy)
         m &= L.mask
-        if m.sum() < 16:
+        if m.sum() < 16 or m.sum() == L.mask.sum():
             continue
-        P = Layer(L.a + 0.02, L.b, L.c, m, rng, rng.uniform(0.0, 0.4), weak=True)
-        P.tex *= rng.uniform(0.2, 0.7)
-        P.refl = _reflection(rng, P, m, X, Y, rng.uniform(0.45, 0.95))
-        out.append(P)
-    return out
+        P = Layer(L.a, L.b, L.c, m, rng, rng.uniform(0.3, 0.9), weak=True)  # lidar_keep: pass-through
+        P.refl = _reflection(rng, P, m, X, Y, rng.uniform(0.2, 0.8))
+        P.refl.tint = rng.uniform(0.15, 0.8)
+        L.mask = L.mask & ~m
+        panes.append(P)
+        if rng.uniform() < 0.5:  # an interior: seats and headrests in the lower part of the pane
+            k = 1 - rng.uniform(0.03, 0.15)
+            pys = np.nonzero(m.any(1))[0]
+            ycut = float(Y[pys[0], 0]) + rng.uniform(0.3, 0.8) * (len(pys) - 1)
+            mi = m & (Y >= ycut + 3 * _noise(rng, X.shape[0], X.shape[1], 8))
+            if mi.sum() >= 16:
+                I = Layer(L.a * k, L.b * k, L.c * k, mi, rng, rng.uniform(0.5, 1.0), weak=True)
+                I.tex *= rng.uniform(0.15, 0.5)
+                new.append(I)
+    return new, panes
+
+
+def _glaze(img, panes, dvis, view):
+    """The panes (specular_layers) over a view's image `img` [H, W, 3] in place, where a pane is in front of the
+    visible surface (disparity `dvis`): transmission tint * (1 - alpha) of what is behind plus alpha times the
+    reflection, seen as in _shade. Returns the mask of glazed pixels."""
+    H, W = dvis.shape
+    on = np.zeros((H, W), bool)
+    if not panes:
+        return on
+    dP, iP, _, _ = _render(panes, H, W, view)
+    on = (iP >= 0) & (dP >= dvis - 0.05)
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    for i, P in enumerate(panes):
+        sel = on & (iP == i)
+        if sel.any():
+            R = P.refl
+            us, vs = u[sel], v[sel]
+            xr = us if view == "left" else (us + R.a + R.c * vs) / (1 - R.b)
+            img[sel] = (R.tint * (1 - R.alpha) * img[sel]
+                        + R.alpha * _bilinear(R.tex, xr + MX0 - R.ox, vs + MY - R.oy))
+    return on
+
+
+def overexpose(seed: int, layers, ground, p: float = 0.5):
+    """Blown-out highlights for frame `seed`, in place: with probability p, the far background (sky) with
+    probability 0.7, and every other layer except the `ground` layer with probability 0.2 (the sky when that picks
+    none), get a texture so bright that most of it clips at white after the photometric step: flat, textureless,
+    identical in both views, like the sunlit walls and sky of a KITTI frame (16% of its pixels are saturated, 30%
+    of the background above its near car, where the model's largest losses to the LiDAR fill are). Stereo has
+    nothing to match there. Its own generator, as for the other options."""
+    rng = np.random.default_rng([seed, 0xE7905])
+    if rng.uniform() >= p:
+        return
+    pick = [i for i, L in enumerate(layers) if L is not ground and rng.uniform() < (0.7 if i == 0 else 0.2)]
+    for i in pick or [0]:
+        L = layers[i]
+        L.tex = (L.tex * rng.uniform(1.0, 2.0) + rng.uniform(120, 260)).astype(np.float32)
 
 
 def _render(layers, H, W, view):
@@ -553,9 +610,11 @@ def area_holes(seed: int, H: int, W: int, p: float = 0.5):
     return m
 
 
-def _lidar(rng, layers, H, W, yh, gt_left, holes=None):
+def _lidar(rng, layers, H, W, yh, gt_left, holes=None, panes=(), glass_rng=None):
     """Velodyne-like scan in the sensor's own view, projected into the left and right images; points whose
-    left-image pixel falls in `holes` (area_holes) are dropped from both."""
+    left-image pixel falls in `holes` (area_holes) are dropped from both, and a point seen through one of the
+    `panes` (specular_layers) is kept with the pane's pass-through probability (its lidar_keep, drawn from
+    `glass_rng`, so that the other points are the same with or without panes)."""
     dl, il, xl, yl = _render(layers, H, W, "lidar")
     # 64 beams: HDL-64-like uneven elevation spacing (upper block ~1/3 deg, lower ~1/2 deg), f = 721.5 px
     elev = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.8, 32)])
@@ -585,6 +644,12 @@ def _lidar(rng, layers, H, W, yh, gt_left, holes=None):
     keep = lay >= 0
     keep &= np.array([layers[k].lidar_keep if k >= 0 else 0.0 for k in lay]) > rng.uniform(0, 1, len(lay))
     keep &= rng.uniform(0, 1, len(lay)) > rng.uniform(0.03, 0.12)     # random dropouts
+    if len(panes):
+        dP, iP, _, _ = _render(panes, H, W, "lidar")
+        ip = iP[vi, ui]
+        through = (ip >= 0) & (dP[vi, ui] >= d - 0.05)
+        pk = np.array([panes[k].lidar_keep if k >= 0 else 1.0 for k in ip])
+        keep &= ~through | (glass_rng.uniform(0, 1, len(lay)) < pk)
     keep &= d > 1.6                                                     # out of range (> ~240 m)
     # range noise: sigma_z ~ 2-3 cm -> sigma_d = d^2 sigma_z / BF, plus a small calibration jitter
     sz = rng.uniform(0.015, 0.03)
@@ -610,26 +675,33 @@ def _lidar(rng, layers, H, W, yh, gt_left, holes=None):
 
 
 def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0, thin_p: float = 0.0,
-               spec_p: float = 0.0) -> dict:
+               spec_p: float = 0.0, expose_p: float = 0.0) -> dict:
     """One frame; `holes_p` is the probability of LiDAR-free areas (area_holes; 1.0 = always), `thin_p` that of
-    perforated and thin structures (thin_layers), `spec_p` that of glass and gloss (specular_layers). With all
-    three 0 a frame is the same as before any of them existed."""
+    perforated and thin structures (thin_layers), `spec_p` that of gloss and glass (specular_layers), `expose_p`
+    that of blown-out highlights (overexpose). With all four 0 a frame is the same as before any of them
+    existed."""
     rng = np.random.default_rng(seed)
     for _ in range(20):
         layers = _make_scene(rng, H, W)
         # find the horizon used by the ground layer (third or second layer with c > 0)
         ground = [L for L in layers if L.c > 0.05][0]
         yh = -(ground.a + ground.b * W / 2) / ground.c
+        panes = []
         if spec_p > 0:
-            layers = layers + specular_layers(seed, H, W, layers, ground, spec_p)
+            extra, panes = specular_layers(seed, H, W, layers, ground, spec_p)
+            layers = layers + extra
         if thin_p > 0:
             layers = layers + thin_layers(seed, H, W, (ground.a, ground.b, ground.c), thin_p)
+        if expose_p > 0:
+            overexpose(seed, layers, ground, expose_p)
         dL, iL, xL, yL = _render(layers, H, W, "left")
         if dL.max() <= 190.5:
             break
     dR, iR, xR, yR = _render(layers, H, W, "right")
     left = _shade(layers, iL, xL, yL, "left")
     right = _shade(layers, iR, xR, yR, "right")
+    _glaze(left, panes, dL, "left")
+    _glaze(right, panes, dR, "right")
     # scene tone, the same in both views: street scenes are far less saturated than random textures
     sat = rng.uniform(0.15, 1.0)
     cast = rng.uniform(0.9, 1.1, 3).astype(np.float32)
@@ -646,7 +718,8 @@ def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0, thin
     inview = (xri >= 0) & (xri < W)
     xri = np.clip(xri, 0, W - 1)
     noc = inview & (dR[v, xri] <= dL + 1.0)
-    lid_l, lid_r = _lidar(rng, layers, H, W, yh, dL, area_holes(seed, H, W, holes_p) if holes_p > 0 else None)
+    lid_l, lid_r = _lidar(rng, layers, H, W, yh, dL, area_holes(seed, H, W, holes_p) if holes_p > 0 else None,
+                          panes, np.random.default_rng([seed, 0x61A55]))
     disp = np.clip(dL, 0, 191).astype(np.float32)
     return dict(left=left, right=right, disp=disp, disp_noc=np.where(noc, disp, 0).astype(np.float32),
                 lidar_left=lid_l, lidar_right=lid_r)

@@ -29,9 +29,10 @@ deepest level of the 3D network is 1/32 of the crop, 2 rows at 64; the held-out 
 
 Training frames get LiDAR-free areas with probability --holes-p (synth.area_holes; from full step 12,309 on,
 before that none), and with --thin-from STEP:P perforated and thin structures (synth.thin_layers: fences, rails,
-lattices, foliage) with probability P in every frame from global step STEP on (both runs: 26200:0.5), and with
---spec-from STEP:P glass and gloss (synth.specular_layers: window panes and glossy surfaces mirroring their
-surroundings) likewise (both runs: 33600:0.5). None of the held-out sets has glass or gloss.
+lattices, foliage) with probability P in every frame from global step STEP on (both runs: 26200:0.5), with
+--spec-from STEP:P gloss and glass (synth.specular_layers: glossy surfaces mirroring their surroundings,
+see-through window panes) likewise, and with --expose-from STEP:P blown-out highlights (synth.overexpose). None
+of the held-out sets has gloss, glass or blown-out highlights.
 
     nice -n 10 python tools/train/train.py --variant categorical_hier --run full --minutes 600 \\
         --init weights/ccvnorm_full.safetensors
@@ -97,9 +98,12 @@ def get_args(argv=None):
                    help="from global step STEP on, training frames get perforated and thin structures with "
                         "probability P (synth.thin_layers); before it, none")
     p.add_argument("--spec-from", default=None, metavar="STEP:P",
-                   help="from global step STEP on, training frames get glass and gloss (window panes and glossy "
-                        "surfaces that mirror their surroundings) with probability P (synth.specular_layers); "
-                        "before it, none")
+                   help="from global step STEP on, training frames get gloss and glass (glossy surfaces that "
+                        "mirror their surroundings, see-through window panes) with probability P "
+                        "(synth.specular_layers); before it, none")
+    p.add_argument("--expose-from", default=None, metavar="STEP:P",
+                   help="from global step STEP on, training frames get blown-out highlights (sky and some "
+                        "surfaces clipped at white) with probability P (synth.overexpose); before it, none")
     p.add_argument("--heldout-max", type=int, default=None, metavar="N",
                    help="score only the first N frames of every held-out set (a smoke test's speed; the stopping "
                         "rule's runs use them all)")
@@ -121,7 +125,7 @@ def get_args(argv=None):
                         "validated and snapshotted beside the raw weights (0 = off)")
     p.add_argument("--new-schedule", action="store_true",
                    help="resume a checkpoint with other schedule flags (--lr, --lr-drop, --crop, --crop-from, "
-                        "--thin-from, --spec-from, --holes-p) than it was trained with; without it such a resume stops")
+                        "--thin-from, --spec-from, --expose-from, --holes-p) than it was trained with; without it such a resume stops")
     p.add_argument("--ckpt", default=None, help="the one checkpoint file (overwritten; weights + optimizer "
                                                 "state); default tools/train/checkpoints/<run>.ckpt")
     args = p.parse_args(argv)
@@ -138,7 +142,7 @@ def get_args(argv=None):
             raise ValueError
     except ValueError:
         p.error("--crop-from takes STEP:HxW, e.g. 24000:128x256")
-    for name in ("thin_from", "spec_from"):
+    for name in ("thin_from", "spec_from", "expose_from"):
         if getattr(args, name) is not None:
             try:
                 s, v = getattr(args, name).split(":")
@@ -202,8 +206,13 @@ def thin_p_at(args, k):
 
 
 def spec_p_at(args, k):
-    """The probability of glass and gloss in training frame k."""
+    """The probability of gloss and glass in training frame k."""
     return p_from_at(args.spec_from, args, k)
+
+
+def expose_p_at(args, k):
+    """The probability of blown-out highlights in training frame k."""
+    return p_from_at(args.expose_from, args, k)
 
 
 class FrameStream:
@@ -223,7 +232,7 @@ class FrameStream:
 
     def _frame_args(self, k):
         return (self._seed(k), FRAME_H, FRAME_W, self.args.holes_p, thin_p_at(self.args, k),
-                spec_p_at(self.args, k))
+                spec_p_at(self.args, k), expose_p_at(self.args, k))
 
     def _submit(self):
         k = self.k + len(self.q)
@@ -285,15 +294,16 @@ class Ema:
 def schedule_of(args):
     """What a run applies by its global step (learning rate, crops, thin structures, LiDAR-free areas), as
     text: kept in the checkpoint, so that a resumed run that was started without one of its flags stops
-    instead of quietly training on another schedule. spec_from is there only when given (checkpoints from
-    before it existed have no such key)."""
+    instead of quietly training on another schedule. spec_from and expose_from are there only when given
+    (checkpoints from before they existed have no such keys)."""
     out = dict(lr="%g" % args.lr, lr_drop=" ".join("%d:%g" % d for d in args.lr_drop),
                 crop="%dx%d" % tuple(args.crop),
                 crop_from=" ".join("%d:%dx%d" % (s, h, w) for s, (h, w) in args.crop_from),
                 thin_from="" if args.thin_from is None else "%d:%g" % args.thin_from,
                 holes_p="%g" % args.holes_p)
-    if args.spec_from is not None:
-        out["spec_from"] = "%d:%g" % args.spec_from
+    for name in ("spec_from", "expose_from"):
+        if getattr(args, name) is not None:
+            out[name] = "%d:%g" % getattr(args, name)
     return out
 
 
@@ -426,10 +436,12 @@ def main(argv=None):
         print("thin structures with probability %g from step %d; at step %d: %g" % (
             args.thin_from[1], args.thin_from[0], step,
             thin_p_at(args, step // args.crops_per_frame)), flush=True)
-    if args.spec_from is not None:
-        print("glass and gloss with probability %g from step %d; at step %d: %g" % (
-            args.spec_from[1], args.spec_from[0], step,
-            spec_p_at(args, step // args.crops_per_frame)), flush=True)
+    for name, what, at in (("spec_from", "gloss and glass", spec_p_at),
+                           ("expose_from", "blown-out highlights", expose_p_at)):
+        if getattr(args, name) is not None:
+            print("%s with probability %g from step %d; at step %d: %g" % (
+                what, getattr(args, name)[1], getattr(args, name)[0], step,
+                at(args, step // args.crops_per_frame)), flush=True)
     opt = torch.optim.RMSprop(model.parameters(), lr=args.lr, alpha=0.9)
     if st is not None:
         opt.load_state_dict(st["optim"])
@@ -463,8 +475,9 @@ def main(argv=None):
         meta["holes_p"] = args.holes_p
     if args.thin_from is not None:
         meta["thin_from"] = "%d:%g" % args.thin_from
-    if args.spec_from is not None:
-        meta["spec_from"] = "%d:%g" % args.spec_from
+    for name in ("spec_from", "expose_from"):
+        if getattr(args, name) is not None:
+            meta[name] = "%d:%g" % getattr(args, name)
     val_frames = heldout_frames(args.heldout) if args.val_every > 0 else []
     # the same scenes with LiDAR-free areas; a model without LiDAR input would score the same on both
     area_frames = (heldout_frames(args.heldout, args.heldout_area)
