@@ -31,6 +31,7 @@ CURVE = os.path.join(ROOT, "weights", "learning_curve.csv")
 SERIES = ["full", "full-ema", "gcnet", "gcnet-ema"]
 HOLES_FROM = 12542  # the full run's first iteration on frames with LiDAR-free areas (train.py --holes-p)
 THIN_FROM = 26200   # both runs' first iteration on frames with thin structures (train.py --thin-from)
+GLASS_FROM = 33600  # both runs' first iteration on frames with gloss, glass and glare (--spec-from, --expose-from)
 SCORE_FROM = 22000  # the score panel starts at the lower learning rate
 FIELDS = ["run", "step", "frame", "holdout", "bad_3px", "mae_px", "err_3px", "input_bad_3px"]
 
@@ -59,7 +60,8 @@ def snapshots(run):
     return sorted(out)
 
 
-HELDOUT_SETS = [("", "heldout"), ("area", "heldout_area"), ("thin", "heldout_thin")]  # (log suffix, folder)
+HELDOUT_SETS = [("", "heldout"), ("area", "heldout_area"), ("thin", "heldout_thin"),
+                ("glass", "heldout_glass")]  # (log suffix, folder)
 
 
 def recorded_sets(md):
@@ -76,7 +78,8 @@ def val_path(run, which=""):
 
 def read_val(run, which=""):
     """Rows of a series' held-out log: `which` "" the held-out set, "area" the same scenes with LiDAR-free areas,
-    "thin" the set of other scenes with thin structures (HELDOUT_SETS)."""
+    "thin" the set of other scenes with thin structures, "glass" the one with gloss, glass and glare
+    (HELDOUT_SETS)."""
     path = val_path(run, which)
     if not os.path.exists(path):
         return []
@@ -143,13 +146,13 @@ def plot(runs, cached):
     fig, axs = plt.subplots(2, 3, figsize=(16, 8.6))
     ax = axs[0]
     # the stopping rule's score (ship.py): mean EPE over the run's sets, only where a step has all of them;
-    # dotted, the two-set score of the full model before the thin set (heldout + heldout_area)
+    # dotted, the score before the thin set (heldout, and heldout_area for the full model)
     from ship import run_sets, series_scores  # ship imports this module
     axz = axs[1, 0]
     for run in runs:
         sets = run_sets(series(run)[0])
         for use, style, what in ((sets, "-o", "score over %s" % "+".join(n for _, n in sets)),
-                                 ([s for s in sets if s[0] != "thin"], ":", "before the thin set")):
+                                 ([s for s in sets if s[0] in ("", "area")], ":", "before the thin set")):
             if style == ":" and use == sets:
                 continue
             pts = sorted((k, v) for k, v in series_scores(run, use).items() if k >= SCORE_FROM)
@@ -160,6 +163,7 @@ def plot(runs, cached):
     axz.set_xlabel("training iteration")
     axz.set_ylabel("px")
     axz.axvline(THIN_FROM, color="gray", lw=0.8)
+    axz.axvline(GLASS_FROM, color="gray", lw=0.8)
     axz.legend(fontsize=6.5)
     axz.grid(alpha=0.3)
     for run in runs:
@@ -171,7 +175,8 @@ def plot(runs, cached):
             ax[0].plot(st, [float(r["disp_bad3"]) / 10 for r in v], "--", color=colors.get(run),
                        label="%s: bad-3 %% / 10" % run)
         for which, style, what in (("area", ":^", "same scenes with LiDAR-free areas"),
-                                   ("thin", "-.s", "other scenes with thin structures")):
+                                   ("thin", "-.s", "other scenes with thin structures"),
+                                   ("glass", "--D", "other scenes with gloss, glass and glare")):
             va = read_val(run, which)
             if va:
                 ax[0].plot([int(r["step"]) for r in va], [float(r["disp_epe"]) for r in va], style, ms=4,
@@ -180,6 +185,8 @@ def plot(runs, cached):
     ax[0].text(HOLES_FROM, 0.2, " LiDAR-free areas\n in training", fontsize=7, color="gray", va="bottom")
     ax[0].axvline(THIN_FROM, color="gray", lw=0.8)
     ax[0].text(THIN_FROM, 0.2, " thin structures\n in training", fontsize=7, color="gray", va="bottom")
+    ax[0].axvline(GLASS_FROM, color="gray", lw=0.8)
+    ax[0].text(GLASS_FROM, 0.2, " gloss, glass,\n glare", fontsize=7, color="gray", va="bottom")
     ax[0].set_title("synthetic held-out (8 frames per set, 256x512)")
     ax[0].set_xlabel("training iteration")
     ax[0].legend(fontsize=6.5, loc="upper right")

@@ -15,6 +15,10 @@ those of heldout/<frame>/ (same seed, same scene), so the two sets differ only i
 `--thin` writes a third set, tools/train/heldout_thin/<frame>/ (all six files): other scenes (seeds
 900001000+i), each with perforated and thin structures (synth.thin_layers, always on) and, like a training frame,
 LiDAR-free areas with probability 0.5.
+
+`--glass` writes a fourth set, tools/train/heldout_glass/<frame>/ (all six files): other scenes (seeds
+900002000+i), each with gloss and glass (synth.specular_layers, always on), blown-out highlights
+(synth.overexpose) with probability 0.5, and thin structures and LiDAR-free areas with probability 0.5 each.
 """
 import argparse
 import os
@@ -29,6 +33,7 @@ from synth import make_frame  # noqa: E402
 
 HELDOUT_SEED0 = 900_000_000  # training uses seed*1_000_003 + k with k < 10^6
 THIN_SEED0 = HELDOUT_SEED0 + 1000
+GLASS_SEED0 = HELDOUT_SEED0 + 2000
 
 
 def to16(d):
@@ -43,12 +48,16 @@ def main():
     p.add_argument("--out", default=None, help="default tools/train/heldout (heldout_area with --holes)")
     p.add_argument("--holes", action="store_true", help="LiDAR-free areas in every frame; LiDAR files only")
     p.add_argument("--thin", action="store_true", help="the set of other scenes with thin structures")
+    p.add_argument("--glass", action="store_true", help="the set of other scenes with gloss, glass and glare")
     a = p.parse_args()
-    if a.holes and a.thin:
-        p.error("--holes and --thin are two different sets")
-    out = a.out or os.path.join(HERE, "heldout_area" if a.holes else "heldout_thin" if a.thin else "heldout")
+    if a.holes + a.thin + a.glass > 1:
+        p.error("--holes, --thin and --glass are different sets")
+    out = a.out or os.path.join(HERE, "heldout_area" if a.holes else "heldout_thin" if a.thin else
+                                "heldout_glass" if a.glass else "heldout")
     for i in range(a.n):
-        if a.thin:
+        if a.glass:
+            f = make_frame(GLASS_SEED0 + i, a.H, a.W, holes_p=0.5, thin_p=0.5, spec_p=1.0, expose_p=0.5)
+        elif a.thin:
             f = make_frame(THIN_SEED0 + i, a.H, a.W, holes_p=0.5, thin_p=1.0)
         else:
             f = make_frame(HELDOUT_SEED0 + i, a.H, a.W, holes_p=1.0 if a.holes else 0.0)

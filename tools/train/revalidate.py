@@ -1,15 +1,16 @@
 #!/usr/bin/env python3
 """Score snapshots that train.py exported before a held-out set existed on that set, into the run's log for it.
 
-Two sets came after a run had begun: the LiDAR-free one (heldout_area/, make_heldout.py --holes) after full step
-12,309, and the thin-structure one (heldout_thin/, make_heldout.py --thin) after full step 26,119 / GC-Net step
-25,809. For the stopping rule (ship.py) to compare the earlier snapshots with later ones on the same score, they
+Three sets came after a run had begun: the LiDAR-free one (heldout_area/, make_heldout.py --holes) after full step
+12,309, the thin-structure one (heldout_thin/, make_heldout.py --thin) after full step 26,119 / GC-Net step
+25,809, and the one with gloss, glass and glare (heldout_glass/, make_heldout.py --glass) from step 34,000 of
+both runs on. For the stopping rule (ship.py) to compare the earlier snapshots with later ones on the same score, they
 are scored on the new set here exactly as train.py scores a new snapshot (train.validate, eval mode, the same
 frames), and each snapshot file's metadata gets the new set's EPE, its score over every set and the sets' names
 (heldout_sets), as train.py writes them, so that a shipped copy of it carries the score of today's rule. Rows
 already in the log are skipped.
 
-    python3 tools/train/revalidate.py full [--set thin] [--min-step 8000] [--every 1000] [--series ema] [--threads 1]
+    python3 tools/train/revalidate.py full [--set thin|area|glass] [--min-step 8000] [--every 1000] [--series ema] [--threads 1]
 """
 
 from __future__ import annotations
@@ -49,8 +50,9 @@ def restamp(path, run, step, series):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("run")
-    ap.add_argument("--set", choices=["area", "thin"], default="thin",
-                    help="the held-out set to score on: area = heldout_area/, thin = heldout_thin/")
+    ap.add_argument("--set", choices=["area", "thin", "glass"], default="thin",
+                    help="the held-out set to score on: area = heldout_area/, thin = heldout_thin/, "
+                         "glass = heldout_glass/")
     ap.add_argument("--min-step", type=int, default=0)
     ap.add_argument("--series", choices=["both", "raw", "ema"], default="both",
                     help="the raw snapshots, their moving averages, or both")
@@ -66,7 +68,7 @@ def main(argv=None):
     if a.set == "area":
         frames = train.heldout_frames(os.path.join(HERE, "heldout"), os.path.join(HERE, "heldout_area"))
     else:
-        frames = train.heldout_frames(os.path.join(HERE, "heldout_thin"))
+        frames = train.heldout_frames(os.path.join(HERE, "heldout_" + a.set))
     if not frames:
         raise SystemExit("%s: no held-out frames for --set %s" % (HERE, a.set))
     for series in (a.run, a.run + "-ema"):

@@ -1,9 +1,10 @@
 #!/usr/bin/env python3
 """The stopping rule, applied: copy the snapshot with the lowest synthetic held-out score of a training run to a
 weights file. The score is the mean EPE over the held-out sets the run is scored on (run_sets): heldout/, for a
-model that takes LiDAR the same scenes with LiDAR-free areas (heldout_area/), and, since full step 26,119 / GC-Net
-step 25,809, eight other scenes with thin structures (heldout_thin/; the snapshots made before are scored on it by
-revalidate.py). Only snapshots scored on every set count.
+model that takes LiDAR the same scenes with LiDAR-free areas (heldout_area/), since full step 26,119 / GC-Net
+step 25,809 eight other scenes with thin structures (heldout_thin/), and since step 34,000 (both runs)
+eight more with gloss, glass and glare (heldout_glass/); the snapshots made before a set existed are scored
+on it by revalidate.py. Only snapshots scored on every set count.
 
 The candidates are every validated snapshot of the run, raw (<run>.val.csv, step-N.safetensors) and the moving
 average of the weights (<run>.val_ema.csv, step-N-ema.safetensors), optionally only those at or below
@@ -34,7 +35,8 @@ from curve import CK, HELDOUT_SETS, read_val, recorded_sets, snapshots, val_path
 def run_sets(run):
     """The held-out sets a run is scored on: [(log suffix, folder)] of those of HELDOUT_SETS that it has a log file
     for (the LiDAR-free one only for a model that takes LiDAR; the thin-structure one since the runs' restart at
-    full step 26,119 / GC-Net step 25,809; earlier snapshots were scored on it by revalidate.py). Their "+"-joined folder names are what train.py records
+    full step 26,119 / GC-Net step 25,809, the glass one since step 34,000; earlier snapshots
+    were scored on them by revalidate.py). Their "+"-joined folder names are what train.py records
     in a snapshot's metadata (heldout_sets)."""
     return [(w, name) for w, name in HELDOUT_SETS if not w or os.path.exists(val_path(run, w))]
 

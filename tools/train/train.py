@@ -20,7 +20,9 @@ buffers (--ema, default decay 0.999, kept in the checkpoint) is scored and expor
 step-N-ema.safetensors). A model that takes LiDAR is also scored on the same held-out scenes with LiDAR-free areas
 (tools/train/heldout_area/, <ckpt>.val_area.csv / <ckpt>.val_ema_area.csv), and every model, when the folder
 exists, on eight other scenes with perforated and thin structures (tools/train/heldout_thin/, <ckpt>.val_thin.csv /
-<ckpt>.val_ema_thin.csv). The score is the mean EPE over the sets scored. <ckpt>.history/best.safetensors is the
+<ckpt>.val_ema_thin.csv), and from step 34,000 on (both runs) eight more with gloss, glass and
+glare (tools/train/heldout_glass/, <ckpt>.val_glass.csv / <ckpt>.val_ema_glass.csv; the snapshots from step
+32,000 on were scored on it by revalidate.py). The score is the mean EPE over the sets scored. <ckpt>.history/best.safetensors is the
 snapshot, raw or averaged, with the lowest score so far (the stopping rule: train until the budget is spent, ship
 the best on held-out; tools/train/ship.py applies it).
 
@@ -94,6 +96,9 @@ def get_args(argv=None):
     p.add_argument("--heldout-thin", default=os.path.join(HERE, "heldout_thin"),
                    help="a second held-out set of whole frames with perforated and thin structures (make_heldout.py "
                         "--thin), scored for every variant when the folder exists")
+    p.add_argument("--heldout-glass", default=os.path.join(HERE, "heldout_glass"),
+                   help="a third held-out set of whole frames with gloss, glass and glare (make_heldout.py "
+                        "--glass), scored for every variant when the folder exists")
     p.add_argument("--thin-from", default=None, metavar="STEP:P",
                    help="from global step STEP on, training frames get perforated and thin structures with "
                         "probability P (synth.thin_layers); before it, none")
@@ -456,6 +461,8 @@ def main(argv=None):
                        ("val", val_head), ("val_ema", val_head)) + (
                        (("val_area", val_head), ("val_ema_area", val_head)) if uses_lidar(args.variant) else ()) + (
                        (("val_thin", val_head), ("val_ema_thin", val_head)) if os.path.isdir(args.heldout_thin)
+                       and args.val_every > 0 else ()) + (
+                       (("val_glass", val_head), ("val_ema_glass", val_head)) if os.path.isdir(args.heldout_glass)
                        and args.val_every > 0 else ()):
         path = "%s.%s.csv" % (base, name)
         new = not os.path.exists(path)
@@ -483,11 +490,13 @@ def main(argv=None):
     area_frames = (heldout_frames(args.heldout, args.heldout_area)
                    if val_frames and uses_lidar(args.variant) and os.path.isdir(args.heldout_area) else [])
     thin_frames = heldout_frames(args.heldout_thin) if val_frames and os.path.isdir(args.heldout_thin) else []
+    glass_frames = heldout_frames(args.heldout_glass) if val_frames and os.path.isdir(args.heldout_glass) else []
     if args.heldout_max is not None:
-        val_frames, area_frames, thin_frames = (f[:args.heldout_max] for f in (val_frames, area_frames, thin_frames))
+        val_frames, area_frames, thin_frames, glass_frames = (
+            f[:args.heldout_max] for f in (val_frames, area_frames, thin_frames, glass_frames))
     # the held-out sets this run is scored on (the stopping rule's score is the mean EPE over all of them):
     # (log suffix, folder name, frames), in curve.HELDOUT_SETS's order and names, which ship.py reads them by
-    scored_frames = {"": val_frames, "area": area_frames, "thin": thin_frames}
+    scored_frames = {"": val_frames, "area": area_frames, "thin": thin_frames, "glass": glass_frames}
     sets = [("_" + w if w else "", name, scored_frames[w]) for w, name in HELDOUT_SETS if scored_frames[w]]
     sets_name = "+".join(n for _, n, _ in sets)
     best_path = os.path.join(hist, "best.safetensors")
