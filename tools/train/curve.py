@@ -146,14 +146,16 @@ def plot(runs, cached):
     fig, axs = plt.subplots(2, 3, figsize=(16, 8.6))
     ax = axs[0]
     # the stopping rule's score (ship.py): mean EPE over the run's sets, only where a step has all of them;
-    # dotted, the score before the thin set (heldout, and heldout_area for the full model)
+    # dashed, the score before the glass set; dotted, before the thin set (heldout, and heldout_area for the full
+    # model)
     from ship import run_sets, series_scores  # ship imports this module
     axz = axs[1, 0]
     for run in runs:
         sets = run_sets(series(run)[0])
         for use, style, what in ((sets, "-o", "score over %s" % "+".join(n for _, n in sets)),
+                                 ([s for s in sets if s[0] != "glass"], "--", "before the glass set"),
                                  ([s for s in sets if s[0] in ("", "area")], ":", "before the thin set")):
-            if style == ":" and use == sets:
+            if style != "-o" and use == sets:
                 continue
             pts = sorted((k, v) for k, v in series_scores(run, use).items() if k >= SCORE_FROM)
             if pts:
