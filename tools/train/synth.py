@@ -383,6 +383,14 @@ class Reflection:
     __slots__ = ("alpha", "a", "b", "c", "tex", "ox", "oy", "tint")
 
 
+def _reflected(R, sel, view):
+    """The colours of Reflection R at the pixels `sel` [H, W] of a view: where its virtual plane is seen from that
+    view, at the pixel itself in the left view, at x with x - d_r(x, y) = u in the right one."""
+    vs, us = (i.astype(np.float64) for i in np.nonzero(sel))
+    xr = us if view == "left" else (us + R.a + R.c * vs) / (1 - R.b)
+    return _bilinear(R.tex, xr + MX0 - R.ox, vs + MY - R.oy)
+
+
 def _reflection(rng, L, mask, X, Y, alpha):
     """A Reflection for the part `mask` of layer L: the virtual plane anywhere from far behind the surface (the sky,
     the street behind the camera: d_r ~ 0.5) to just behind it (a convex car body: d_r up to 0.85 of the
@@ -481,22 +489,18 @@ def specular_layers(seed: int, H: int, W: int, layers, ground, p: float = 0.5):
 def _glaze(img, panes, dvis, view):
     """The panes (specular_layers) over a view's image `img` [H, W, 3] in place, where a pane is in front of the
     visible surface (disparity `dvis`): transmission tint * (1 - alpha) of what is behind plus alpha times the
-    reflection, seen as in _shade. Returns the mask of glazed pixels."""
+    reflection (_reflected). Returns the mask of glazed pixels."""
     H, W = dvis.shape
     on = np.zeros((H, W), bool)
     if not panes:
         return on
     dP, iP, _, _ = _render(panes, H, W, view)
     on = (iP >= 0) & (dP >= dvis - 0.05)
-    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     for i, P in enumerate(panes):
         sel = on & (iP == i)
         if sel.any():
             R = P.refl
-            us, vs = u[sel], v[sel]
-            xr = us if view == "left" else (us + R.a + R.c * vs) / (1 - R.b)
-            img[sel] = (R.tint * (1 - R.alpha) * img[sel]
-                        + R.alpha * _bilinear(R.tex, xr + MX0 - R.ox, vs + MY - R.oy))
+            img[sel] = R.tint * (1 - R.alpha) * img[sel] + R.alpha * _reflected(R, sel, view)
     return on
 
 
@@ -553,21 +557,17 @@ def _render(layers, H, W, view):
 
 
 def _shade(layers, idx, xl, yl, view="left"):
-    """The image of a view ('left' or 'right') from _render's layer index and left-image coordinates; a layer's
-    reflection is looked up where its virtual plane is seen from that view: at the pixel itself in the left view,
-    at x with x - d_r(x, y) = u in the right one."""
+    """The image of a view ('left' or 'right') from _render's layer index and left-image coordinates, a layer's
+    reflection (if any) mixed in as that view sees it (_reflected)."""
     H, W = idx.shape
     img = np.zeros((H, W, 3), np.float32)
-    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     for i, L in enumerate(layers):
         sel = idx == i
         if sel.any():
             col = _bilinear(L.tex, xl[sel] + MX0 - L.ox, yl[sel] + MY - L.oy)
             R = L.refl
             if R is not None:
-                us, vs = u[sel], v[sel]
-                xr = us if view == "left" else (us + R.a + R.c * vs) / (1 - R.b)
-                col = (1 - R.alpha) * col + R.alpha * _bilinear(R.tex, xr + MX0 - R.ox, vs + MY - R.oy)
+                col = (1 - R.alpha) * col + R.alpha * _reflected(R, sel, view)
             img[sel] = col
     return img
 

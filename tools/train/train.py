@@ -147,7 +147,7 @@ def get_args(argv=None):
             raise ValueError
     except ValueError:
         p.error("--crop-from takes STEP:HxW, e.g. 24000:128x256")
-    for name in ("thin_from", "spec_from", "expose_from"):
+    for name, _ in P_SWITCHES:
         if getattr(args, name) is not None:
             try:
                 s, v = getattr(args, name).split(":")
@@ -197,27 +197,18 @@ def lr_at(args, step):
     return scheduled(args.lr, args.lr_drop, step)
 
 
+P_SWITCHES = (("thin_from", "thin structures"), ("spec_from", "gloss and glass"),
+              ("expose_from", "blown-out highlights"))  # the (STEP, P) flags: --thin-from, --spec-from, --expose-from
+
+
 def p_from_at(p_from, args, k):
-    """The probability that a (STEP, P) switch (--thin-from, --spec-from) gives training frame k (its first
-    iteration is k * crops_per_frame): P from STEP on, 0 before it and without the switch."""
+    """The probability that a (STEP, P) switch (P_SWITCHES) gives training frame k (its first iteration is
+    k * crops_per_frame): P from STEP on, 0 before it and without the switch."""
     if p_from is None:
         return 0.0
     return p_from[1] if k * args.crops_per_frame >= p_from[0] else 0.0
 
 
-def thin_p_at(args, k):
-    """The probability of thin structures in training frame k."""
-    return p_from_at(args.thin_from, args, k)
-
-
-def spec_p_at(args, k):
-    """The probability of gloss and glass in training frame k."""
-    return p_from_at(args.spec_from, args, k)
-
-
-def expose_p_at(args, k):
-    """The probability of blown-out highlights in training frame k."""
-    return p_from_at(args.expose_from, args, k)
 
 
 class FrameStream:
@@ -236,8 +227,8 @@ class FrameStream:
         return self.args.seed * 1_000_003 + self.args.data_offset + k
 
     def _frame_args(self, k):
-        return (self._seed(k), FRAME_H, FRAME_W, self.args.holes_p, thin_p_at(self.args, k),
-                spec_p_at(self.args, k), expose_p_at(self.args, k))
+        return (self._seed(k), FRAME_H, FRAME_W, self.args.holes_p,
+                *(p_from_at(getattr(self.args, name), self.args, k) for name, _ in P_SWITCHES))
 
     def _submit(self):
         k = self.k + len(self.q)
@@ -437,16 +428,11 @@ def main(argv=None):
         print("crops %dx%d, then %s; at step %d: %dx%d" % (
             args.crop[0], args.crop[1], ", ".join("%dx%d from step %d" % (h, w, s) for s, (h, w) in args.crop_from),
             step, *crop_at(args, step)), flush=True)
-    if args.thin_from is not None:
-        print("thin structures with probability %g from step %d; at step %d: %g" % (
-            args.thin_from[1], args.thin_from[0], step,
-            thin_p_at(args, step // args.crops_per_frame)), flush=True)
-    for name, what, at in (("spec_from", "gloss and glass", spec_p_at),
-                           ("expose_from", "blown-out highlights", expose_p_at)):
-        if getattr(args, name) is not None:
+    for name, what in P_SWITCHES:
+        sw = getattr(args, name)
+        if sw is not None:
             print("%s with probability %g from step %d; at step %d: %g" % (
-                what, getattr(args, name)[1], getattr(args, name)[0], step,
-                at(args, step // args.crops_per_frame)), flush=True)
+                what, sw[1], sw[0], step, p_from_at(sw, args, step // args.crops_per_frame)), flush=True)
     opt = torch.optim.RMSprop(model.parameters(), lr=args.lr, alpha=0.9)
     if st is not None:
         opt.load_state_dict(st["optim"])
@@ -480,9 +466,7 @@ def main(argv=None):
         meta["ema_decay"] = args.ema
     if uses_lidar(args.variant):
         meta["holes_p"] = args.holes_p
-    if args.thin_from is not None:
-        meta["thin_from"] = "%d:%g" % args.thin_from
-    for name in ("spec_from", "expose_from"):
+    for name, _ in P_SWITCHES:
         if getattr(args, name) is not None:
             meta[name] = "%d:%g" % getattr(args, name)
     val_frames = heldout_frames(args.heldout) if args.val_every > 0 else []
