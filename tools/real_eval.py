@@ -14,7 +14,9 @@ Then, from the saved disparity maps, where the error is: for each frame / hold-o
 bands of ground-truth disparity, and the share of its summed |error| that comes from pixels off by more than
 10 px (a metric dominated by a few gross errors, or by many small ones); and for every method but the LiDAR-only
 fill, its MAE minus the fill's and the 64x64 image tiles that add the most to that difference (whether a loss to
-the fill is spread over the frame or sits on one object).
+the fill is spread over the frame or sits on one object); and, on frames with dense ground truth (Middlebury),
+the same differences in bad-3 and MAE split by distance to the nearest depth edge (whether a method loses to the
+fill at object boundaries or inside surfaces).
 
     python3 tools/real_eval.py [--weights weights/ccvnorm_full.safetensors weights/gcnet.safetensors]
                                [--out out/real_eval] [--bin target/release/ccvnorm] [--md FILE] [--json FILE]
@@ -113,6 +115,45 @@ def excess_tiles(pred, ref, gt):
                       float(d[s].sum() / n), float(g[s].mean()), float(p[s].mean()), float(r[s].mean())))
     tiles.sort(key=lambda t: -t[3])
     return float(d.sum() / n), tiles[:WORST]
+
+
+EDGE_STEP = 2.0                       # a depth edge: neighbouring scored pixels whose GT differs by more
+EDGE_BANDS = [(0, 2), (2, 5), (5, 10), (10, 20), (20, None)]  # px from the nearest edge
+DENSE = 0.5   # edges only where the ground truth is dense: most scored pixels have all 4 neighbours scored
+
+
+def edge_distance(gt):
+    """Distance (px) of every pixel to the nearest depth edge of the scored ground truth, or None when the
+    ground truth is too sparse to have edges (scored LiDAR points: rows of a sweep lie pixels apart)."""
+    import cv2
+    v = gt > 0
+    inner = v[1:-1, 1:-1] & v[:-2, 1:-1] & v[2:, 1:-1] & v[1:-1, :-2] & v[1:-1, 2:]
+    if inner.sum() < DENSE * max(int(v.sum()), 1):
+        return None
+    edge = np.zeros(gt.shape, bool)
+    jx = (np.abs(np.diff(gt, axis=1)) > EDGE_STEP) & v[:, 1:] & v[:, :-1]
+    jy = (np.abs(np.diff(gt, axis=0)) > EDGE_STEP) & v[1:] & v[:-1]
+    edge[:, 1:] |= jx
+    edge[:, :-1] |= jx
+    edge[1:] |= jy
+    edge[:-1] |= jy
+    return cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, 5)
+
+
+def by_edge_distance(pred, ref, gt, dist):
+    """{band: (pixels, bad-3 %, ref's bad-3 %, its part of the bad-3 difference in points of the whole frame,
+    its part of the MAE difference)} over EDGE_BANDS of distance to the nearest depth edge."""
+    v = gt > 0
+    n = max(int(v.sum()), 1)
+    e, r = np.abs(pred - gt), np.abs(ref - gt)
+    out = {}
+    for lo, hi in EDGE_BANDS:
+        s = v & (dist >= lo) & ((dist < hi) if hi is not None else True)
+        k = max(int(s.sum()), 1)
+        out[(lo, hi)] = (int(s.sum()), 100.0 * (e[s] > 3).sum() / k, 100.0 * (r[s] > 3).sum() / k,
+                         100.0 * (int((e[s] > 3).sum()) - int((r[s] > 3).sum())) / n,
+                         float((e[s].sum() - r[s].sum()) / n))
+    return out
 
 
 def band_name(lo, hi):
@@ -231,6 +272,23 @@ def main(argv=None):
             cells += [""] * (WORST - len(cells))
             lines.append("| %s | %s | %+.3f | %s |" % (mname, c, net, " | ".join(cells)))
     lines.append("")
+    dense = [(c, edge_distance(scored_gt[c])) for c in columns]
+    dense = [(c, d) for c, d in dense if d is not None]
+    if dense:
+        lines.append("**Where a method loses to the LiDAR-only fill, by distance to a depth edge** (frames with "
+                     "dense ground truth; an edge: neighbouring scored pixels more than %g px apart). Each cell: "
+                     "its bad-3 / the fill's bad-3 in that band, and that band's part of the frame's bad-3 and "
+                     "MAE differences (method − fill)\n" % EDGE_STEP)
+        lines.append("| method | frame, hold-out | " + " | ".join(
+            "%s from an edge" % band_name(*b) for b in EDGE_BANDS) + " |")
+        lines.append("| --- | --- |" + " --- |" * len(EDGE_BANDS))
+        for mname, _ in methods[1:]:
+            for c, d in dense:
+                eb = by_edge_distance(preds[(mname, c)], preds[(fill, c)], scored_gt[c], d)
+                lines.append("| %s | %s | %s |" % (mname, c, " | ".join(
+                    "%.1f%% / %.1f%%; %+.2f pt, %+.3f px (%d)" % (eb[b][1], eb[b][2], eb[b][3], eb[b][4], eb[b][0])
+                    for b in EDGE_BANDS)))
+        lines.append("")
     text = "\n".join(lines)
     print()
     print(text)
