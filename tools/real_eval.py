@@ -83,13 +83,18 @@ def read_disp16(path):
     return im.astype(np.float32) / 256.0
 
 
+def in_band(x, lo, hi):
+    """x in [lo, hi) (hi None: no upper bound), elementwise."""
+    return (x >= lo) & (x < hi) if hi is not None else x >= lo
+
+
 def breakdown(pred, gt):
     """{band: (pixels, MAE)} over GT disparity bands, and the share of sum |e| from |e| > GROSS."""
     v = gt > 0
     e, g = np.abs(pred[v] - gt[v]), gt[v]
     bands = {}
     for lo, hi in BANDS:
-        s = (g >= lo) & (g < hi) if hi is not None else g >= lo
+        s = in_band(g, lo, hi)
         bands[(lo, hi)] = (int(s.sum()), float(e[s].mean()) if s.any() else None)
     return bands, float(e[e > GROSS].sum() / max(e.sum(), 1e-12))
 
@@ -148,10 +153,10 @@ def by_edge_distance(pred, ref, gt, dist):
     e, r = np.abs(pred - gt), np.abs(ref - gt)
     out = {}
     for lo, hi in EDGE_BANDS:
-        s = v & (dist >= lo) & ((dist < hi) if hi is not None else True)
-        k = max(int(s.sum()), 1)
-        out[(lo, hi)] = (int(s.sum()), 100.0 * (e[s] > 3).sum() / k, 100.0 * (r[s] > 3).sum() / k,
-                         100.0 * (int((e[s] > 3).sum()) - int((r[s] > 3).sum())) / n,
+        s = v & in_band(dist, lo, hi)
+        px = int(s.sum())
+        be, br = int((e[s] > 3).sum()), int((r[s] > 3).sum())
+        out[(lo, hi)] = (px, 100.0 * be / max(px, 1), 100.0 * br / max(px, 1), 100.0 * (be - br) / n,
                          float((e[s].sum() - r[s].sum()) / n))
     return out
 

@@ -209,8 +209,6 @@ def p_from_at(p_from, args, k):
     return p_from[1] if k * args.crops_per_frame >= p_from[0] else 0.0
 
 
-
-
 class FrameStream:
     """Frames k, k+1, ... in order; made inline or by a pool with a bounded number of frames in flight."""
 
