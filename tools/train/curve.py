@@ -32,6 +32,7 @@ SERIES = ["full", "full-ema", "gcnet", "gcnet-ema"]
 HOLES_FROM = 12542  # the full run's first iteration on frames with LiDAR-free areas (train.py --holes-p)
 THIN_FROM = 26200   # both runs' first iteration on frames with thin structures (train.py --thin-from)
 GLASS_FROM = 33600  # both runs' first iteration on frames with gloss, glass and glare (--spec-from, --expose-from)
+CAMO_FROM = 40600   # both runs' first iteration on frames with look-alike surfaces (--camo-from)
 SCORE_FROM = 22000  # the score panel starts at the lower learning rate
 FIELDS = ["run", "step", "frame", "holdout", "bad_3px", "mae_px", "err_3px", "input_bad_3px"]
 
@@ -166,6 +167,7 @@ def plot(runs, cached):
     axz.set_ylabel("px")
     axz.axvline(THIN_FROM, color="gray", lw=0.8)
     axz.axvline(GLASS_FROM, color="gray", lw=0.8)
+    axz.axvline(CAMO_FROM, color="gray", lw=0.8)
     axz.legend(fontsize=6.5)
     axz.grid(alpha=0.3)
     for run in runs:
@@ -189,6 +191,8 @@ def plot(runs, cached):
     ax[0].text(THIN_FROM, 0.2, " thin structures\n in training", fontsize=7, color="gray", va="bottom")
     ax[0].axvline(GLASS_FROM, color="gray", lw=0.8)
     ax[0].text(GLASS_FROM, 0.2, " gloss, glass,\n glare", fontsize=7, color="gray", va="bottom")
+    ax[0].axvline(CAMO_FROM, color="gray", lw=0.8)
+    ax[0].text(CAMO_FROM, 0.2, " look-alike\n surfaces", fontsize=7, color="gray", va="bottom")
     ax[0].set_title("synthetic held-out (8 frames per set, 256x512)")
     ax[0].set_xlabel("training iteration")
     ax[0].legend(fontsize=6.5, loc="upper right")

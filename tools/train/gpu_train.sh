@@ -35,7 +35,7 @@ REPORT="$OUT/report.md"
 if [[ "${GPU_TRAIN_TINY:-0}" == 1 ]]; then
   DEV=cpu
   ARGS=(--F 4 --c1 4 --c2 4 --c3 4 --crop 64 128 --crops-per-frame 2 --workers 1 --max-iters 6 --val-every 3
-        --thin-from 0:0.5 --spec-from 0:0.5 --expose-from 0:0.5 --heldout-max 2)
+        --thin-from 0:0.5 --spec-from 0:0.5 --expose-from 0:0.5 --camo-from 0:0.3 --blur-from 0:0.3 --heldout-max 2)
 else
   if ! python3 -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)"; then
     echo "- **no CUDA device: nothing trained**" >> "$REPORT"
@@ -44,7 +44,7 @@ else
   fi
   DEV=cuda
   ARGS=(--F 32 --c1 32 --c2 64 --c3 128 --crop 256 512 --crops-per-frame 1 --workers 7 --val-every 200
-        --thin-from 0:0.5 --spec-from 0:0.5 --expose-from 0:0.5)
+        --thin-from 0:0.5 --spec-from 0:0.5 --expose-from 0:0.5 --camo-from 0:0.3 --blur-from 0:0.3)
 fi
 echo "- device $DEV, $MIN min per run, args: ${ARGS[*]}" >> "$REPORT"
 

@@ -115,6 +115,64 @@ for seed in (900_002_005, 500_041):
     for k in ("disp", "disp_noc", "lidar_left", "lidar_right"):
         assert np.array_equal(a[k], e[k]), k
     assert (e["left"].min(2) >= 250).sum() > (a["left"].min(2) >= 250).sum()
+# look-alike surfaces: off leaves a frame unchanged; on, the same scene, ground truth and LiDAR, other textures; in
+# an aligned frame the left view runs on across the edges between two layers cut from the shared texture
+from synth import camouflage  # noqa: E402
+
+for seed in (900_002_005, 500_041, 500_044):
+    a = make_frame(seed, 128, 256, thin_p=0.5, spec_p=0.5, expose_p=0.5)
+    b = make_frame(seed, 128, 256, thin_p=0.5, spec_p=0.5, expose_p=0.5, camo_p=0.0)
+    c = make_frame(seed, 128, 256, thin_p=0.5, spec_p=0.5, expose_p=0.5, camo_p=1.0)
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+    for k in ("disp", "disp_noc", "lidar_left", "lidar_right"):
+        assert np.array_equal(a[k], c[k]), k
+    assert (np.abs(c["left"] - a["left"]).max(2) > 3).mean() > 0.1, "textures unchanged"
+assert camouflage(7, 128, 256, [], 0.0) is False
+# the optics' blur: off unchanged; on, the same ground truth and LiDAR, both views smoother (less high-frequency
+# energy), the mean brightness kept; the blur itself: a constant image stays constant, and an impulse spreads
+# into a normalised Gaussian
+from synth import _gauss_blur, soften  # noqa: E402
+
+for seed in (900_002_005, 500_041, 500_044):
+    a = make_frame(seed, 128, 256, thin_p=0.5)
+    assert all(np.array_equal(a[k], v) for k, v in make_frame(seed, 128, 256, thin_p=0.5, blur_p=0.0).items())
+    c = make_frame(seed, 128, 256, thin_p=0.5, blur_p=1.0)
+    for k in ("disp", "disp_noc", "lidar_left", "lidar_right"):
+        assert np.array_equal(a[k], c[k]), k
+    for v in ("left", "right"):
+        hf = lambda im: np.abs(np.diff(im, axis=1)).mean()  # noqa: E731
+        assert hf(c[v]) < 0.9 * hf(a[v]), (seed, v)  # measured 0.73-0.84 (the sensor noise comes after the blur)
+        assert abs(c[v].mean() - a[v].mean()) < 2.0
+assert np.allclose(_gauss_blur(np.full((9, 11, 3), 7.0, np.float32), 0.8), 7.0)
+imp = np.zeros((21, 21, 1), np.float32)
+imp[10, 10] = 1
+g_ = _gauss_blur(imp, 1.0)[..., 0]
+assert abs(g_.sum() - 1) < 1e-5 and g_[10, 10] == g_.max() and abs(g_[10, 11] / g_[10, 10] - np.exp(-0.5)) < 1e-4
+l_, r_ = np.ones((4, 4, 3), np.float32), np.ones((4, 4, 3), np.float32)
+assert soften(7, l_, r_, 0.0) == (l_, r_)
+H_, W_ = 64, 128
+X_, Y_ = synth._canvas_coords(H_, W_)
+same_, moved_ = 0, 0
+for seed in range(60):
+    back = synth.Layer(10.0, 0.0, 0.0, np.ones_like(X_, bool), np.random.default_rng(1), 1.0)
+    box = synth.Layer(40.0, 0.0, 0.0, (X_ >= 30) & (X_ <= 90) & (Y_ >= 10) & (Y_ <= 50), np.random.default_rng(2), 1.0)
+    t0 = (back.tex.copy(), box.tex.copy())
+    assert camouflage(seed, H_, W_, [back, box], 1.0) is True
+    assert back.tex.shape == t0[0].shape and box.tex.shape == t0[1].shape
+    if np.array_equal(back.tex, t0[0]) or np.array_equal(box.tex, t0[1]):
+        continue  # not both taken from the shared texture
+    # the canvas cells both textures cover: equal where both sit at their own place (the left view then runs on
+    # across the box's edge), different otherwise
+    h, w = box.tex.shape[:2]
+    over = back.tex[box.oy - back.oy:box.oy - back.oy + h, box.ox - back.ox:box.ox - back.ox + w]
+    if np.array_equal(over, box.tex):
+        same_ += 1
+    else:
+        assert np.abs(over - box.tex).mean() > 1
+        moved_ += 1
+assert same_ >= 3 and moved_ >= 3, (same_, moved_)
+print("camouflage: %d frames aligned, %d not (of 60)" % (same_, moved_))
 assert specular_layers(7, 128, 256, [], None, 0.0) == ([], [])
 assert overexpose(7, [], None, 0.0) is None
 H_, W_ = 64, 128
@@ -154,7 +212,8 @@ st = {"global_step": 30000, "schedule": schedule_of(get_args(flags))}
 check_schedule("x.ckpt", st, get_args(flags))
 check_schedule("x.ckpt", {"global_step": 30000}, get_args(flags[:2]))  # checkpoints from before the guard
 for other in (flags[:2], flags + ["--lr-drop", "30500:3e-5"], flags + ["--holes-p", "0.3"],
-              flags + ["--spec-from", "33600:0.5"], flags + ["--expose-from", "33600:0.5"]):
+              flags + ["--spec-from", "33600:0.5"], flags + ["--expose-from", "33600:0.5"],
+              flags + ["--camo-from", "40600:0.3"], flags + ["--blur-from", "40600:0.3"]):
     try:
         check_schedule("x.ckpt", st, get_args(other))
         raise AssertionError("resumed with another schedule: %s" % other)

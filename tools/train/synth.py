@@ -23,7 +23,11 @@ Scene model (all in left-camera pixel coordinates, KITTI-like pixel scale: dispa
     between the views with the disparity of a virtual plane behind the surface, not the surface's (the ground
     truth stays the surface), and window panes cut out of surfaces: what is behind shows through, darkened,
     under such a reflection, and is the ground truth (as it is for a LiDAR, which mostly passes clear glass);
-  * optionally blown-out highlights (overexpose): sky and some surfaces clip at white, textureless in both views.
+  * optionally blown-out highlights (overexpose): sky and some surfaces clip at white, textureless in both views;
+  * optionally camouflage: many layers cut from one shared texture, so that depth edges need not be texture
+    edges (in half of those frames the texture runs on across them in the left view);
+  * optionally the optics' blur (soften): both views Gaussian-blurred by 0.4-1.2 px, so that depth edges are
+    no longer hard one-pixel steps.
 Ground truth: dense left disparity (all pixels), plus a non-occluded version (0 where the left pixel is occluded
 in, or out of, the right view).
 
@@ -520,6 +524,34 @@ def overexpose(seed: int, layers, ground, p: float = 0.5):
         L.tex = (L.tex * rng.uniform(1.0, 2.0) + rng.uniform(120, 260)).astype(np.float32)
 
 
+def camouflage(seed: int, H: int, W: int, layers, p: float = 0.5):
+    """With probability p (drawn from its own generator, so a frame without it is unchanged), surfaces that look
+    alike across their depth edges: one texture is made for the whole canvas and about 60% of the layers
+    (background, ground and walls included) take their texture from it, half of those frames at the layer's
+    own place in the canvas (in the left view the texture then runs on across the edge between two such
+    layers, so that edge is visible only through the disparity: the right view, and the LiDAR), the other
+    half at a random place (the same material on both sides of the edge, with a seam). Elsewhere every layer
+    has its own texture, so a depth edge is nearly always a texture edge too, which real scenes do not
+    guarantee (a dark motorbike in front of dark parts of itself). Works on the layers in place; returns
+    whether it did anything."""
+    rng = np.random.default_rng([seed, 0xCA40F])
+    if not p > 0 or rng.uniform() >= p:
+        return False
+    ch, cw = H + 2 * MY, W + MX0 + MX1
+    shared = _texture(rng, ch, cw, weak=rng.uniform() < 0.2)
+    aligned = rng.uniform() < 0.5
+    for L in layers:
+        if rng.uniform() >= 0.6:
+            continue
+        h, w = L.tex.shape[:2]
+        if aligned:
+            y0, x0 = L.oy, L.ox
+        else:
+            y0, x0 = int(rng.integers(0, ch - h + 1)), int(rng.integers(0, cw - w + 1))
+        L.tex = shared[y0:y0 + h, x0:x0 + w].copy()
+    return True
+
+
 def _render(layers, H, W, view):
     """Z-buffered rendering. view: 'left', 'right' or 'lidar' (sensor coordinates, same grid as the image).
 
@@ -570,6 +602,30 @@ def _shade(layers, idx, xl, yl, view="left"):
                 col = (1 - R.alpha) * col + R.alpha * _reflected(R, sel, view)
             img[sel] = col
     return img
+
+
+def _gauss_blur(img, sigma):
+    """Separable Gaussian blur of an [H, W, C] image (edge pixels repeated), radius ceil(3 sigma)."""
+    r = int(np.ceil(3 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k = (k / k.sum()).astype(np.float32)
+    H, W = img.shape[:2]
+    p = np.pad(img, ((r, r), (0, 0), (0, 0)), mode="edge")
+    out = sum(k[i] * p[i:i + H] for i in range(2 * r + 1))
+    p = np.pad(out, ((0, 0), (r, r), (0, 0)), mode="edge")
+    return sum(k[i] * p[:, i:i + W] for i in range(2 * r + 1)).astype(np.float32)
+
+
+def soften(seed: int, left, right, p: float = 0.5):
+    """With probability p (its own generator), the optics' blur that the renderer lacks: every depth edge is
+    otherwise a hard step between two point-sampled surfaces, where a real camera (lens, demosaicing, and any
+    downsampling, as of the Middlebury frames) mixes the two across a pixel or two. Both views get a Gaussian of
+    sigma 0.4-1.2 px, each view's within 15% of the other's. Returns (left, right), new arrays or the inputs."""
+    rng = np.random.default_rng([seed, 0xB1A5])
+    if not p > 0 or rng.uniform() >= p:
+        return left, right
+    s = rng.uniform(0.4, 1.2)
+    return _gauss_blur(left, s * rng.uniform(0.85, 1.15)), _gauss_blur(right, s * rng.uniform(0.85, 1.15))
 
 
 def _photometric(rng, img):
@@ -675,11 +731,12 @@ def _lidar(rng, layers, H, W, yh, gt_left, holes=None, panes=(), glass_rng=None)
 
 
 def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0, thin_p: float = 0.0,
-               spec_p: float = 0.0, expose_p: float = 0.0) -> dict:
+               spec_p: float = 0.0, expose_p: float = 0.0, camo_p: float = 0.0, blur_p: float = 0.0) -> dict:
     """One frame; `holes_p` is the probability of LiDAR-free areas (area_holes; 1.0 = always), `thin_p` that of
     perforated and thin structures (thin_layers), `spec_p` that of gloss and glass (specular_layers), `expose_p`
-    that of blown-out highlights (overexpose). With all four 0 a frame is the same as before any of them
-    existed."""
+    that of blown-out highlights (overexpose), `camo_p` that of surfaces that look alike across depth edges
+    (camouflage), `blur_p` that of the optics' blur (soften). With all six 0 a frame is the same as before any
+    of them existed."""
     rng = np.random.default_rng(seed)
     for _ in range(20):
         layers = _make_scene(rng, H, W)
@@ -692,6 +749,8 @@ def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0, thin
             layers = layers + extra
         if thin_p > 0:
             layers = layers + thin_layers(seed, H, W, (ground.a, ground.b, ground.c), thin_p)
+        if camo_p > 0:
+            camouflage(seed, H, W, layers, camo_p)
         if expose_p > 0:
             overexpose(seed, layers, ground, expose_p)
         dL, iL, xL, yL = _render(layers, H, W, "left")
@@ -702,6 +761,8 @@ def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0, thin
     right = _shade(layers, iR, xR, yR, "right")
     _glaze(left, panes, dL, "left")
     _glaze(right, panes, dR, "right")
+    if blur_p > 0:
+        left, right = soften(seed, left, right, blur_p)
     # scene tone, the same in both views: street scenes are far less saturated than random textures
     sat = rng.uniform(0.15, 1.0)
     cast = rng.uniform(0.9, 1.1, 3).astype(np.float32)

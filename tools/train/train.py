@@ -33,8 +33,11 @@ Training frames get LiDAR-free areas with probability --holes-p (synth.area_hole
 before that none), and with --thin-from STEP:P perforated and thin structures (synth.thin_layers: fences, rails,
 lattices, foliage) with probability P in every frame from global step STEP on (both runs: 26200:0.5), with
 --spec-from STEP:P gloss and glass (synth.specular_layers: glossy surfaces mirroring their surroundings,
-see-through window panes) likewise, and with --expose-from STEP:P blown-out highlights (synth.overexpose). None
-of the held-out sets has gloss, glass or blown-out highlights.
+see-through window panes) likewise, with --expose-from STEP:P blown-out highlights (synth.overexpose), with
+--camo-from STEP:P surfaces that look alike across depth edges (synth.camouflage), and with --blur-from STEP:P
+the optics' blur (synth.soften). The plain, LiDAR-free-areas and thin held-out sets have no gloss, glass or
+glare; the glass set (make_heldout.py --glass) has gloss and glass in every frame and glare in half of them. No
+held-out set has look-alike surfaces or blur.
 
     nice -n 10 python tools/train/train.py --variant categorical_hier --run full --minutes 600 \\
         --init weights/ccvnorm_full.safetensors
@@ -109,6 +112,14 @@ def get_args(argv=None):
     p.add_argument("--expose-from", default=None, metavar="STEP:P",
                    help="from global step STEP on, training frames get blown-out highlights (sky and some "
                         "surfaces clipped at white) with probability P (synth.overexpose); before it, none")
+    p.add_argument("--camo-from", default=None, metavar="STEP:P",
+                   help="from global step STEP on, training frames get surfaces that look alike across depth "
+                        "edges (about 60%% of the layers cut from one shared texture, in half of those frames at "
+                        "their own place, so the texture runs on across the edge in the left view) with "
+                        "probability P (synth.camouflage); before it, none")
+    p.add_argument("--blur-from", default=None, metavar="STEP:P",
+                   help="from global step STEP on, training frames get the optics' blur (both views Gaussian-"
+                        "blurred, sigma 0.4-1.2 px) with probability P (synth.soften); before it, none")
     p.add_argument("--heldout-max", type=int, default=None, metavar="N",
                    help="score only the first N frames of every held-out set (a smoke test's speed; the stopping "
                         "rule's runs use them all)")
@@ -130,7 +141,8 @@ def get_args(argv=None):
                         "validated and snapshotted beside the raw weights (0 = off)")
     p.add_argument("--new-schedule", action="store_true",
                    help="resume a checkpoint with other schedule flags (--lr, --lr-drop, --crop, --crop-from, "
-                        "--thin-from, --spec-from, --expose-from, --holes-p) than it was trained with; without it such a resume stops")
+                        "--thin-from, --spec-from, --expose-from, --camo-from, --blur-from, --holes-p) than it was trained with; "
+                        "without it such a resume stops")
     p.add_argument("--ckpt", default=None, help="the one checkpoint file (overwritten; weights + optimizer "
                                                 "state); default tools/train/checkpoints/<run>.ckpt")
     args = p.parse_args(argv)
@@ -198,7 +210,9 @@ def lr_at(args, step):
 
 
 P_SWITCHES = (("thin_from", "thin structures"), ("spec_from", "gloss and glass"),
-              ("expose_from", "blown-out highlights"))  # the (STEP, P) flags: --thin-from, --spec-from, --expose-from
+              ("expose_from", "blown-out highlights"),
+              ("camo_from", "look-alike surfaces"), ("blur_from", "optics' blur"))
+# the (STEP, P) flags, in make_frame's order: --thin-from, --spec-from, --expose-from, --camo-from, --blur-from
 
 
 def p_from_at(p_from, args, k):
@@ -288,14 +302,14 @@ class Ema:
 def schedule_of(args):
     """What a run applies by its global step (learning rate, crops, thin structures, LiDAR-free areas), as
     text: kept in the checkpoint, so that a resumed run that was started without one of its flags stops
-    instead of quietly training on another schedule. spec_from and expose_from are there only when given
-    (checkpoints from before they existed have no such keys)."""
+    instead of quietly training on another schedule. spec_from, expose_from, camo_from and blur_from are there
+    only when given (checkpoints from before they existed have no such keys)."""
     out = dict(lr="%g" % args.lr, lr_drop=" ".join("%d:%g" % d for d in args.lr_drop),
                 crop="%dx%d" % tuple(args.crop),
                 crop_from=" ".join("%d:%dx%d" % (s, h, w) for s, (h, w) in args.crop_from),
                 thin_from="" if args.thin_from is None else "%d:%g" % args.thin_from,
                 holes_p="%g" % args.holes_p)
-    for name in ("spec_from", "expose_from"):
+    for name in ("spec_from", "expose_from", "camo_from", "blur_from"):
         if getattr(args, name) is not None:
             out[name] = "%d:%g" % getattr(args, name)
     return out
