@@ -471,8 +471,10 @@ fn f16_storage_tracks_the_f32_reference() {
 }
 
 /// Tuning changes the time, not the numbers: after `Engine::tune` the disparity equals the untuned
-/// one (up to the rounding of the Winograd form where the tuner picks it: 2e-4 px), and the device's
-/// table holds only candidates the kernels support.
+/// one up to rounding (the tuner's picks depend on the timings, so which layers run in the Winograd
+/// form or with other row blocks varies with the machine's load: 2.9e-4 px at a 134-px pixel was seen
+/// on a loaded 2-core VM, so the bound is the tiled-vs-untiled test's 5e-4 px, half the bound against
+/// the PyTorch reference), and the device's table holds only candidates the kernels support.
 #[test]
 fn tuning_keeps_the_output() {
     let dir = fixtures().join("categorical");
@@ -509,11 +511,11 @@ fn tuning_keeps_the_output() {
     }
     assert!(e.tune_report(50, 90).is_some());
     let after = e.infer(&inp.frame()).unwrap();
-    assert_close("tuned vs untuned", &after, &before, 2e-4, 0.0, 1e-6);
+    assert_close("tuned vs untuned", &after, &before, 5e-4, 0.0, 1e-6);
     // the auto-tuning path of a second engine on the same device: tunes its first frame, same output
     let mut e2 = Engine::from_file(g, &dir.join("weights.safetensors")).unwrap();
     e2.set_auto_tune(true);
     let auto = e2.infer(&inp.frame()).unwrap();
     assert!(e2.tune_report(50, 90).is_some(), "auto-tune ran");
-    assert_close("auto-tuned vs untuned", &auto, &before, 2e-4, 0.0, 1e-6);
+    assert_close("auto-tuned vs untuned", &auto, &before, 5e-4, 0.0, 1e-6);
 }
