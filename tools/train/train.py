@@ -141,8 +141,8 @@ def get_args(argv=None):
                         "validated and snapshotted beside the raw weights (0 = off)")
     p.add_argument("--new-schedule", action="store_true",
                    help="resume a checkpoint with other schedule flags (--lr, --lr-drop, --crop, --crop-from, "
-                        "--thin-from, --spec-from, --expose-from, --camo-from, --blur-from, --holes-p) than it was trained with; "
-                        "without it such a resume stops")
+                        "--thin-from, --spec-from, --expose-from, --camo-from, --blur-from, --holes-p) than it "
+                        "was trained with; without it such a resume stops")
     p.add_argument("--ckpt", default=None, help="the one checkpoint file (overwritten; weights + optimizer "
                                                 "state); default tools/train/checkpoints/<run>.ckpt")
     args = p.parse_args(argv)
