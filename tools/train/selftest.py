@@ -175,9 +175,7 @@ assert same_ >= 3 and moved_ >= 3, (same_, moved_)
 print("camouflage: %d frames aligned, %d not (of 60)" % (same_, moved_))
 assert specular_layers(7, 128, 256, [], None, 0.0) == ([], [])
 assert overexpose(7, [], None, 0.0) is None
-H_, W_ = 64, 128
-X_, Y_ = synth._canvas_coords(H_, W_)
-rng_ = np.random.default_rng(3)
+rng_ = np.random.default_rng(3)  # on the 64x128 canvas (H_, W_, X_, Y_) of the camouflage check above
 wall = synth.Layer(40.0, 0.0, 0.0, (X_ >= 20) & (X_ <= 110) & (Y_ >= 5) & (Y_ <= 60), rng_, 1.0)
 wall.refl = synth._reflection(rng_, wall, wall.mask, X_, Y_, 1.0)
 wall.refl.b = wall.refl.c = 0.0
