@@ -77,12 +77,10 @@ import os
 import re
 import shutil
 import statistics
-import struct
 import subprocess
 import sys
 import tempfile
 import time
-import zlib
 
 import numpy as np
 import torch
@@ -95,8 +93,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, os.path.join(HERE, "reference"))
 sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(HERE, "train"))
 import ccvnorm_ref as R  # noqa: E402
 from convert_checkpoint import ConvertError, detect_variant  # noqa: E402
+import pngio  # noqa: E402
 
 LVP_ICD = "/usr/share/vulkan/icd.d/lvp_icd.json"
 
@@ -221,29 +221,6 @@ def read_inputs(path):
     z = torch.zeros(1, 1, h, w)
     return dict(left_rgb=l, right_rgb=t["right_rgb"].float(),
                 left_sd=t.get("left_sd", z).float(), right_sd=t.get("right_sd", z).float())
-
-
-def write_png_rgb(path, rgb):
-    """rgb: [3,H,W] float in [0,1] -> 8-bit RGB PNG."""
-    a = (rgb.clamp(0, 1) * 255 + 0.5).to(torch.uint8).permute(1, 2, 0).numpy()
-    h, w, _ = a.shape
-    raw = b"".join(b"\x00" + a[y].tobytes() for y in range(h))
-
-    def chunk(tag, data):
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
-
-    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-           + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
-    with open(path, "wb") as f:
-        f.write(png)
-
-
-def write_pfm(path, disp):
-    """disp: [H,W] float -> little-endian PFM (rows bottom to top)."""
-    h, w = disp.shape
-    with open(path, "wb") as f:
-        f.write(b"Pf\n%d %d\n-1.0\n" % (w, h))
-        f.write(np.ascontiguousarray(disp.numpy()[::-1], dtype="<f4").tobytes())
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -400,9 +377,10 @@ def steady_eval(exe, weights, inp, frames, ccv_dev, env, tmp, timeout):
     for i in range(frames):
         d = os.path.join(ds, "f%02d" % i)
         os.makedirs(d, exist_ok=True)
-        write_png_rgb(os.path.join(d, "left.png"), inp["left_rgb"][0])
-        write_png_rgb(os.path.join(d, "right.png"), inp["right_rgb"][0])
-        write_pfm(os.path.join(d, "disp_gt.pfm"), torch.full((h, w), shift))
+        for k, name in (("left_rgb", "left.png"), ("right_rgb", "right.png")):
+            rgb = (inp[k][0].clamp(0, 1) * 255 + 0.5).to(torch.uint8).permute(1, 2, 0).numpy()
+            pngio.write_png(os.path.join(d, name), rgb)
+        pngio.write_pfm(os.path.join(d, "disp_gt.pfm"), np.full((h, w), shift, np.float32))
     out = os.path.join(tmp, "eval_out")
     cmd = [exe, "eval", "--dataset", ds, "--layout", "middlebury", "--out", out, "--weights", weights,
            "--device", ccv_dev, "--limit", str(frames)]

@@ -28,6 +28,8 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(HERE, "train"))
+import pngio  # noqa: E402
 from baselines import ccvnorm_eval  # noqa: E402
 from real_eval import edge_distance, read_disp16  # noqa: E402
 
@@ -38,10 +40,11 @@ OFF = 3.0     # bad-3
 
 
 def read_pfm(path):
-    import cv2
-    im = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-    if im is None or im.dtype != np.float32 or im.ndim != 2:
-        raise SystemExit("%s: not a one-channel float PFM" % path)
+    """A disparity PFM with 0 for "no value" (Middlebury's inf, and anything not positive)."""
+    try:
+        im = pngio.read_pfm(path)
+    except pngio.ImageError as e:
+        raise SystemExit(str(e)) from None
     return np.where(np.isfinite(im) & (im > 0), im, 0).astype(np.float32)
 
 
