@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import ccvnorm
-from conftest import CROP_H, CROP_W, KITTI, ROOT
+from conftest import CROP_H, CROP_W, ROOT
 
 spec = importlib.util.spec_from_file_location("ros2_node", ROOT / "examples" / "ros2_node.py")
 ros2_node = importlib.util.module_from_spec(spec)
