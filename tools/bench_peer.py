@@ -374,13 +374,16 @@ def steady_eval(exe, weights, inp, frames, ccv_dev, env, tmp, timeout):
     shift = None
     nz = inp["left_sd"][inp["left_sd"] > 0]
     shift = float(nz.median()) if nz.numel() else 8.0
+    # the same frame, `frames` times: 8-bit images and the constant ground truth made once
+    rgb = {k: (inp[k][0].clamp(0, 1) * 255 + 0.5).to(torch.uint8).permute(1, 2, 0).numpy()
+           for k in ("left_rgb", "right_rgb")}
+    gt = np.full((h, w), shift, np.float32)
     for i in range(frames):
         d = os.path.join(ds, "f%02d" % i)
         os.makedirs(d, exist_ok=True)
-        for k, name in (("left_rgb", "left.png"), ("right_rgb", "right.png")):
-            rgb = (inp[k][0].clamp(0, 1) * 255 + 0.5).to(torch.uint8).permute(1, 2, 0).numpy()
-            pngio.write_png(os.path.join(d, name), rgb)
-        pngio.write_pfm(os.path.join(d, "disp_gt.pfm"), np.full((h, w), shift, np.float32))
+        pngio.write_png(os.path.join(d, "left.png"), rgb["left_rgb"])
+        pngio.write_png(os.path.join(d, "right.png"), rgb["right_rgb"])
+        pngio.write_pfm(os.path.join(d, "disp_gt.pfm"), gt)
     out = os.path.join(tmp, "eval_out")
     cmd = [exe, "eval", "--dataset", ds, "--layout", "middlebury", "--out", out, "--weights", weights,
            "--device", ccv_dev, "--limit", str(frames)]

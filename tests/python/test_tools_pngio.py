@@ -30,12 +30,13 @@ def test_png_round_trip(tmp_path):
     assert not (tmp_path / "b.png").exists()
 
 
-def _filter(a, ft, bpp):
-    """Rows of the bytes `a` [H, stride] encoded with PNG filter `ft` (the specification's predictors)."""
+def _filter(a, fts, bpp):
+    """Rows of the bytes `a` [H, stride], row y encoded with PNG filter fts[y] (the specification's predictors)."""
     h, stride = a.shape
     a = a.astype(np.int32)
     out = np.zeros((h, stride + 1), np.uint8)
     for y in range(h):
+        ft = fts[y]
         prev = a[y - 1] if y else np.zeros(stride, np.int32)
         for x in range(stride):
             left = a[y, x - bpp] if x >= bpp else 0
@@ -60,13 +61,11 @@ def test_png_every_filter_type(tmp_path, ctype, depth):
     rows = img.astype(">u2").view(np.uint8) if depth == 16 else img
     rows = rows.reshape(h, -1)
     bpp = ch * depth // 8
-    # each row with its own filter: 0..4 twice over
-    enc = np.concatenate([_filter(rows, y % 5, bpp)[y:y + 1] if y == 0 else
-                          _filter(rows[y - 1:y + 1], y % 5, bpp)[1:] for y in range(h)])
+    # each row with its own filter: 0..4 twice over; the data split over two IDAT chunks
+    z = zlib.compress(_filter(rows, [y % 5 for y in range(h)], bpp).tobytes())
     p = tmp_path / "f.png"
     p.write_bytes(_png([(b"IHDR", struct.pack(">IIBBBBB", w, h, depth, ctype, 0, 0, 0)),
-                        (b"IDAT", zlib.compress(enc.tobytes())[:7]), (b"IDAT", zlib.compress(enc.tobytes())[7:]),
-                        (b"IEND", b"")]))
+                        (b"IDAT", z[:7]), (b"IDAT", z[7:]), (b"IEND", b"")]))
     got = pngio.read_png(p)
     want = img[..., 0] if ch == 1 else img[..., :3]
     assert got.dtype == want.dtype and np.array_equal(got, want)
