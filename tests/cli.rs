@@ -4,6 +4,10 @@
 //!
 //! Needs an adapter: on a machine without a GPU set `VK_DRIVER_FILES=/usr/share/vulkan/icd.d/lvp_icd.json`.
 
+#[path = "../fuzz/src/seeds.rs"]
+mod seeds;
+
+use std::ffi::{OsStr, OsString};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -28,16 +32,61 @@ fn fixture(variant: &str) -> PathBuf {
         .join("weights.safetensors")
 }
 
-fn run<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
+fn run<S: AsRef<OsStr>>(args: &[S]) -> Output {
     run_in(&root(), args)
 }
 
-fn run_in<S: AsRef<std::ffi::OsStr>>(cwd: &Path, args: &[S]) -> Output {
+fn run_in<S: AsRef<OsStr>>(cwd: &Path, args: &[S]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_ccvnorm"))
         .args(args)
         .current_dir(cwd)
         .output()
         .expect("running the ccvnorm binary")
+}
+
+/// A `ccvnorm` command line, built one option at a time, so that each test states only what it varies.
+#[derive(Clone)]
+struct Cli(Vec<OsString>);
+
+impl Cli {
+    fn new(subcommand: &str) -> Self {
+        Cli(vec![subcommand.into()])
+    }
+
+    /// Appends `name value`.
+    fn opt(mut self, name: &str, value: impl AsRef<OsStr>) -> Self {
+        self.0.push(name.into());
+        self.0.push(value.as_ref().to_owned());
+        self
+    }
+
+    /// Appends arguments as they are: flags, `--name=value`, or pairs given as strings.
+    fn args<S: AsRef<OsStr>>(mut self, args: &[S]) -> Self {
+        self.0.extend(args.iter().map(|a| a.as_ref().to_owned()));
+        self
+    }
+
+    fn run(&self) -> Output {
+        run(&self.0)
+    }
+
+    fn run_in(&self, cwd: &Path) -> Output {
+        run_in(cwd, &self.0)
+    }
+}
+
+/// `infer` on the shipped KITTI stereo pair, no LiDAR yet.
+fn infer_kitti_pair() -> Cli {
+    Cli::new("infer")
+        .opt("--left", data("kitti/left.png"))
+        .opt("--right", data("kitti/right.png"))
+}
+
+/// `infer` on the shipped KITTI pair with its Velodyne sweep and calibration.
+fn infer_kitti_velodyne() -> Cli {
+    infer_kitti_pair()
+        .opt("--velodyne", data("kitti/velodyne.bin"))
+        .opt("--calib", data("kitti/calib.txt"))
 }
 
 fn text(o: &Output) -> (String, String) {
@@ -137,23 +186,10 @@ fn check_outputs(dir: &Path, w: u32, h: u32, with_depth: bool, with_ply: bool) {
 fn infer_velodyne_and_calib_end_to_end() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("new/out"); // created, parents too
-    let o = run(&[
-        "infer".as_ref(),
-        "--left".as_ref(),
-        data("kitti/left.png").as_os_str(),
-        "--right".as_ref(),
-        data("kitti/right.png").as_os_str(),
-        "--velodyne".as_ref(),
-        data("kitti/velodyne.bin").as_os_str(),
-        "--calib".as_ref(),
-        data("kitti/calib.txt").as_os_str(),
-        "--crop".as_ref(),
-        "96x64".as_ref(),
-        "--weights".as_ref(),
-        fixture("categorical").as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let small = infer_kitti_velodyne()
+        .opt("--crop", "96x64")
+        .opt("--weights", fixture("categorical"));
+    let o = small.clone().opt("--out", &out).run();
     let (stdout, _) = assert_ok(&o);
     assert!(stdout.contains("first frame"), "timing printed:\n{stdout}");
     assert!(
@@ -175,37 +211,7 @@ fn infer_velodyne_and_calib_end_to_end() {
     check_outputs(&out, 96, 64, true, true);
     // --scale: the model runs at 48x32, the outputs are still 96x64
     let half = tmp.path().join("half");
-    let mut a: Vec<std::ffi::OsString> = Vec::new();
-    for s in [
-        "infer",
-        "--left",
-        "L",
-        "--right",
-        "R",
-        "--velodyne",
-        "V",
-        "--calib",
-        "C",
-        "--crop",
-        "96x64",
-        "--scale",
-        "0.5",
-        "--weights",
-        "W",
-        "--out",
-        "O",
-    ] {
-        a.push(match s {
-            "L" => data("kitti/left.png").into(),
-            "R" => data("kitti/right.png").into(),
-            "V" => data("kitti/velodyne.bin").into(),
-            "C" => data("kitti/calib.txt").into(),
-            "W" => fixture("categorical").into(),
-            "O" => half.clone().into(),
-            s => s.into(),
-        });
-    }
-    let (stdout, _) = assert_ok(&run(&a));
+    let (stdout, _) = assert_ok(&small.opt("--scale", "0.5").opt("--out", &half).run());
     assert!(
         stdout.contains("the model runs at 48x32"),
         "scale described:\n{stdout}"
@@ -242,27 +248,17 @@ fn infer_lidar_depth_maps_authors_convention_into_the_input_folder() {
     );
     write_kitti_png(dir.join("lidar_depth_right.png"), &right).unwrap();
     let before = files_in(dir);
-    let o = run(&[
-        "infer".as_ref(),
-        "--left".as_ref(),
-        dir.join("left.png").as_os_str(),
-        "--right".as_ref(),
-        dir.join("right.png").as_os_str(),
-        "--lidar-left".as_ref(),
-        dir.join("lidar_depth.png").as_os_str(),
-        "--lidar-right".as_ref(),
-        dir.join("lidar_depth_right.png").as_os_str(),
-        "--lidar-format".as_ref(),
-        "depth".as_ref(),
-        "--focal-convention".as_ref(),
-        "authors".as_ref(),
-        "--crop".as_ref(),
-        "64x64".as_ref(),
-        "--weights".as_ref(),
-        fixture("continuous").as_os_str(),
-        "--out".as_ref(),
-        dir.as_os_str(),
-    ]);
+    let o = Cli::new("infer")
+        .opt("--left", dir.join("left.png"))
+        .opt("--right", dir.join("right.png"))
+        .opt("--lidar-left", dir.join("lidar_depth.png"))
+        .opt("--lidar-right", dir.join("lidar_depth_right.png"))
+        .opt("--lidar-format", "depth")
+        .opt("--focal-convention", "authors")
+        .opt("--crop", "64x64")
+        .opt("--weights", fixture("continuous"))
+        .opt("--out", dir)
+        .run();
     let (stdout, stderr) = assert_ok(&o);
     assert!(stdout.contains("0.54*f"), "{stdout}");
     assert!(stderr.contains("points.ply skipped"), "{stderr}");
@@ -294,23 +290,13 @@ fn infer_refuses_to_overwrite_an_input_named_like_an_output() {
     let dir = tmp.path();
     let lidar = dir.join("disparity.png"); // an input with an output's name
     std::fs::copy(data("kitti/lidar_disp.png"), &lidar).unwrap();
-    let o = run(&[
-        "infer".as_ref(),
-        "--left".as_ref(),
-        data("kitti/left.png").as_os_str(),
-        "--right".as_ref(),
-        data("kitti/right.png").as_os_str(),
-        "--lidar-left".as_ref(),
-        lidar.as_os_str(),
-        "--lidar-right".as_ref(),
-        lidar.as_os_str(),
-        "--crop".as_ref(),
-        "64x64".as_ref(),
-        "--weights".as_ref(),
-        fixture("categorical").as_os_str(),
-        "--out".as_ref(),
-        dir.as_os_str(),
-    ]);
+    let o = infer_kitti_pair()
+        .opt("--lidar-left", &lidar)
+        .opt("--lidar-right", &lidar)
+        .opt("--crop", "64x64")
+        .opt("--weights", fixture("categorical"))
+        .opt("--out", dir)
+        .run();
     assert_fails(&o, &["refusing to overwrite an input", "disparity.png"]);
     assert_eq!(
         std::fs::read(&lidar).unwrap(),
@@ -324,19 +310,13 @@ fn infer_with_gcnet_ignores_lidar_politely() {
     // Both runs stop on purpose before inference (a 16x16 crop is below the network's minimum), after the
     // LiDAR handling: GC-Net weights need no LiDAR argument, and LiDAR arguments only get a note.
     let tmp = tempfile::tempdir().unwrap();
-    let o = run(&[
-        "infer".as_ref(),
-        "--left".as_ref(),
-        data("kitti/left.png").as_os_str(),
-        "--right".as_ref(),
-        data("kitti/right.png").as_os_str(),
-        "--crop".as_ref(),
-        "16x16".as_ref(),
-        "--weights".as_ref(),
-        fixture("gcnet").as_os_str(),
-        "--out".as_ref(),
-        tmp.path().join("o").as_os_str(),
-    ]);
+    let tail = |cli: Cli| {
+        cli.opt("--crop", "16x16")
+            .opt("--weights", fixture("gcnet"))
+            .opt("--out", tmp.path().join("o"))
+            .run()
+    };
+    let o = tail(infer_kitti_pair());
     // 16x16 is below the network's minimum: a clear error, not a LiDAR complaint
     let err = assert_fails(&o, &["at least 32x32"]);
     assert!(!err.contains("LiDAR"), "{err}");
@@ -345,23 +325,7 @@ fn infer_with_gcnet_ignores_lidar_politely() {
         "no output folder on failure"
     );
     // and with LiDAR arguments, a note says they are ignored
-    let o = run(&[
-        "infer".as_ref(),
-        "--left".as_ref(),
-        data("kitti/left.png").as_os_str(),
-        "--right".as_ref(),
-        data("kitti/right.png").as_os_str(),
-        "--velodyne".as_ref(),
-        data("kitti/velodyne.bin").as_os_str(),
-        "--calib".as_ref(),
-        data("kitti/calib.txt").as_os_str(),
-        "--crop".as_ref(),
-        "16x16".as_ref(),
-        "--weights".as_ref(),
-        fixture("gcnet").as_os_str(),
-        "--out".as_ref(),
-        tmp.path().join("o").as_os_str(),
-    ]);
+    let o = tail(infer_kitti_velodyne());
     assert_fails(
         &o,
         &["GC-Net weights, which use no LiDAR", "at least 32x32"],
@@ -374,23 +338,15 @@ fn bad_inputs_fail_naming_the_file() {
     let dir = tmp.path();
     let out = dir.join("out");
     let base = |left: &Path, right: &Path, velo: &Path, calib: &Path, weights: &Path| {
-        run(&[
-            "infer".as_ref(),
-            "--left".as_ref(),
-            left.as_os_str(),
-            "--right".as_ref(),
-            right.as_os_str(),
-            "--velodyne".as_ref(),
-            velo.as_os_str(),
-            "--calib".as_ref(),
-            calib.as_os_str(),
-            "--crop".as_ref(),
-            "64x64".as_ref(),
-            "--weights".as_ref(),
-            weights.as_os_str(),
-            "--out".as_ref(),
-            out.as_os_str(),
-        ])
+        Cli::new("infer")
+            .opt("--left", left)
+            .opt("--right", right)
+            .opt("--velodyne", velo)
+            .opt("--calib", calib)
+            .opt("--crop", "64x64")
+            .opt("--weights", weights)
+            .opt("--out", &out)
+            .run()
     };
     let (l, r, v, c, w) = (
         data("kitti/left.png"),
@@ -446,89 +402,44 @@ fn bad_inputs_fail_naming_the_file() {
     // a LiDAR map of the wrong size
     let small = dir.join("small_lidar.png");
     std::fs::copy(data("middlebury-motorcycle/disp_gt.png"), &small).unwrap();
-    let o = run(&[
-        "infer".as_ref(),
-        "--left".as_ref(),
-        l.as_os_str(),
-        "--right".as_ref(),
-        r.as_os_str(),
-        "--lidar-left".as_ref(),
-        small.as_os_str(),
-        "--lidar-right".as_ref(),
-        small.as_os_str(),
-        "--weights".as_ref(),
-        w.as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = infer_kitti_pair()
+        .opt("--lidar-left", &small)
+        .opt("--lidar-right", &small)
+        .opt("--weights", &w)
+        .opt("--out", &out)
+        .run();
     assert_fails(&o, &[&s(&small), "size mismatch"]);
 
     // a LiDAR model without LiDAR
-    let o = run(&[
-        "infer".as_ref(),
-        "--left".as_ref(),
-        l.as_os_str(),
-        "--right".as_ref(),
-        r.as_os_str(),
-        "--weights".as_ref(),
-        w.as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = infer_kitti_pair()
+        .opt("--weights", &w)
+        .opt("--out", &out)
+        .run();
     assert_fails(&o, &["--velodyne"]);
 
     // depth maps without any focal*baseline
-    let o = run(&[
-        "infer".as_ref(),
-        "--left".as_ref(),
-        l.as_os_str(),
-        "--right".as_ref(),
-        r.as_os_str(),
-        "--lidar-left".as_ref(),
-        data("kitti/lidar_depth.png").as_os_str(),
-        "--lidar-right".as_ref(),
-        data("kitti/lidar_depth.png").as_os_str(),
-        "--lidar-format".as_ref(),
-        "depth".as_ref(),
-        "--weights".as_ref(),
-        w.as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = infer_kitti_pair()
+        .opt("--lidar-left", data("kitti/lidar_depth.png"))
+        .opt("--lidar-right", data("kitti/lidar_depth.png"))
+        .opt("--lidar-format", "depth")
+        .opt("--weights", &w)
+        .opt("--out", &out)
+        .run();
     assert_fails(&o, &["lidar_depth.png", "--calib"]);
 
     // a crop larger than the image
-    let o = run(&[
-        "infer".as_ref(),
-        "--left".as_ref(),
-        l.as_os_str(),
-        "--right".as_ref(),
-        r.as_os_str(),
-        "--velodyne".as_ref(),
-        v.as_os_str(),
-        "--calib".as_ref(),
-        c.as_os_str(),
-        "--crop".as_ref(),
-        "2000x64".as_ref(),
-        "--weights".as_ref(),
-        w.as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = infer_kitti_velodyne()
+        .opt("--crop", "2000x64")
+        .opt("--weights", &w)
+        .opt("--out", &out)
+        .run();
     assert_fails(&o, &[&s(&l), "does not fit"]);
 
     // --velodyne without --calib is a usage error
-    let o = run(&[
-        "infer".as_ref(),
-        "--left".as_ref(),
-        l.as_os_str(),
-        "--right".as_ref(),
-        r.as_os_str(),
-        "--velodyne".as_ref(),
-        v.as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = infer_kitti_pair()
+        .opt("--velodyne", &v)
+        .opt("--out", &out)
+        .run();
     assert_fails(&o, &["--calib"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(
@@ -574,17 +485,12 @@ fn eval_middlebury_reports_and_skips_a_broken_frame() {
     write_rgb_png(&broken_right, &r.crop(&small, &ds).unwrap()).unwrap();
 
     let out = tmp.path().join("eval");
-    let o = run(&[
-        "eval".as_ref(),
-        "--dataset".as_ref(),
-        ds.as_os_str(),
-        "--layout".as_ref(),
-        "middlebury".as_ref(),
-        "--weights".as_ref(),
-        fixture("categorical").as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = Cli::new("eval")
+        .opt("--dataset", &ds)
+        .opt("--layout", "middlebury")
+        .opt("--weights", fixture("categorical"))
+        .opt("--out", &out)
+        .run();
     let stderr = assert_fails(
         &o,
         &[
@@ -663,20 +569,17 @@ fn eval_kitti_layouts() {
     put(t.join("velodyne_3/000000.png"), k("lidar_depth.png"));
     put(t.join("calib/000000.txt"), k("calib.txt"));
     let out = tmp.path().join("out2015");
-    let o = run(&[
-        "eval".as_ref(),
-        "--dataset".as_ref(),
-        tmp.path().join("kitti2015").as_os_str(),
-        "--layout".as_ref(),
-        "kitti2015".as_ref(),
-        "--crop".as_ref(),
-        "64x64".as_ref(),
-        "--score-input-pixels".as_ref(),
-        "--weights".as_ref(),
-        fixture("categorical").as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let small = |dataset: &Path, layout: &str| {
+        Cli::new("eval")
+            .opt("--dataset", dataset)
+            .opt("--layout", layout)
+            .opt("--crop", "64x64")
+            .args(&["--score-input-pixels"])
+            .opt("--weights", fixture("categorical"))
+    };
+    let o = small(&tmp.path().join("kitti2015"), "kitti2015")
+        .opt("--out", &out)
+        .run();
     let (stdout, stderr) = assert_ok(&o);
     assert!(stderr.contains("1 frame has no velodyne_2"), "{stderr}");
     assert!(stdout.contains("from the calibration"), "{stdout}");
@@ -707,22 +610,10 @@ fn eval_kitti_layouts() {
         );
     }
     let out = tmp.path().join("outkdc");
-    let o = run(&[
-        "eval".as_ref(),
-        "--dataset".as_ref(),
-        date.as_os_str(),
-        "--layout".as_ref(),
-        "kitti-depth-completion".as_ref(),
-        "--crop".as_ref(),
-        "64x64".as_ref(),
-        "--limit".as_ref(),
-        "1".as_ref(),
-        "--score-input-pixels".as_ref(),
-        "--weights".as_ref(),
-        fixture("categorical").as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = small(&date, "kitti-depth-completion")
+        .opt("--limit", "1")
+        .opt("--out", &out)
+        .run();
     let (stdout, _) = assert_ok(&o);
     assert!(stdout.contains("1 of 2 frames"), "{stdout}");
     assert!(stdout.contains("0.54*f"), "{stdout}");
@@ -746,11 +637,8 @@ fn eval_kitti_layouts() {
     assert!(out.join("error_maps/drive_a_sync_0000000005.png").exists());
 }
 
-fn eval_json(args: &[&std::ffi::OsStr], out: &Path) -> serde_json::Value {
-    let mut a: Vec<&std::ffi::OsStr> = args.to_vec();
-    a.push("--out".as_ref());
-    a.push(out.as_os_str());
-    assert_ok(&run(&a));
+fn eval_json(cli: Cli, out: &Path) -> serde_json::Value {
+    assert_ok(&cli.opt("--out", out).run());
     serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap()
 }
 
@@ -760,29 +648,16 @@ fn eval_json(args: &[&std::ffi::OsStr], out: &Path) -> serde_json::Value {
 #[test]
 fn eval_baselines_and_model_score_the_same_held_out_pixels() {
     let tmp = tempfile::tempdir().unwrap();
-    let common: Vec<&std::ffi::OsStr> = vec![
-        "eval".as_ref(),
-        "--dataset".as_ref(),
-        data("kitti").into_os_string().leak(),
-        "--layout".as_ref(),
-        "kitti-velodyne".as_ref(),
-        "--crop".as_ref(),
-        "160x96".as_ref(),
-        "--holdout".as_ref(),
-        "tiles:32:1".as_ref(),
-    ];
-    fn with<'a>(
-        common: &[&'a std::ffi::OsStr],
-        extra: &[&'a std::ffi::OsStr],
-    ) -> Vec<&'a std::ffi::OsStr> {
-        common
-            .iter()
-            .copied()
-            .chain(extra.iter().copied())
-            .collect()
-    }
+    let kitti = |holdout: &str| {
+        Cli::new("eval")
+            .opt("--dataset", data("kitti"))
+            .opt("--layout", "kitti-velodyne")
+            .opt("--crop", "160x96")
+            .opt("--holdout", holdout)
+    };
+    let common = || kitti("tiles:32:1");
     let near = eval_json(
-        &with(&common, &["--method".as_ref(), "lidar-nearest".as_ref()]),
+        common().opt("--method", "lidar-nearest"),
         &tmp.path().join("near"),
     );
     // a constant 12 px disparity map at the frame's full size
@@ -792,23 +667,14 @@ fn eval_baselines_and_model_score_the_same_held_out_pixels() {
     c.data.iter_mut().for_each(|v| *v = 12.0);
     write_kitti_png(files.join("kitti.png"), &c).unwrap();
     let fil = eval_json(
-        &with(
-            &common,
-            &[
-                "--method".as_ref(),
-                "files".as_ref(),
-                "--disparity-dir".as_ref(),
-                files.as_os_str(),
-                "--save-disparity".as_ref(),
-            ],
-        ),
+        common()
+            .opt("--method", "files")
+            .opt("--disparity-dir", &files)
+            .args(&["--save-disparity"]),
         &tmp.path().join("fil"),
     );
     let model = eval_json(
-        &with(
-            &common,
-            &["--weights".as_ref(), fixture("categorical").as_os_str()],
-        ),
+        common().opt("--weights", fixture("categorical")),
         &tmp.path().join("model"),
     );
     let px = near["mean"]["disp_valid_px"].as_u64().unwrap();
@@ -849,15 +715,9 @@ fn eval_baselines_and_model_score_the_same_held_out_pixels() {
     }
     // a thinner input is scored on the same pixels, with about half the input points
     let half = eval_json(
-        &with(
-            &common,
-            &[
-                "--method".as_ref(),
-                "lidar-nearest".as_ref(),
-                "--input-fraction".as_ref(),
-                "0.5".as_ref(),
-            ],
-        ),
+        common()
+            .opt("--method", "lidar-nearest")
+            .opt("--input-fraction", "0.5"),
         &tmp.path().join("half"),
     );
     assert_eq!(half["mean"]["disp_valid_px"].as_u64(), Some(px));
@@ -871,15 +731,7 @@ fn eval_baselines_and_model_score_the_same_held_out_pixels() {
     );
     // complementary phases score disjoint points: together, more than either
     let other = eval_json(
-        &[
-            common[..8].to_vec(),
-            vec![
-                "tiles:32:0".as_ref(),
-                "--method".as_ref(),
-                "lidar-nearest".as_ref(),
-            ],
-        ]
-        .concat(),
+        kitti("tiles:32:0").opt("--method", "lidar-nearest"),
         &tmp.path().join("near0"),
     );
     assert_ne!(other["mean"]["disp_valid_px"].as_u64(), Some(px));
@@ -888,21 +740,14 @@ fn eval_baselines_and_model_score_the_same_held_out_pixels() {
 #[test]
 fn eval_method_and_holdout_errors_are_clear() {
     let tmp = tempfile::tempdir().unwrap();
-    let kitti = data("kitti");
     let base = |extra: &[&str]| -> Output {
-        let mut a: Vec<std::ffi::OsString> = vec![
-            "eval".into(),
-            "--dataset".into(),
-            kitti.clone().into(),
-            "--layout".into(),
-            "kitti-velodyne".into(),
-            "--crop".into(),
-            "64x64".into(),
-            "--out".into(),
-            tmp.path().join("o").into(),
-        ];
-        a.extend(extra.iter().map(|s| s.into()));
-        run(&a)
+        Cli::new("eval")
+            .opt("--dataset", data("kitti"))
+            .opt("--layout", "kitti-velodyne")
+            .opt("--crop", "64x64")
+            .opt("--out", tmp.path().join("o"))
+            .args(extra)
+            .run()
     };
     assert_fails(&base(&["--holdout", "tiles:2"]), &["tiles:2", "tiles:N"]);
     assert_fails(
@@ -959,20 +804,14 @@ fn eval_scale_scores_the_same_pixels_and_flags_out_of_reach_ground_truth() {
         "the test needs GT beyond 192 px: {over}"
     );
     let eval = |extra: &[&str], out: &Path| -> (Output, serde_json::Value) {
-        let mut a: Vec<std::ffi::OsString> = vec![
-            "eval".into(),
-            "--dataset".into(),
-            ds.clone().into(),
-            "--layout".into(),
-            "middlebury".into(),
-            "--weights".into(),
-            fixture("categorical").into(),
-            "--save-disparity".into(),
-            "--out".into(),
-            out.into(),
-        ];
-        a.extend(extra.iter().map(|s| s.into()));
-        let o = run(&a);
+        let o = Cli::new("eval")
+            .opt("--dataset", &ds)
+            .opt("--layout", "middlebury")
+            .opt("--weights", fixture("categorical"))
+            .args(&["--save-disparity"])
+            .opt("--out", out)
+            .args(extra)
+            .run();
         assert_ok(&o);
         let json = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap());
         (o, json.unwrap())
@@ -1015,17 +854,12 @@ fn eval_refuses_a_missing_or_foreign_dataset() {
         "middlebury",
         "kitti-velodyne",
     ] {
-        let o = run(&[
-            "eval".as_ref(),
-            "--dataset".as_ref(),
-            tmp.path().as_os_str(),
-            "--layout".as_ref(),
-            layout.as_ref(),
-            "--weights".as_ref(),
-            fixture("categorical").as_os_str(),
-            "--out".as_ref(),
-            tmp.path().join("out").as_os_str(),
-        ]);
+        let o = Cli::new("eval")
+            .opt("--dataset", tmp.path())
+            .opt("--layout", layout)
+            .opt("--weights", fixture("categorical"))
+            .opt("--out", tmp.path().join("out"))
+            .run();
         assert_fails(&o, &[&tmp.path().display().to_string()]);
     }
     assert!(!tmp.path().join("out").exists());
@@ -1036,17 +870,11 @@ fn demo_runs_the_shipped_frame_with_given_weights() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demo");
     // no subcommand: the demo, with its options at the top level
-    let o = run_in(
-        tmp.path(),
-        &[
-            "--weights".as_ref(),
-            fixture("categorical").as_os_str(),
-            "--crop".as_ref(),
-            "64x64".as_ref(),
-            "--out".as_ref(),
-            out.as_os_str(),
-        ],
-    );
+    let o = Cli(Vec::new())
+        .opt("--weights", fixture("categorical"))
+        .opt("--crop", "64x64")
+        .opt("--out", &out)
+        .run_in(tmp.path());
     let (stdout, _) = assert_ok(&o);
     assert!(stdout.contains("demo:"), "{stdout}");
     assert!(stdout.contains("first frame"), "{stdout}");
@@ -1057,16 +885,10 @@ fn demo_runs_the_shipped_frame_with_given_weights() {
 fn demo_without_weights_says_which_file_and_where_to_read() {
     let tmp = tempfile::tempdir().unwrap();
     let absent = tmp.path().join("ccvnorm_full.safetensors");
-    let o = run_in(
-        tmp.path(),
-        &[
-            "demo".as_ref(),
-            "--weights".as_ref(),
-            absent.as_os_str(),
-            "--out".as_ref(),
-            tmp.path().join("o").as_os_str(),
-        ],
-    );
+    let o = Cli::new("demo")
+        .opt("--weights", &absent)
+        .opt("--out", tmp.path().join("o"))
+        .run_in(tmp.path());
     assert_fails(&o, &[&absent.display().to_string(), "weights/README.md"]);
     assert!(
         !tmp.path().join("o").exists(),
@@ -1081,15 +903,11 @@ fn devices_and_run_tensors_still_work() {
     assert!(stdout.contains("max_buffer_size"), "{stdout}");
     // run-tensors keeps its own input guard
     let w = fixture("gcnet");
-    let o = run(&[
-        "run-tensors".as_ref(),
-        "--weights".as_ref(),
-        w.as_os_str(),
-        "--inputs".as_ref(),
-        w.as_os_str(),
-        "--out".as_ref(),
-        w.as_os_str(),
-    ]);
+    let o = Cli::new("run-tensors")
+        .opt("--weights", &w)
+        .opt("--inputs", &w)
+        .opt("--out", &w)
+        .run();
     assert_fails(&o, &["refusing to write an output over an input"]);
 }
 
@@ -1102,25 +920,12 @@ fn infer_with_f16_storage() {
     let mut mib = Vec::new();
     for storage in ["f32", "f16"] {
         let out = tmp.path().join(storage);
-        let o = run(&[
-            "infer".as_ref(),
-            "--left".as_ref(),
-            data("kitti/left.png").as_os_str(),
-            "--right".as_ref(),
-            data("kitti/right.png").as_os_str(),
-            "--velodyne".as_ref(),
-            data("kitti/velodyne.bin").as_os_str(),
-            "--calib".as_ref(),
-            data("kitti/calib.txt").as_os_str(),
-            "--crop".as_ref(),
-            "160x96".as_ref(),
-            "--weights".as_ref(),
-            root().join("weights/ccvnorm_full.safetensors").as_os_str(),
-            "--storage".as_ref(),
-            storage.as_ref(),
-            "--out".as_ref(),
-            out.as_os_str(),
-        ]);
+        let o = infer_kitti_velodyne()
+            .opt("--crop", "160x96")
+            .opt("--weights", root().join("weights/ccvnorm_full.safetensors"))
+            .opt("--storage", storage)
+            .opt("--out", &out)
+            .run();
         let (stdout, _) = assert_ok(&o);
         assert!(
             stdout.contains(&format!("({storage} activations")),
@@ -1160,15 +965,11 @@ fn infer_with_f16_storage() {
         max < 1.0 && mean < 0.05,
         "f16 vs f32: max {max} px, mean {mean} px"
     );
+    let bad = infer_kitti_pair()
+        .opt("--weights", fixture("gcnet"))
+        .opt("--out", tmp.path().join("bad"));
     let o = Command::new(env!("CARGO_BIN_EXE_ccvnorm"))
-        .args(["infer", "--left"])
-        .arg(data("kitti/left.png"))
-        .arg("--right")
-        .arg(data("kitti/right.png"))
-        .arg("--weights")
-        .arg(fixture("gcnet"))
-        .arg("--out")
-        .arg(tmp.path().join("bad"))
+        .args(&bad.0)
         .env("CCVNORM_STORAGE", "f8")
         .output()
         .unwrap();
@@ -1179,62 +980,21 @@ fn infer_with_f16_storage() {
     );
 }
 
-/// The shipped calibration as the KITTI raw pair (calib_cam_to_cam.txt, calib_velo_to_cam.txt).
-fn raw_calib_pair() -> (String, String) {
-    let text = std::fs::read_to_string(data("kitti/calib.txt")).unwrap();
-    let vals = |k: &str| -> Vec<String> {
-        text.lines()
-            .find(|l| l.starts_with(&format!("{k}:")))
-            .unwrap()
-            .split_once(':')
-            .unwrap()
-            .1
-            .split_whitespace()
-            .map(String::from)
-            .collect()
-    };
-    let cam = format!(
-        "R_rect_00: {}\nP_rect_02: {}\nP_rect_03: {}\n",
-        vals("R0_rect").join(" "),
-        vals("P2").join(" "),
-        vals("P3").join(" ")
-    );
-    let tr = vals("Tr_velo_to_cam");
-    let r = [0, 1, 2, 4, 5, 6, 8, 9, 10]
-        .map(|i| tr[i].clone())
-        .join(" ");
-    let tv = [3, 7, 11].map(|i| tr[i].clone()).join(" ");
-    (cam, format!("R: {r}\nT: {tv}\n"))
-}
-
 /// `infer` writes confidence.png (16-bit, value/65535), and `--min-confidence C` invalidates exactly the
 /// less confident pixels of disparity.png and depth.png; a C outside [0, 1] is refused.
 #[test]
 fn infer_confidence_and_min_confidence() {
     let tmp = tempfile::tempdir().unwrap();
-    let args = |out: &Path, extra: &[&str]| {
-        let mut a: Vec<std::ffi::OsString> = vec![
-            "infer".into(),
-            "--left".into(),
-            data("kitti/left.png").into(),
-            "--right".into(),
-            data("kitti/right.png").into(),
-            "--velodyne".into(),
-            data("kitti/velodyne.bin").into(),
-            "--calib".into(),
-            data("kitti/calib.txt").into(),
-            "--crop".into(),
-            "96x64".into(),
-            "--weights".into(),
-            fixture("categorical").into(),
-            "--out".into(),
-            out.into(),
-        ];
-        a.extend(extra.iter().map(|s| s.into()));
-        a
+    let infer = |out: &Path, extra: &[&str]| {
+        infer_kitti_velodyne()
+            .opt("--crop", "96x64")
+            .opt("--weights", fixture("categorical"))
+            .opt("--out", out)
+            .args(extra)
+            .run()
     };
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    let (stdout, _) = assert_ok(&run(&args(&a, &[])));
+    let (stdout, _) = assert_ok(&infer(&a, &[]));
     assert!(stdout.contains("confidence: mean"), "{stdout}");
     assert!(stdout.contains(&a.join("confidence.png").display().to_string()));
     let (w, h, conf) = ccvnorm::confidence::read_png(a.join("confidence.png")).unwrap();
@@ -1243,7 +1003,7 @@ fn infer_confidence_and_min_confidence() {
     let mut sorted = conf.clone();
     sorted.sort_by(f32::total_cmp);
     let min = sorted[sorted.len() / 2]; // the median: about half the pixels go
-    let (stdout, _) = assert_ok(&run(&args(&b, &["--min-confidence", &format!("{min}")])));
+    let (stdout, _) = assert_ok(&infer(&b, &["--min-confidence", &format!("{min}")]));
     assert!(stdout.contains("invalidated"), "{stdout}");
     let full = read_kitti_png(a.join("disparity.png")).unwrap();
     let masked = read_kitti_png(b.join("disparity.png")).unwrap();
@@ -1265,7 +1025,7 @@ fn infer_confidence_and_min_confidence() {
         "{kept} kept, {dropped} dropped"
     );
     assert_fails(
-        &run(&args(&tmp.path().join("c"), &["--min-confidence", "1.5"])),
+        &infer(&tmp.path().join("c"), &["--min-confidence", "1.5"]),
         &["--min-confidence 1.5", "[0, 1]"],
     );
 }
@@ -1282,7 +1042,8 @@ fn infer_sequence_kitti_raw_drive() {
     for d in ["image_02/data", "image_03/data", "velodyne_points/data"] {
         std::fs::create_dir_all(drive.join(d)).unwrap();
     }
-    let (cam, velo) = raw_calib_pair();
+    let (cam, velo) =
+        seeds::raw_calib_pair(&std::fs::read_to_string(data("kitti/calib.txt")).unwrap());
     std::fs::write(date.join("calib_cam_to_cam.txt"), cam).unwrap();
     std::fs::write(date.join("calib_velo_to_cam.txt"), velo).unwrap();
     let sweep = std::fs::read(data("kitti/velodyne.bin")).unwrap();
@@ -1316,35 +1077,21 @@ fn infer_sequence_kitti_raw_drive() {
     let out = tmp.path().join("out");
     // `infer` with the test's crop and weights: a sequence folder, or one frame (left/right of the
     // shipped pair, a sweep, a calibration); `extra` before `--out`
-    let common = |mut a: Vec<std::ffi::OsString>, extra: &[&str], out: &Path| {
-        for s in ["--crop", "64x64", "--weights"] {
-            a.push(s.into());
-        }
-        a.push(fixture("categorical").into());
-        a.extend(extra.iter().map(|s| s.into()));
-        a.extend(["--out".into(), out.into()]);
-        a
+    let common = |cli: Cli, extra: &[&str], out: &Path| {
+        cli.opt("--crop", "64x64")
+            .opt("--weights", fixture("categorical"))
+            .args(extra)
+            .opt("--out", out)
+            .run()
     };
     let sequence = |dir: &Path, extra: &[&str], out: &Path| {
-        run(&common(
-            vec!["infer".into(), "--sequence".into(), dir.into()],
-            extra,
-            out,
-        ))
+        common(Cli::new("infer").opt("--sequence", dir), extra, out)
     };
     let single = |velodyne: &Path, calib: &Path, extra: &[&str], out: &Path| {
-        let a = vec![
-            "infer".into(),
-            "--left".into(),
-            data("kitti/left.png").into(),
-            "--right".into(),
-            data("kitti/right.png").into(),
-            "--velodyne".into(),
-            velodyne.into(),
-            "--calib".into(),
-            calib.into(),
-        ];
-        run(&common(a, extra, out))
+        let cli = infer_kitti_pair()
+            .opt("--velodyne", velodyne)
+            .opt("--calib", calib);
+        common(cli, extra, out)
     };
     let o = sequence(&drive, &[], &out);
     let err = assert_fails(
@@ -1453,15 +1200,11 @@ fn run_tensors_writes_confidence() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = root().join("tests/fixtures/categorical");
     let out = tmp.path().join("out.safetensors");
-    let o = run(&[
-        "run-tensors".as_ref(),
-        "--weights".as_ref(),
-        dir.join("weights.safetensors").as_os_str(),
-        "--inputs".as_ref(),
-        dir.join("inputs_50x90.safetensors").as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = Cli::new("run-tensors")
+        .opt("--weights", dir.join("weights.safetensors"))
+        .opt("--inputs", dir.join("inputs_50x90.safetensors"))
+        .opt("--out", &out)
+        .run();
     assert_ok(&o);
     let f = ccvnorm::tensorfile::open(&out).unwrap();
     let shape = [Some(1), Some(1), Some(50), Some(90)];

@@ -1,5 +1,8 @@
 //! KITTI calibration files (object and raw formats).
 
+#[path = "../fuzz/src/seeds.rs"]
+mod seeds;
+
 use std::path::{Path, PathBuf};
 
 use ccvnorm::io::{load_calib, parse_object_calib, parse_raw_calib, read_object_calib, IoError};
@@ -147,33 +150,9 @@ fn unreadable_or_binary_file_errors() {
 }
 
 /// The raw-format pair built from the sample's numbers gives the same calibration.
-fn raw_pair() -> (String, String) {
-    let t = sample_text();
-    let vals = |k: &str| line(&t, k).split_once(':').unwrap().1.trim().to_string();
-    let cam = format!(
-        "calib_time: 09-Jan-2012 13:57:47\ncorner_dist: 9.950000e-02\nS_00: 1.392000e+03 5.120000e+02\n\
-         R_rect_00: {}\nP_rect_00: {}\nP_rect_02: {}\nP_rect_03: {}\n",
-        vals("R0_rect"), vals("P0"), vals("P2"), vals("P3")
-    );
-    let tr_line = line(&t, "Tr_velo_to_cam");
-    let tr: Vec<&str> = tr_line
-        .split_once(':')
-        .unwrap()
-        .1
-        .split_whitespace()
-        .collect();
-    let r = [0, 1, 2, 4, 5, 6, 8, 9, 10].map(|i| tr[i]).join(" ");
-    let tv = [3, 7, 11].map(|i| tr[i]).join(" ");
-    let velo = format!(
-        "calib_time: 15-Mar-2012 11:37:16\nR: {r}\nT: {tv}\n\
-         delta_f: 0.000000e+00 0.000000e+00\ndelta_c: 0.000000e+00 0.000000e+00\n"
-    );
-    (cam, velo)
-}
-
 #[test]
 fn raw_calibration_pair_matches_object_calibration() {
-    let (cam, velo) = raw_pair();
+    let (cam, velo) = seeds::raw_calib_pair(&sample_text());
     let raw = parse_raw_calib(&cam, Path::new("c2c.txt"), &velo, Path::new("v2c.txt")).unwrap();
     let obj = read_object_calib(data("kitti/calib.txt")).unwrap();
     assert_eq!(raw, obj);

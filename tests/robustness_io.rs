@@ -3,6 +3,9 @@
 //! a Velodyne length that is not a multiple of 16, a calibration without P2, a non-safetensors weights file
 //! and images under 32x32 are in tests/cli.rs; the engine's 32x32 check also in tests/model.rs.)
 
+#[path = "../fuzz/src/seeds.rs"]
+mod seeds;
+
 use std::path::{Path, PathBuf};
 
 use ccvnorm::error::ModelError;
@@ -373,7 +376,7 @@ fn calib_missing_matrix_is_calib_missing_naming_the_file_that_lacks_it() {
         assert_names(&e, &p);
     }
     // raw pair: a matrix missing from calib_velo_to_cam.txt names that file, not calib_cam_to_cam.txt
-    let (cam, velo) = raw_pair();
+    let (cam, velo) = seeds::raw_calib_pair(&calib_text());
     let cp = write(tmp.path(), "calib_cam_to_cam.txt", cam.as_bytes());
     let vp = write(
         tmp.path(),
@@ -449,7 +452,7 @@ fn calib_malformed_matrix_is_calib_malformed() {
     );
     assert!(e.to_string().contains("swapped"), "{e}");
     // a malformed raw-pair matrix names its own file
-    let (cam, velo) = raw_pair();
+    let (cam, velo) = seeds::raw_calib_pair(&calib_text());
     let vp = Path::new("2011_09_26/calib_velo_to_cam.txt");
     let e = parse_raw_calib(
         &cam,
@@ -463,37 +466,6 @@ fn calib_malformed_matrix_is_calib_malformed() {
         "{e}"
     );
     assert_names(&e, vp);
-}
-
-/// The raw KITTI pair holding the sample calibration's values.
-fn raw_pair() -> (String, String) {
-    let t = calib_text();
-    let vals = |k: &str| -> Vec<String> {
-        t.lines()
-            .find(|l| l.starts_with(&format!("{k}:")))
-            .unwrap()
-            .split_once(':')
-            .unwrap()
-            .1
-            .split_whitespace()
-            .map(String::from)
-            .collect()
-    };
-    let cam = format!(
-        "calib_time: 09-Jan-2012 13:57:47\nR_rect_00: {}\nP_rect_02: {}\nP_rect_03: {}\n",
-        vals("R0_rect").join(" "),
-        vals("P2").join(" "),
-        vals("P3").join(" ")
-    );
-    let tr = vals("Tr_velo_to_cam");
-    let r = [0, 1, 2, 4, 5, 6, 8, 9, 10]
-        .map(|i| tr[i].clone())
-        .join(" ");
-    let tv = [3, 7, 11].map(|i| tr[i].clone()).join(" ");
-    (
-        cam,
-        format!("calib_time: 15-Mar-2012 11:37:16\nR: {r}\nT: {tv}\n"),
-    )
 }
 
 fn gcnet_weights() -> PathBuf {

@@ -162,7 +162,8 @@ pub fn raw_calib_pair(object: &str) -> (String, String) {
         .join(" ");
     let t = [3, 7, 11].map(|i| tr[i].clone()).join(" ");
     let velo = format!(
-        "calib_time: 15-Mar-2012 11:37:16\nR: {r}\nT: {t}\ndelta_f: 0.000000e+00 0.000000e+00\n"
+        "calib_time: 15-Mar-2012 11:37:16\nR: {r}\nT: {t}\n\
+         delta_f: 0.000000e+00 0.000000e+00\ndelta_c: 0.000000e+00 0.000000e+00\n"
     );
     (cam, velo)
 }
