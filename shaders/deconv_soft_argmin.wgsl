@@ -30,21 +30,7 @@ struct Params {
 // [ho][wo] f32 confidence in [0, 1]
 @group(0) @binding(6) var<storage, read_write> conf: array<f32>;
 
-// Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7), x >= 0
-fn erf_pos(x: f32) -> f32 {
-    let t = 1.0 / (1.0 + 0.3275911 * x);
-    let y = ((((1.061405429 * t - 1.453152027) * t + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t;
-    return 1.0 - y * exp(-x * x);
-}
-
-// The confidence from the moments about the mode a: s1 = sum (d - a) e, s2 = sum (d - a)^2 e, s = sum e.
-// sigma is the softmax's standard deviation in levels (px); the confidence is the mass a Gaussian of that
-// sigma holds within ±2 levels of its mean, erf(2 / (sigma sqrt 2)).
-fn confidence(s: f32, s1: f32, s2: f32) -> f32 {
-    let mu = s1 / s;
-    let sigma = sqrt(max(s2 / s - mu * mu, 0.0));
-    return erf_pos(1.4142135 / max(sigma, 1e-4));
-}
+// confidence(s, s1, s2): shaders/confidence.wgsl, appended to this file by the registry
 
 @compute @workgroup_size({{WG}})
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {

@@ -12,8 +12,15 @@ pub mod source {
     pub const DECONV3D: &str = include_str!("../../shaders/deconv3d.wgsl");
     pub const LIDAR: &str = include_str!("../../shaders/lidar.wgsl");
     pub const CCVNORM: &str = include_str!("../../shaders/ccvnorm.wgsl");
-    pub const SOFT_ARGMIN: &str = include_str!("../../shaders/soft_argmin.wgsl");
-    pub const DECONV_SOFT_ARGMIN: &str = include_str!("../../shaders/deconv_soft_argmin.wgsl");
+    /// The two soft-argmin kernels end with the confidence functions of `confidence.wgsl`.
+    pub const SOFT_ARGMIN: &str = concat!(
+        include_str!("../../shaders/soft_argmin.wgsl"),
+        include_str!("../../shaders/confidence.wgsl")
+    );
+    pub const DECONV_SOFT_ARGMIN: &str = concat!(
+        include_str!("../../shaders/deconv_soft_argmin.wgsl"),
+        include_str!("../../shaders/confidence.wgsl")
+    );
     pub const DECONV3D_C1: &str = include_str!("../../shaders/deconv3d_c1.wgsl");
     pub const CCV_EPILOGUE: &str = include_str!("../../shaders/ccv_epilogue.wgsl");
     pub const CCV_HIER_EPILOGUE: &str = include_str!("../../shaders/ccv_hier_epilogue.wgsl");
