@@ -220,4 +220,20 @@ for other in (flags[:2], flags + ["--lr-drop", "30500:3e-5"], flags + ["--holes-
 check_schedule("x.ckpt", st, get_args(flags[:2] + ["--new-schedule"]))
 more = flags + ["--spec-from", "33600:0.5", "--expose-from", "33600:0.5"]
 check_schedule("x.ckpt", {"global_step": 34000, "schedule": schedule_of(get_args(more))}, get_args(more))
+# regression_modes.regressions: a two-peak distribution over 20 levels (mass 0.6 at level 4, 0.4 at level 15, the
+# rest tiny): the soft-argmin lands between the peaks, the argmax on the larger one, a window of +-2 around it
+# holds only that peak's levels (its own weighted mean), a window of +-20 is the soft-argmin again
+from regression_modes import regressions  # noqa: E402
+
+pr = np.full((20, 3, 2), 1e-6)
+pr[3:6, :, :] = np.array([0.1, 0.4, 0.1])[:, None, None]
+pr[14:17, :, :] = np.array([0.1, 0.2, 0.1])[:, None, None]
+pr /= pr.sum(0)
+out = regressions(torch.from_numpy(-np.log(pr))[None, None], [2, 20])
+lv = np.arange(20.0)[:, None, None]
+assert np.allclose(out["soft-argmin"], (pr * lv).sum(0), atol=1e-5)
+assert 7.0 < out["soft-argmin"][0, 0] < 11.0 and np.all(out["argmax"] == 4.0)
+win = (pr * (np.abs(lv - 4) <= 2)).sum(0)
+assert np.allclose(out["window +-2"], (pr * lv * (np.abs(lv - 4) <= 2)).sum(0) / win, atol=1e-5)
+assert np.abs(out["window +-2"] - 4.0).max() < 0.01 and np.allclose(out["window +-20"], out["soft-argmin"], atol=1e-5)
 print("selftest ok")
