@@ -13,8 +13,8 @@ ship.py chooses a checkpoint.
     python3 tools/train/regression_modes.py weights/ccvnorm_full.safetensors [--windows 2 4 6 8 12 16]
                                              [--json FILE]
 
-Prints a markdown table per set (EPE px / bad-3 % / bad-3 % at the input LiDAR points) and the mean EPE over the
-sets (the stopping rule's score) per mode.
+Prints one markdown table, a row per mode and a column per set (EPE px / bad-3 % / bad-3 % at the input LiDAR
+points), with the mean EPE over the sets (the stopping rule's score).
 """
 
 from __future__ import annotations
@@ -31,17 +31,27 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.join(os.path.dirname(HERE), "reference"))
 import ccvnorm_ref as R  # noqa: E402
-from eval import load_model  # noqa: E402
+from eval import load_model, metrics  # noqa: E402
 from train import heldout_frames  # noqa: E402
 
 
+class _OnlyCost(dict):
+    """A `capture` for R.forward that keeps only l37, the cost volume before the soft-argmin (the whole
+    capture would hold every 3D layer's output)."""
+
+    def __setitem__(self, name, value):
+        if name == "l37":
+            super().__setitem__(name, value)
+
+
 def regressions(cost37: torch.Tensor, windows) -> dict:
-    """[1,1,D,H,W] cost -> {mode: [H,W] disparity}: the soft-argmin, the argmax, and windowed soft-argmins."""
+    """[1,1,D,H,W] cost -> {mode: [H,W] disparity}: the soft-argmin (the reference's, in float64), the argmax,
+    and windowed soft-argmins."""
     c = cost37[0, 0].double()
     p = torch.softmax(-c, dim=0)
     d = torch.arange(c.shape[0], dtype=p.dtype).view(-1, 1, 1)
-    out = {"soft-argmin": (p * d).sum(0), "argmax": p.argmax(0).to(p.dtype)}
     k = p.argmax(0, keepdim=True).to(p.dtype)
+    out = {"soft-argmin": R.soft_argmin(cost37.double())[0, 0], "argmax": k[0]}
     for K in windows:
         pw = p * ((d - k).abs() <= K).to(p.dtype)
         out["window +-%d" % K] = (pw * d).sum(0) / pw.sum(0)
@@ -62,32 +72,20 @@ def main(argv=None):
         sets.append(("LiDAR-free areas", os.path.join(HERE, "heldout"), os.path.join(HERE, "heldout_area")))
     sets += [("thin", os.path.join(HERE, "heldout_thin"), None), ("glass", os.path.join(HERE, "heldout_glass"), None)]
 
-    captured = {}
-    plain = R.soft_argmin
-
-    def capture(cost37):
-        captured["cost"] = cost37.detach()
-        return plain(cost37)
-
-    R.soft_argmin = capture
     res = {}
-    try:
-        for name, root, lidar_root in sets:
-            rows = {}
-            for f in heldout_frames(root, lidar_root):
-                t = lambda x: torch.from_numpy(np.ascontiguousarray(x)).float()  # noqa: E731
-                with torch.no_grad():
-                    R.forward(model, t(f["left"].transpose(2, 0, 1) / 255.0)[None],
-                              t(f["right"].transpose(2, 0, 1) / 255.0)[None], t(f["ll"])[None, None],
-                              t(f["lr"])[None, None])
-                for mode, pred in regressions(captured["cost"], a.windows).items():
-                    g, li = f["disp"], f["ll"]
-                    e = np.abs(pred[g > 0] - g[g > 0])
-                    el = np.abs(pred[li > 0] - li[li > 0])
-                    rows.setdefault(mode, []).append((e.mean(), (e > 3).mean() * 100, (el > 3).mean() * 100))
-            res[name] = {m: [float(x) for x in np.mean(r, axis=0)] for m, r in rows.items()}
-    finally:
-        R.soft_argmin = plain
+    for name, root, lidar_root in sets:
+        rows = {}
+        for f in heldout_frames(root, lidar_root):
+            t = lambda x: torch.from_numpy(np.ascontiguousarray(x)).float()  # noqa: E731
+            cap = _OnlyCost()
+            R.forward(model, t(f["left"].transpose(2, 0, 1) / 255.0)[None],
+                      t(f["right"].transpose(2, 0, 1) / 255.0)[None], t(f["ll"])[None, None],
+                      t(f["lr"])[None, None], capture=cap)
+            h, w = f["disp"].shape
+            for mode, pred in regressions(cap["l37"][..., :h, :w], a.windows).items():
+                m, ml = metrics(pred, f["disp"]), metrics(pred, f["ll"])
+                rows.setdefault(mode, []).append((m["epe"], m["bad3"], ml["bad3"]))
+        res[name] = {m: [float(x) for x in np.mean(r, axis=0)] for m, r in rows.items()}
 
     modes = list(next(iter(res.values())))
     print("%s (%s), EPE px / bad-3 %% / bad-3 %% at the input LiDAR points, per-frame means\n"
