@@ -236,4 +236,16 @@ assert 7.0 < out["soft-argmin"][0, 0] < 11.0 and np.all(out["argmax"] == 4.0)
 win = (pr * (np.abs(lv - 4) <= 2)).sum(0)
 assert np.allclose(out["window +-2"], (pr * lv * (np.abs(lv - 4) <= 2)).sum(0) / win, atol=1e-5)
 assert np.abs(out["window +-2"] - 4.0).max() < 0.01 and np.allclose(out["window +-20"], out["soft-argmin"], atol=1e-5)
+# the weight average resumed from a checkpoint (loaded to the CPU) lives on the model's device, so that a run
+# resumed on CUDA can update it ("meta" stands in for a device other than the CPU here)
+from train import Ema  # noqa: E402
+
+lin = torch.nn.Linear(3, 2)
+cpu_avg = {k: v.detach().clone() + 1 for k, v in lin.state_dict().items()}
+em = Ema(lin.to("meta"), 0.9, cpu_avg)
+assert all(v.device.type == "meta" for v in em.state.values()) and set(em.state) == set(cpu_avg)
+lin2 = torch.nn.Linear(3, 2)
+em2 = Ema(lin2, 0.5, {k: v.detach().clone() + 1 for k, v in lin2.state_dict().items()})
+em2.update(lin2)
+assert all(torch.allclose(em2.state[k], v + 0.5) for k, v in lin2.state_dict().items())
 print("selftest ok")

@@ -282,8 +282,11 @@ class Ema:
 
     def __init__(self, model, decay, state=None):
         self.decay = decay
-        src = state if state is not None else model.state_dict()
-        self.state = {k: v.detach().clone() for k, v in src.items()}
+        own = model.state_dict()
+        src = state if state is not None else own
+        # on the model's device: a checkpoint's average is loaded to the CPU, and a run resumed on CUDA would
+        # otherwise add CUDA weights into CPU tensors at its first update
+        self.state = {k: v.detach().clone().to(own[k].device) for k, v in src.items()}
 
     @torch.no_grad()
     def update(self, model):
