@@ -94,13 +94,12 @@ for r in "${RUNS[@]}"; do
       [[ -f "$f" ]] && cp "$f" "$WORK/"
     done
   fi
-  start=$(python3 -c "import torch,os,sys; p=sys.argv[1]; print(torch.load(p,map_location='cpu',weights_only=True)['global_step'] if os.path.exists(p) else 0)" "$ck")
+  # the checkpoint's step, and the budget: this call's minutes on top of the training time it already holds
+  read -r start budget < <(python3 -c "import torch,os,sys; p=sys.argv[1]; st=torch.load(p,map_location='cpu',weights_only=True) if os.path.exists(p) else {}; print(st.get('global_step', 0), st.get('train_seconds', 0.0)/60 + float(sys.argv[2]))" "$ck" "$MIN")
+  [[ -n "${budget:-}" ]] || { echo "$ck: cannot read the checkpoint's step" >&2; exit 1; }
   echo "$start" > "$WORK/$name.start"
   extra=()
   if [[ "$MODE" == continue && "$TINY" == 1 ]]; then extra=(--max-iters $((start + 4))); fi
-  # the budget is this call's minutes on top of what the checkpoint already holds
-  prev=$(python3 -c "import torch,os,sys; p=sys.argv[1]; print(torch.load(p,map_location='cpu',weights_only=True)['train_seconds']/60 if os.path.exists(p) else 0)" "$ck")
-  budget=$(python3 -c "import sys; print(float(sys.argv[1]) + float(sys.argv[2]))" "$prev" "$MIN")
   # SIGTERM after MINUTES + 1 min (train.py then saves and stops after the iteration in progress), SIGKILL
   # 20 s later: with the default 8 min the whole call stays under the device tool's 10-minute limit
   limit=$(python3 -c "import sys; print(int(float(sys.argv[1]) * 60 + 60))" "$MIN")
