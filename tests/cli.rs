@@ -770,7 +770,7 @@ fn eval_method_and_holdout_errors_are_clear() {
         &base(&["--method", "lidar-nearest", "--disparity-dir", &e]),
         &["only used with --method files"],
     );
-    for bad in ["0", "1.5", "-0.5", "half"] {
+    for bad in ["0", "4.5", "-0.5", "half"] {
         let arg = format!("--scale={bad}");
         assert_fails(&base(&[&arg]), &[&format!("--scale {bad}:")]);
     }
@@ -816,7 +816,7 @@ fn eval_scale_scores_the_same_pixels_and_flags_out_of_reach_ground_truth() {
         let json = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap());
         (o, json.unwrap())
     };
-    let (full, jf) = eval(&[], &tmp.path().join("full"));
+    let (full, jf) = eval(&["--scale", "1"], &tmp.path().join("full"));
     let (_, stderr) = text(&full);
     assert!(
         stderr.contains("beyond the model's 192 px") && stderr.contains("--scale 0.5"),
@@ -825,8 +825,9 @@ fn eval_scale_scores_the_same_pixels_and_flags_out_of_reach_ground_truth() {
     let (half, jh) = eval(&["--scale", "0.5"], &tmp.path().join("half"));
     let (stdout, stderr) = text(&half);
     assert!(!stderr.contains("beyond the model's"), "{stderr}");
-    assert_eq!(jh["scale"], 0.5);
-    assert_eq!(jf["scale"], 1.0);
+    assert_eq!(jh["scale"], "0.5");
+    assert_eq!(jf["scale"], "1");
+    assert_eq!(jh["scales"][0]["scale"], 0.5);
     let px = |j: &serde_json::Value| j["frames"][0]["disp_valid_px"].as_u64().unwrap();
     assert_eq!(px(&jf), px(&jh), "the same scored pixels:\n{stdout}");
     // the saved disparity is at the frame's size, and its scored ground truth is the same file
@@ -843,6 +844,79 @@ fn eval_scale_scores_the_same_pixels_and_flags_out_of_reach_ground_truth() {
     let fmax = f.data.iter().copied().fold(0.0f32, f32::max);
     assert!(fmax < 192.0, "full size: {fmax}");
     assert!(dmax > 192.0, "at --scale 0.5 the output reaches {dmax} px");
+    // `auto` (the default) does not shrink: it runs this frame at 1, with the note, on the same pixels
+    let (auto, ja) = eval(&[], &tmp.path().join("auto"));
+    let (stdout, stderr) = text(&auto);
+    assert_eq!(ja["scale"], "auto");
+    assert_eq!(ja["scales"][0]["scale"], 1.0, "{stdout}");
+    assert!(
+        stdout.contains("scale auto: 1 "),
+        "the choice is said:\n{stdout}"
+    );
+    assert!(stderr.contains("--scale 0.5 would bring it"), "{stderr}");
+    assert_eq!(px(&jf), px(&ja));
+}
+
+/// `eval --scale auto` enlarges a frame whose LiDAR uses little of the model's range (a quarter-size
+/// Middlebury crop: 7-60 px) and scores it at the frame's size, on the pixels a run at 1 scores;
+/// `--max-scale` caps it; a fixed scale above 1 works the same way.
+#[test]
+fn eval_scale_auto_enlarges_a_frame_of_small_disparities() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("near");
+    middlebury_scene(&ds, 300, 200, 128, 64);
+    let eval = |extra: &[&str], out: &Path| -> (Output, serde_json::Value) {
+        let o = Cli::new("eval")
+            .opt("--dataset", &ds)
+            .opt("--layout", "middlebury")
+            .opt("--weights", fixture("categorical"))
+            .args(&["--save-disparity"])
+            .opt("--out", out)
+            .args(extra)
+            .run();
+        assert_ok(&o);
+        let json = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap());
+        (o, json.unwrap())
+    };
+    let (_, j1) = eval(&["--scale", "1"], &tmp.path().join("one"));
+    let (auto, ja) = eval(&[], &tmp.path().join("auto"));
+    let (stdout, _) = text(&auto);
+    assert_eq!(ja["scales"][0]["scale"], 2.0, "{stdout}");
+    assert!(
+        stdout.contains("the model runs at 256x128"),
+        "the size is said:\n{stdout}"
+    );
+    let (_, jc) = eval(&["--max-scale", "1.5"], &tmp.path().join("capped"));
+    assert_eq!(jc["scales"][0]["scale"], 1.5);
+    let (_, j2) = eval(&["--scale", "2"], &tmp.path().join("two"));
+    assert_eq!(j2["scales"][0]["scale"], 2.0);
+    let px = |j: &serde_json::Value| j["frames"][0]["disp_valid_px"].as_u64().unwrap();
+    assert_eq!(px(&j1), px(&ja));
+    // the enlarged runs come back at the frame's size and in its pixels; auto at 2 is --scale 2
+    let read = |d: &str| read_kitti_png(tmp.path().join(d).join("disparity/near.png")).unwrap();
+    let (one, a, two) = (read("one"), read("auto"), read("two"));
+    assert_eq!((a.width, a.height), (128, 64));
+    assert_eq!(a.data, two.data);
+    assert_ne!(a.data, one.data);
+    let mean = |m: &ccvnorm::io::DispMap| {
+        m.data.iter().map(|&v| v as f64).sum::<f64>() / m.data.len() as f64
+    };
+    assert!(
+        (mean(&a) - mean(&one)).abs() < 0.5 * mean(&one),
+        "in the frame's pixels: mean {} at 2, {} at 1",
+        mean(&a),
+        mean(&one)
+    );
+    for bad in ["0.5", "4.5", "x"] {
+        let o = Cli::new("eval")
+            .opt("--dataset", &ds)
+            .opt("--layout", "middlebury")
+            .opt("--weights", fixture("categorical"))
+            .opt("--out", tmp.path().join("bad"))
+            .opt("--max-scale", bad)
+            .run();
+        assert_fails(&o, &[&format!("--max-scale {bad}")]);
+    }
 }
 
 #[test]

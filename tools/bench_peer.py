@@ -386,7 +386,7 @@ def steady_eval(exe, weights, inp, frames, ccv_dev, env, tmp, timeout):
         pngio.write_pfm(os.path.join(d, "disp_gt.pfm"), gt)
     out = os.path.join(tmp, "eval_out")
     cmd = [exe, "eval", "--dataset", ds, "--layout", "middlebury", "--out", out, "--weights", weights,
-           "--device", ccv_dev, "--limit", str(frames)]
+           "--device", ccv_dev, "--limit", str(frames), "--scale", "1"]  # the peer runs at the frame's size
     log("  $ " + " ".join(cmd))
     p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
     mj = os.path.join(out, "metrics.json")

@@ -38,7 +38,7 @@ def main():
     def evaluate(label, extra, frac):
         o = os.path.join(a.out, "eval_%s_%.2f" % (label, frac))
         mean = ccvnorm_eval(exe, ["--dataset", "data/kitti", "--layout", "kitti-velodyne", "--holdout", a.holdout,
-                                  "--input-fraction", "%g" % frac] + extra, o)
+                                  "--input-fraction", "%g" % frac, "--scale", "1"] + extra, o)
         r = dict(fraction=frac, method=label, bad3=100 * mean["bad_3px"], err3=100 * mean["err_3px"],
                  mae=mean["mae_px"], rmse=mean["rmse_px"], scored_px=mean["disp_valid_px"],
                  input_px=mean["input_px"])

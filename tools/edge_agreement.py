@@ -86,7 +86,7 @@ def middlebury(a, ds):
     p = subprocess.run([a.sim, gt_path, lidar_path], capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit("failed: %s %s %s\n%s" % (a.sim, gt_path, lidar_path, p.stderr[-2000:]))
-    ccvnorm_eval(a.bin, ["--dataset", ds, "--layout", "middlebury", "--weights", a.weights,
+    ccvnorm_eval(a.bin, ["--dataset", ds, "--layout", "middlebury", "--weights", a.weights, "--scale", "1",
                          "--score-input-pixels", "--save-disparity"], os.path.relpath(os.path.join(work, "eval"), ROOT))
     pred = read_disp16(os.path.join(work, "eval", "disparity", name + ".png"))
     lidar = read_pfm(lidar_path)

@@ -161,6 +161,37 @@ def by_edge_distance(pred, ref, gt, dist):
     return out
 
 
+NEAR_EDGE = 10   # px: what "near a depth edge" means for edge_error_kinds
+SIDE = 3.0       # px: a value this close to one side's disparity is on that side
+
+
+def edge_error_kinds(pred, gt, dist, near=NEAR_EDGE):
+    """What a method's bad-3 pixels near depth edges are: for the scored pixels within `near` px of an edge
+    (edge_distance) that are more than 3 px off, where the predicted value lies between the two sides of the edge.
+    The sides are the largest (foreground) and smallest (background) scored ground truth within `near` px
+    (a square window). Returns (scored pixels near edges, bad ones, {kind: share of the bad ones}) with kinds
+    "foreground" (within SIDE px of the foreground's disparity), "background" (of the background's, and not
+    the foreground's), "between" (more than SIDE px inside both: a blend of the two surfaces), "outside" (the
+    rest: beyond both sides), and "gt between": the share of those bad pixels whose ground truth itself lies
+    between the sides (a mixed pixel of the ground truth)."""
+    import cv2
+    v = gt > 0
+    k = np.ones((2 * near + 1, 2 * near + 1), np.uint8)
+    hi = cv2.dilate(np.where(v, gt, 0.0).astype(np.float32), k)
+    lo = cv2.erode(np.where(v, gt, 1e6).astype(np.float32), k)
+    s = v & (dist < near)
+    bad = s & (np.abs(pred - gt) > 3)
+    nb = int(bad.sum())
+    fg = bad & (np.abs(pred - hi) <= SIDE)
+    bg = bad & (np.abs(pred - lo) <= SIDE) & ~fg
+    between = bad & (pred > lo + SIDE) & (pred < hi - SIDE)
+    outside = bad & ~fg & ~bg & ~between
+    gt_mixed = bad & (gt > lo + SIDE) & (gt < hi - SIDE)
+    share = lambda m: float(m.sum()) / max(nb, 1)  # noqa: E731
+    return int(s.sum()), nb, {"foreground": share(fg), "background": share(bg), "between": share(between),
+                              "outside": share(outside), "gt between": share(gt_mixed)}
+
+
 def band_name(lo, hi):
     return "%d–%d px" % (lo, hi) if hi is not None else "≥ %d px" % lo
 
@@ -293,6 +324,23 @@ def main(argv=None):
                 lines.append("| %s | %s | %s |" % (mname, c, " | ".join(
                     "%.1f%% / %.1f%%; %+.2f pt, %+.3f px (%d)" % (eb[b][1], eb[b][2], eb[b][3], eb[b][4], eb[b][0])
                     for b in EDGE_BANDS)))
+        lines.append("")
+        lines.append("**What the bad pixels near depth edges are** (frames with dense ground truth; the scored "
+                     "pixels within %d px of an edge that are more than 3 px off). The edge's two sides: the "
+                     "largest and smallest scored ground truth within %d px. Shares of those bad pixels: the "
+                     "value is on the foreground's side, on the background's (within %g px of it), between the "
+                     "two (a blend of the surfaces), or beyond both; and the share whose ground truth itself lies "
+                     "between (a mixed pixel of the ground truth)\n" % (NEAR_EDGE, NEAR_EDGE, SIDE))
+        lines.append("| method | frame, hold-out | bad near edges (of the frame's scored) | foreground | background "
+                     "| between | beyond both | ground truth between |")
+        lines.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
+        for mname, _ in methods:
+            for c, d in dense:
+                nn, nb, kinds = edge_error_kinds(preds[(mname, c)], scored_gt[c], d)
+                lines.append("| %s | %s | %d of %d (%.2f%% of %d) | %s |" % (
+                    mname, c, nb, nn, 100.0 * nb / max(int((scored_gt[c] > 0).sum()), 1),
+                    int((scored_gt[c] > 0).sum()), " | ".join("%.0f%%" % (100 * kinds[k]) for k in (
+                        "foreground", "background", "between", "outside", "gt between"))))
         lines.append("")
     text = "\n".join(lines)
     print()

@@ -58,7 +58,7 @@ class Engine:
 
         left, right: (H, W, 3) uint8 or float32 in [0, 1]. lidar_left, lidar_right: (H, W) float32
         disparity in px, 0 = no point (the right map in right-image pixels); needed by every model but
-        GC-Net. scale in (0, 1]: the model runs at that fraction of the size, as the CLI's --scale (the
+        GC-Net. scale in (0, 4]: the model runs at that multiple of the size, as the CLI's --scale S (the
         model sees at most 192 px of disparity; 0.5 doubles that); the outputs keep the frame's size
         and pixels. Raises ValueError naming the argument for a wrong shape, dtype, NaN, size mismatch
         or scale.
@@ -100,6 +100,10 @@ def project_velodyne(
 ) -> Tuple[_F32, _F32]:
     """(N, 4) float32 Velodyne points -> (lidar_left, lidar_right) disparity maps of size (H, W), exactly as
     `ccvnorm infer --velodyne --calib` projects them (P2 / P3, f*B from the calibration, 0 = no point)."""
+
+def auto_scale(lidar_left: _F32, maxdisp: int = 192, max_scale: float = 2.0) -> float:
+    """The scale `ccvnorm infer --scale auto` picks from a left LiDAR map (pass it as `scale=`): the 99th
+    percentile of its points filling at most 3/4 of `maxdisp`, in steps of 0.25, from 1 to `max_scale`."""
 
 def read_kitti_png(path: _Path) -> _F32:
     """A KITTI 16-bit PNG map (value / 256; 0 = none) as (H, W) float32."""

@@ -146,7 +146,7 @@ struct Inputs {
 
 impl Inputs {
     /// The frame the model runs at for `scale` (`ccvnorm::resample`, as the CLI's `--scale`): itself
-    /// at 1, else both images and LiDAR maps shrunk to `scaled_size`.
+    /// at 1, else both images and LiDAR maps resampled to `scaled_size`.
     fn scaled(self, scale: f64) -> PyResult<Inputs> {
         resample::check_scale(scale).map_err(|e| value_err(format!("scale: {e}")))?;
         let (w, h) = (self.w as u32, self.h as u32);
@@ -165,7 +165,7 @@ impl Inputs {
             data,
         };
         let lidar = self.lidar.map(|(a, b)| (map(a), map(b)));
-        let s = resample::shrink_frame(
+        let s = resample::resize_frame(
             &img(self.left),
             &img(self.right),
             lidar.as_ref().map(|(a, b)| (a, b)),
@@ -263,7 +263,7 @@ struct Ticket {
     ticket: Option<RsTicket>,
     h: usize,
     w: usize,
-    /// The size the model runs at (the frame's own unless `scale` < 1).
+    /// The size the model runs at (the frame's own unless `scale` is not 1).
     model: (usize, usize),
 }
 
@@ -331,8 +331,8 @@ impl Engine {
         self.engine.storage().name()
     }
 
-    /// Runs one frame: returns (disparity, confidence), both (H, W) float32. `scale` < 1 runs the
-    /// model at that fraction of the size (as the CLI's `--scale`); the outputs keep the frame's size
+    /// Runs one frame: returns (disparity, confidence), both (H, W) float32. `scale` in (0, 4] runs the
+    /// model at that multiple of the size (as the CLI's `--scale S`); the outputs keep the frame's size
     /// and pixels.
     #[pyo3(signature = (left, right, lidar_left = None, lidar_right = None, scale = 1.0))]
     fn infer<'py>(
@@ -553,6 +553,33 @@ fn read_kitti_png<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, Py
     Ok(to_2d(py, m.height as usize, m.width as usize, m.data))
 }
 
+/// The scale `ccvnorm infer --scale auto` runs a frame at, from its left LiDAR map ((H, W) float32
+/// disparity, 0 = no point): the 99th percentile of its points filling at most 3/4 of the model's
+/// `maxdisp`, in steps of 0.25, from 1 up to `max_scale` (1 when the map has no point). Pass it as
+/// `scale=` to `Engine.infer` / `submit`. (The CLI also lowers it, in steps of 0.25, when the enlarged
+/// frame would not fit the device; a scale that does not fit raises CcvnormError here.)
+#[pyfunction]
+#[pyo3(signature = (lidar_left, maxdisp = 192, max_scale = 2.0))]
+fn auto_scale(lidar_left: &Bound<'_, PyAny>, maxdisp: usize, max_scale: f64) -> PyResult<f64> {
+    let a = lidar_left
+        .extract::<PyReadonlyArray2<'_, f32>>()
+        .map_err(|_| {
+            value_err(format!(
+                "lidar_left: expected an (H, W) float32 array, got {}",
+                describe(lidar_left)
+            ))
+        })?;
+    if !(1.0..=resample::MAX_SCALE).contains(&max_scale) {
+        return Err(value_err(format!(
+            "max_scale: {max_scale} is not in [1, {}]",
+            resample::MAX_SCALE
+        )));
+    }
+    let v: Vec<f32> = a.as_array().iter().copied().collect();
+    Ok(resample::high_disparity(&v)
+        .map_or(1.0, |top| resample::auto_scale(top, maxdisp, max_scale)))
+}
+
 /// Writes an (H, W) float32 map as a KITTI 16-bit PNG (value * 256, rounded; values <= 0 or NaN are
 /// written as 0 = none), atomically.
 #[pyfunction]
@@ -612,6 +639,7 @@ fn _ccvnorm(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Calib>()?;
     m.add("CcvnormError", m.py().get_type::<CcvnormError>())?;
     m.add_function(wrap_pyfunction!(read_calib, m)?)?;
+    m.add_function(wrap_pyfunction!(auto_scale, m)?)?;
     m.add_function(wrap_pyfunction!(project_velodyne, m)?)?;
     m.add_function(wrap_pyfunction!(read_kitti_png, m)?)?;
     m.add_function(wrap_pyfunction!(write_kitti_png, m)?)?;

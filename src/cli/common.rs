@@ -321,8 +321,8 @@ pub struct StereoInput {
     pub offset: (u32, u32),
     /// The left image's path (names the frame in errors).
     pub left_path: PathBuf,
-    /// The model runs at this fraction of the working size (`--scale`, in (0, 1]; see
-    /// [`ccvnorm::resample`]); its outputs come back at the working size.
+    /// The model runs at this multiple of the working size (`--scale`, in (0, 4]; see
+    /// [`ccvnorm::resample`] and [`super::scale::choose_scale`]); its outputs come back at the working size.
     pub scale: f64,
 }
 
@@ -381,7 +381,7 @@ impl StereoInput {
         resample::scaled_size(self.width(), self.height(), self.scale)
     }
 
-    /// Uploads the frame (shrunk to [`Self::model_size`] first where `scale` < 1) and queues its work
+    /// Uploads the frame (resampled to [`Self::model_size`] first where `scale` is not 1) and queues its work
     /// ([`Engine::submit`]); collect it with [`Self::collect`].
     pub fn submit(&self, engine: &mut Engine) -> Result<ccvnorm::model::Ticket> {
         let lidar = engine.spec.variant.uses_lidar();
@@ -395,7 +395,7 @@ impl StereoInput {
         let small = ((w, h) != (self.width(), self.height())).then(|| {
             let l = self.left_sd.as_ref().filter(|_| lidar);
             let r = self.right_sd.as_ref().filter(|_| lidar);
-            resample::shrink_frame(&self.left, &self.right, l.zip(r), w, h)
+            resample::resize_frame(&self.left, &self.right, l.zip(r), w, h)
         });
         let (left, right, left_sd, right_sd) = match &small {
             Some(s) => (&s.left, &s.right, &s.left_sd, &s.right_sd),
@@ -417,7 +417,7 @@ impl StereoInput {
     }
 
     /// Waits for a frame queued by [`Self::submit`]: its disparity (px of the working size) and
-    /// confidence, at the working size (grown back from [`Self::model_size`] where `scale` < 1).
+    /// confidence, at the working size (resampled back from [`Self::model_size`] where `scale` is not 1).
     pub fn collect(
         &self,
         engine: &mut Engine,

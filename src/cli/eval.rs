@@ -14,6 +14,7 @@ use ccvnorm::holdout::HoldOut;
 use ccvnorm::io::{write_atomic, LidarFormat, OutputGuard};
 use ccvnorm::metrics::{mean_over_frames, FrameMetrics};
 use ccvnorm::model::ModelSpec;
+use ccvnorm::resample::ScaleArg;
 
 use super::common::{
     describe_spec, peek_spec, resolve_weights, CropArg, DeviceArgs, FocalConvention, LidarFormatArg,
@@ -41,11 +42,17 @@ pub struct EvalArgs {
     /// kitti-depth-completion (the authors' crops), full for middlebury.
     #[arg(long)]
     pub crop: Option<CropArg>,
-    /// Run the model at S times the size of the (cropped) frame, 0 < S <= 1 (see `infer --scale`):
-    /// its disparity comes back at the frame's size and is scored there, on the same pixels as
-    /// without. With `--method model` only (the fill and the files are not resampled).
-    #[arg(long, value_name = "S", default_value_t = 1.0, value_parser = ccvnorm::resample::parse_scale)]
-    pub scale: f64,
+    /// Run the model at S times the size of the (cropped) frame, 0 < S <= 4, or `auto` (per frame,
+    /// from its LiDAR's disparities, or for a model without LiDAR from a first pass; see `infer
+    /// --scale`). Default: `auto` for middlebury (frames at a fraction of their camera's resolution), 1
+    /// for the KITTI layouts. The disparity comes back at the frame's size and is scored there, on
+    /// the same pixels as without. With `--method model` only (the fill and the files are not
+    /// resampled).
+    #[arg(long, value_name = "S", value_parser = ccvnorm::resample::parse_scale)]
+    pub scale: Option<ScaleArg>,
+    /// The most `--scale auto` enlarges a frame by (1 to 4; the model's work grows with its square).
+    #[arg(long, value_name = "M", default_value_t = 2.0, value_parser = ccvnorm::resample::parse_max_scale)]
+    pub max_scale: f64,
     /// Output folder: metrics.csv, metrics.json, error_maps/ (created if missing).
     #[arg(long)]
     pub out: PathBuf,
@@ -162,7 +169,8 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         disp_dir,
         gt_dir,
         error_max: a.error_max,
-        scale: a.scale,
+        scale: a.scale.unwrap_or(a.layout.default_scale()),
+        max_scale: a.max_scale,
         save_disparity: a.save_disparity,
     };
     let done = evaluate_frames(&frames, &job, &mut predictor);
@@ -171,6 +179,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         seconds,
         failed,
         sparse,
+        ..
     } = &done;
     if let Predictor::Engine(engine) = &predictor {
         if engine.tuned_sizes() > 0 {
@@ -285,6 +294,7 @@ fn write_json(
         seconds,
         failed,
         sparse,
+        scales,
     } = done;
     let json = serde_json::json!({
         "dataset": a.dataset.display().to_string(),
@@ -296,7 +306,9 @@ fn write_json(
         "score_input_pixels": a.score_input_pixels,
         "input_fraction": a.input_fraction,
         "crop": run.crop.to_string(),
-        "scale": a.scale,
+        "scale": a.scale.unwrap_or(a.layout.default_scale()).to_string(),
+        "max_scale": a.max_scale,
+        "scales": scales.iter().map(|(f, s)| serde_json::json!({"frame": f, "scale": s})).collect::<Vec<_>>(),
         "device": run.device,
         "frames": rows,
         "mean": mean,
@@ -452,7 +464,7 @@ fn select_method(a: &EvalArgs) -> Result<Option<(PathBuf, ModelSpec)>> {
     if a.method != Method::Files && a.disparity_dir.is_some() {
         bail!("--disparity-dir is only used with --method files");
     }
-    if a.method != Method::Model && a.scale != 1.0 {
+    if a.method != Method::Model && !matches!(a.scale, None | Some(ScaleArg::Fixed(1.0))) {
         bail!(
             "--scale is only used with --method model (the fill and the files are not resampled)"
         );

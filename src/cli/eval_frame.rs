@@ -10,6 +10,7 @@ use ccvnorm::holdout::nearest_fill;
 use ccvnorm::io::{self, is_valid, ColorMap, ColorizeOptions, DispMap, OutputGuard};
 use ccvnorm::metrics::{evaluate_frame, input_agreement, FrameMetrics};
 use ccvnorm::model::Engine;
+use ccvnorm::resample::ScaleArg;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::common::{describe_crop, CropArg, StereoInput};
@@ -37,8 +38,10 @@ pub struct FrameJob<'a> {
     pub gt_dir: &'a Path,
     /// The top of the error maps' colour scale, px.
     pub error_max: f32,
-    /// `--scale`: the model runs at this fraction of the (cropped) frame's size.
-    pub scale: f64,
+    /// `--scale`: the model runs at this multiple of the (cropped) frame's size, or one chosen per
+    /// frame (`auto`, at most `max_scale`; [`StereoInput::choose_scale`]).
+    pub scale: ScaleArg,
+    pub max_scale: f64,
     pub save_disparity: bool,
 }
 
@@ -55,6 +58,8 @@ pub struct Collected {
     pub seconds: Vec<(String, f64)>,
     pub failed: Vec<Failure>,
     pub sparse: Vec<Sparsification>,
+    /// The scale the model ran each frame at (the model only).
+    pub scales: Vec<(String, f64)>,
 }
 
 /// Every frame through the predictor, with a progress bar; a failed frame is reported and skipped.
@@ -74,14 +79,16 @@ pub fn evaluate_frames(
     let mut seconds: Vec<(String, f64)> = Vec::new();
     let mut failed: Vec<Failure> = Vec::new();
     let mut sparse: Vec<Sparsification> = Vec::new();
+    let mut scales: Vec<(String, f64)> = Vec::new();
     let mut said_conv = false;
     for f in frames {
         pb.set_message(f.name.clone());
         let t = Instant::now();
         let res = eval_frame(f, job, predictor, &mut said_conv, &pb);
         match res {
-            Ok((row, sp)) => {
+            Ok((row, sp, scale)) => {
                 seconds.push((f.name.clone(), t.elapsed().as_secs_f64()));
+                scales.extend(scale.map(|s| (f.name.clone(), s)));
                 rows.push(row);
                 sparse.extend(sp);
             }
@@ -102,6 +109,7 @@ pub fn evaluate_frames(
         seconds,
         failed,
         sparse,
+        scales,
     }
 }
 
@@ -116,7 +124,7 @@ fn eval_frame(
     predictor: &mut Predictor,
     said_conv: &mut bool,
     pb: &ProgressBar,
-) -> Result<(FrameMetrics, Option<Sparsification>)> {
+) -> Result<(FrameMetrics, Option<Sparsification>, Option<f64>)> {
     let (crop, guard) = (job.crop, job.guard);
     let (input, conv_what) = load(f, job.opts)?;
     let (w, h) = (input.width(), input.height());
@@ -134,35 +142,14 @@ fn eval_frame(
         Some(r) => input.crop(&r)?,
         None => input,
     };
-    input.scale = job.scale;
-    if let (Predictor::Engine(e), Some(g)) = (&*predictor, &input.gt_disp) {
-        // the network's cost volume ends at maxdisp px of the size it runs at
-        let maxdisp = e.spec.maxdisp as f64;
-        let reach = maxdisp / job.scale;
-        // one pass: valid pixels, those beyond reach, the largest value
-        let (valid, beyond, top) = g
-            .data
-            .iter()
-            .filter(|&&d| is_valid(d))
-            .fold((0usize, 0usize, 0.0f32), |(n, b, m), &d| {
-                (n + 1, b + usize::from(d as f64 >= reach), m.max(d))
-            });
-        if valid > 0 && beyond * 100 > valid {
-            pb.suspend(|| {
-                eprintln!(
-                    "note: frame {}: the ground truth reaches beyond the model's {reach:.0} px at {:.1}% of its \
-                     pixels (up to {top:.1} px); --scale {} would bring it within reach",
-                    f.name,
-                    100.0 * beyond as f64 / valid as f64,
-                    suggest_scale(g, job.scale, maxdisp)
-                )
-            });
-        }
-    }
+    let first = scale_for(f, job, &mut input, predictor, pb)?;
     // the engine's confidence ranks its pixels for the sparsification curve; the other methods have none
     let (pred, conf) = match predictor {
         Predictor::Engine(engine) => {
-            let (p, c) = input.run_output(engine)?;
+            let (p, c) = match first {
+                Some(out) => out,
+                None => input.run_output(engine)?,
+            };
             (p, Some(c))
         }
         Predictor::Nearest => {
@@ -226,7 +213,52 @@ fn eval_frame(
         (Some(gt), Some(c)) => confidence::sparsification(&pred.data, c, &gt.data),
         _ => None,
     };
-    Ok((row, sp))
+    let scale = matches!(predictor, Predictor::Engine(_)).then_some(input.scale);
+    Ok((row, sp, scale))
+}
+
+/// `--scale` for the model's frame ([`super::scale::choose_scale`], said on the progress bar), and a
+/// note when more than 1% of the ground truth lies beyond the model's reach at that scale. Returns the
+/// first pass that choosing made, to be used as the frame's output (see [`super::scale::ScaleChoice`]).
+fn scale_for(
+    f: &FrameFiles,
+    job: &FrameJob,
+    input: &mut StereoInput,
+    predictor: &mut Predictor,
+    pb: &ProgressBar,
+) -> Result<Option<(DispMap, Vec<f32>)>> {
+    let Predictor::Engine(e) = predictor else {
+        return Ok(None);
+    };
+    let c = super::scale::choose_scale(input, job.scale, job.max_scale, e)?;
+    if let Some(n) = c.note {
+        pb.suspend(|| println!("frame {}: scale {n}", f.name));
+    }
+    if let Some(g) = &input.gt_disp {
+        // the network's cost volume ends at maxdisp px of the size it runs at
+        let maxdisp = e.spec.maxdisp as f64;
+        let reach = maxdisp / input.scale;
+        // one pass: valid pixels, those beyond reach, the largest value
+        let (valid, beyond, top) = g
+            .data
+            .iter()
+            .filter(|&&d| is_valid(d))
+            .fold((0usize, 0usize, 0.0f32), |(n, b, m), &d| {
+                (n + 1, b + usize::from(d as f64 >= reach), m.max(d))
+            });
+        if valid > 0 && beyond * 100 > valid {
+            pb.suspend(|| {
+                eprintln!(
+                    "note: frame {}: the ground truth reaches beyond the model's {reach:.0} px at {:.1}% of its \
+                     pixels (up to {top:.1} px); --scale {} would bring it within reach",
+                    f.name,
+                    100.0 * beyond as f64 / valid as f64,
+                    suggest_scale(g, input.scale, maxdisp)
+                )
+            });
+        }
+    }
+    Ok(c.first)
 }
 
 /// A `--scale` that brings 99% of the valid ground truth under the model's reach (`maxdisp` px at

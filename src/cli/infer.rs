@@ -11,6 +11,7 @@ use ccvnorm::io::{
 };
 use ccvnorm::model::engine::MIN_SIDE;
 use ccvnorm::model::Engine;
+use ccvnorm::resample::ScaleArg;
 
 use super::common::{
     check_outputs, conversion, describe_crop, describe_density, describe_range, describe_spec,
@@ -56,12 +57,20 @@ pub struct InferArgs {
     /// W x H window, as the authors crop (e.g. 1216x256).
     #[arg(long, default_value = "full")]
     pub crop: CropArg,
-    /// Run the model at S times the size of the (cropped) frame, 0 < S <= 1: the images resampled
-    /// (anti-aliased), each LiDAR point moved to the smaller grid with its disparity scaled; the
-    /// disparity comes back bilinearly at the frame's size and in its pixels. For pairs whose
-    /// disparities exceed the model's 192 px (0.5 doubles its reach), or for speed.
-    #[arg(long, value_name = "S", default_value_t = 1.0, value_parser = ccvnorm::resample::parse_scale)]
-    pub scale: f64,
+    /// Run the model at S times the size of the (cropped) frame, 0 < S <= 4 (default 1), or `auto`:
+    /// the images resampled (bilinear; anti-aliased when shrinking), the LiDAR map with them (its
+    /// disparities scaled); the disparity comes back bilinearly at the frame's size and in its pixels.
+    /// Below 1 for pairs whose disparities exceed the model's 192 px (0.5 doubles its reach), or for
+    /// speed; above 1 for frames taken at a fraction of their camera's resolution whose disparities
+    /// use little of that range (a quarter-size Middlebury scene: sharper depth edges). `auto` makes
+    /// the 99th percentile of the LiDAR's disparities (for a model without LiDAR: of a first pass at
+    /// scale 1) fill at most 3/4 of the range, in steps of 0.25, from 1 up to --max-scale (it never
+    /// shrinks).
+    #[arg(long, value_name = "S", default_value = "1", value_parser = ccvnorm::resample::parse_scale)]
+    pub scale: ScaleArg,
+    /// The most `--scale auto` enlarges a frame by (1 to 4; the model's work grows with its square).
+    #[arg(long, value_name = "M", default_value_t = 2.0, value_parser = ccvnorm::resample::parse_max_scale)]
+    pub max_scale: f64,
     /// Weights (safetensors). Default: weights/ccvnorm_full.safetensors.
     #[arg(long)]
     pub weights: Option<PathBuf>,
@@ -104,7 +113,8 @@ pub struct InferJob {
     pub calib: Option<PathBuf>,
     pub focal: FocalConvention,
     pub crop: CropArg,
-    pub scale: f64,
+    pub scale: ScaleArg,
+    pub max_scale: f64,
     pub weights: Option<PathBuf>,
     pub dev: DeviceArgs,
     pub min_confidence: Option<f32>,
@@ -136,6 +146,7 @@ impl InferArgs {
             focal: self.focal_convention,
             crop: self.crop,
             scale: self.scale,
+            max_scale: self.max_scale,
             weights: self.weights.clone(),
             dev: self.dev.clone(),
             min_confidence: self.min_confidence,
@@ -157,29 +168,33 @@ pub fn run_job(job: &InferJob) -> Result<()> {
     println!("model: {} from {}", describe_spec(&spec), weights.display());
 
     let guard = input_guard(job, &weights);
-    let input = load_input(job, spec.variant.uses_lidar())?;
+    let mut input = load_input(job, spec.variant.uses_lidar())?;
+    if let ScaleArg::Fixed(s) = job.scale {
+        input.scale = s;
+    }
     check_outputs(&job.out, &guard)?;
 
-    let (w, h) = input.model_size();
-    if w < MIN_SIDE || h < MIN_SIDE {
-        bail!(
-            "{}: the frame is {w}x{h}{}; the network needs at least {MIN_SIDE}x{MIN_SIDE}",
-            job.left.display(),
-            match (
-                input.offset != (0, 0) || job.crop != CropArg::Full,
-                job.scale != 1.0
-            ) {
-                (false, false) => "",
-                (true, false) => " after the crop",
-                (false, true) => " at --scale",
-                (true, true) => " after the crop, at --scale",
-            }
-        );
-    }
+    check_side(job, &input)?;
     let t0 = Instant::now();
     let gpu = job.dev.open()?;
     let mut engine = job.dev.engine(gpu.clone(), &weights)?;
     let load = t0.elapsed();
+    let t1 = Instant::now();
+    let choice = super::scale::choose_scale(&mut input, job.scale, job.max_scale, &mut engine)?;
+    match &choice.note {
+        Some(n) => println!("scale: {n}"),
+        None if input.scale != 1.0 => {
+            let (w, h) = input.model_size();
+            let (fw, fh) = (input.width(), input.height());
+            println!(
+                "scale: the model runs at {w}x{h} ({} of {fw}x{fh}); outputs at {fw}x{fh}",
+                input.scale
+            );
+        }
+        None => {}
+    }
+    check_side(job, &input)?;
+    let (w, h) = input.model_size();
     let (wp, hp) = (w.div_ceil(32) * 32, h.div_ceil(32) * 32);
     let scratch = engine.planned_scratch_bytes(h, w)?;
     println!(
@@ -207,10 +222,12 @@ pub fn run_job(job: &InferJob) -> Result<()> {
     if gpu.is_cpu() {
         eprintln!("note: running on a CPU adapter; a frame can take minutes (use --crop to run a smaller window)");
     }
-    let t1 = Instant::now();
-    let (mut disp, conf) = input
-        .run_output(&mut engine)
-        .with_context(|| format!("running the model on {}", job.left.display()))?;
+    let (mut disp, conf) = match choice.first {
+        Some(out) => out,
+        None => input
+            .run_output(&mut engine)
+            .with_context(|| format!("running the model on {}", job.left.display()))?,
+    };
     let first = t1.elapsed();
     let tuned = engine.tune_report(h, w);
     if let Some(rows) = tuned {
@@ -372,18 +389,28 @@ fn load_input(job: &InferJob, uses_lidar: bool) -> Result<StereoInput> {
             );
         }
     }
-    Ok(scaled(input, job.scale))
+    Ok(input)
 }
 
-/// `input` to run at `scale` (`--scale`), said when it is not 1.
-fn scaled(mut input: StereoInput, scale: f64) -> StereoInput {
-    input.scale = scale;
-    if scale != 1.0 {
-        let (w, h) = input.model_size();
-        let (fw, fh) = (input.width(), input.height());
-        println!("scale: the model runs at {w}x{h} ({scale} of {fw}x{fh}); outputs at {fw}x{fh}");
+/// The frame, after the crop and at the scale the model runs at, must be at least MIN_SIDE on each side.
+fn check_side(job: &InferJob, input: &StereoInput) -> Result<()> {
+    let (w, h) = input.model_size();
+    if w < MIN_SIDE || h < MIN_SIDE {
+        bail!(
+            "{}: the frame is {w}x{h}{}; the network needs at least {MIN_SIDE}x{MIN_SIDE}",
+            job.left.display(),
+            match (
+                input.offset != (0, 0) || job.crop != CropArg::Full,
+                input.scale != 1.0
+            ) {
+                (false, false) => "",
+                (true, false) => " after the crop",
+                (false, true) => " at --scale",
+                (true, true) => " after the crop, at --scale",
+            }
+        );
     }
-    input
+    Ok(())
 }
 
 /// A guard over every input a job names, also those the model ignores.

@@ -17,6 +17,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use ccvnorm::holdout::HoldOut;
 use ccvnorm::io::{self, load_calib, parse_raw_calib, read_raw_calib, StereoCalib};
+use ccvnorm::resample::ScaleArg;
 
 use super::common::CropArg;
 
@@ -50,6 +51,20 @@ impl Layout {
         match self {
             Layout::KittiVelodyne => HoldOut::Tiles { size: 64, phase: 0 },
             _ => HoldOut::None,
+        }
+    }
+
+    /// The `--scale` a layout's frames run at unless one is given: `auto` for Middlebury scenes, which
+    /// are used at a fraction of their camera's resolution (quarter- and half-size: 7–60 px and
+    /// 20–105 px of disparity, the images' detail per pixel that of a far larger frame), 1 for the KITTI
+    /// layouts, whose frames come at their sensor's own resolution (on synthetic frames like them,
+    /// enlarging the ones with small disparities made them worse; README.md, "Scale").
+    pub fn default_scale(self) -> ScaleArg {
+        match self {
+            Layout::Middlebury => ScaleArg::Auto,
+            Layout::Kitti2015 | Layout::KittiDepthCompletion | Layout::KittiVelodyne => {
+                ScaleArg::Fixed(1.0)
+            }
         }
     }
 

@@ -18,4 +18,5 @@ pub mod eval_table;
 pub mod infer;
 pub mod layout;
 pub mod load;
+pub mod scale;
 pub mod sequence;

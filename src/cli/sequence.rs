@@ -16,6 +16,7 @@ use ccvnorm::io::{
     DispMap, OutputGuard, ProjectionOptions, StereoCalib,
 };
 use ccvnorm::model::Engine;
+use ccvnorm::resample::{self, ScaleArg};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::common::{
@@ -182,6 +183,8 @@ struct Setup {
     calib: Option<StereoCalib>,
     conv: Option<DepthToDisparity>,
     uses_lidar: bool,
+    /// The model's disparity range (px), for `--scale auto`.
+    maxdisp: usize,
     guard: OutputGuard,
     dirs: Vec<PathBuf>,
 }
@@ -246,6 +249,7 @@ fn prepare(a: &InferArgs, dir: &Path) -> Result<Setup> {
         calib,
         conv,
         uses_lidar,
+        maxdisp: spec.maxdisp,
         guard,
         dirs,
     })
@@ -258,12 +262,23 @@ type Loaded = (String, Result<StereoInput>);
 fn spawn_loader(a: &InferArgs, s: &Setup) -> (mpsc::Receiver<Loaded>, std::thread::JoinHandle<()>) {
     let (tx, rx) = mpsc::sync_channel::<Loaded>(1);
     let frames = s.frames.clone();
-    let (calib, conv, uses_lidar, crop, scale) = (s.calib, s.conv, s.uses_lidar, a.crop, a.scale);
+    let (calib, conv, uses_lidar, crop) = (s.calib, s.conv, s.uses_lidar, a.crop);
+    let (scale, max_scale, maxdisp) = (a.scale, a.max_scale, s.maxdisp);
     let handle = std::thread::spawn(move || {
         for f in &frames {
             let r = load_frame(f, calib.as_ref(), conv, uses_lidar, crop)
                 .map(|mut i| {
-                    i.scale = scale;
+                    // `auto` in a stream: from each frame's LiDAR (no first pass, which would halve
+                    // the rate); 1 for a model without LiDAR
+                    i.scale = match scale {
+                        ScaleArg::Fixed(s) => s,
+                        ScaleArg::Auto => i
+                            .left_sd
+                            .as_ref()
+                            .filter(|_| uses_lidar)
+                            .and_then(|m| resample::high_disparity(&m.data))
+                            .map_or(1.0, |top| resample::auto_scale(top, maxdisp, max_scale)),
+                    };
                     i
                 })
                 .with_context(|| format!("frame {}", f.name));

@@ -239,6 +239,24 @@ impl Engine {
         super::plan::scratch_need(&self.gpu, &graph, &self.weights)
     }
 
+    /// Whether an `h x w` frame's production plan can be allocated: every buffer within the adapter's
+    /// `max_buffer_size`, and activations and scratch within the device memory budget
+    /// ([`crate::gpu::GpuOptions::memory_budget`], unchecked when unknown).
+    pub fn fits(&self, h: u32, w: u32) -> Result<bool, GpuError> {
+        let cap = self.gpu.limits.max_buffer_size;
+        let (graph, memory) =
+            super::plan::production(&self.spec, h, w, cap, self.storage == Storage::F16);
+        if memory.buffers.iter().any(|&b| b > cap) {
+            return Ok(false);
+        }
+        let Some(avail) = self.gpu.memory_budget else {
+            return Ok(true);
+        };
+        let need =
+            memory.peak_bytes() + super::plan::scratch_need(&self.gpu, &graph, &self.weights)?;
+        Ok(need <= avail)
+    }
+
     /// Multiply-accumulates of one `h x w` frame.
     pub fn macs(spec: &ModelSpec, h: u32, w: u32) -> u64 {
         super::plan::production(spec, h, w, u64::MAX, false)

@@ -63,9 +63,32 @@ def test_scale_matches_the_cli_bit_for_bit_and_keeps_the_size(engine, kitti, tmp
     a = engine.collect(t)
     assert np.array_equal(a[0], d) and np.array_equal(a[1], c)
     assert not np.array_equal(d, engine.infer(*args)[0])
-    for bad in (0.0, -0.5, 1.5, float("nan")):
+    for bad in (0.0, -0.5, 4.5, float("nan")):
         with pytest.raises(ValueError, match="scale"):
             engine.infer(*args, scale=bad)
+
+
+def test_auto_scale_is_the_clis_bit_for_bit(engine, kitti, tmp_path):
+    s = ccvnorm.auto_scale(kitti["lidar_left"])
+    out = run_cli(tmp_path, "--scale", "auto")
+    d, _ = engine.infer(kitti["left"], kitti["right"], kitti["lidar_left"], kitti["lidar_right"], scale=s)
+    want = read_pfm(out / "disparity.pfm")
+    got = np.where(np.isfinite(d) & (d > 0), d, np.float32(np.inf)).astype(np.float32)
+    assert np.array_equal(got.view(np.uint32), want.view(np.uint32)), s
+
+
+def test_auto_scale_follows_the_lidar_range():
+    lidar = np.zeros((40, 60), np.float32)
+    lidar[::3, ::2] = np.linspace(10.0, 58.0, lidar[::3, ::2].size, dtype=np.float32).reshape(lidar[::3, ::2].shape)
+    assert ccvnorm.auto_scale(lidar) == 2.0  # 144 / ~57.5 = 2.5, capped at 2
+    assert ccvnorm.auto_scale(lidar, max_scale=4.0) == 2.5
+    assert ccvnorm.auto_scale(lidar * 2.6) == 1.0  # ~150 px: no room to enlarge
+    assert ccvnorm.auto_scale(lidar * 100.0) == 1.0  # never shrinks
+    assert ccvnorm.auto_scale(np.zeros((4, 4), np.float32)) == 1.0
+    with pytest.raises(ValueError, match="max_scale"):
+        ccvnorm.auto_scale(lidar, max_scale=0.5)
+    with pytest.raises(ValueError, match="lidar_left"):
+        ccvnorm.auto_scale(lidar.astype(np.float64))
 
 
 def test_uint8_images_equal_float_images(engine, kitti):

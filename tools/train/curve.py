@@ -93,7 +93,7 @@ def read_val(run, which=""):
 
 
 def score(binary, weights, ds, layout, holdout, out):
-    return ccvnorm_eval(binary, ["--dataset", ds, "--layout", layout, "--holdout", holdout, "--weights", weights],
+    return ccvnorm_eval(binary, ["--dataset", ds, "--layout", layout, "--holdout", holdout, "--weights", weights, "--scale", "1"],
                         out)
 
 

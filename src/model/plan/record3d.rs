@@ -32,13 +32,23 @@ fn form<'w>(
         return Form::Direct;
     }
     let (f2, f4) = (w.winograd[i].as_ref(), w.winograd4[i].as_ref());
-    match gpu.row_block(&conv3d::tune_key(s, w.conv3d[i].ocb, io)) {
+    let chosen = match gpu.row_block(&conv3d::tune_key(s, w.conv3d[i].ocb, io)) {
         x if x == winograd::FORM => f2.map_or(Form::Direct, Form::OnePass),
         x if x == winograd_split::FORM => f2.map_or(Form::Direct, |w| Form::ThreePass(w, Tile::F2)),
         x if x == winograd_split::FORM4 => {
             f4.map_or(Form::Direct, |w| Form::ThreePass(w, Tile::F4))
         }
         _ => Form::Direct,
+    };
+    // a frame so large that one tile row of the three passes overflows a binding (an enlarged
+    // `--scale`) runs the layer in the direct form, which slabs by single output slices
+    match chosen {
+        Form::ThreePass(wino, tile)
+            if winograd_split::scratch_need(gpu, s, tile, wino.ocb, io.elems()).is_err() =>
+        {
+            Form::Direct
+        }
+        f => f,
     }
 }
 

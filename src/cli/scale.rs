@@ -1,0 +1,77 @@
+//! `--scale` for one frame: a fixed number, or `auto` ([`ccvnorm::resample::auto_scale`]) from the
+//! frame's LiDAR or a first pass, lowered to what the device can hold.
+
+use anyhow::Result;
+use ccvnorm::io::DispMap;
+use ccvnorm::model::Engine;
+use ccvnorm::resample;
+
+use super::common::StereoInput;
+
+/// What [`choose_scale`] decided: how (for `auto`), and the first pass at scale 1 when it
+/// made one and the scale stayed 1.
+pub struct ScaleChoice {
+    pub note: Option<String>,
+    pub first: Option<(DispMap, Vec<f32>)>,
+}
+
+/// Sets [`StereoInput::scale`] for `--scale` (`arg`): a fixed number as it is; `auto`
+/// ([`resample::auto_scale`], at most `max_scale`) from the 99th percentile of the left LiDAR's
+/// disparities for a model that takes LiDAR, else from that of a first pass at scale 1 (returned,
+/// to be used as it is when the scale stays 1). An enlarged frame whose plan would not fit the
+/// device's memory budget is enlarged less, in steps of 0.25. The note says what was chosen and why
+/// (`None` for a fixed scale).
+pub fn choose_scale(
+    input: &mut StereoInput,
+    arg: resample::ScaleArg,
+    max_scale: f64,
+    engine: &mut Engine,
+) -> Result<ScaleChoice> {
+    let maxdisp = engine.spec.maxdisp;
+    if let resample::ScaleArg::Fixed(s) = arg {
+        input.scale = s;
+        return Ok(ScaleChoice {
+            note: None,
+            first: None,
+        });
+    }
+    let lidar = engine.spec.variant.uses_lidar();
+    let (top, from, first) = if lidar {
+        let top = input
+            .left_sd
+            .as_ref()
+            .and_then(|m| resample::high_disparity(&m.data));
+        (top, "the left LiDAR's points", None)
+    } else {
+        input.scale = 1.0;
+        let out = input.run_output(engine)?;
+        let top = resample::high_disparity(&out.0.data);
+        (top, "a first pass at scale 1", Some(out))
+    };
+    let Some(top) = top else {
+        input.scale = 1.0;
+        return Ok(ScaleChoice {
+            note: Some(format!("auto: 1 ({from}: no valid disparity)")),
+            first,
+        });
+    };
+    let mut s = resample::auto_scale(top, maxdisp, max_scale);
+    let mut why = String::new();
+    while s > 1.0 {
+        let (w, h) = resample::scaled_size(input.width(), input.height(), s);
+        if engine.fits(h, w)? {
+            break;
+        }
+        why = format!(", less than the range allows: {w}x{h} would not fit the device's memory");
+        s -= 0.25;
+    }
+    input.scale = s;
+    let (w, h) = input.model_size();
+    Ok(ScaleChoice {
+        note: Some(format!(
+            "auto: {s} (99th percentile of {from}: {top:.1} px, the model's range {maxdisp} px{why}); \
+             the model runs at {w}x{h}"
+        )),
+        first: first.filter(|_| s == 1.0),
+    })
+}
