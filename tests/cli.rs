@@ -1263,6 +1263,17 @@ fn infer_sequence_kitti_raw_drive() {
         std::fs::read(nout.join("disparity/000001.png")).unwrap(),
         "the scale changes the result"
     );
+    // --scale auto in a sequence: chosen once, from the first frame, said once, outputs at the crop's size
+    let aout = tmp.path().join("aout");
+    let o = sequence(&num, &["--scale", "auto"], &aout);
+    let (stdout, _) = assert_ok(&o);
+    assert_eq!(
+        stdout.matches("for the whole sequence").count(),
+        1,
+        "the choice is said once:\n{stdout}"
+    );
+    let d = read_kitti_png(aout.join("disparity/000001.png")).unwrap();
+    assert_eq!((d.width, d.height), (64, 64));
     // not a sequence folder
     assert_fails(&sequence(tmp.path(), &[], &out), &["not a sequence folder"]);
 }

@@ -265,20 +265,28 @@ fn spawn_loader(a: &InferArgs, s: &Setup) -> (mpsc::Receiver<Loaded>, std::threa
     let (calib, conv, uses_lidar, crop) = (s.calib, s.conv, s.uses_lidar, a.crop);
     let (scale, max_scale, maxdisp) = (a.scale, a.max_scale, s.maxdisp);
     let handle = std::thread::spawn(move || {
+        // `auto` in a stream: chosen once, from the first frame's LiDAR (no first pass, which would
+        // halve the rate), and kept, so that every frame runs on the same plan; 1 for a model without
+        // LiDAR
+        let mut fixed = match scale {
+            ScaleArg::Fixed(s) => Some(s),
+            ScaleArg::Auto if !uses_lidar => Some(1.0),
+            ScaleArg::Auto => None,
+        };
         for f in &frames {
             let r = load_frame(f, calib.as_ref(), conv, uses_lidar, crop)
                 .map(|mut i| {
-                    // `auto` in a stream: from each frame's LiDAR (no first pass, which would halve
-                    // the rate); 1 for a model without LiDAR
-                    i.scale = match scale {
-                        ScaleArg::Fixed(s) => s,
-                        ScaleArg::Auto => i
-                            .left_sd
-                            .as_ref()
-                            .filter(|_| uses_lidar)
-                            .and_then(|m| resample::high_disparity(&m.data))
-                            .map_or(1.0, |top| resample::auto_scale(top, maxdisp, max_scale)),
-                    };
+                    let s = *fixed.get_or_insert_with(|| {
+                        let top = i.left_sd.as_ref().and_then(|m| resample::high_disparity(&m.data));
+                        let s = top.map_or(1.0, |t| resample::auto_scale(t, maxdisp, max_scale));
+                        println!(
+                            "scale: auto: {s} for the whole sequence (99th percentile of frame {}'s left LiDAR: {})",
+                            f.name,
+                            top.map_or("no point".into(), |t| format!("{t:.1} px"))
+                        );
+                        s
+                    });
+                    i.scale = s;
                     i
                 })
                 .with_context(|| format!("frame {}", f.name));
