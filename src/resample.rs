@@ -91,14 +91,10 @@ pub const AUTO_FILL: f64 = 0.75;
 /// The percentile of the expected disparities that [`auto_scale`] goes by.
 pub const AUTO_PERCENTILE: f64 = 0.99;
 
-/// The [`AUTO_PERCENTILE`] percentile of the valid (finite, > 0) values (nearest rank), or `None`
-/// when there are none.
+/// The [`AUTO_PERCENTILE`] percentile of the valid ([`is_valid`]: finite, > 0) values (nearest
+/// rank), or `None` when there are none.
 pub fn high_disparity(values: &[f32]) -> Option<f32> {
-    let mut v: Vec<f32> = values
-        .iter()
-        .copied()
-        .filter(|&d| d.is_finite() && d > 0.0)
-        .collect();
+    let mut v: Vec<f32> = values.iter().copied().filter(|&d| is_valid(d)).collect();
     if v.is_empty() {
         return None;
     }

@@ -780,6 +780,22 @@ fn eval_method_and_holdout_errors_are_clear() {
     );
 }
 
+/// `eval --layout middlebury --save-disparity` of the test's categorical model on `ds`, `extra` after
+/// `--out`; asserts success and returns the output and metrics.json.
+fn eval_middlebury_scene(ds: &Path, extra: &[&str], out: &Path) -> (Output, serde_json::Value) {
+    let o = Cli::new("eval")
+        .opt("--dataset", ds)
+        .opt("--layout", "middlebury")
+        .opt("--weights", fixture("categorical"))
+        .args(&["--save-disparity"])
+        .opt("--out", out)
+        .args(extra)
+        .run();
+    assert_ok(&o);
+    let json = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap());
+    (o, json.unwrap())
+}
+
 /// `eval --scale`: the model runs on a shrunk frame and is scored at the frame's size, on exactly the
 /// pixels a full-size run scores; ground truth beyond the model's 192 px gets a note that names a
 /// scale which brings it within reach.
@@ -803,19 +819,7 @@ fn eval_scale_scores_the_same_pixels_and_flags_out_of_reach_ground_truth() {
         over * 100 > gt.data.len(),
         "the test needs GT beyond 192 px: {over}"
     );
-    let eval = |extra: &[&str], out: &Path| -> (Output, serde_json::Value) {
-        let o = Cli::new("eval")
-            .opt("--dataset", &ds)
-            .opt("--layout", "middlebury")
-            .opt("--weights", fixture("categorical"))
-            .args(&["--save-disparity"])
-            .opt("--out", out)
-            .args(extra)
-            .run();
-        assert_ok(&o);
-        let json = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap());
-        (o, json.unwrap())
-    };
+    let eval = |extra: &[&str], out: &Path| eval_middlebury_scene(&ds, extra, out);
     let (full, jf) = eval(&["--scale", "1"], &tmp.path().join("full"));
     let (_, stderr) = text(&full);
     assert!(
@@ -865,19 +869,7 @@ fn eval_scale_auto_enlarges_a_frame_of_small_disparities() {
     let tmp = tempfile::tempdir().unwrap();
     let ds = tmp.path().join("near");
     middlebury_scene(&ds, 300, 200, 128, 64);
-    let eval = |extra: &[&str], out: &Path| -> (Output, serde_json::Value) {
-        let o = Cli::new("eval")
-            .opt("--dataset", &ds)
-            .opt("--layout", "middlebury")
-            .opt("--weights", fixture("categorical"))
-            .args(&["--save-disparity"])
-            .opt("--out", out)
-            .args(extra)
-            .run();
-        assert_ok(&o);
-        let json = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap());
-        (o, json.unwrap())
-    };
+    let eval = |extra: &[&str], out: &Path| eval_middlebury_scene(&ds, extra, out);
     let (_, j1) = eval(&["--scale", "1"], &tmp.path().join("one"));
     let (auto, ja) = eval(&[], &tmp.path().join("auto"));
     let (stdout, _) = text(&auto);

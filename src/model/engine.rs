@@ -252,9 +252,13 @@ impl Engine {
         let Some(avail) = self.gpu.memory_budget else {
             return Ok(true);
         };
-        let need =
-            memory.peak_bytes() + super::plan::scratch_need(&self.gpu, &graph, &self.weights)?;
-        Ok(need <= avail)
+        Ok(self.need_bytes(&graph, &memory)? <= avail)
+    }
+
+    /// Device bytes a plan of `graph` laid out by `memory` allocates: its activations and the
+    /// three-pass Winograd scratch (what `record` checks against the memory budget).
+    fn need_bytes(&self, graph: &Graph, memory: &MemoryPlan) -> Result<u64, GpuError> {
+        Ok(memory.peak_bytes() + super::plan::scratch_need(&self.gpu, graph, &self.weights)?)
     }
 
     /// Multiply-accumulates of one `h x w` frame.
@@ -312,8 +316,7 @@ impl Engine {
             (g, m)
         };
         // refuse before allocating anything when the plan cannot fit
-        let need =
-            memory.peak_bytes() + super::plan::scratch_need(&self.gpu, &graph, &self.weights)?;
+        let need = self.need_bytes(&graph, &memory)?;
         if let Some(avail) = self.gpu.memory_budget {
             if need > avail {
                 return Err(GpuError::TooLarge {
