@@ -751,3 +751,41 @@ fn model_in(form: Option<u32>, plane: bool) {
     eprintln!("winograd model (form {form:?}, 2D Winograd {plane}): max abs error {max:e} px");
     assert_close("winograd model disparity", &got, &want, 1e-3, 0.0, 1e-5);
 }
+
+/// Where not even one tile row of a three-pass layer fits, the error names the limit that fails:
+/// the input window against the storage-binding limit, or the scratch against its budget (it once
+/// reported the scratch size whichever limit it was).
+#[test]
+fn winograd_split_names_the_limit_one_tile_row_exceeds() {
+    let cap = 256 << 10;
+    let g = gpu_with(Some(cap));
+    let too_large = |s: &conv3d::Conv3dShape| -> (String, f64, f64, String) {
+        match winograd_split::scratch_need(&g, s, Tile::F4, 16, (4, 4)) {
+            Err(ccvnorm::error::GpuError::TooLarge {
+                what,
+                needed_mib,
+                available_mib,
+                detail,
+            }) => (what, needed_mib, available_mib, detail),
+            other => panic!("{s:?}: expected TooLarge, got {other:?}"),
+        }
+    };
+    // the first tile row reads slices 0..5 of 16 x 8 x 256 f32 (640 KiB): the input window is the first limit
+    // it exceeds (its scratch, 864 KiB, would not fit either)
+    let (what, need, avail, detail) = too_large(&shape(16, 16, 8, 8, 256));
+    assert!(what.contains("input window"), "{what}");
+    assert_eq!(detail, "max storage binding");
+    assert_eq!(avail, 0.25);
+    assert!((need - 0.625).abs() < 0.01, "{need} MiB");
+    // a 4-row frame: the windows fit (at most 6 slices of 16 x 4 x 128 f32, 192 KiB), the transformed input
+    // of one tile row (216 positions x 16 channels x 32 tiles f32, 432 KiB) does not
+    let (what, need, avail, detail) = too_large(&shape(16, 16, 8, 4, 128));
+    assert!(what.contains("transformed-input scratch"), "{what}");
+    assert_eq!(detail, "Winograd scratch budget");
+    assert_eq!(avail, 0.25);
+    assert!(need > 0.25, "{need} MiB");
+    // and a layer that fits plans without error
+    assert!(
+        winograd_split::scratch_need(&g, &shape(16, 16, 8, 4, 32), Tile::F4, 16, (4, 4)).is_ok()
+    );
+}

@@ -22,7 +22,7 @@
 
 use super::conv3d::Conv3dShape;
 use super::pack::epilogue_flags;
-use super::{binding_error, slabs, window_bytes, KernelKey, Kernels, PackedConv, Step, TRef};
+use super::{slabs, window_bytes, KernelKey, Kernels, PackedConv, Step, TRef};
 use crate::error::Result;
 use crate::gpu::BufRange;
 
@@ -213,10 +213,7 @@ fn slab_plan(
     let n = ntz * nty;
     let rows = aligned_rows(n, ntx, &fits)
         .or_else(|| slabs(n, fits))
-        .ok_or_else(|| {
-            let (v, p) = scratch_bytes(gpu, s, tile, coutp, ntx as u64);
-            binding_error(gpu, label, v.max(p))
-        })?;
+        .ok_or_else(|| row_error(gpu, label, s, tile, coutp, (in_elem, out_elem), budget))?;
     let most = rows.iter().map(|&(_, nr)| nr).max().unwrap_or(1) as u64 * ntx as u64;
     let (vbytes, mbytes) = scratch_bytes(gpu, s, tile, coutp, most);
     Ok(SlabPlan {
@@ -225,6 +222,60 @@ fn slab_plan(
         vbytes,
         mbytes,
     })
+}
+
+/// Why not even one tile row of a layer fits: the first of its input window, its output window
+/// (both against the storage-binding limit) and its two scratch buffers (against `budget`) that
+/// does not, with that limit's size.
+fn row_error(
+    gpu: &Kernels,
+    label: &str,
+    s: &Conv3dShape,
+    tile: Tile,
+    coutp: u32,
+    (in_elem, out_elem): (u64, u64),
+    budget: u64,
+) -> crate::error::GpuError {
+    let m = tile.m();
+    let (ntx, n) = (s.win.div_ceil(m), s.hin.div_ceil(m) * s.din.div_ceil(m));
+    let (in_range, out_range) = ranges(s, m);
+    let (v, p) = scratch_bytes(gpu, s, tile, coutp, ntx as u64);
+    let binding = gpu.max_binding;
+    let needs = |r0: u32| {
+        let ((c, d), (a, b)) = (in_range(r0, 1), out_range(r0, 1));
+        [
+            (
+                "input window",
+                window_bytes(gpu, c, d, in_elem),
+                binding,
+                "max storage binding",
+            ),
+            (
+                "output window",
+                window_bytes(gpu, a, b, out_elem),
+                binding,
+                "max storage binding",
+            ),
+            (
+                "transformed-input scratch",
+                v,
+                budget,
+                "Winograd scratch budget",
+            ),
+            ("products scratch", p, budget, "Winograd scratch budget"),
+        ]
+    };
+    // the first tile row with a need over its limit (slab_plan fails only where one exists)
+    let (what, need, limit, detail) = (0..n)
+        .flat_map(needs)
+        .find(|&(_, need, limit, _)| need > limit)
+        .unwrap_or(("scratch", v.max(p), budget, "Winograd scratch budget"));
+    crate::error::GpuError::TooLarge {
+        what: format!("{label}: one tile row's {what}"),
+        needed_mib: need as f64 / 1048576.0,
+        available_mib: limit as f64 / 1048576.0,
+        detail: detail.into(),
+    }
 }
 
 /// Tiles one workgroup of the products pass covers.
