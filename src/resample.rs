@@ -20,8 +20,9 @@
 //!   confidence is interpolated alike.
 //!
 //! `--scale auto` ([`auto_scale`]) picks `s` from the disparities the frame is expected to have: the
-//! 99th percentile of its LiDAR points' (or, for a model without LiDAR, of a first pass at scale 1);
-//! it enlarges or keeps the size, never shrinks.
+//! 99th percentile of its LiDAR points' (or, for a model without LiDAR, of a first pass at scale 1).
+//! It enlarges a frame whose disparities leave room in the range, keeps one that fills it, and
+//! shrinks one whose LiDAR reaches beyond it just enough to bring that percentile within reach.
 
 use image::imageops::{self, FilterType};
 use image::{ImageBuffer, Rgb};
@@ -103,16 +104,27 @@ pub fn high_disparity(values: &[f32]) -> Option<f32> {
     Some(*x)
 }
 
+/// The smallest scale `--scale auto` shrinks to.
+pub const AUTO_MIN_SCALE: f64 = 0.25;
+
 /// The scale `--scale auto` runs a frame at, from `top`, the disparity (px at the frame's size) that
 /// 99% of its pixels are expected to stay below ([`high_disparity`]), and the model's range
-/// `maxdisp`: the largest multiple of 0.25 that keeps `s·top` within [`AUTO_FILL`] of the range, at
-/// most `max_scale`, and never below 1. (It does not shrink: a frame with a few disparities near the
-/// top of the range loses more to the lower resolution than it gains at those pixels; for a frame
-/// beyond the range, `eval` names the `--scale` below 1 that brings it within reach.)
+/// `maxdisp`:
+/// - `top` beyond the range: the largest multiple of 0.05 that brings `s·top` within it (at least
+///   [`AUTO_MIN_SCALE`]): every pixel beyond the range is lost at 1, which costs far more than the
+///   resolution a little shrinking gives up (six synthetic held-out scenes enlarged 1.5×, 99th
+///   percentiles 198–286 px: mean EPE 18.17 px at 1, 3.17 px shrunk so, 3.34 / 3.74 px shrunk to 0.9
+///   / 0.75 of the range);
+/// - else the largest multiple of 0.25 that keeps `s·top` within [`AUTO_FILL`] of the range, at most
+///   `max_scale`, and never below 1 (a frame with a few disparities near the top of the range loses
+///   more to the lower resolution than it gains at those pixels).
 pub fn auto_scale(top: f32, maxdisp: usize, max_scale: f64) -> f64 {
     let (top, range) = (top as f64, maxdisp as f64);
     if top.is_nan() || top <= 0.0 {
         return 1.0;
+    }
+    if top > range {
+        return ((range / top * 20.0).floor() / 20.0).max(AUTO_MIN_SCALE);
     }
     ((AUTO_FILL * range / top * 4.0).floor() / 4.0).clamp(1.0, max_scale.max(1.0))
 }
@@ -423,16 +435,29 @@ mod tests {
     }
 
     #[test]
-    fn auto_scale_fills_three_quarters_of_the_range_and_never_shrinks() {
+    fn auto_scale_fills_three_quarters_of_the_range_and_shrinks_only_beyond_it() {
         // quarter-size Middlebury (LiDAR to ~58 px): 144 / 58.1 = 2.48 -> 2 (the cap) or 2.25
         assert_eq!(auto_scale(58.1, 192, 2.0), 2.0);
         assert_eq!(auto_scale(58.1, 192, 4.0), 2.25);
         // half-size Aloe (~76 px): 144 / 76.3 = 1.89 -> 1.75
         assert_eq!(auto_scale(76.3, 192, 2.0), 1.75);
-        // the KITTI frame (~143 px): 144 / 142.5 = 1.01 -> 1; beyond that, 1 as well
+        // the KITTI frame (~143 px): 144 / 142.5 = 1.01 -> 1; up to the range's end, 1 as well
         assert_eq!(auto_scale(142.5, 192, 2.0), 1.0);
         assert_eq!(auto_scale(191.0, 192, 2.0), 1.0);
-        assert_eq!(auto_scale(5000.0, 192, 2.0), 1.0);
+        assert_eq!(auto_scale(192.0, 192, 2.0), 1.0);
+        // beyond it: shrunk in steps of 0.05 until the percentile is within reach
+        assert_eq!(auto_scale(198.0, 192, 2.0), 0.95); // 0.9697
+        assert_eq!(auto_scale(286.0, 192, 2.0), 0.65); // 0.6713
+        assert_eq!(auto_scale(384.0, 192, 4.0), 0.5);
+        for top in [192.5f32, 200.0, 250.0, 333.3, 700.0] {
+            let s = auto_scale(top, 192, 2.0);
+            assert!(
+                s * top as f64 <= 192.0 && (s + 0.05) * top as f64 > 192.0,
+                "{top}: {s}"
+            );
+        }
+        // no smaller than a quarter
+        assert_eq!(auto_scale(5000.0, 192, 2.0), AUTO_MIN_SCALE);
         // nothing to go by
         assert_eq!(auto_scale(0.0, 192, 2.0), 1.0);
         assert_eq!(auto_scale(f32::NAN, 192, 2.0), 1.0);

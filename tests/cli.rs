@@ -73,6 +73,16 @@ impl Cli {
     fn run_in(&self, cwd: &Path) -> Output {
         run_in(cwd, &self.0)
     }
+
+    /// Runs with one more environment variable set.
+    fn run_env(&self, key: &str, value: &str) -> Output {
+        Command::new(env!("CARGO_BIN_EXE_ccvnorm"))
+            .args(&self.0)
+            .current_dir(root())
+            .env(key, value)
+            .output()
+            .expect("running the ccvnorm binary")
+    }
 }
 
 /// `infer` on the shipped KITTI stereo pair, no LiDAR yet.
@@ -798,7 +808,7 @@ fn eval_middlebury_scene(ds: &Path, extra: &[&str], out: &Path) -> (Output, serd
 
 /// `eval --scale`: the model runs on a shrunk frame and is scored at the frame's size, on exactly the
 /// pixels a full-size run scores; ground truth beyond the model's 192 px gets a note that names a
-/// scale which brings it within reach.
+/// scale which brings it within reach; `auto` shrinks such a frame by its LiDAR.
 #[test]
 fn eval_scale_scores_the_same_pixels_and_flags_out_of_reach_ground_truth() {
     let tmp = tempfile::tempdir().unwrap();
@@ -848,17 +858,71 @@ fn eval_scale_scores_the_same_pixels_and_flags_out_of_reach_ground_truth() {
     let fmax = f.data.iter().copied().fold(0.0f32, f32::max);
     assert!(fmax < 192.0, "full size: {fmax}");
     assert!(dmax > 192.0, "at --scale 0.5 the output reaches {dmax} px");
-    // `auto` (the default) does not shrink: it runs this frame at 1, with the note, on the same pixels
+    // `auto` (the default) shrinks this frame, whose LiDAR reaches beyond the range, just enough to
+    // bring its 99th percentile within it, and scores the same pixels
     let (auto, ja) = eval(&[], &tmp.path().join("auto"));
-    let (stdout, stderr) = text(&auto);
+    let (stdout, _) = text(&auto);
     assert_eq!(ja["scale"], "auto");
-    assert_eq!(ja["scales"][0]["scale"], 1.0, "{stdout}");
+    let s = ja["scales"][0]["scale"].as_f64().unwrap();
+    let top: f64 = stdout
+        .split("99th percentile of the left LiDAR's points: ")
+        .nth(1)
+        .and_then(|t| t.split(" px").next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("the choice is said:\n{stdout}"));
+    assert!(top > 192.0, "the LiDAR reaches beyond the range: {top}");
     assert!(
-        stdout.contains("scale auto: 1 "),
-        "the choice is said:\n{stdout}"
+        s < 1.0 && s * top <= 192.05 && (s + 0.05) * top > 191.95,
+        "auto {s} for a 99th percentile of {top} px"
     );
-    assert!(stderr.contains("--scale 0.5 would bring it"), "{stderr}");
+    assert!(stdout.contains(&format!("scale auto: {s} ")), "{stdout}");
     assert_eq!(px(&jf), px(&ja));
+    // and it is the run a fixed --scale of that value makes
+    let (_, js) = eval(&["--scale", &s.to_string()], &tmp.path().join("fixed"));
+    assert_eq!(js["scales"][0]["scale"].as_f64(), Some(s));
+    let read = |d: &str| read_kitti_png(tmp.path().join(d).join("disparity/far.png")).unwrap();
+    assert_eq!(read("auto").data, read("fixed").data);
+    assert_ne!(read("auto").data, read("full").data);
+}
+
+/// `--scale auto` on a device with too little memory for the scale it asks for: lowered, in steps,
+/// to one that fits (said), or, where none does, the engine's error with what it needs.
+#[test]
+fn eval_scale_auto_lowers_the_scale_to_what_the_memory_holds() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("near");
+    middlebury_scene(&ds, 300, 200, 128, 64);
+    let eval = |limit: &str, out: &Path| {
+        Cli::new("eval")
+            .opt("--dataset", &ds)
+            .opt("--layout", "middlebury")
+            .opt("--weights", fixture("categorical"))
+            .opt("--out", out)
+            .run_env("CCVNORM_MEMORY_LIMIT", limit)
+    };
+    // 2 (the rule's choice for this frame) needs about 150 MiB on lavapipe
+    let out = tmp.path().join("tight");
+    let o = eval("100M", &out);
+    let (stdout, _) = assert_ok(&o);
+    let j: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    let s = j["scales"][0]["scale"].as_f64().unwrap();
+    assert!(s < 2.0, "{stdout}");
+    assert!(
+        stdout.contains("lowered from 2: at ")
+            && stdout.contains("would not fit the device's memory"),
+        "{stdout}"
+    );
+    // nothing fits: the frame fails with the engine's memory error, and the note says so
+    let o = eval("4M", &tmp.path().join("none"));
+    let (stdout, stderr) = text(&o);
+    assert!(!o.status.success());
+    assert!(
+        stdout.contains("no scale down to 0.25 fits the device's memory"),
+        "{stdout}"
+    );
+    let all = format!("{stdout}{stderr}");
+    assert!(all.contains("does not fit the device: needs"), "{all}");
 }
 
 /// `eval --scale auto` enlarges a frame whose LiDAR uses little of the model's range (a quarter-size

@@ -555,8 +555,9 @@ fn read_kitti_png<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, Py
 
 /// The scale `ccvnorm infer --scale auto` runs a frame at, from its left LiDAR map ((H, W) float32
 /// disparity, 0 = no point): the 99th percentile of its points filling at most 3/4 of the model's
-/// `maxdisp`, in steps of 0.25, from 1 up to `max_scale` (1 when the map has no point). Pass it as
-/// `scale=` to `Engine.infer` / `submit`. (The CLI also lowers it, in steps of 0.25, when the enlarged
+/// `maxdisp`, in steps of 0.25, from 1 up to `max_scale`; where that percentile lies beyond
+/// `maxdisp`, the largest multiple of 0.05 (at least 0.25) that brings it within; 1 when the map has
+/// no point. Pass it as `scale=` to `Engine.infer` / `submit`. (The CLI also lowers it when the
 /// frame would not fit the device; a scale that does not fit raises CcvnormError here.)
 #[pyfunction]
 #[pyo3(signature = (lidar_left, maxdisp = 192, max_scale = 2.0))]

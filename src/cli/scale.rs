@@ -18,9 +18,10 @@ pub struct ScaleChoice {
 /// Sets [`StereoInput::scale`] for `--scale` (`arg`): a fixed number as it is; `auto`
 /// ([`resample::auto_scale`], at most `max_scale`) from the 99th percentile of the left LiDAR's
 /// disparities for a model that takes LiDAR, else from that of a first pass at scale 1 (returned,
-/// to be used as it is when the scale stays 1). An enlarged frame whose plan would not fit the
-/// device's memory budget is enlarged less, in steps of 0.25. The note says what was chosen and why
-/// (`None` for a fixed scale).
+/// to be used as it is when the scale stays 1; its output ends at the range, so for such a model
+/// `auto` never shrinks). A frame whose plan would not fit the device's memory budget is enlarged
+/// less, in steps of 0.25, and, once at 1, shrunk in steps of 0.05 (to [`resample::AUTO_MIN_SCALE`]).
+/// The note says what was chosen and why (`None` for a fixed scale).
 pub fn choose_scale(
     input: &mut StereoInput,
     arg: resample::ScaleArg,
@@ -55,15 +56,30 @@ pub fn choose_scale(
             first,
         });
     };
-    let mut s = resample::auto_scale(top, maxdisp, max_scale);
+    let first_choice = resample::auto_scale(top, maxdisp, max_scale);
+    let mut s = first_choice;
     let mut why = String::new();
-    while s > 1.0 {
+    loop {
         let (w, h) = resample::scaled_size(input.width(), input.height(), s);
         if engine.fits(h, w)? {
             break;
         }
-        why = format!(", less than the range allows: {w}x{h} would not fit the device's memory");
-        s -= 0.25;
+        let step = if s > 1.0 { 0.25 } else { 0.05 };
+        if s - step < resample::AUTO_MIN_SCALE - 1e-9 {
+            // nothing fits: run what the rule asked for, and let the engine say what it needs
+            why = format!(
+                "; no scale down to {} fits the device's memory",
+                resample::AUTO_MIN_SCALE
+            );
+            s = first_choice;
+            break;
+        }
+        why = format!(
+            ", lowered from {first_choice}: at {s} the model would run at {w}x{h}, which would not \
+             fit the device's memory"
+        );
+        // in whole steps from 1 (0.05 steps drift in binary)
+        s = ((s - step) * 20.0).round() / 20.0;
     }
     input.scale = s;
     let (w, h) = input.model_size();

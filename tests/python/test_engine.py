@@ -83,7 +83,12 @@ def test_auto_scale_follows_the_lidar_range():
     assert ccvnorm.auto_scale(lidar) == 2.0  # 144 / ~57.5 = 2.5, capped at 2
     assert ccvnorm.auto_scale(lidar, max_scale=4.0) == 2.5
     assert ccvnorm.auto_scale(lidar * 2.6) == 1.0  # ~150 px: no room to enlarge
-    assert ccvnorm.auto_scale(lidar * 100.0) == 1.0  # never shrinks
+    top = float(np.percentile(lidar[lidar > 0], 99))
+    assert ccvnorm.auto_scale(lidar * (191.0 / top)) == 1.0  # up to the range's end: kept
+    # beyond the range: shrunk in steps of 0.05 until the 99th percentile is within it
+    s = ccvnorm.auto_scale(lidar * (250.0 / top))
+    assert s == 0.75, s  # 192 / ~250 = 0.768
+    assert ccvnorm.auto_scale(lidar * 100.0) == 0.25  # no smaller than a quarter
     assert ccvnorm.auto_scale(np.zeros((4, 4), np.float32)) == 1.0
     with pytest.raises(ValueError, match="max_scale"):
         ccvnorm.auto_scale(lidar, max_scale=0.5)
