@@ -237,6 +237,35 @@ fn infer_velodyne_and_calib_end_to_end() {
     }
 }
 
+/// `infer` at a fixed `--scale` whose reach (192 px / scale) the left LiDAR's 99th percentile passes
+/// says so on stderr, with the scale `auto` would choose; within reach it says nothing.
+#[test]
+fn infer_notes_lidar_beyond_the_reach_of_a_fixed_scale() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |scale: &str| {
+        let o = infer_kitti_velodyne()
+            .opt("--weights", fixture("categorical"))
+            .opt("--crop", "128x64")
+            .opt("--scale", scale)
+            .opt("--out", tmp.path().join(scale))
+            .run();
+        assert_ok(&o).1
+    };
+    // the bottom-left 128x64 of the KITTI frame: LiDAR to about 58 px; at 4 the model reaches 48
+    let stderr = run("4");
+    assert!(
+        stderr.contains("the left LiDAR's 99th percentile")
+            && stderr.contains("lies beyond what the model reaches at --scale 4 (48 px)")
+            && stderr.contains("--scale auto would run this frame at 2"),
+        "{stderr}"
+    );
+    let stderr = run("1");
+    assert!(
+        !stderr.contains("lies beyond what the model reaches"),
+        "{stderr}"
+    );
+}
+
 /// LiDAR as KITTI 16-bit depth maps, converted with the authors' 0.54*f table (no calibration: no point
 /// cloud); the inputs sit in the output folder, which is fine as long as no input is overwritten.
 #[test]

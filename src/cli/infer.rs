@@ -182,6 +182,9 @@ pub fn run_job(job: &InferJob) -> Result<()> {
     let load = t0.elapsed();
     let t1 = Instant::now();
     let choice = super::scale::choose_scale(&mut input, job.scale, job.max_scale, &mut engine)?;
+    if let Some(b) = &choice.beyond {
+        eprintln!("note: {b}");
+    }
     match &choice.note {
         Some(n) => println!("scale: {n}"),
         None if input.scale != 1.0 => {

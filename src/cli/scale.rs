@@ -13,6 +13,9 @@ use super::common::StereoInput;
 pub struct ScaleChoice {
     pub note: Option<String>,
     pub first: Option<(DispMap, Vec<f32>)>,
+    /// For a fixed scale: the left LiDAR reaches beyond the model's range at that scale (what
+    /// `auto` would choose instead). `infer` says it; `eval` says the same of the ground truth.
+    pub beyond: Option<String>,
 }
 
 /// Sets [`StereoInput::scale`] for `--scale` (`arg`): a fixed number as it is; `auto`
@@ -31,9 +34,24 @@ pub fn choose_scale(
     let maxdisp = engine.spec.maxdisp;
     if let resample::ScaleArg::Fixed(s) = arg {
         input.scale = s;
+        let top = input
+            .left_sd
+            .as_ref()
+            .and_then(|m| resample::high_disparity(&m.data))
+            .filter(|&t| t as f64 * s > maxdisp as f64);
+        let beyond = top.map(|t| {
+            format!(
+                "the left LiDAR's 99th percentile, {t:.1} px, lies beyond what the model reaches at \
+                 --scale {s} ({:.0} px): pixels beyond it cannot come out right; --scale auto would \
+                 run this frame at {}",
+                maxdisp as f64 / s,
+                resample::auto_scale(t, maxdisp, max_scale)
+            )
+        });
         return Ok(ScaleChoice {
             note: None,
             first: None,
+            beyond,
         });
     }
     let lidar = engine.spec.variant.uses_lidar();
@@ -54,6 +72,7 @@ pub fn choose_scale(
         return Ok(ScaleChoice {
             note: Some(format!("auto: 1 ({from}: no valid disparity)")),
             first,
+            beyond: None,
         });
     };
     let first_choice = resample::auto_scale(top, maxdisp, max_scale);
@@ -89,5 +108,6 @@ pub fn choose_scale(
              the model runs at {w}x{h}"
         )),
         first: first.filter(|_| s == 1.0),
+        beyond: None,
     })
 }
