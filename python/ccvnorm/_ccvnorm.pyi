@@ -103,7 +103,9 @@ def project_velodyne(
 
 def auto_scale(lidar_left: _F32, maxdisp: int = 192, max_scale: float = 2.0) -> float:
     """The scale `ccvnorm infer --scale auto` picks from a left LiDAR map (pass it as `scale=`): the 99th
-    percentile of its points filling at most 3/4 of `maxdisp`, in steps of 0.25, from 1 to `max_scale`."""
+    percentile of its points filling at most 3/4 of `maxdisp`, in steps of 0.25, from 1 to `max_scale`;
+    where that percentile lies beyond `maxdisp`, the largest multiple of 0.05 (at least 0.25) that brings
+    it within; 1 when the map has no point."""
 
 def read_kitti_png(path: _Path) -> _F32:
     """A KITTI 16-bit PNG map (value / 256; 0 = none) as (H, W) float32."""
