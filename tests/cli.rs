@@ -939,7 +939,9 @@ fn eval_scale_auto_lowers_the_scale_to_what_the_memory_holds() {
     assert!(s < 2.0, "{stdout}");
     assert!(
         stdout.contains("lowered from 2: at ")
-            && stdout.contains("would not fit the device's memory"),
+            && stdout.contains(
+                "would not fit the device's memory (--storage f16 halves the activations)"
+            ),
         "{stdout}"
     );
     // nothing fits: the frame fails with the engine's memory error, and the note says so

@@ -93,9 +93,14 @@ pub fn choose_scale(
             s = first_choice;
             break;
         }
+        let hint = if engine.storage() == ccvnorm::model::Storage::F32 {
+            " (--storage f16 halves the activations)"
+        } else {
+            ""
+        };
         why = format!(
             ", lowered from {first_choice}: at {s} the model would run at {w}x{h}, which would not \
-             fit the device's memory"
+             fit the device's memory{hint}"
         );
         // in whole steps from 1 (0.05 steps drift in binary)
         s = ((s - step) * 20.0).round() / 20.0;
