@@ -21,7 +21,7 @@ pub enum GpuError {
     DeviceLost(String),
     #[error("GPU readback of {context} failed: {message}")]
     Readback { context: String, message: String },
-    #[error("tensor {name} needs {needed} bytes in one buffer, more than the adapter's max_buffer_size of {limit} bytes")]
+    #[error("tensor {name} needs {needed} bytes in one buffer, more than the adapter's max_buffer_size of {limit} bytes (a smaller frame, or f16 activation storage, needs less)")]
     BufferTooLarge {
         name: String,
         needed: u64,

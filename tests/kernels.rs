@@ -1650,3 +1650,23 @@ fn f16_stores_saturate_instead_of_overflowing() {
         }
     }
 }
+
+/// A buffer over the adapter's max_buffer_size is refused before wgpu sees it, with an error that
+/// names it, both sizes, and what needs less.
+#[test]
+fn a_buffer_over_the_device_limit_is_refused_with_its_sizes() {
+    let g = gpu();
+    let limit = g.limits.max_buffer_size;
+    match g.storage("huge", limit + 1) {
+        Err(e @ ccvnorm::error::GpuError::BufferTooLarge { .. }) => {
+            let msg = e.to_string();
+            assert!(
+                msg.contains("tensor huge needs")
+                    && msg.contains(&format!("max_buffer_size of {limit} bytes"))
+                    && msg.contains("a smaller frame, or f16 activation storage, needs less"),
+                "{msg}"
+            );
+        }
+        other => panic!("expected BufferTooLarge, got {:?}", other.map(|_| ())),
+    }
+}
