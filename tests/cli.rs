@@ -99,6 +99,12 @@ fn infer_kitti_velodyne() -> Cli {
         .opt("--calib", data("kitti/calib.txt"))
 }
 
+/// The number in `text` between the first `after` and the next `until`.
+fn number_after(text: &str, after: &str, until: &str) -> Option<f64> {
+    let rest = text.split(after).nth(1)?;
+    rest.split(until).next()?.parse().ok()
+}
+
 fn text(o: &Output) -> (String, String) {
     (
         String::from_utf8_lossy(&o.stdout).into_owned(),
@@ -893,12 +899,12 @@ fn eval_scale_scores_the_same_pixels_and_flags_out_of_reach_ground_truth() {
     let (stdout, _) = text(&auto);
     assert_eq!(ja["scale"], "auto");
     let s = ja["scales"][0]["scale"].as_f64().unwrap();
-    let top: f64 = stdout
-        .split("99th percentile of the left LiDAR's points: ")
-        .nth(1)
-        .and_then(|t| t.split(" px").next())
-        .and_then(|t| t.parse().ok())
-        .unwrap_or_else(|| panic!("the choice is said:\n{stdout}"));
+    let top = number_after(
+        &stdout,
+        "99th percentile of the left LiDAR's points: ",
+        " px",
+    )
+    .unwrap_or_else(|| panic!("the choice is said:\n{stdout}"));
     assert!(top > 192.0, "the LiDAR reaches beyond the range: {top}");
     assert!(
         s < 1.0 && s * top <= 192.05 && (s + 0.05) * top > 191.95,
@@ -1093,12 +1099,8 @@ fn infer_with_f16_storage() {
             "storage stated:\n{stdout}"
         );
         let plan = stdout.lines().find(|l| l.starts_with("plan:")).unwrap();
-        let m: f64 = plan
-            .split("about ")
-            .nth(1)
-            .and_then(|s| s.split(' ').next())
-            .and_then(|s| s.parse().ok())
-            .unwrap_or_else(|| panic!("planned MiB in {plan:?}"));
+        let m =
+            number_after(plan, "about ", " ").unwrap_or_else(|| panic!("planned MiB in {plan:?}"));
         // the activations only: the Winograd scratch (f32 in either storage) is stated apart
         let scratch: f64 = plan
             .split(", ")

@@ -327,6 +327,14 @@ pub struct StereoInput {
 }
 
 impl StereoInput {
+    /// The 99th percentile of the left LiDAR map's disparities ([`resample::high_disparity`]), the
+    /// value `--scale auto` goes by; `None` without LiDAR or points.
+    pub fn lidar_high_disparity(&self) -> Option<f32> {
+        self.left_sd
+            .as_ref()
+            .and_then(|m| resample::high_disparity(&m.data))
+    }
+
     pub fn width(&self) -> u32 {
         self.left.width
     }

@@ -182,8 +182,10 @@ pub fn run_job(job: &InferJob) -> Result<()> {
     let load = t0.elapsed();
     let t1 = Instant::now();
     let choice = super::scale::choose_scale(&mut input, job.scale, job.max_scale, &mut engine)?;
-    if let Some(b) = &choice.beyond {
-        eprintln!("note: {b}");
+    if let ScaleArg::Fixed(_) = job.scale {
+        if let Some(b) = super::scale::lidar_beyond_reach(&input, spec.maxdisp, job.max_scale) {
+            eprintln!("note: {b}");
+        }
     }
     match &choice.note {
         Some(n) => println!("scale: {n}"),

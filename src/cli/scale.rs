@@ -13,9 +13,23 @@ use super::common::StereoInput;
 pub struct ScaleChoice {
     pub note: Option<String>,
     pub first: Option<(DispMap, Vec<f32>)>,
-    /// For a fixed scale: the left LiDAR reaches beyond the model's range at that scale (what
-    /// `auto` would choose instead). `infer` says it; `eval` says the same of the ground truth.
-    pub beyond: Option<String>,
+}
+
+/// For a frame at a fixed scale: a note when the left LiDAR's 99th percentile lies beyond what the
+/// model reaches at `input.scale` (`maxdisp` px of the size it runs at), naming what `auto` would
+/// choose instead. `infer` says it; `eval` says the same of the ground truth.
+pub fn lidar_beyond_reach(input: &StereoInput, maxdisp: usize, max_scale: f64) -> Option<String> {
+    let s = input.scale;
+    let t = input
+        .lidar_high_disparity()
+        .filter(|&t| t as f64 * s > maxdisp as f64)?;
+    Some(format!(
+        "the left LiDAR's 99th percentile, {t:.1} px, lies beyond what the model reaches at \
+         --scale {s} ({:.0} px): pixels beyond it cannot come out right; --scale auto would run \
+         this frame at {}",
+        maxdisp as f64 / s,
+        resample::auto_scale(t, maxdisp, max_scale)
+    ))
 }
 
 /// Sets [`StereoInput::scale`] for `--scale` (`arg`): a fixed number as it is; `auto`
@@ -34,33 +48,18 @@ pub fn choose_scale(
     let maxdisp = engine.spec.maxdisp;
     if let resample::ScaleArg::Fixed(s) = arg {
         input.scale = s;
-        let top = input
-            .left_sd
-            .as_ref()
-            .and_then(|m| resample::high_disparity(&m.data))
-            .filter(|&t| t as f64 * s > maxdisp as f64);
-        let beyond = top.map(|t| {
-            format!(
-                "the left LiDAR's 99th percentile, {t:.1} px, lies beyond what the model reaches at \
-                 --scale {s} ({:.0} px): pixels beyond it cannot come out right; --scale auto would \
-                 run this frame at {}",
-                maxdisp as f64 / s,
-                resample::auto_scale(t, maxdisp, max_scale)
-            )
-        });
         return Ok(ScaleChoice {
             note: None,
             first: None,
-            beyond,
         });
     }
     let lidar = engine.spec.variant.uses_lidar();
     let (top, from, first) = if lidar {
-        let top = input
-            .left_sd
-            .as_ref()
-            .and_then(|m| resample::high_disparity(&m.data));
-        (top, "the left LiDAR's points", None)
+        (
+            input.lidar_high_disparity(),
+            "the left LiDAR's points",
+            None,
+        )
     } else {
         input.scale = 1.0;
         let out = input.run_output(engine)?;
@@ -72,12 +71,16 @@ pub fn choose_scale(
         return Ok(ScaleChoice {
             note: Some(format!("auto: 1 ({from}: no valid disparity)")),
             first,
-            beyond: None,
         });
     };
     let first_choice = resample::auto_scale(top, maxdisp, max_scale);
     let mut s = first_choice;
     let mut why = String::new();
+    let hint = if engine.storage() == ccvnorm::model::Storage::F32 {
+        " (--storage f16 halves the activations)"
+    } else {
+        ""
+    };
     loop {
         let (w, h) = resample::scaled_size(input.width(), input.height(), s);
         if engine.fits(h, w)? {
@@ -93,11 +96,6 @@ pub fn choose_scale(
             s = first_choice;
             break;
         }
-        let hint = if engine.storage() == ccvnorm::model::Storage::F32 {
-            " (--storage f16 halves the activations)"
-        } else {
-            ""
-        };
         why = format!(
             ", lowered from {first_choice}: at {s} the model would run at {w}x{h}, which would not \
              fit the device's memory{hint}"
@@ -113,6 +111,5 @@ pub fn choose_scale(
              the model runs at {w}x{h}"
         )),
         first: first.filter(|_| s == 1.0),
-        beyond: None,
     })
 }

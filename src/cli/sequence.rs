@@ -277,7 +277,7 @@ fn spawn_loader(a: &InferArgs, s: &Setup) -> (mpsc::Receiver<Loaded>, std::threa
             let r = load_frame(f, calib.as_ref(), conv, uses_lidar, crop)
                 .map(|mut i| {
                     let s = *fixed.get_or_insert_with(|| {
-                        let top = i.left_sd.as_ref().and_then(|m| resample::high_disparity(&m.data));
+                        let top = i.lidar_high_disparity();
                         let s = top.map_or(1.0, |t| resample::auto_scale(t, maxdisp, max_scale));
                         println!(
                             "scale: auto: {s} for the whole sequence (99th percentile of frame {}'s left LiDAR: {})",
