@@ -1367,6 +1367,130 @@ fn infer_sequence_kitti_raw_drive() {
     assert_fails(&sequence(tmp.path(), &[], &out), &["not a sequence folder"]);
 }
 
+/// `--scale auto` on a device with too little memory, in the two places that choose without `eval`:
+/// a sequence chooses once, on its first frame, lowered to what fits (said once, every frame the run a
+/// single `infer` at that fixed scale makes), and a model without LiDAR whose frame would not fit at 1
+/// makes its first pass at the largest scale below 1 that does instead of failing.
+#[test]
+fn scale_auto_memory_fallback_in_a_sequence_and_for_a_first_pass() {
+    let tmp = tempfile::tempdir().unwrap();
+    let num = tmp.path().join("numbered");
+    for d in ["left", "right", "velodyne"] {
+        std::fs::create_dir_all(num.join(d)).unwrap();
+    }
+    std::fs::copy(data("kitti/calib.txt"), num.join("calib.txt")).unwrap();
+    for i in 0..2 {
+        let n = format!("{i:06}");
+        std::fs::copy(data("kitti/left.png"), num.join(format!("left/{n}.png"))).unwrap();
+        std::fs::copy(data("kitti/right.png"), num.join(format!("right/{n}.png"))).unwrap();
+        std::fs::copy(
+            data("kitti/velodyne.bin"),
+            num.join(format!("velodyne/{n}.bin")),
+        )
+        .unwrap();
+    }
+    let run = |cli: Cli, weights: &str, extra: &[&str], out: &Path, limit: &str| {
+        cli.opt("--crop", "128x64")
+            .opt("--weights", fixture(weights))
+            .args(extra)
+            .opt("--out", out)
+            .run_env("CCVNORM_MEMORY_LIMIT", limit)
+    };
+    let sequence = |extra: &[&str], out: &Path, limit: &str| {
+        run(
+            Cli::new("infer").opt("--sequence", &num),
+            "categorical",
+            extra,
+            out,
+            limit,
+        )
+    };
+    // with room, auto enlarges this crop (LiDAR to about 58 px) to 2
+    let (roomy, _) = assert_ok(&sequence(
+        &["--scale", "auto"],
+        &tmp.path().join("roomy"),
+        "1000M",
+    ));
+    assert_eq!(
+        number_after(&roomy, "scale: auto: ", " ("),
+        Some(2.0),
+        "{roomy}"
+    );
+    // at 60 MiB, 2 does not fit: lowered, said once for the whole sequence
+    let tight = tmp.path().join("tight");
+    let (stdout, _) = assert_ok(&sequence(&["--scale", "auto"], &tight, "60M"));
+    let s = number_after(&stdout, "scale: auto: ", " (").unwrap_or_else(|| panic!("{stdout}"));
+    assert!(s < 2.0, "{stdout}");
+    assert_eq!(
+        stdout.matches("for the whole sequence").count(),
+        1,
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("lowered from 2: at 2 the model would run at 256x128")
+            && stdout.contains("2 of 2 frames"),
+        "{stdout}"
+    );
+    // each frame is what a single run at that fixed scale writes
+    let single = tmp.path().join("single");
+    let cli = infer_kitti_velodyne();
+    assert_ok(&run(
+        cli,
+        "categorical",
+        &["--scale", &s.to_string()],
+        &single,
+        "1000M",
+    ));
+    for f in ["000000", "000001"] {
+        assert_eq!(
+            std::fs::read(tight.join(format!("disparity/{f}.png"))).unwrap(),
+            std::fs::read(single.join("disparity.png")).unwrap(),
+            "frame {f}"
+        );
+    }
+    // GC-Net: at 1 this crop needs more than 30 MiB, so the first pass runs lower, and the frame runs
+    let gout = tmp.path().join("gcnet");
+    let o = run(
+        infer_kitti_pair(),
+        "gcnet",
+        &["--scale", "auto"],
+        &gout,
+        "30M",
+    );
+    let (stdout, _) = assert_ok(&o);
+    let first = number_after(&stdout, "a first pass at scale ", " (")
+        .unwrap_or_else(|| panic!("the first pass's scale is said:\n{stdout}"));
+    assert!(
+        first < 1.0 && stdout.contains("at 1 the frame would not fit the device's memory"),
+        "{stdout}"
+    );
+    let s = number_after(&stdout, "scale: auto: ", " (").unwrap();
+    assert!(s <= first, "{stdout}");
+    let gfixed = tmp.path().join("gcnet_fixed");
+    let o = run(
+        infer_kitti_pair(),
+        "gcnet",
+        &["--scale", &s.to_string()],
+        &gfixed,
+        "1000M",
+    );
+    assert_ok(&o);
+    assert_eq!(
+        std::fs::read(gout.join("disparity.png")).unwrap(),
+        std::fs::read(gfixed.join("disparity.png")).unwrap()
+    );
+    // and the same frame with room runs its first pass at 1
+    let o = run(
+        infer_kitti_pair(),
+        "gcnet",
+        &["--scale", "auto"],
+        &tmp.path().join("g1"),
+        "1000M",
+    );
+    let (stdout, _) = assert_ok(&o);
+    assert!(stdout.contains("a first pass at scale 1:"), "{stdout}");
+}
+
 /// `run-tensors` writes the confidence beside the disparity: `[1,1,H,W]`, in [0, 1], and the same
 /// disparity as before the confidence existed (the fixture's PyTorch disparity, to its tolerance).
 #[test]

@@ -32,13 +32,41 @@ pub fn lidar_beyond_reach(input: &StereoInput, maxdisp: usize, max_scale: f64) -
     ))
 }
 
+/// The next scale `auto` tries below `s` when `s` does not fit: steps of 0.25 down to 1, then of
+/// 0.05 (whole multiples, so that no binary drift creeps in); `None` below [`resample::AUTO_MIN_SCALE`].
+fn step_down(s: f64) -> Option<f64> {
+    let step = if s > 1.0 { 0.25 } else { 0.05 };
+    let next = ((s - step) * 20.0).round() / 20.0;
+    (next >= resample::AUTO_MIN_SCALE - 1e-9).then_some(next)
+}
+
+/// The largest scale from `start` down ([`step_down`]) whose plan fits the device's memory budget,
+/// or `None` when none down to [`resample::AUTO_MIN_SCALE`] does.
+fn largest_fitting(input: &StereoInput, engine: &Engine, start: f64) -> Result<Option<f64>> {
+    let mut s = start;
+    loop {
+        let (w, h) = resample::scaled_size(input.width(), input.height(), s);
+        if engine.fits(h, w)? {
+            return Ok(Some(s));
+        }
+        match step_down(s) {
+            Some(next) => s = next,
+            None => return Ok(None),
+        }
+    }
+}
+
 /// Sets [`StereoInput::scale`] for `--scale` (`arg`): a fixed number as it is; `auto`
 /// ([`resample::auto_scale`], at most `max_scale`) from the 99th percentile of the left LiDAR's
-/// disparities for a model that takes LiDAR, else from that of a first pass at scale 1 (returned,
-/// to be used as it is when the scale stays 1; its output ends at the range, so for such a model
-/// `auto` never shrinks). A frame whose plan would not fit the device's memory budget is enlarged
-/// less, in steps of 0.25, and, once at 1, shrunk in steps of 0.05 (to [`resample::AUTO_MIN_SCALE`]).
-/// The note says what was chosen and why (`None` for a fixed scale).
+/// disparities for a model that takes LiDAR, else from that of a first pass (returned, to be used as
+/// it is when the scale stays that of the pass). The first pass runs at 1, or, when a frame at 1
+/// would not fit the device, at the largest scale below that does (its output reaches beyond the
+/// range then, so such a frame may also come out shrunk; at 1 it ends at the range, so `auto` never
+/// shrinks a frame that fits). A frame whose plan would not fit the device's memory budget is
+/// enlarged less, in steps of 0.25, and, once at 1, shrunk in steps of 0.05 (to
+/// [`resample::AUTO_MIN_SCALE`]); where nothing fits, the rule's own choice is kept, so that the
+/// engine's memory error is what the user sees. The note says what was chosen and why (`None` for a
+/// fixed scale).
 pub fn choose_scale(
     input: &mut StereoInput,
     arg: resample::ScaleArg,
@@ -54,55 +82,62 @@ pub fn choose_scale(
         });
     }
     let lidar = engine.spec.variant.uses_lidar();
-    let (top, from, first) = if lidar {
-        (
-            input.lidar_high_disparity(),
-            "the left LiDAR's points",
-            None,
-        )
-    } else {
-        input.scale = 1.0;
-        let out = input.run_output(engine)?;
-        let top = resample::high_disparity(&out.0.data);
-        (top, "a first pass at scale 1", Some(out))
-    };
-    let Some(top) = top else {
-        input.scale = 1.0;
-        return Ok(ScaleChoice {
-            note: Some(format!("auto: 1 ({from}: no valid disparity)")),
-            first,
-        });
-    };
-    let first_choice = resample::auto_scale(top, maxdisp, max_scale);
-    let mut s = first_choice;
-    let mut why = String::new();
     let hint = if engine.storage() == ccvnorm::model::Storage::F32 {
         " (--storage f16 halves the activations)"
     } else {
         ""
     };
-    loop {
-        let (w, h) = resample::scaled_size(input.width(), input.height(), s);
-        if engine.fits(h, w)? {
-            break;
+    let (top, from, first) = if lidar {
+        (
+            input.lidar_high_disparity(),
+            "the left LiDAR's points".to_string(),
+            None,
+        )
+    } else {
+        // where nothing fits, the pass at 1 fails with the engine's own error
+        let s0 = largest_fitting(input, engine, 1.0)?.unwrap_or(1.0);
+        input.scale = s0;
+        let out = input.run_output(engine)?;
+        let top = resample::high_disparity(&out.0.data);
+        let from = if s0 == 1.0 {
+            "a first pass at scale 1".to_string()
+        } else {
+            let (w, h) = input.model_size();
+            format!("a first pass at scale {s0} ({w}x{h}; at 1 the frame would not fit the device's memory)")
+        };
+        (top, from, Some((s0, out)))
+    };
+    let Some(top) = top else {
+        input.scale = first.as_ref().map_or(1.0, |f| f.0);
+        return Ok(ScaleChoice {
+            note: Some(format!(
+                "auto: {} ({from}: no valid disparity)",
+                input.scale
+            )),
+            first: first.map(|f| f.1),
+        });
+    };
+    let first_choice = resample::auto_scale(top, maxdisp, max_scale);
+    let (s, why) = match largest_fitting(input, engine, first_choice)? {
+        Some(s) if s == first_choice => (s, String::new()),
+        Some(s) => {
+            let (w, h) = resample::scaled_size(input.width(), input.height(), first_choice);
+            (
+                s,
+                format!(
+                    ", lowered from {first_choice}: at {first_choice} the model would run at \
+                     {w}x{h}, which would not fit the device's memory{hint}"
+                ),
+            )
         }
-        let step = if s > 1.0 { 0.25 } else { 0.05 };
-        if s - step < resample::AUTO_MIN_SCALE - 1e-9 {
-            // nothing fits: run what the rule asked for, and let the engine say what it needs
-            why = format!(
+        None => (
+            first_choice,
+            format!(
                 "; no scale down to {} fits the device's memory",
                 resample::AUTO_MIN_SCALE
-            );
-            s = first_choice;
-            break;
-        }
-        why = format!(
-            ", lowered from {first_choice}: at {s} the model would run at {w}x{h}, which would not \
-             fit the device's memory{hint}"
-        );
-        // in whole steps from 1 (0.05 steps drift in binary)
-        s = ((s - step) * 20.0).round() / 20.0;
-    }
+            ),
+        ),
+    };
     input.scale = s;
     let (w, h) = input.model_size();
     Ok(ScaleChoice {
@@ -110,6 +145,6 @@ pub fn choose_scale(
             "auto: {s} (99th percentile of {from}: {top:.1} px, the model's range {maxdisp} px{why}); \
              the model runs at {w}x{h}"
         )),
-        first: first.filter(|_| s == 1.0),
+        first: first.filter(|f| f.0 == s).map(|f| f.1),
     })
 }

@@ -16,13 +16,14 @@ use ccvnorm::io::{
     DispMap, OutputGuard, ProjectionOptions, StereoCalib,
 };
 use ccvnorm::model::Engine;
-use ccvnorm::resample::{self, ScaleArg};
+use ccvnorm::resample::ScaleArg;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::common::{
     conversion, describe_spec, peek_spec, read_pair, resolve_weights, StereoInput,
 };
 use super::infer::InferArgs;
+use super::scale::choose_scale;
 
 /// One frame of a sequence.
 #[derive(Clone, Debug)]
@@ -183,8 +184,6 @@ struct Setup {
     calib: Option<StereoCalib>,
     conv: Option<DepthToDisparity>,
     uses_lidar: bool,
-    /// The model's disparity range (px), for `--scale auto`.
-    maxdisp: usize,
     guard: OutputGuard,
     dirs: Vec<PathBuf>,
 }
@@ -249,7 +248,6 @@ fn prepare(a: &InferArgs, dir: &Path) -> Result<Setup> {
         calib,
         conv,
         uses_lidar,
-        maxdisp: spec.maxdisp,
         guard,
         dirs,
     })
@@ -263,32 +261,9 @@ fn spawn_loader(a: &InferArgs, s: &Setup) -> (mpsc::Receiver<Loaded>, std::threa
     let (tx, rx) = mpsc::sync_channel::<Loaded>(1);
     let frames = s.frames.clone();
     let (calib, conv, uses_lidar, crop) = (s.calib, s.conv, s.uses_lidar, a.crop);
-    let (scale, max_scale, maxdisp) = (a.scale, a.max_scale, s.maxdisp);
     let handle = std::thread::spawn(move || {
-        // `auto` in a stream: chosen once, from the first frame's LiDAR (no first pass, which would
-        // halve the rate), and kept, so that every frame runs on the same plan; 1 for a model without
-        // LiDAR
-        let mut fixed = match scale {
-            ScaleArg::Fixed(s) => Some(s),
-            ScaleArg::Auto if !uses_lidar => Some(1.0),
-            ScaleArg::Auto => None,
-        };
         for f in &frames {
             let r = load_frame(f, calib.as_ref(), conv, uses_lidar, crop)
-                .map(|mut i| {
-                    let s = *fixed.get_or_insert_with(|| {
-                        let top = i.lidar_high_disparity();
-                        let s = top.map_or(1.0, |t| resample::auto_scale(t, maxdisp, max_scale));
-                        println!(
-                            "scale: auto: {s} for the whole sequence (99th percentile of frame {}'s left LiDAR: {})",
-                            f.name,
-                            top.map_or("no point".into(), |t| format!("{t:.1} px"))
-                        );
-                        s
-                    });
-                    i.scale = s;
-                    i
-                })
                 .with_context(|| format!("frame {}", f.name));
             if tx.send((f.name.clone(), r)).is_err() {
                 break;
@@ -434,7 +409,29 @@ pub fn run(a: &InferArgs, dir: &Path) -> Result<()> {
     let mut engine = a.dev.engine(gpu, &setup.weights)?;
     let (rx, loader) = spawn_loader(a, &setup);
     let mut stream = Stream::new(a, &setup.guard, setup.frames.len());
+    // `auto` in a stream: chosen once, on the first frame that loads (as `infer` chooses for one
+    // frame: from its LiDAR or a first pass, lowered to what the device holds), and kept, so that
+    // every frame runs on the same plan
+    let mut scale = match a.scale {
+        ScaleArg::Fixed(s) => Some(s),
+        ScaleArg::Auto => None,
+    };
     for (name, loaded) in rx {
+        let loaded = loaded.and_then(|mut i| {
+            match scale {
+                Some(s) => i.scale = s,
+                None => {
+                    let c = choose_scale(&mut i, a.scale, a.max_scale, &mut engine)
+                        .context("choosing --scale auto")?;
+                    let note = c.note.unwrap_or_default();
+                    stream.pb.suspend(|| {
+                        println!("scale: {note}; for the whole sequence (chosen on frame {name})")
+                    });
+                    scale = Some(i.scale);
+                }
+            }
+            Ok(i)
+        });
         stream.submit(&mut engine, name, loaded);
         // frame i+1 is uploaded and queued; now wait for frame i
         stream.drain(&mut engine, 1);
