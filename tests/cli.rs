@@ -1193,6 +1193,21 @@ fn infer_confidence_and_min_confidence() {
     );
 }
 
+/// A folder of `n` numbered frames (`left/`, `right/`, `velodyne/NNNNNN.bin`, `calib.txt`), each the
+/// shipped KITTI pair with the sweep `velodyne`.
+fn numbered_frames(dir: &Path, n: usize, velodyne: &Path) {
+    for d in ["left", "right", "velodyne"] {
+        std::fs::create_dir_all(dir.join(d)).unwrap();
+    }
+    std::fs::copy(data("kitti/calib.txt"), dir.join("calib.txt")).unwrap();
+    for i in 0..n {
+        let f = format!("{i:06}");
+        std::fs::copy(data("kitti/left.png"), dir.join(format!("left/{f}.png"))).unwrap();
+        std::fs::copy(data("kitti/right.png"), dir.join(format!("right/{f}.png"))).unwrap();
+        std::fs::copy(velodyne, dir.join(format!("velodyne/{f}.bin"))).unwrap();
+    }
+}
+
 /// `infer --sequence` on a 21-frame KITTI raw drive made from the shipped frame (odd frames with half
 /// the LiDAR points, so neighbouring frames differ; frame 7's sweep truncated): 20 frames run through
 /// one engine with the latency summary, the bad one is reported and skipped (non-zero exit naming it),
@@ -1310,16 +1325,7 @@ fn infer_sequence_kitti_raw_drive() {
     );
     // a folder of numbered frames (left/, right/, velodyne/, calib.txt): every frame runs, exit 0
     let num = tmp.path().join("numbered");
-    for d in ["left", "right", "velodyne"] {
-        std::fs::create_dir_all(num.join(d)).unwrap();
-    }
-    std::fs::copy(data("kitti/calib.txt"), num.join("calib.txt")).unwrap();
-    for i in 0..3 {
-        let n = format!("{i:06}");
-        std::fs::copy(data("kitti/left.png"), num.join(format!("left/{n}.png"))).unwrap();
-        std::fs::copy(data("kitti/right.png"), num.join(format!("right/{n}.png"))).unwrap();
-        std::fs::copy(&half_path, num.join(format!("velodyne/{n}.bin"))).unwrap();
-    }
+    numbered_frames(&num, 3, &half_path);
     let nout = tmp.path().join("nout");
     let (stdout, _) = assert_ok(&sequence(&num, &[], &nout));
     assert!(
@@ -1375,20 +1381,7 @@ fn infer_sequence_kitti_raw_drive() {
 fn scale_auto_memory_fallback_in_a_sequence_and_for_a_first_pass() {
     let tmp = tempfile::tempdir().unwrap();
     let num = tmp.path().join("numbered");
-    for d in ["left", "right", "velodyne"] {
-        std::fs::create_dir_all(num.join(d)).unwrap();
-    }
-    std::fs::copy(data("kitti/calib.txt"), num.join("calib.txt")).unwrap();
-    for i in 0..2 {
-        let n = format!("{i:06}");
-        std::fs::copy(data("kitti/left.png"), num.join(format!("left/{n}.png"))).unwrap();
-        std::fs::copy(data("kitti/right.png"), num.join(format!("right/{n}.png"))).unwrap();
-        std::fs::copy(
-            data("kitti/velodyne.bin"),
-            num.join(format!("velodyne/{n}.bin")),
-        )
-        .unwrap();
-    }
+    numbered_frames(&num, 2, &data("kitti/velodyne.bin"));
     let run = |cli: Cli, weights: &str, extra: &[&str], out: &Path, limit: &str| {
         cli.opt("--crop", "128x64")
             .opt("--weights", fixture(weights))
