@@ -39,7 +39,7 @@ pub struct FrameJob<'a> {
     /// The top of the error maps' colour scale, px.
     pub error_max: f32,
     /// `--scale`: the model runs at this multiple of the (cropped) frame's size, or one chosen per
-    /// frame (`auto`, at most `max_scale`; [`StereoInput::choose_scale`]).
+    /// frame (`auto`, at most `max_scale`; [`super::scale::choose_scale`]).
     pub scale: ScaleArg,
     pub max_scale: f64,
     pub save_disparity: bool,
