@@ -64,9 +64,10 @@ pub struct InferArgs {
     /// speed; above 1 for frames taken at a fraction of their camera's resolution whose disparities
     /// use little of that range (a quarter-size Middlebury scene: sharper depth edges). `auto` makes
     /// the 99th percentile of the LiDAR's disparities (for a model without LiDAR: of a first pass at
-    /// scale 1, or below where 1 would not fit the device) fill at most 3/4 of the range, in steps of 0.25, from 1 up to --max-scale; where the
-    /// LiDAR's 99th percentile lies beyond the range, it shrinks the frame, in steps of 0.05, just
-    /// enough to bring it within (down to 0.25); lower still where the frame would not fit the device.
+    /// scale 1, or below where 1 would not fit the device) fill at most 3/4 of the range, in steps
+    /// of 0.25, from 1 up to --max-scale; where the LiDAR's 99th percentile lies beyond the range, it
+    /// shrinks the frame, in steps of 0.05, just enough to bring it within (down to 0.25); lower
+    /// still where the frame would not fit the device.
     #[arg(long, value_name = "S", default_value = "1", value_parser = ccvnorm::resample::parse_scale)]
     pub scale: ScaleArg,
     /// The most `--scale auto` enlarges a frame by (1 to 4; the model's work grows with its square).
