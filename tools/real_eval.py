@@ -20,7 +20,7 @@ fill at object boundaries or inside surfaces).
 
     python3 tools/real_eval.py [--weights weights/ccvnorm_full.safetensors weights/gcnet.safetensors]
                                [--out out/real_eval] [--bin target/release/ccvnorm] [--md FILE] [--json FILE]
-                               [--into weights/README.md]
+                               [--into weights/README.md] [--frames LABEL ...] [--holdouts HOLDOUT ...]
 
 SGBM: tools/baselines.py (its parameters and hole fill), numDisparities 192 for KITTI, 64 for the
 quarter-size Motorcycle (ground truth 7-60 px) and 128 for the half-size Aloe (21.5-105.5 px).
@@ -215,6 +215,36 @@ def replace_between(path, text):
     os.replace(path + ".tmp", path)
 
 
+def per_column_table(methods, columns, results):
+    """One row per frame / hold-out: bad-3 and MAE of every method side by side (the lowest in bold), then every
+    column where a model (a method after the two baselines) is not below each baseline, listed by name."""
+    names = [m for m, _ in methods]
+    short = ["fill", "SGBM"] + [n.replace(".safetensors", "") for n in names[2:]]
+    lines = ["**bad-3 %% and MAE px, one row per frame / hold-out** (lowest of each metric in bold; fill: %s, "
+             "SGBM: %s)\n" % (names[0], names[1]),
+             "| frame, hold-out | scored px | " + " | ".join("bad-3 %%: %s" % n for n in short) + " | "
+             + " | ".join("MAE px: %s" % n for n in short) + " |",
+             "| --- | --- |" + " --- |" * (2 * len(names))]
+    losses = []
+    for c in columns:
+        cells = []
+        for key, fmt, scale in (("bad_3px", "%.2f", 100.0), ("mae_px", "%.3f", 1.0)):
+            vals = [results[(n, c)][key] * scale for n in names]
+            best = min(vals)
+            cells += [("**%s**" % (fmt % v)) if fmt % v == fmt % best else fmt % v for v in vals]
+            for n, v in zip(short[2:], vals[2:]):
+                for b, bv in zip(short[:2], vals[:2]):
+                    if v >= bv:
+                        losses.append("%s, %s: %s %s against %s's %s" % (
+                            c, "bad-3" if key == "bad_3px" else "MAE", n, fmt % v, b, fmt % bv))
+        lines.append("| %s | %d | %s |" % (c, results[(names[0], c)]["disp_valid_px"], " | ".join(cells)))
+    lines.append("")
+    lines.append("Where a model is not below a baseline (%d of %d comparisons): %s." % (
+        len(losses), 4 * (len(names) - 2) * len(columns), "; ".join(losses) if losses else "nowhere"))
+    lines.append("")
+    return lines
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--weights", nargs="+", default=["weights/ccvnorm_full.safetensors", "weights/gcnet.safetensors"])
@@ -225,6 +255,9 @@ def main(argv=None):
     ap.add_argument("--into", default=None, metavar="FILE",
                     help="also replace the tables in FILE (a README), between the lines %r and %r" % MARKS)
     ap.add_argument("--frames", nargs="*", default=None, help="only these frame labels")
+    ap.add_argument("--holdouts", nargs="+", default=None, metavar="HOLDOUT",
+                    help="score these hold-outs (ccvnorm eval --holdout values) on every frame instead of each "
+                         "frame's own list")
     a = ap.parse_args(argv)
     os.makedirs(os.path.join(ROOT, a.out), exist_ok=True)
     methods = [("LiDAR only: nearest input point", ["--method", "lidar-nearest"])]
@@ -239,6 +272,7 @@ def main(argv=None):
     for label, ds, layout, fname, ndisp, holdouts in FRAMES:
         if a.frames and label not in a.frames:
             continue
+        holdouts = a.holdouts or holdouts
         sg_dir = os.path.join(a.out, "sgbm", fname)
         os.makedirs(os.path.join(ROOT, sg_dir), exist_ok=True)
         lp, rp = left_right(os.path.join(ROOT, ds))
@@ -281,6 +315,7 @@ def main(argv=None):
     px = ["%s: %d" % (c, results[(methods[0][0], c)]["disp_valid_px"]) for c in columns]
     lines.append("Scored pixels (the same for every row): " + "; ".join(px) + ".")
     lines.append("")
+    lines.extend(per_column_table(methods, columns, results))
     lines.append("**Where the error is: MAE px by ground-truth disparity (pixels in the band), and the share of "
                  "the summed |error| from pixels off by more than %g px**\n" % GROSS)
     for c in columns:
