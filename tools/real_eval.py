@@ -5,8 +5,10 @@ For each real frame and hold-out it runs the project's own `ccvnorm eval` three 
   * `--method lidar-nearest`: LiDAR only, each pixel takes its nearest input point (no images);
   * `--method files` on OpenCV StereoSGBM disparities (stereo only; parameters below, made here);
   * `--method model` for each weights file;
-and prints one markdown table per metric (rows = methods, columns = frame / hold-out). `ccvnorm eval` decides
-the scored pixels (ground truth inside the held-out area, never at an input LiDAR pixel), so every row is scored
+and prints one markdown table per metric (rows = methods, columns = frame / hold-out), then one row per frame /
+hold-out with every method's bad-3 and MAE, followed by the list of places where a model is not below a baseline.
+`--holdouts` scores other hold-outs than each frame's own list (every frame gets the given ones).
+`ccvnorm eval` decides the scored pixels (ground truth inside the held-out area, never at an input LiDAR pixel), so every row is scored
 on exactly the same pixels with the same code; each run also writes them (`--save-disparity`:
 <out>/<run>/ground_truth/), and the tool checks that they are identical, pixel for pixel, across the methods.
 
