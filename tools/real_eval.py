@@ -8,8 +8,8 @@ For each real frame and hold-out it runs the project's own `ccvnorm eval` three 
 and prints one markdown table per metric (rows = methods, columns = frame / hold-out), then one row per frame /
 hold-out with every method's bad-3 and MAE, followed by the list of places where a model is not below a baseline.
 `--holdouts` scores other hold-outs than each frame's own list (every frame gets the given ones).
-`ccvnorm eval` decides the scored pixels (ground truth inside the held-out area, never at an input LiDAR pixel), so every row is scored
-on exactly the same pixels with the same code; each run also writes them (`--save-disparity`:
+`ccvnorm eval` decides the scored pixels (ground truth inside the held-out area, never at an input LiDAR pixel),
+so every row is scored on exactly the same pixels with the same code; each run also writes them (`--save-disparity`:
 <out>/<run>/ground_truth/), and the tool checks that they are identical, pixel for pixel, across the methods.
 
 Then, from the saved disparity maps, where the error is: for each frame / hold-out, the MAE of every method in
@@ -54,6 +54,10 @@ METRICS = [("bad_3px", "bad-3 % (|e| > 3 px)", 100.0), ("mae_px", "MAE px", 1.0)
            ("err_3px", "err_3px % (|e| >= 3 px and >= 5%, the authors')", 100.0),
            ("bad_1px", "bad-1 % (|e| > 1 px)", 100.0), ("rmse_px", "RMSE px", 1.0),
            ("input_bad_3px", "disagreement with its own input LiDAR: bad-3 % at the input points", 100.0)]
+
+
+# the metrics of the per-hold-out table: (key, name in its list of losses); their scales are METRICS'
+SUMMARY = [("bad_3px", "bad-3"), ("mae_px", "MAE")]
 
 
 def sgbm_file(left_path, right_path, ndisp):
@@ -217,6 +221,11 @@ def replace_between(path, text):
     os.replace(path + ".tmp", path)
 
 
+def metric_cell(v, scale):
+    """A metric's value as the tables print it: a percentage (scale 100) with 2 decimals, pixels with 3."""
+    return "%.2f" % (v * scale) if scale != 1 else "%.3f" % v
+
+
 def per_column_table(methods, columns, results):
     """One row per frame / hold-out: bad-3 and MAE of every method side by side (the lowest in bold), then every
     column where a model (a method after the two baselines) is not below each baseline, listed by name."""
@@ -230,15 +239,16 @@ def per_column_table(methods, columns, results):
     losses = []
     for c in columns:
         cells = []
-        for key, fmt, scale in (("bad_3px", "%.2f", 100.0), ("mae_px", "%.3f", 1.0)):
-            vals = [results[(n, c)][key] * scale for n in names]
-            best = min(vals)
-            cells += [("**%s**" % (fmt % v)) if fmt % v == fmt % best else fmt % v for v in vals]
+        for key, label in SUMMARY:
+            scale = next(sc for k, _, sc in METRICS if k == key)
+            vals = [results[(n, c)][key] for n in names]
+            best = metric_cell(min(vals), scale)
+            cells += ["**%s**" % best if metric_cell(v, scale) == best else metric_cell(v, scale) for v in vals]
             for n, v in zip(short[2:], vals[2:]):
                 for b, bv in zip(short[:2], vals[:2]):
                     if v >= bv:
                         losses.append("%s, %s: %s %s against %s's %s" % (
-                            c, "bad-3" if key == "bad_3px" else "MAE", n, fmt % v, b, fmt % bv))
+                            c, label, n, metric_cell(v, scale), b, metric_cell(bv, scale)))
         lines.append("| %s | %d | %s |" % (c, results[(names[0], c)]["disp_valid_px"], " | ".join(cells)))
     lines.append("")
     lines.append("Where a model is not below a baseline (%d of %d comparisons): %s." % (
@@ -311,7 +321,7 @@ def main(argv=None):
             cells = []
             for c in columns:
                 v = results[(mname, c)].get(key)
-                cells.append("—" if v is None else ("%.2f" % (v * scale) if scale != 1 else "%.3f" % v))
+                cells.append("—" if v is None else metric_cell(v, scale))
             lines.append("| %s | %s |" % (mname, " | ".join(cells)))
         lines.append("")
     px = ["%s: %d" % (c, results[(methods[0][0], c)]["disp_valid_px"]) for c in columns]
