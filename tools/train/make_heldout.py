@@ -19,6 +19,11 @@ LiDAR-free areas with probability 0.5.
 `--glass` writes a fourth set, tools/train/heldout_glass/<frame>/ (all six files): other scenes (seeds
 900002000+i), each with gloss and glass (synth.specular_layers, always on), blown-out highlights
 (synth.overexpose) with probability 0.5, and thin structures and LiDAR-free areas with probability 0.5 each.
+
+`--close` writes a fifth set, tools/train/heldout_close/<frame>/ (all six files): close-range scenes (seeds
+900003000+i; synth._make_close_scene, always on: nothing far, LiDAR over the whole frame, as a Middlebury frame's),
+each with LiDAR-free areas (always on, so that some of the frame, its top rows too, has to be found by stereo),
+and thin structures and gloss and glass with probability 0.5 each.
 """
 import argparse
 import os
@@ -34,6 +39,7 @@ from synth import make_frame  # noqa: E402
 HELDOUT_SEED0 = 900_000_000  # training uses seed*1_000_003 + k with k < 10^6
 THIN_SEED0 = HELDOUT_SEED0 + 1000
 GLASS_SEED0 = HELDOUT_SEED0 + 2000
+CLOSE_SEED0 = HELDOUT_SEED0 + 3000
 
 
 def to16(d):
@@ -49,14 +55,17 @@ def main():
     p.add_argument("--holes", action="store_true", help="LiDAR-free areas in every frame; LiDAR files only")
     p.add_argument("--thin", action="store_true", help="the set of other scenes with thin structures")
     p.add_argument("--glass", action="store_true", help="the set of other scenes with gloss, glass and glare")
+    p.add_argument("--close", action="store_true", help="the set of close-range scenes (nothing far)")
     a = p.parse_args()
-    if a.holes + a.thin + a.glass > 1:
-        p.error("--holes, --thin and --glass are different sets")
+    if a.holes + a.thin + a.glass + a.close > 1:
+        p.error("--holes, --thin, --glass and --close are different sets")
     out = a.out or os.path.join(HERE, "heldout_area" if a.holes else "heldout_thin" if a.thin else
-                                "heldout_glass" if a.glass else "heldout")
+                                "heldout_glass" if a.glass else "heldout_close" if a.close else "heldout")
     for i in range(a.n):
         if a.glass:
             f = make_frame(GLASS_SEED0 + i, a.H, a.W, holes_p=0.5, thin_p=0.5, spec_p=1.0, expose_p=0.5)
+        elif a.close:
+            f = make_frame(CLOSE_SEED0 + i, a.H, a.W, holes_p=1.0, thin_p=0.5, spec_p=0.5, close_p=1.0)
         elif a.thin:
             f = make_frame(THIN_SEED0 + i, a.H, a.W, holes_p=0.5, thin_p=1.0)
         else:

@@ -145,6 +145,21 @@ for seed in (900_002_005, 500_041, 500_044):
         assert hf(c[v]) < 0.9 * hf(a[v]), (seed, v)  # measured 0.73-0.84 (the sensor noise comes after the blur)
         assert abs(c[v].mean() - a[v].mean()) < 2.0
 assert np.allclose(_gauss_blur(np.full((9, 11, 3), 7.0, np.float32), 0.8), 7.0)
+# close-range scenes: off unchanged; on, nothing far (every pixel at least the wall's 6 px), LiDAR in the top
+# rows as in the rest of the frame (street scenes have none above the horizon), most of its points on the ground
+# truth (the parallax puts 5-30% of them on the far side of a depth edge), and at 50% about half of the frames
+# are close ones
+for seed in (900_003_001, 500_051, 500_052):
+    a = make_frame(seed, 128, 256, thin_p=0.5)
+    assert all(np.array_equal(a[k], v) for k, v in make_frame(seed, 128, 256, thin_p=0.5, close_p=0.0).items())
+    c = make_frame(seed, 128, 256, holes_p=0.0, thin_p=0.5, close_p=1.0)
+    assert c["disp"].min() >= 5.9 and not np.array_equal(a["disp"], c["disp"]), seed
+    top, rest = (c["lidar_left"][:24] > 0).mean(), (c["lidar_left"][24:] > 0).mean()
+    assert top > 0.4 * rest and rest > 0.01, (seed, top, rest)
+    m = c["lidar_left"] > 0
+    assert np.median(np.abs(c["lidar_left"][m] - c["disp"][m])) < 1.0, seed
+n_close = sum(make_frame(s, 64, 128, close_p=0.5)["disp"].min() >= 5.9 for s in range(20))
+assert 4 <= n_close <= 16, n_close
 imp = np.zeros((21, 21, 1), np.float32)
 imp[10, 10] = 1
 g_ = _gauss_blur(imp, 1.0)[..., 0]
@@ -211,7 +226,8 @@ check_schedule("x.ckpt", st, get_args(flags))
 check_schedule("x.ckpt", {"global_step": 30000}, get_args(flags[:2]))  # checkpoints from before the guard
 for other in (flags[:2], flags + ["--lr-drop", "30500:3e-5"], flags + ["--holes-p", "0.3"],
               flags + ["--spec-from", "33600:0.5"], flags + ["--expose-from", "33600:0.5"],
-              flags + ["--camo-from", "40600:0.3"], flags + ["--blur-from", "40600:0.3"]):
+              flags + ["--camo-from", "40600:0.3"], flags + ["--blur-from", "40600:0.3"],
+              flags + ["--close-from", "59562:0.25"]):
     try:
         check_schedule("x.ckpt", st, get_args(other))
         raise AssertionError("resumed with another schedule: %s" % other)

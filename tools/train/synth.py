@@ -27,7 +27,9 @@ Scene model (all in left-camera pixel coordinates, KITTI-like pixel scale: dispa
   * optionally camouflage: many layers cut from one shared texture, so that depth edges need not be texture
     edges (in half of those frames the texture runs on across them in the left view);
   * optionally the optics' blur (soften): both views Gaussian-blurred by 0.4-1.2 px, so that depth edges are
-    no longer hard one-pixel steps.
+    no longer hard one-pixel steps;
+  * optionally a close-range scene instead of a street scene (_make_close_scene): a back wall at 6-50 px, a
+    floor, objects anywhere in the frame, nothing far, and LiDAR beams evenly spaced over the whole frame.
 Ground truth: dense left disparity (all pixels), plus a non-occluded version (0 where the left pixel is occluded
 in, or out of, the right view).
 
@@ -317,6 +319,61 @@ def _make_scene(rng, H, W):
         if not mask.any():
             continue
         layers.append(Layer(a, b, c, mask, rng, 0.0 if rng.uniform() < 0.08 else rng.uniform(0.5, 1.0)))
+    return layers
+
+
+def _make_close_scene(rng, H, W):
+    """A close-range scene with nothing far (a room, a workbench, a studio set as in Middlebury): a back wall at
+    6-50 px (slanted a little), a floor or table from 45-95% of the frame's height down, rising 10-60 px towards
+    the bottom row, and 5-16 objects anywhere in the frame, also across its top rows, at disparities from just
+    before the wall to 185 px. Nothing is sky, and the LiDAR (_lidar, `full_rows`) covers the whole frame, so
+    the top rows of a frame are as near as the rest and carry LiDAR like the rest."""
+    X, Y = _canvas_coords(H, W)
+    ch, cw = X.shape
+    full = np.ones((ch, cw), bool)
+    layers = []
+    d_bg = float(np.exp(rng.uniform(np.log(6), np.log(50))))
+    b, c = rng.uniform(-0.03, 0.03) * d_bg / W * 4, rng.uniform(-0.02, 0.02) * d_bg / H * 4
+    a = d_bg - b * W / 2 - c * H / 2
+    layers.append(Layer(a, b, c, full, rng, rng.uniform(0.85, 1.0), weak=rng.uniform() < 0.3))
+    # floor / table: a plane meeting the wall at row y_f, rising towards the bottom row
+    y_f = rng.uniform(0.45, 0.95) * H
+    d_f = a + b * W / 2 + c * y_f
+    gc = rng.uniform(10, 60) / (H - 1 - y_f)
+    gb = rng.uniform(-0.02, 0.02)
+    ga = d_f - gb * W / 2 - gc * y_f
+    d_floor = ga + gb * X + gc * Y
+    # the z-buffer cuts it where it passes behind the wall: the floor-wall edge is the planes' intersection
+    layers.append(Layer(ga, gb, gc, (d_floor > 0.5) & (d_floor < 190), rng, rng.uniform(0.85, 1.0),
+                        weak=rng.uniform() < 0.4))
+    for _ in range(int(rng.integers(5, 17))):
+        d0 = float(np.exp(rng.uniform(np.log(d_bg + 2), np.log(185))))
+        kind = rng.choice(["box", "box", "ellipse", "pole", "poly"])
+        if kind == "pole":
+            wpx, hpx = rng.uniform(4, 24), rng.uniform(0.3, 1.0) * H
+        else:
+            wpx, hpx = rng.uniform(16, 0.5 * W), rng.uniform(16, 0.7 * H)
+        xc, yc = rng.uniform(-0.1 * W, 1.1 * W), rng.uniform(-0.15 * H, 1.1 * H)
+        x0, x1, y0, y1 = xc - wpx / 2, xc + wpx / 2, yc - hpx / 2, yc + hpx / 2
+        if kind == "ellipse":
+            mask = ((X - xc) / (wpx / 2)) ** 2 + ((Y - yc) / (hpx / 2)) ** 2 <= 1
+        elif kind == "poly":
+            n = rng.integers(3, 8)
+            ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+            rad = rng.uniform(0.5, 1.0, n)
+            px, py = xc + np.cos(ang) * rad * wpx / 2, yc + np.sin(ang) * rad * hpx / 2
+            mask = np.ones((ch, cw), bool)
+            for i in range(n):  # convex polygon: intersection of half-planes (angles sorted => CCW)
+                ax, ay, bx, by = px[i], py[i], px[(i + 1) % n], py[(i + 1) % n]
+                mask &= ((bx - ax) * (Y - ay) - (by - ay) * (X - ax)) >= 0
+        else:
+            mask = (X >= x0) & (X <= x1) & (Y >= y0) & (Y <= y1)
+        oa, ob, oc = _slant(rng, d0, xc, yc, 0.04, 0.3, 0.04)
+        d_here = oa + ob * X + oc * Y
+        mask &= (d_here >= d_bg) & (d_here <= 190)
+        if not mask.any():
+            continue
+        layers.append(Layer(oa, ob, oc, mask, rng, 0.0 if rng.uniform() < 0.05 else rng.uniform(0.6, 1.0)))
     return layers
 
 
@@ -666,17 +723,25 @@ def area_holes(seed: int, H: int, W: int, p: float = 0.5):
     return m
 
 
-def _lidar(rng, layers, H, W, yh, gt_left, holes=None, panes=(), glass_rng=None):
+def _lidar(rng, layers, H, W, yh, gt_left, holes=None, panes=(), glass_rng=None, full_rows=False):
     """Velodyne-like scan in the sensor's own view, projected into the left and right images; points whose
     left-image pixel falls in `holes` (area_holes) are dropped from both, and a point seen through one of the
     `panes` (specular_layers) is kept with the pane's pass-through probability (its lidar_keep, drawn from
-    `glass_rng`, so that the other points are the same with or without panes)."""
+    `glass_rng`, so that the other points are the same with or without panes). `full_rows`: beams evenly
+    spaced (3.5-5.5 rows) over the whole sensor image instead of the HDL-64's elevations below +2 degrees, as a
+    scanner that covers the frame (the close-range scenes; `ccvnorm eval --layout middlebury`'s sensor)."""
     dl, il, xl, yl = _render(layers, H, W, "lidar")
-    # 64 beams: HDL-64-like uneven elevation spacing (upper block ~1/3 deg, lower ~1/2 deg), f = 721.5 px
-    elev = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.8, 32)])
-    elev = elev + rng.normal(0, 0.03, 64)
-    rows = yh + 721.5 * np.tan(np.deg2rad(-elev)) + rng.uniform(-3, 3)
-    step = rng.uniform(2.6, 3.6)          # azimuth step in px (tuned for ~4% density in the camera image)
+    if full_rows:
+        sp = rng.uniform(3.5, 5.5)
+        rows = np.arange(rng.uniform(0, sp), H, sp)
+        rows = rows + rng.normal(0, 0.3, len(rows))
+        step = rng.uniform(3.0, 4.5)
+    else:
+        # 64 beams: HDL-64-like uneven elevation spacing (upper block ~1/3 deg, lower ~1/2 deg), f = 721.5 px
+        elev = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.8, 32)])
+        elev = elev + rng.normal(0, 0.03, 64)
+        rows = yh + 721.5 * np.tan(np.deg2rad(-elev)) + rng.uniform(-3, 3)
+        step = rng.uniform(2.6, 3.6)          # azimuth step in px (tuned for ~4% density in the camera image)
     pts = []
     for r in rows:
         if r < 0 or r > H - 1:
@@ -731,15 +796,18 @@ def _lidar(rng, layers, H, W, yh, gt_left, holes=None, panes=(), glass_rng=None)
 
 
 def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0, thin_p: float = 0.0,
-               spec_p: float = 0.0, expose_p: float = 0.0, camo_p: float = 0.0, blur_p: float = 0.0) -> dict:
+               spec_p: float = 0.0, expose_p: float = 0.0, camo_p: float = 0.0, blur_p: float = 0.0,
+               close_p: float = 0.0) -> dict:
     """One frame; `holes_p` is the probability of LiDAR-free areas (area_holes; 1.0 = always), `thin_p` that of
     perforated and thin structures (thin_layers), `spec_p` that of gloss and glass (specular_layers), `expose_p`
     that of blown-out highlights (overexpose), `camo_p` that of surfaces that look alike across depth edges
-    (camouflage), `blur_p` that of the optics' blur (soften). With all six 0 a frame is the same as before any
-    of them existed."""
+    (camouflage), `blur_p` that of the optics' blur (soften), `close_p` that of a close-range scene with nothing
+    far and LiDAR over the whole frame (_make_close_scene) instead of a street scene (drawn from its own
+    generator). With all seven 0 a frame is the same as before any of them existed."""
     rng = np.random.default_rng(seed)
+    close = close_p > 0 and np.random.default_rng([seed, 0xC105E]).uniform() < close_p
     for _ in range(20):
-        layers = _make_scene(rng, H, W)
+        layers = _make_close_scene(rng, H, W) if close else _make_scene(rng, H, W)
         # find the horizon used by the ground layer (third or second layer with c > 0)
         ground = [L for L in layers if L.c > 0.05][0]
         yh = -(ground.a + ground.b * W / 2) / ground.c
@@ -780,7 +848,7 @@ def make_frame(seed: int, H: int = 256, W: int = 512, holes_p: float = 0.0, thin
     xri = np.clip(xri, 0, W - 1)
     noc = inview & (dR[v, xri] <= dL + 1.0)
     lid_l, lid_r = _lidar(rng, layers, H, W, yh, dL, area_holes(seed, H, W, holes_p) if holes_p > 0 else None,
-                          panes, np.random.default_rng([seed, 0x61A55]))
+                          panes, np.random.default_rng([seed, 0x61A55]), full_rows=close)
     disp = np.clip(dL, 0, 191).astype(np.float32)
     return dict(left=left, right=right, disp=disp, disp_noc=np.where(noc, disp, 0).astype(np.float32),
                 lidar_left=lid_l, lidar_right=lid_r)

@@ -120,6 +120,11 @@ def get_args(argv=None):
     p.add_argument("--blur-from", default=None, metavar="STEP:P",
                    help="from global step STEP on, training frames get the optics' blur (both views Gaussian-"
                         "blurred, sigma 0.4-1.2 px) with probability P (synth.soften); before it, none")
+    p.add_argument("--close-from", default=None, metavar="STEP:P",
+                   help="from global step STEP on, training frames are close-range scenes (a back wall at 6-50 "
+                        "px, a floor, objects anywhere up to 185 px, nothing far, LiDAR over the whole frame as "
+                        "a Middlebury-like frame's) instead of street scenes with probability P "
+                        "(synth._make_close_scene); before it, none")
     p.add_argument("--heldout-max", type=int, default=None, metavar="N",
                    help="score only the first N frames of every held-out set (a smoke test's speed; the stopping "
                         "rule's runs use them all)")
@@ -141,7 +146,8 @@ def get_args(argv=None):
                         "validated and snapshotted beside the raw weights (0 = off)")
     p.add_argument("--new-schedule", action="store_true",
                    help="resume a checkpoint with other schedule flags (--lr, --lr-drop, --crop, --crop-from, "
-                        "--thin-from, --spec-from, --expose-from, --camo-from, --blur-from, --holes-p) than it "
+                        "--thin-from, --spec-from, --expose-from, --camo-from, --blur-from, --close-from, "
+                        "--holes-p) than it "
                         "was trained with; without it such a resume stops")
     p.add_argument("--ckpt", default=None, help="the one checkpoint file (overwritten; weights + optimizer "
                                                 "state); default tools/train/checkpoints/<run>.ckpt")
@@ -211,8 +217,10 @@ def lr_at(args, step):
 
 P_SWITCHES = (("thin_from", "thin structures"), ("spec_from", "gloss and glass"),
               ("expose_from", "blown-out highlights"),
-              ("camo_from", "look-alike surfaces"), ("blur_from", "optics' blur"))
-# the (STEP, P) flags, in make_frame's order: --thin-from, --spec-from, --expose-from, --camo-from, --blur-from
+              ("camo_from", "look-alike surfaces"), ("blur_from", "optics' blur"),
+              ("close_from", "close-range scenes"))
+# the (STEP, P) flags, in make_frame's order: --thin-from, --spec-from, --expose-from, --camo-from, --blur-from,
+# --close-from
 
 
 def p_from_at(p_from, args, k):
@@ -305,14 +313,14 @@ class Ema:
 def schedule_of(args):
     """What a run applies by its global step (learning rate, crops, thin structures, LiDAR-free areas), as
     text: kept in the checkpoint, so that a resumed run that was started without one of its flags stops
-    instead of quietly training on another schedule. spec_from, expose_from, camo_from and blur_from are there
-    only when given (checkpoints from before they existed have no such keys)."""
+    instead of quietly training on another schedule. spec_from, expose_from, camo_from, blur_from and close_from
+    are there only when given (checkpoints from before they existed have no such keys)."""
     out = dict(lr="%g" % args.lr, lr_drop=" ".join("%d:%g" % d for d in args.lr_drop),
                 crop="%dx%d" % tuple(args.crop),
                 crop_from=" ".join("%d:%dx%d" % (s, h, w) for s, (h, w) in args.crop_from),
                 thin_from="" if args.thin_from is None else "%d:%g" % args.thin_from,
                 holes_p="%g" % args.holes_p)
-    for name in ("spec_from", "expose_from", "camo_from", "blur_from"):
+    for name in ("spec_from", "expose_from", "camo_from", "blur_from", "close_from"):
         if getattr(args, name) is not None:
             out[name] = "%d:%g" % getattr(args, name)
     return out
