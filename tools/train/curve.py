@@ -62,7 +62,7 @@ def snapshots(run):
 
 
 HELDOUT_SETS = [("", "heldout"), ("area", "heldout_area"), ("thin", "heldout_thin"),
-                ("glass", "heldout_glass")]  # (log suffix, folder)
+                ("glass", "heldout_glass"), ("close", "heldout_close")]  # (log suffix, folder)
 
 
 def recorded_sets(md):
@@ -79,8 +79,8 @@ def val_path(run, which=""):
 
 def read_val(run, which=""):
     """Rows of a series' held-out log: `which` "" the held-out set, "area" the same scenes with LiDAR-free areas,
-    "thin" the set of other scenes with thin structures, "glass" the one with gloss, glass and glare
-    (HELDOUT_SETS)."""
+    "thin" the set of other scenes with thin structures, "glass" the one with gloss, glass and glare, "close" the
+    close-range scenes (HELDOUT_SETS)."""
     path = val_path(run, which)
     if not os.path.exists(path):
         return []
@@ -154,7 +154,8 @@ def plot(runs, cached):
     for run in runs:
         sets = run_sets(series(run)[0])
         for use, style, what in ((sets, "-o", "score over %s" % "+".join(n for _, n in sets)),
-                                 ([s for s in sets if s[0] != "glass"], "--", "before the glass set"),
+                                 ([s for s in sets if s[0] != "close"], "-.", "before the close-range set"),
+                                 ([s for s in sets if s[0] not in ("glass", "close")], "--", "before the glass set"),
                                  ([s for s in sets if s[0] in ("", "area")], ":", "before the thin set")):
             if style != "-o" and use == sets:
                 continue
@@ -180,7 +181,8 @@ def plot(runs, cached):
                        label="%s: bad-3 %% / 10" % run)
         for which, style, what in (("area", ":^", "same scenes with LiDAR-free areas"),
                                    ("thin", "-.s", "other scenes with thin structures"),
-                                   ("glass", "--D", "other scenes with gloss, glass and glare")):
+                                   ("glass", "--D", "other scenes with gloss, glass and glare"),
+                                   ("close", "-.v", "close-range scenes, LiDAR-free areas")):
             va = read_val(run, which)
             if va:
                 ax[0].plot([int(r["step"]) for r in va], [float(r["disp_epe"]) for r in va], style, ms=4,

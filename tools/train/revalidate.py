@@ -10,7 +10,14 @@ frames), and each snapshot file's metadata gets the new set's EPE, its score ove
 (heldout_sets), as train.py writes them, so that a shipped copy of it carries the score of today's rule. Rows
 already in the log are skipped.
 
-    python3 tools/train/revalidate.py full [--set thin|area|glass] [--min-step 8000] [--every 1000] [--series ema] [--threads 1]
+    python3 tools/train/revalidate.py full [--set thin|area|glass|close] [--min-step 8000] [--every 1000] [--series ema] [--threads 1]
+
+The close-range set (heldout_close/, make_heldout.py --close) came at full step 59,562, when the snapshot files of
+earlier steps were on machines long gone: `--file` scores a weights file that is a snapshot of the run (the
+shipped one) instead, adds its row to its series' log at its step and restamps its metadata, so that ship.py
+keeps comparing it with the new snapshots:
+
+    python3 tools/train/revalidate.py full --set close --file weights/ccvnorm_full.safetensors
 """
 
 from __future__ import annotations
@@ -50,9 +57,11 @@ def restamp(path, run, step, series):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("run")
-    ap.add_argument("--set", choices=["area", "thin", "glass"], default="thin",
+    ap.add_argument("--set", choices=["area", "thin", "glass", "close"], default="thin",
                     help="the held-out set to score on: area = heldout_area/, thin = heldout_thin/, "
-                         "glass = heldout_glass/")
+                         "glass = heldout_glass/, close = heldout_close/")
+    ap.add_argument("--file", default=None, help="score this weights file, a snapshot of the run (its metadata "
+                                                 "names the step and raw or average), instead of its snapshot files")
     ap.add_argument("--min-step", type=int, default=0)
     ap.add_argument("--series", choices=["both", "raw", "ema"], default="both",
                     help="the raw snapshots, their moving averages, or both")
@@ -71,14 +80,25 @@ def main(argv=None):
         frames = train.heldout_frames(os.path.join(HERE, "heldout_" + a.set))
     if not frames:
         raise SystemExit("%s: no held-out frames for --set %s" % (HERE, a.set))
+    if a.file is not None:
+        with safe_open(a.file, "pt") as f:
+            md = f.metadata() or {}
+        if md.get("stage") != "snapshot" or "iterations" not in md:
+            raise SystemExit("%s: not a validated snapshot (stage %r)" % (a.file, md.get("stage")))
+        one = (a.run + "-ema" if md.get("weights", "").startswith("ema") else a.run, int(md["iterations"]), a.file)
     for series in (a.run, a.run + "-ema"):
         if a.series != "both" and (a.series == "ema") != series.endswith("-ema"):
             continue
         path = val_path(series, a.set)
         done = {int(r["step"]) for r in read_val(series, a.set)}
         plain = {int(r["step"]): r for r in read_val(series)}
-        todo = [(s, p) for s, p in snapshots(series) if s >= a.min_step and s % a.every == 0 and s in plain
-                and s not in done]
+        if a.file is not None:
+            todo = [(one[1], one[2])] if one[0] == series and one[1] in plain and one[1] not in done else []
+            if one[0] == series and one[1] not in plain:
+                raise SystemExit("%s: step %d is not in %s's held-out log" % (a.file, one[1], series))
+        else:
+            todo = [(s, p) for s, p in snapshots(series) if s >= a.min_step and s % a.every == 0 and s in plain
+                    and s not in done]
         if not todo:
             continue
         new = not os.path.exists(path)

@@ -2,8 +2,9 @@
 """The stopping rule, applied: copy the snapshot with the lowest synthetic held-out score of a training run to a
 weights file. The score is the mean EPE over the held-out sets the run is scored on (run_sets): heldout/, for a
 model that takes LiDAR the same scenes with LiDAR-free areas (heldout_area/), since full step 26,119 / GC-Net
-step 25,809 eight other scenes with thin structures (heldout_thin/), and since step 34,000 (both runs)
-eight more with gloss, glass and glare (heldout_glass/); the snapshots made before a set existed are scored
+step 25,809 eight other scenes with thin structures (heldout_thin/), since step 34,000 (both runs)
+eight more with gloss, glass and glare (heldout_glass/), and for a run that trains on close-range scenes
+(train.py --close-from) eight of those (heldout_close/); the snapshots made before a set existed are scored
 on it by revalidate.py. Only snapshots scored on every set count.
 
 The candidates are every validated snapshot of the run, raw (<run>.val.csv, step-N.safetensors) and the moving

@@ -22,7 +22,10 @@ step-N-ema.safetensors). A model that takes LiDAR is also scored on the same hel
 exists, on eight other scenes with perforated and thin structures (tools/train/heldout_thin/, <ckpt>.val_thin.csv /
 <ckpt>.val_ema_thin.csv), and from step 34,000 on (both runs) eight more with gloss, glass and
 glare (tools/train/heldout_glass/, <ckpt>.val_glass.csv / <ckpt>.val_ema_glass.csv; the snapshots from step
-32,000 on were scored on it by revalidate.py). The score is the mean EPE over the sets scored. <ckpt>.history/best.safetensors is the
+32,000 on were scored on it by revalidate.py), and a run that trains on close-range scenes (--close-from) also
+on eight close-range scenes (tools/train/heldout_close/, <ckpt>.val_close.csv / <ckpt>.val_ema_close.csv;
+make_heldout.py --close).
+The score is the mean EPE over the sets scored. <ckpt>.history/best.safetensors is the
 snapshot, raw or averaged, with the lowest score so far (the stopping rule: train until the budget is spent, ship
 the best on held-out; tools/train/ship.py applies it).
 
@@ -102,6 +105,10 @@ def get_args(argv=None):
     p.add_argument("--heldout-glass", default=os.path.join(HERE, "heldout_glass"),
                    help="a third held-out set of whole frames with gloss, glass and glare (make_heldout.py "
                         "--glass), scored for every variant when the folder exists")
+    p.add_argument("--heldout-close", default=os.path.join(HERE, "heldout_close"),
+                   help="a fourth set of whole frames, close-range scenes with LiDAR over the whole frame and "
+                        "LiDAR-free areas in each (make_heldout.py --close), scored for a run with --close-from "
+                        "when the folder exists")
     p.add_argument("--thin-from", default=None, metavar="STEP:P",
                    help="from global step STEP on, training frames get perforated and thin structures with "
                         "probability P (synth.thin_layers); before it, none")
@@ -367,6 +374,13 @@ def heldout_frames(root, lidar_root=None):
     return out
 
 
+def scores_close(args):
+    """Whether the run is scored on the close-range set: a run that trains on close-range scenes (--close-from),
+    when the folder exists. A run without them keeps the score it always had (the stopping rule compares a run's
+    snapshots over the same sets)."""
+    return args.close_from is not None and args.val_every > 0 and os.path.isdir(args.heldout_close)
+
+
 def uses_lidar(variant):
     return variant != "gcnet"
 
@@ -472,7 +486,8 @@ def main(argv=None):
                        (("val_thin", val_head), ("val_ema_thin", val_head)) if os.path.isdir(args.heldout_thin)
                        and args.val_every > 0 else ()) + (
                        (("val_glass", val_head), ("val_ema_glass", val_head)) if os.path.isdir(args.heldout_glass)
-                       and args.val_every > 0 else ()):
+                       and args.val_every > 0 else ()) + (
+                       (("val_close", val_head), ("val_ema_close", val_head)) if scores_close(args) else ()):
         path = "%s.%s.csv" % (base, name)
         new = not os.path.exists(path)
         fh = open(path, "a", newline="")
@@ -498,12 +513,14 @@ def main(argv=None):
                    if val_frames and uses_lidar(args.variant) and os.path.isdir(args.heldout_area) else [])
     thin_frames = heldout_frames(args.heldout_thin) if val_frames and os.path.isdir(args.heldout_thin) else []
     glass_frames = heldout_frames(args.heldout_glass) if val_frames and os.path.isdir(args.heldout_glass) else []
+    close_frames = heldout_frames(args.heldout_close) if val_frames and scores_close(args) else []
     if args.heldout_max is not None:
-        val_frames, area_frames, thin_frames, glass_frames = (
-            f[:args.heldout_max] for f in (val_frames, area_frames, thin_frames, glass_frames))
+        val_frames, area_frames, thin_frames, glass_frames, close_frames = (
+            f[:args.heldout_max] for f in (val_frames, area_frames, thin_frames, glass_frames, close_frames))
     # the held-out sets this run is scored on (the stopping rule's score is the mean EPE over all of them):
     # (log suffix, folder name, frames), in curve.HELDOUT_SETS's order and names, which ship.py reads them by
-    scored_frames = {"": val_frames, "area": area_frames, "thin": thin_frames, "glass": glass_frames}
+    scored_frames = {"": val_frames, "area": area_frames, "thin": thin_frames, "glass": glass_frames,
+                     "close": close_frames}
     sets = [("_" + w if w else "", name, scored_frames[w]) for w, name in HELDOUT_SETS if scored_frames[w]]
     sets_name = "+".join(n for _, n, _ in sets)
     best_path = os.path.join(hist, "best.safetensors")
