@@ -237,6 +237,19 @@ def _slant(rng, d0, xc, yb, sb, bmax, sc):
     return d0 - b * xc - c * yb, b, c
 
 
+def _convex_polygon(rng, X, Y, xc, yc, wpx, hpx):
+    """The canvas mask of a random convex polygon of 3-7 corners inside the wpx x hpx ellipse around (xc, yc)."""
+    n = rng.integers(3, 8)
+    ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+    rad = rng.uniform(0.5, 1.0, n)
+    px, py = xc + np.cos(ang) * rad * wpx / 2, yc + np.sin(ang) * rad * hpx / 2
+    mask = np.ones(X.shape, bool)
+    for i in range(n):  # the intersection of half-planes (angles sorted => CCW)
+        ax, ay, bx, by = px[i], py[i], px[(i + 1) % n], py[(i + 1) % n]
+        mask &= ((bx - ax) * (Y - ay) - (by - ay) * (X - ax)) >= 0
+    return mask
+
+
 def _make_scene(rng, H, W):
     X, Y = _canvas_coords(H, W)
     ch, cw = X.shape
@@ -299,15 +312,7 @@ def _make_scene(rng, H, W):
         if kind == "ellipse":
             mask = ((X - xc) / (wpx / 2)) ** 2 + ((Y - (y0 + y1) / 2) / (hpx / 2)) ** 2 <= 1
         elif kind == "poly":
-            n = rng.integers(3, 8)
-            ang = np.sort(rng.uniform(0, 2 * np.pi, n))
-            rad = rng.uniform(0.5, 1.0, n)
-            px = xc + np.cos(ang) * rad * wpx / 2
-            py = (y0 + y1) / 2 + np.sin(ang) * rad * hpx / 2
-            mask = np.ones((ch, cw), bool)
-            for i in range(n):  # convex polygon: intersection of half-planes (angles sorted => CCW)
-                ax, ay, bx, by = px[i], py[i], px[(i + 1) % n], py[(i + 1) % n]
-                mask &= ((bx - ax) * (Y - ay) - (by - ay) * (X - ax)) >= 0
+            mask = _convex_polygon(rng, X, Y, xc, (y0 + y1) / 2, wpx, hpx)
         else:
             mask = (X >= x0) & (X <= x1) & (Y >= y0) & (Y <= y1)
             if kind == "box" and rng.uniform() < 0.4:  # car-like: narrower cabin on top
@@ -358,14 +363,7 @@ def _make_close_scene(rng, H, W):
         if kind == "ellipse":
             mask = ((X - xc) / (wpx / 2)) ** 2 + ((Y - yc) / (hpx / 2)) ** 2 <= 1
         elif kind == "poly":
-            n = rng.integers(3, 8)
-            ang = np.sort(rng.uniform(0, 2 * np.pi, n))
-            rad = rng.uniform(0.5, 1.0, n)
-            px, py = xc + np.cos(ang) * rad * wpx / 2, yc + np.sin(ang) * rad * hpx / 2
-            mask = np.ones((ch, cw), bool)
-            for i in range(n):  # convex polygon: intersection of half-planes (angles sorted => CCW)
-                ax, ay, bx, by = px[i], py[i], px[(i + 1) % n], py[(i + 1) % n]
-                mask &= ((bx - ax) * (Y - ay) - (by - ay) * (X - ax)) >= 0
+            mask = _convex_polygon(rng, X, Y, xc, yc, wpx, hpx)
         else:
             mask = (X >= x0) & (X <= x1) & (Y >= y0) & (Y <= y1)
         oa, ob, oc = _slant(rng, d0, xc, yc, 0.04, 0.3, 0.04)
