@@ -86,6 +86,10 @@ def main(argv=None):
         if md.get("stage") != "snapshot" or "iterations" not in md:
             raise SystemExit("%s: not a validated snapshot (stage %r)" % (a.file, md.get("stage")))
         one = (a.run + "-ema" if md.get("weights", "").startswith("ema") else a.run, int(md["iterations"]), a.file)
+        if a.set not in (w for w, _ in run_sets(a.run)):
+            # restamp could not put the set into the file's score, and ship.py would drop it as a candidate
+            raise SystemExit("%s: %s has no %s log yet; score its snapshots on it first (revalidate.py %s --set %s)"
+                             % (a.file, a.run, val_path(a.run, a.set), a.run, a.set))
     for series in (a.run, a.run + "-ema"):
         if a.series != "both" and (a.series == "ema") != series.endswith("-ema"):
             continue
@@ -93,9 +97,9 @@ def main(argv=None):
         done = {int(r["step"]) for r in read_val(series, a.set)}
         plain = {int(r["step"]): r for r in read_val(series)}
         if a.file is not None:
-            todo = [(one[1], one[2])] if one[0] == series and one[1] in plain and one[1] not in done else []
             if one[0] == series and one[1] not in plain:
                 raise SystemExit("%s: step %d is not in %s's held-out log" % (a.file, one[1], series))
+            todo = [(one[1], one[2])] if one[0] == series and one[1] not in done else []
         else:
             todo = [(s, p) for s, p in snapshots(series) if s >= a.min_step and s % a.every == 0 and s in plain
                     and s not in done]

@@ -334,8 +334,7 @@ def _make_close_scene(rng, H, W):
     before the wall to 185 px. Nothing is sky, and the LiDAR (_lidar, `full_rows`) covers the whole frame, so
     the top rows of a frame are as near as the rest and carry LiDAR like the rest."""
     X, Y = _canvas_coords(H, W)
-    ch, cw = X.shape
-    full = np.ones((ch, cw), bool)
+    full = np.ones(X.shape, bool)
     layers = []
     d_bg = float(np.exp(rng.uniform(np.log(6), np.log(50))))
     b, c = rng.uniform(-0.03, 0.03) * d_bg / W * 4, rng.uniform(-0.02, 0.02) * d_bg / H * 4
